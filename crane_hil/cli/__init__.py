@@ -1,0 +1,73 @@
+"""``crane-hil`` command line: one dispatcher, one module per command group.
+
+Each module in :data:`COMMAND_MODULES` defines ``register(subparsers)``, which adds its sub-command(s)
+and sets ``func`` (``func(args) -> int``) on the parser via ``set_defaults``. Errors a user can cause
+are :class:`~crane_hil.errors.CraneHilError`: they print one line on stderr and exit with the error's
+code (2 for configuration and usage); nothing a user types should end in a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from crane_hil import __version__
+from crane_hil.errors import CraneHilError
+
+#: command modules, in the order ``--help`` lists them; a module that is not there yet is skipped
+COMMAND_MODULES = (
+    "crane_hil.cli.run_cmd",
+    "crane_hil.cli.model_cmd",
+    "crane_hil.cli.emulate_cmd",
+    "crane_hil.cli.scan_cmd",
+    "crane_hil.cli.ft_cmd",
+    "crane_hil.cli.export_cmd",
+    "crane_hil.cli.plot_cmd",
+    "crane_hil.cli.bench_cmd",
+)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line (and exit code 2)."""
+
+    def error(self, message: str) -> None:  # noqa: D102 - argparse API
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(
+        prog="crane-hil",
+        description="CRANE-X7 hardware-in-the-loop driver with momentum-regulation safety control.",
+    )
+    parser.add_argument("--version", action="version", version=f"crane-hil {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    for module_name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name == module_name:
+                continue
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except CraneHilError as exc:
+        print(f"crane-hil {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"crane-hil {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

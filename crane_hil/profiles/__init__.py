@@ -1,0 +1,1 @@
+"""Device knowledge as data: loaders for the TOML files in ``firmware_profiles/``."""

@@ -1,0 +1,1 @@
+"""MuJoCo physics behind the simulated bus and the device emulators."""

@@ -1,0 +1,170 @@
+"""The two transport contracts the loop talks to: an arm bus and a force sensor.
+
+Every backend (simulated, Dynamixel over dynamixel-sdk, DynPick over serial or CAN) implements one of
+these. The loop cannot tell them apart. SI units only: raw counts and register addresses never leave a
+backend.
+
+Lifecycle (all backends):
+
+* ``open()`` connects and leaves the device *safe* (arm: torque off, goal current 0);
+* ``close()`` leaves it safe again (arm: goal current 0, torque off, watchdog cleared) and releases
+  the port; it is idempotent and never raises for a device that is already gone;
+* both are context managers (``with bus:`` opens and closes).
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+
+import numpy as np
+
+N_JOINTS = 7
+
+
+def _frozen(array, shape: tuple[int, ...], name: str) -> np.ndarray:
+    out = np.array(array, dtype=float, copy=True)
+    if out.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {out.shape}")
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """One read of the arm.
+
+    t: timestamp of the read, s, on the clock the loop runs on (simulated or monotonic).
+    q: joint angles, rad, (7,), J1..J7, zero at the profile's zero count.
+    dq: joint velocities, rad/s, (7,).
+    current: present currents, A, (7,).
+    hardware_error: Hardware Error Status per joint (bit field, 0 = fine), (7,) ints; for the
+        simulated bus the bits an injected fault sets.
+    input_voltage: V per joint, or NaN where not read this tick.
+    temperature: degC per joint, or NaN where not read this tick.
+    """
+
+    t: float
+    q: np.ndarray
+    dq: np.ndarray
+    current: np.ndarray
+    hardware_error: tuple[int, ...] = (0,) * N_JOINTS
+    input_voltage: np.ndarray = field(default_factory=lambda: np.full(N_JOINTS, np.nan))
+    temperature: np.ndarray = field(default_factory=lambda: np.full(N_JOINTS, np.nan))
+
+    def __post_init__(self) -> None:
+        for name in ("q", "dq", "current", "input_voltage", "temperature"):
+            object.__setattr__(self, name, _frozen(getattr(self, name), (N_JOINTS,), name))
+        if len(self.hardware_error) != N_JOINTS:
+            raise ValueError(f"hardware_error must have {N_JOINTS} entries")
+        object.__setattr__(self, "hardware_error", tuple(int(b) for b in self.hardware_error))
+
+
+@dataclass(frozen=True)
+class WrenchSample:
+    """One force-sensor sample, already tared and rotated into the robot base frame.
+
+    t: host timestamp, s (monotonic clock, or simulated time for the simulated sensor).
+    force: N, (3,): the force the robot exerts on the environment, base frame
+        (pressing down gives negative z, the article's [8] convention).
+    torque: N*m, (3,), base frame, about the sensor origin.
+    saturated: per axis (Fx Fy Fz Mx My Mz), True where the raw count sits at a saturation threshold.
+    raw: the raw counts of the record, (6,) ints (for diagnosis; offset not removed).
+    """
+
+    t: float
+    force: np.ndarray
+    torque: np.ndarray
+    saturated: tuple[bool, ...] = (False,) * 6
+    raw: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "force", _frozen(self.force, (3,), "force"))
+        object.__setattr__(self, "torque", _frozen(self.torque, (3,), "torque"))
+        if len(self.saturated) != 6:
+            raise ValueError("saturated must have 6 entries")
+
+
+class ArmBus(abc.ABC):
+    """The arm: seven current-controlled joints read and written once per tick in one batch."""
+
+    #: backend name in the registry, e.g. "sim" or "dynamixel"
+    name: str = "abstract"
+
+    @abc.abstractmethod
+    def open(self) -> None:
+        """Connect, check the motors and leave them torque-off with goal current 0."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Goal current 0, torque off, release the port. Idempotent; never raises for a gone device."""
+
+    @abc.abstractmethod
+    def read_state(self) -> ArmState:
+        """Read positions, velocities and currents of all joints in one transaction.
+
+        Raises a :class:`~crane_hil.errors.TransportError` subclass (BusTimeoutError,
+        BusCorruptError, PortError) when the read failed; never returns stale data.
+        """
+
+    @abc.abstractmethod
+    def write_currents(self, current: np.ndarray) -> None:
+        """Send goal currents (A, (7,)) to all joints at once. Values beyond a joint's current
+        limit are clamped by the backend (as the servo would)."""
+
+    @abc.abstractmethod
+    def enable_torque(self) -> None:
+        """Switch torque on for all joints (goal current must already be safe)."""
+
+    @abc.abstractmethod
+    def disable_torque(self) -> None:
+        """Switch torque off for all joints."""
+
+    @property
+    @abc.abstractmethod
+    def is_open(self) -> bool:
+        """True between a successful ``open()`` and ``close()``."""
+
+    def __enter__(self) -> ArmBus:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ForceSensor(abc.ABC):
+    """A six-axis force/torque sensor."""
+
+    name: str = "abstract"
+
+    @abc.abstractmethod
+    def open(self) -> None:
+        """Connect and start delivering samples."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Stop streaming and release the port. Idempotent."""
+
+    @abc.abstractmethod
+    def read(self) -> WrenchSample:
+        """Return the newest complete sample, tared, in the base frame.
+
+        Raises :class:`~crane_hil.errors.SensorTimeoutError` if none arrives within the deadline.
+        """
+
+    @abc.abstractmethod
+    def tare(self, samples: int = 100) -> None:
+        """Average ``samples`` readings at rest and subtract them from then on."""
+
+    @property
+    @abc.abstractmethod
+    def is_open(self) -> bool:
+        """True between a successful ``open()`` and ``close()``."""
+
+    def __enter__(self) -> ForceSensor:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
