@@ -1,0 +1,14 @@
+"""The article's mathematics (Fig. 2), one small block per module; no I/O, no clocks, no globals.
+
+- :mod:`~crane_hil.control.opspace`: ΣM̂_inv [20] and the regularised ΣM̂ [21]
+- :mod:`~crane_hil.control.pose`: the pose error [19] with a proper rotation error
+- :mod:`~crane_hil.control.controller`: momentum controller, block A [10], [18]
+- :mod:`~crane_hil.control.observer`: momentum observer, block B [13]-[15], [25]
+- :mod:`~crane_hil.control.reshaping`: motion reshaping, block C [16], [17], with a stop condition
+- :mod:`~crane_hil.control.injury`: the momentum injury criterion [1]
+- :mod:`~crane_hil.control.trajectory`: the clamping experiment's command trajectory
+- :mod:`~crane_hil.control.pipeline`: the blocks composed into patterns I, II, III
+
+``crane_hil.config`` imports the observer for validation, so this package does not import the
+pipeline itself: use ``from crane_hil.control.pipeline import SafetyController``.
+"""

@@ -1,0 +1,130 @@
+"""Momentum observer, block B of Fig. 2: [13]-[15], and the earlier form [25].
+
+Per axis, with the observer input L̃ = L_ref − ΣM̂ẋ [13] (N*s) and w = ∫(L̃ − L̂) dt:
+
+    article [14], [15]:  F̂ = K1·w + K2·(L̃ − L̂),  dL̂/dt = F̂  ->  [24] (K2 s + K1)/(s² + K2 s + K1)
+    earlier [25]:        F̂ = K1·w − K2·L̂,        dL̂/dt = F̂  ->  [25] K1/(s² + K2 s + K1)
+
+(the transfer functions are L̂/L̃).
+
+Both share the state matrix A = [[0, −1], [K1, −K2]] on x = (w, L̂); they differ in the input vector
+(B = (1, K2) or (1, 0)). Discretisation: exact zero-order hold at the loop period, Φ = exp(A·dt),
+Γ = ∫₀^dt exp(A·s) ds·B, the input held over each period. The discrete step response then equals the
+continuous one at every sample (K1 = 49, K2 = 14: 13.5 % overshoot at t = 2/7 s), and the frequency
+response matches [24] to well within 1 % up to the 2.77 Hz corner at dt = 2 ms. The discrete poles
+are exp(λ·dt) for the continuous poles λ: inside the unit circle exactly when K1 > 0 and K2 > 0, at
+any period; :func:`discrete_poles` lets configuration validation check that.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FORMS = ("article", "earlier")
+
+
+def expm_small(matrix: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small square matrix: scaling and squaring, 18-term Taylor series.
+
+    Accurate to machine precision for the 3x3 blocks used here (no SciPy in the dependencies).
+    """
+    norm = float(np.max(np.sum(np.abs(matrix), axis=1)))
+    squarings = max(0, int(np.ceil(np.log2(norm / 0.25)))) if norm > 0.25 else 0
+    scaled = matrix / (2.0**squarings)
+    result = np.eye(matrix.shape[0])
+    term = np.eye(matrix.shape[0])
+    for n in range(1, 19):
+        term = term @ scaled / n
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
+    return result
+
+
+def _state_matrix(k1: float, k2: float) -> np.ndarray:
+    return np.array([[0.0, -1.0], [k1, -k2]])
+
+
+def _input_vector(k2: float, form: str) -> np.ndarray:
+    if form not in FORMS:
+        raise ValueError(f"unknown observer form {form!r}; known: {', '.join(FORMS)}")
+    return np.array([1.0, k2 if form == "article" else 0.0])
+
+
+def zoh(k1: float, k2: float, dt: float, form: str = "article") -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of one axis: (Φ (2, 2), Γ (2,)) on the state (w, L̂)."""
+    block = np.zeros((3, 3))
+    block[:2, :2] = _state_matrix(k1, k2)
+    block[:2, 2] = _input_vector(k2, form)
+    exp_block = expm_small(block * dt)
+    return exp_block[:2, :2], exp_block[:2, 2]
+
+
+def discrete_poles(k1: float, k2: float, dt: float, form: str = "article") -> np.ndarray:
+    """Poles of the discretised observer (complex, (2,)) for scalar gains K1 (1/s^2), K2 (1/s).
+
+    The two forms share their state matrix, so ``form`` only checks the name. |z| < 1 is required.
+    """
+    _input_vector(k2, form)
+    return np.linalg.eigvals(zoh(k1, k2, dt, form)[0]).astype(complex)
+
+
+@dataclass(frozen=True)
+class ObserverStep:
+    """One tick: l_hat L̂_ext[k] (6,), N*s; f_hat F̂_ext[k] by [14] (6,), N."""
+
+    l_hat: np.ndarray
+    f_hat: np.ndarray
+
+
+class MomentumObserver:
+    """Block B for 6 axes with per-axis gains (diagonals of ΣK1, ΣK2), discretised by exact ZOH.
+
+    k1 (1/s^2), k2 (1/s): (6,) or scalars. dt: loop period, s.
+    form: "article" [14] or "earlier" [25].
+    """
+
+    def __init__(self, k1: np.ndarray | float, k2: np.ndarray | float, dt: float,
+                 form: str = "article") -> None:
+        self.k1 = np.broadcast_to(np.asarray(k1, dtype=float), (6,)).copy()
+        self.k2 = np.broadcast_to(np.asarray(k2, dtype=float), (6,)).copy()
+        self.dt = float(dt)
+        self.form = form
+        phi = np.empty((6, 2, 2))
+        gamma = np.empty((6, 2))
+        for axis in range(6):
+            phi[axis], gamma[axis] = zoh(self.k1[axis], self.k2[axis], dt, form)
+        self._p00, self._p01 = phi[:, 0, 0].copy(), phi[:, 0, 1].copy()
+        self._p10, self._p11 = phi[:, 1, 0].copy(), phi[:, 1, 1].copy()
+        self._g0, self._g1 = gamma[:, 0].copy(), gamma[:, 1].copy()
+        self._feedthrough = self.k2 if form == "article" else np.zeros(6)
+        self.reset()
+
+    def reset(self) -> None:
+        """L̂ = 0, ∫(L̃ − L̂) = 0."""
+        self._w = np.zeros(6)
+        self._l_hat = np.zeros(6)
+
+    @property
+    def l_hat(self) -> np.ndarray:
+        """The current estimate L̂_ext (a copy), N*s, (6,)."""
+        return self._l_hat.copy()
+
+    def step(self, l_tilde: np.ndarray) -> ObserverStep:
+        """Take L̃[k] (6,), return L̂[k] and F̂[k], then advance the state to k + 1 (L̃ held)."""
+        w, l_hat = self._w, self._l_hat
+        f_hat = self.k1 * w - self.k2 * l_hat + self._feedthrough * l_tilde
+        out = ObserverStep(l_hat.copy(), f_hat)
+        self._w = self._p00 * w + self._p01 * l_hat + self._g0 * l_tilde
+        self._l_hat = self._p10 * w + self._p11 * l_hat + self._g1 * l_tilde
+        return out
+
+    def frequency_response(self, frequency_hz: np.ndarray | float) -> np.ndarray:
+        """Discrete transfer L̂/L̃ at e^{jωdt}, complex, shape (..., 6)."""
+        f = np.asarray(frequency_hz, dtype=float)[..., None]
+        z = np.exp(1j * 2.0 * np.pi * f * self.dt)
+        # H(z) = c (zI − Φ)⁻¹ Γ with c = (0, 1), written out for the 2x2 case.
+        det = (z - self._p00) * (z - self._p11) - self._p01 * self._p10
+        return (self._p10 * self._g0 + (z - self._p00) * self._g1) / det

@@ -1,0 +1,62 @@
+"""Operational-space mass of the TCP: [20] and its regularised inverse [21].
+
+Shapes: ``jacobian`` (6, 7) with rows linear then angular (base frame), ``mass`` the joint-space
+inertia M̂ (7, 7), kg*m^2. The 6x6 matrices mix units per block (kg, kg*m, kg*m^2 and their
+inverses); the article's threshold μ on the determinant is applied to that mixed-unit matrix as
+printed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+_IDENTITY6 = np.eye(6)
+_IDENTITY6.setflags(write=False)
+
+
+@dataclass(frozen=True)
+class OperationalSpace:
+    """ΣM̂_inv and ΣM̂ at one posture, plus M̂⁻¹Jᵀ (reused by the null-space projector).
+
+    inverse: ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6).
+    mass: ΣM̂ [21], (6, 6), symmetric positive definite also at a singular posture.
+    det_inverse: det(ΣM̂_inv), the quantity [21] compares with μ.
+    regularised: True when det(ΣM̂_inv) < μ and the regularised branch of [21] was used.
+    mass_inv_jt: M̂⁻¹ Jᵀ, (7, 6).
+    """
+
+    inverse: np.ndarray
+    mass: np.ndarray
+    det_inverse: float
+    regularised: bool
+    mass_inv_jt: np.ndarray
+
+
+def inverse_operational_mass(jacobian: np.ndarray,
+                             mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6), and M̂⁻¹Jᵀ, (7, 6); M̂⁻¹ is applied by a solve."""
+    mass_inv_jt = np.linalg.solve(mass, jacobian.T)
+    inverse = jacobian @ mass_inv_jt
+    inverse = 0.5 * (inverse + inverse.T)
+    return inverse, mass_inv_jt
+
+
+def regularised_operational_mass(inverse: np.ndarray, mu: float) -> tuple[np.ndarray, float, bool]:
+    """ΣM̂ from ΣM̂_inv by [21]: (ΣM̂_inv + (μ − det)·I)⁻¹ if det(ΣM̂_inv) < μ, else ΣM̂_inv⁻¹.
+
+    Continuous in value: at det = μ both branches coincide. Returns (ΣM̂ (6, 6), det, regularised).
+    """
+    det = float(np.linalg.det(inverse))
+    regularised = det < mu
+    matrix = inverse + (mu - det) * _IDENTITY6 if regularised else inverse
+    operational = np.linalg.solve(matrix, _IDENTITY6)
+    return 0.5 * (operational + operational.T), det, regularised
+
+
+def operational_space(jacobian: np.ndarray, mass: np.ndarray, mu: float) -> OperationalSpace:
+    """[20] and [21] in one call: see :class:`OperationalSpace`."""
+    inverse, mass_inv_jt = inverse_operational_mass(jacobian, mass)
+    operational, det, regularised = regularised_operational_mass(inverse, mu)
+    return OperationalSpace(inverse, operational, det, regularised, mass_inv_jt)

@@ -1,0 +1,196 @@
+"""The safety controller of Fig. 2: blocks A (controller), B (observer), C (reshaping) composed.
+
+Patterns (article Section III-B) are a configuration of the same blocks, not three code paths:
+
+    I    block A only: L_ref = ΣM̂·v_ref, x_rsp = x_cmd
+    II   A + B: L̂_ext is fed into L_ref [18]
+    III  A + B + C: x_cmd is reshaped by [16], [17]
+
+The observer RUNS in every pattern (its L̂_ext and F̂_ext are in every ControlOutput, so Fig. 7-like
+plots exist for pattern I too); it only feeds L_ref in II and III. Its input is
+L̃[k] = L_ref[k−1] − ΣM̂·ẋ[k] [13]: the torque held over the last period delivered the momentum
+increment of L_ref[k−1], so that is the reference the measured ẋ[k] can follow; using L_ref[k] would
+bias L̃ by one tick's increment. This does not depend on whether L̂ is in L_ref, which is why
+pattern I can log it.
+
+One tick (:meth:`SafetyController.step`): ΣM̂ [20], [21] -> L̃ [13] -> observer [14], [15] ->
+reshaping [16], [17] -> pose error [19] -> controller [18], [10]. No Pinocchio dynamics inside (the
+terms come in). A modelling error ([model] mass_scale, η in [23]) belongs to the model that produces
+the terms (``RobotModel.from_mjcf(mass_scale=...)``), not to this class.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from crane_hil.config import Config, ControlConfig, NullspaceConfig, ReshapingConfig, SafetyConfig
+from crane_hil.control.controller import MomentumController
+from crane_hil.control.observer import MomentumObserver
+from crane_hil.control.opspace import operational_space
+from crane_hil.control.pose import pose_error, rotate_by_vector
+from crane_hil.control.reshaping import MotionReshaper
+from crane_hil.control.trajectory import TaskCommand
+from crane_hil.model.terms import RobotTerms
+
+PATTERNS = ("I", "II", "III")
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """Everything one tick computed; base frame; N*s for momenta, N for forces, m and rad for poses.
+
+    tau (7,) N*m; x (3,) and rotation (3, 3): the measured TCP pose; x_cmd (3,), x_rsp (3,),
+    rotation_rsp (3, 3): command and reshaped command; e (6,) = x_rsp − x [19]; dx (6,) = Jθ̇;
+    L_ref (6,) [18]; L_tilde (6,) [13]; L_hat (6,) [15]; F_hat (6,) [14]; F_hat_filtered (6,) (the
+    reshaping gate's input); L_adj (6,) [16] as applied; offset (6,) = x_cmd − x_rsp [17];
+    reshaping_active: any axis reshaping; gate (6,) bool; v_ref (6,); det_inverse_mass: det ΣM̂_inv;
+    regularised: [21] used its regularised branch; tau_nullspace (7,): the posture term inside tau;
+    force_capped (6,) bool: axes over the force cap this tick.
+    """
+
+    tau: np.ndarray
+    x: np.ndarray
+    rotation: np.ndarray
+    x_cmd: np.ndarray
+    x_rsp: np.ndarray
+    rotation_rsp: np.ndarray
+    e: np.ndarray
+    dx: np.ndarray
+    L_ref: np.ndarray
+    L_tilde: np.ndarray
+    L_hat: np.ndarray
+    F_hat: np.ndarray
+    F_hat_filtered: np.ndarray
+    L_adj: np.ndarray
+    offset: np.ndarray
+    reshaping_active: bool
+    gate: np.ndarray
+    v_ref: np.ndarray
+    det_inverse_mass: float
+    regularised: bool
+    tau_nullspace: np.ndarray
+    force_capped: np.ndarray
+
+
+class SafetyController:
+    """The composed controller at loop period ``dt`` (s). See the module docstring for one tick.
+
+    config: the [control] section, or a whole :class:`~crane_hil.config.Config` (then its
+    [reshaping] and [nullspace] sections are used unless ``reshaping`` / ``nullspace`` are given).
+    """
+
+    def __init__(self, config: ControlConfig | Config, dt: float,
+                 reshaping: ReshapingConfig | None = None,
+                 nullspace: NullspaceConfig | None = None,
+                 safety: SafetyConfig | None = None) -> None:
+        if isinstance(config, Config):
+            reshaping = reshaping or config.reshaping
+            nullspace = nullspace or config.nullspace
+            safety = safety or config.safety
+            config = config.control
+        if config.pattern not in PATTERNS:
+            raise ValueError(f"unknown pattern {config.pattern!r}; known: {', '.join(PATTERNS)}")
+        reshaping = reshaping or ReshapingConfig()
+        nullspace = nullspace or NullspaceConfig()
+        self.pattern = config.pattern
+        self.dt = float(dt)
+        self.mu = float(config.mu)
+        self._feed_observer = config.pattern in ("II", "III")
+        self._reshape = config.pattern == "III"
+        self.controller = MomentumController(
+            config.kp, config.kd, dt, config.momentum_derivative_filter_hz,
+            nullspace.enabled, nullspace.damping, nullspace.stiffness, config.external_momentum)
+        self.observer = MomentumObserver(config.k1, config.k2, dt, config.observer)
+        self.reshaper = MotionReshaper(config.l_index, dt, reshaping.stop,
+                                       reshaping.force_filter_hz, reshaping.hysteresis_n,
+                                       reshaping.max_speed, reshaping.max_angular_speed)
+        # the force cap (not in the article) acts through the reshaping, so only in pattern III
+        self.force_cap = float(safety.force_cap) if safety is not None else 0.0
+        self.force_cap_source = safety.force_cap_source if safety is not None else "auto"
+        self._zeros6 = np.zeros(6)
+        self._zeros6.setflags(write=False)
+        self._closed = np.zeros(6, dtype=bool)
+        self._closed.setflags(write=False)
+        self._l_ref_prev = np.zeros(6)
+
+    @classmethod
+    def from_config(cls, config: Config) -> SafetyController:
+        """Build from a :class:`~crane_hil.config.Config` (period, control, reshaping, ...)."""
+        return cls(config, config.loop.period)
+
+    def reset(self, terms: RobotTerms, dq: np.ndarray, q: np.ndarray | None = None) -> None:
+        """Start a run at the state of ``terms`` with joint velocities dq (rad/s, (7,); at rest: 0).
+
+        v_ref starts at ẋ = Jθ̇ and L_ref[−1] at ΣM̂ẋ (the arm's momentum), so the first L̃ is zero
+        and the first torque delivers the first tick's full momentum increment, also when the run
+        starts with a pose error. q (rad, (7,)) is the posture the null-space stiffness holds.
+        """
+        ops = operational_space(terms.jacobian, terms.mass, self.mu)
+        dx = terms.jacobian @ dq
+        self._l_ref_prev = ops.mass @ dx
+        self.controller.reset(dx, posture=q, joint_momentum=terms.jacobian.T @ self._l_ref_prev)
+        self.observer.reset()
+        self.reshaper.reset()
+
+    def step(self, terms: RobotTerms, dq: np.ndarray, command: TaskCommand,
+             q: np.ndarray | None = None, f_measured: np.ndarray | None = None) -> ControlOutput:
+        """One control tick from the model terms at the measured state, θ̇ (7,) and the command.
+
+        q (rad, (7,)) is only needed with a null-space stiffness > 0. f_measured (3,), N: the
+        measured contact force in the base frame (robot on environment), for the force cap; None
+        when no sensor is read.
+        """
+        jacobian = terms.jacobian
+        ops = operational_space(jacobian, terms.mass, self.mu)
+        dx = jacobian @ dq
+        l_tilde = self._l_ref_prev - ops.mass @ dx
+        observed = self.observer.step(l_tilde)
+
+        x_rsp, rotation_rsp = command.position, command.rotation
+        velocity_rsp, accel_rsp = command.velocity, command.acceleration
+        l_adj, offset, gate, active = self._zeros6, self._zeros6, self._closed, False
+        f_filtered = self._zeros6
+        capped = self._closed
+        if self._reshape:
+            capped = self._over_cap(observed.f_hat, f_measured)
+            rs = self.reshaper.step(observed.l_hat, observed.f_hat, ops.inverse, capped)
+            l_adj, offset, gate, active, f_filtered = (rs.l_adj, rs.offset, rs.gate, rs.any_active,
+                                                       rs.f_filtered)
+            x_rsp = command.position - offset[:3]
+            if offset[3:].any():
+                rotation_rsp = rotate_by_vector(-offset[3:], command.rotation)
+            velocity_rsp = command.velocity - rs.velocity
+            accel_rsp = command.acceleration + rs.acceleration
+
+        e = pose_error(x_rsp, rotation_rsp, terms.position, terms.rotation)
+        e_dot = velocity_rsp - dx
+        ctrl = self.controller.step(e, e_dot, accel_rsp, ops, jacobian, terms.coriolis,
+                                    terms.gravity, dq,
+                                    observed.l_hat if self._feed_observer else None, q)
+        self._l_ref_prev = ctrl.l_ref
+        return ControlOutput(
+            tau=ctrl.tau, x=terms.position, rotation=terms.rotation, x_cmd=command.position,
+            x_rsp=x_rsp, rotation_rsp=rotation_rsp, e=e, dx=dx, L_ref=ctrl.l_ref, L_tilde=l_tilde,
+            L_hat=observed.l_hat, F_hat=observed.f_hat, F_hat_filtered=f_filtered, L_adj=l_adj,
+            offset=offset, reshaping_active=active, gate=gate, v_ref=ctrl.v_ref,
+            det_inverse_mass=ops.det_inverse, regularised=ops.regularised,
+            tau_nullspace=ctrl.tau_nullspace, force_capped=capped)
+
+    def _over_cap(self, f_hat: np.ndarray, f_measured: np.ndarray | None) -> np.ndarray:
+        """Translational axes whose contact force magnitude exceeds the force cap (6 bools)."""
+        if self.force_cap <= 0.0:
+            return self._closed
+        source = self.force_cap_source
+        if source == "auto":
+            source = "measured" if f_measured is not None else "estimated"
+        if source == "measured":
+            if f_measured is None:
+                return self._closed
+            force = np.asarray(f_measured, dtype=float)
+        else:
+            force = f_hat[:3]
+        over = np.zeros(6, dtype=bool)
+        over[:3] = np.abs(force) > self.force_cap
+        return over

@@ -1,0 +1,147 @@
+"""Motion reshaping, block C of Fig. 2: [16], [17], with the stop condition the article leaves out.
+
+[16], read symmetrically per axis (the article prints the positive case only; pressing down gives a
+negative z momentum in the base frame):
+
+    L_adj = 0                          where |L̂_ext| ≤ L_index
+          = L̂_ext − sign(L̂_ext)·L_index  elsewhere
+    x_rsp = x_cmd − ∫ ΣM̂_inv · L_adj dt                                   [17]
+
+The 6-D offset ∫ΣM̂_inv·L_adj dt (m, rad) is integrated by explicit Euler. Its rotational part is
+kept as a base-frame rotation vector φ and applied as R_rsp = exp(−[φ]×)·R_cmd (the pose-error
+convention of
+:mod:`crane_hil.control.pose`); that is exact while the reshaping rotates about one axis and
+first-order otherwise, which is enough for an offset of a few degrees.
+
+Stop condition. After the contact ends the true impulse cannot shrink, so if it ended above L_index
+the literal law keeps L_adj ≠ 0 and x_rsp runs away at ΣM̂_inv·L_adj forever (SPEC §2).
+``stop="literal"`` keeps that behaviour for comparison. ``stop="force-gate"`` (default) reshapes an
+axis only while the low-pass-filtered F̂_ext on that axis (first order, ``force_filter_hz``, default
+5 Hz) still pushes into the contact, i.e. has the sign of the excess L̂ − sign(L̂)·L_index. The gate
+is a Schmitt trigger with the band [0, h] (``hysteresis_n``, default 0.5 N): it opens when
+sign(L̂)·F̂_filt ≥ h and closes when sign(L̂)·F̂_filt ≤ 0. While it is closed the offset holds, so
+x_rsp settles.
+
+Why that is safe: the offset can only grow in the direction away from the contact (−ΣM̂_inv·L_adj
+with L_adj of the contact's sign), and only while the contact still pushes: contact that pushes
+again re-opens the gate and the command retreats again; without contact force the offset never
+grows, and noise can only ever move the command further from the contact, never toward it. The raw
+F̂ is not used because its sign chatters at the sampling frequency once the contact has ended (SPEC
+§2).
+
+Retreat speed cap (not in the article). The observer lags the contact (2.77 Hz): after the contact
+ends L̂ still rises to its overshoot and the gate stays open for a few hundred ms, so the uncapped
+retreat ΣM̂_inv·L_adj reaches ~0.8 m/s and takes the command ~125 mm up (1-D model of SPEC §2). The
+translational part of ΣM̂_inv·L_adj is therefore limited to ``max_speed`` (default 0.25 m/s, the
+approach speed and ISO 10218's reduced speed) and the rotational part to ``max_angular_speed``; in
+the same model the command then settles ~40 mm above the surface, and the peak impulse is unchanged
+(10.24 N·s), because the contact is left within the first few millimetres of the retreat.
+
+Force cap (the article's Section VI future work). ``force_over_cap`` (6 bools per tick, from the
+pipeline) marks axes whose contact force exceeds the cap. Such an axis retreats the same way as one
+over L_index, with its threshold lowered to zero (L_adj = L̂) from then on, its gate held open while
+the force is over the cap; the lowered threshold stays until the gate closes (the contact stopped
+pushing), then L_index applies again.
+
+ẍ_rsp for [18]: inside an open gate dL_adj/dt = F̂, so the reshaping acceleration is −ΣM̂_inv·F̂ on
+the reshaping axes (dΣM̂_inv/dt neglected). The jumps of the reshaping velocity when a gate opens or
+closes with |L̂| > L_index are not differentiated (they would be one-tick torque impulses); the PD
+part of [18] absorbs them. With ``stop="literal"`` L_adj is continuous and this is the exact
+derivative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+STOPS = ("force-gate", "literal")
+
+
+def excess_momentum(l_hat: np.ndarray, l_index: np.ndarray) -> np.ndarray:
+    """[16] per axis, symmetric: 0 inside ±L_index, else L̂ − sign(L̂)·L_index. N*s, (6,)."""
+    return np.sign(l_hat) * np.maximum(np.abs(l_hat) - l_index, 0.0)
+
+
+@dataclass(frozen=True)
+class ReshapingStep:
+    """One tick of block C.
+
+    l_adj: L_adj that entered [17] this tick (zero on closed-gate axes), (6,), N*s.
+    offset: ∫ΣM̂_inv·L_adj dt after this tick, (6,), m and rad (x_rsp = x_cmd − offset).
+    velocity: ΣM̂_inv·L_adj, (6,), m/s, rad/s (ẋ_rsp = ẋ_cmd − velocity).
+    acceleration: the reshaping part of ẍ_rsp with its sign, −ΣM̂_inv·F̂ on reshaping axes, (6,).
+    gate: per-axis gate state (all True for ``stop="literal"``), (6,) bool.
+    active: per-axis "this axis is reshaping" (gate open and |L̂| > L_index), (6,) bool.
+    f_filtered: the low-pass-filtered F̂ the gate looks at, (6,), N.
+    """
+
+    l_adj: np.ndarray
+    offset: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    gate: np.ndarray
+    active: np.ndarray
+    f_filtered: np.ndarray
+
+    @property
+    def any_active(self) -> bool:
+        return bool(self.active.any())
+
+
+class MotionReshaper:
+    """Block C with its offset integrator and the force gate's filter and trigger state.
+
+    l_index: L_index per axis, N*s, (6,) or scalar. dt: loop period, s. stop: "force-gate" |
+    "literal". force_filter_hz: cut-off of the first-order filter on F̂, Hz. hysteresis_n: gate band
+    h, N.
+    """
+
+    def __init__(self, l_index: np.ndarray | float, dt: float, stop: str = "force-gate",
+                 force_filter_hz: float = 5.0, hysteresis_n: float = 0.5,
+                 max_speed: float = np.inf, max_angular_speed: float = np.inf) -> None:
+        if stop not in STOPS:
+            raise ValueError(f"unknown reshaping stop {stop!r}; known: {', '.join(STOPS)}")
+        self.l_index = np.broadcast_to(np.asarray(l_index, dtype=float), (6,)).copy()
+        self.dt = float(dt)
+        self.stop = stop
+        self._alpha = 1.0 - np.exp(-2.0 * np.pi * force_filter_hz * dt)
+        self.hysteresis_n = float(hysteresis_n)
+        self.max_speed = float(max_speed)
+        self.max_angular_speed = float(max_angular_speed)
+        self._no_cap = np.zeros(6, dtype=bool)
+        self.reset()
+
+    def reset(self) -> None:
+        """Offset 0, filter 0, gates closed (open, for ``stop="literal"``)."""
+        self._offset = np.zeros(6)
+        self._f_filtered = np.zeros(6)
+        self._gate = np.full(6, self.stop == "literal")
+        self._capped = np.zeros(6, dtype=bool)
+
+    def step(self, l_hat: np.ndarray, f_hat: np.ndarray, inverse_mass: np.ndarray,
+             force_over_cap: np.ndarray | None = None) -> ReshapingStep:
+        """Advance one tick with L̂_ext (6,), F̂_ext (6,), ΣM̂_inv (6, 6) and the axes over the
+        force cap (6 bools, optional)."""
+        over = self._no_cap if force_over_cap is None else np.asarray(force_over_cap, dtype=bool)
+        self._capped |= over
+        self._f_filtered += self._alpha * (f_hat - self._f_filtered)
+        excess = excess_momentum(l_hat, np.where(self._capped, 0.0, self.l_index))
+        if self.stop == "force-gate":
+            pushing = np.sign(l_hat) * self._f_filtered
+            self._gate = ((self._gate | (pushing >= self.hysteresis_n) | over)
+                          & ((pushing > 0.0) | over))
+            self._capped &= self._gate
+        active = self._gate & (excess != 0.0)
+        l_adj = np.where(active, excess, 0.0)
+        velocity = inverse_mass @ l_adj
+        acceleration = -(inverse_mass @ np.where(active, f_hat, 0.0))
+        for part, limit in ((slice(0, 3), self.max_speed), (slice(3, 6), self.max_angular_speed)):
+            speed = float(np.linalg.norm(velocity[part]))
+            if speed > limit:
+                velocity[part] *= limit / speed
+                acceleration[part] = 0.0  # at the cap the retreat moves at constant speed
+        self._offset += self.dt * velocity
+        return ReshapingStep(l_adj, self._offset.copy(), velocity, acceleration, self._gate.copy(),
+                             active, self._f_filtered.copy())
