@@ -1,0 +1,213 @@
+"""Register model of one emulated Dynamixel X-series motor (XM430-W350 / XM540-W270).
+
+The control table comes from the motor profile (``firmware_profiles/<model>.toml``); the semantics
+follow facts/dynamixel-x-series.md sec. 0, 1, 2.8-2.10 and 6. Choices where the e-Manual is silent
+(all marked UNVERIFIED in the facts) are:
+
+* out-of-range Goal Current: the value is **clamped** to +-Current Limit and a unicast write answers
+  **Data Limit Error (0x06)**; other out-of-range writes are refused with Data Range Error (0x04)
+  and leave the register unchanged;
+* every write of Operating Mode (even of the same value) resets Goal Current to Current Limit;
+* a Bus Watchdog trip sets Goal Current to 0 (no torque) with Torque Enable left on; any instruction
+  packet on the bus (to any ID, broadcast included) counts as communication;
+* torque cannot be switched on while a hardware error is latched: the write answers Result Fail;
+* reads may span gaps between registers (gaps read as 0); a read or write past the end of the
+  table is an Access Error; a write must cover whole registers (else Data Length Error) and may
+  only touch writable ones (else Access Error);
+* Present Current equals the effective goal current (clamped goal while torque is on and the
+  watchdog has not tripped, else 0): the current loop is taken as ideal.
+"""
+
+from __future__ import annotations
+
+from crane_hil.emulator import protocol2 as p2
+from crane_hil.profiles.motors import MotorProfile, Register
+
+TABLE_SIZE = 662  # X-series control table: 0..661 (Indirect Data 56 ends at 661)
+GOAL_REGISTERS = ("goal_pwm", "goal_current", "goal_velocity", "goal_position")
+WATCHDOG_TRIPPED = 0xFF
+#: values the emulator reports that the profile gives no default for
+INPUT_VOLTAGE_COUNTS = 120  # 12.0 V
+TEMPERATURE_C = 35
+
+
+class DxlMotor:
+    """The control table of one motor plus the rules that act on it.
+
+    ``now`` arguments are the emulator clock in seconds (wall time since start, or plant time in
+    lock-step mode). Present position/velocity/current are set by the bus from the plant.
+    """
+
+    def __init__(self, profile: MotorProfile, dxl_id: int, now: float = 0.0) -> None:
+        self.profile = profile
+        self.mem = bytearray(TABLE_SIZE)
+        self._regs = profile.registers
+        self._layout = {r.name: (r.address, r.end, r.size, r.signed) for r in self._regs.values()}
+        self._by_addr: dict[int, Register] = {}
+        for reg in self._regs.values():
+            for a in range(reg.address, reg.end):
+                self._by_addr[a] = reg
+        self._watchdog_address = self._regs["bus_watchdog"].address
+        self._set("model_number", profile.model_number)
+        for name, value in profile.defaults.items():
+            self._set(name, value)
+        self._set("id", dxl_id)
+        self._set("current_limit", profile.current_limit_counts)
+        self._power_on_ram()
+        self.last_instruction_at = now
+        self.tick_origin = now
+        self.reboots = 0
+
+    # -- raw access --------------------------------------------------------------------------
+    @property
+    def dxl_id(self) -> int:
+        return self.value("id")
+
+    def value(self, name: str) -> int:
+        """Current value of register ``name`` (signed where the register is signed)."""
+        try:
+            address, end, _, signed = self._layout[name]
+        except KeyError:
+            self._regs[name]  # raises ProfileError listing the registers
+            raise
+        return int.from_bytes(self.mem[address:end], "little", signed=signed)
+
+    def _set(self, name: str, value: int) -> None:
+        address, end, size, _ = self._layout[name]
+        self.mem[address:end] = (int(value) & ((1 << (8 * size)) - 1)).to_bytes(size, "little")
+
+    def _power_on_ram(self) -> None:
+        """RAM after power-up or reboot: torque off, no error, watchdog off, goal = limit."""
+        for name in ("torque_enable", "led", "registered_instruction", "hardware_error_status",
+                     "bus_watchdog", "present_current", "present_velocity", "moving"):
+            self._set(name, 0)
+        for name in ("status_return_level", "velocity_i_gain", "velocity_p_gain",
+                     "position_p_gain"):
+            if name in self.profile.defaults:
+                self._set(name, self.profile.defaults[name])
+        self._set("goal_current", self.value("current_limit"))
+        self._set("present_input_voltage", INPUT_VOLTAGE_COUNTS)
+        self._set("present_temperature", TEMPERATURE_C)
+
+    # -- state the bus asks about ------------------------------------------------------------
+    @property
+    def torque_on(self) -> bool:
+        return self.value("torque_enable") == 1
+
+    @property
+    def watchdog_tripped(self) -> bool:
+        return self.mem[self._watchdog_address] == WATCHDOG_TRIPPED
+
+    @property
+    def hardware_error(self) -> int:
+        return self.value("hardware_error_status")
+
+    @property
+    def status_return_level(self) -> int:
+        return self.value("status_return_level")
+
+    @property
+    def return_delay_s(self) -> float:
+        return self.value("return_delay_time") * 2e-6
+
+    def error_byte(self, error: int = 0) -> int:
+        """Status error byte: ``error`` plus the Alert bit while a hardware error is latched."""
+        return error | (p2.ALERT if self.hardware_error else 0)
+
+    def effective_goal_current(self) -> int:
+        """Goal Current counts that act on the motor: 0 with torque off or watchdog tripped."""
+        if not self.torque_on or self.watchdog_tripped:
+            return 0
+        return self.value("goal_current")
+
+    def set_present(self, position: int, velocity: int, now: float) -> None:
+        """Update the present values from the plant (counts) and the Realtime Tick."""
+        self._set("present_position", int(position))
+        self._set("present_velocity", int(velocity))
+        self._set("present_current", self.effective_goal_current())
+        self._set("moving", 1 if abs(int(velocity)) > self.value("moving_threshold") else 0)
+        self.update_clock(now)
+
+    def update_clock(self, now: float) -> None:
+        """Realtime Tick (1 ms, wraps after 32767) and the Bus Watchdog check."""
+        self._set("realtime_tick", int((now - self.tick_origin) * 1000.0) % 32768)
+        watchdog = self.mem[self._watchdog_address]
+        silent = now - self.last_instruction_at
+        if 0 < watchdog < 128 and self.torque_on and silent > watchdog * 0.02:
+            self.mem[self._watchdog_address] = WATCHDOG_TRIPPED
+            self._set("goal_current", 0)
+
+    def heard_instruction(self, now: float) -> None:
+        """Any instruction packet on the bus: first check the watchdog, then restart its timer."""
+        self.update_clock(now)
+        self.last_instruction_at = now
+
+    # -- instructions ------------------------------------------------------------------------
+    def read(self, address: int, length: int) -> tuple[int, bytes]:
+        """READ: (error, data); data is empty on error."""
+        if length < 1 or address + length > TABLE_SIZE:
+            return self.error_byte(p2.ERR_ACCESS), b""
+        return self.error_byte(), bytes(self.mem[address:address + length])
+
+    def write(self, address: int, data: bytes) -> int:
+        """WRITE: apply ``data`` at ``address`` if every rule allows it; returns the error byte."""
+        end = address + len(data)
+        if not data or end > TABLE_SIZE:
+            return self.error_byte(p2.ERR_ACCESS)
+        touched: list[Register] = []
+        a = address
+        while a < end:
+            reg = self._by_addr.get(a)
+            if reg is None or not reg.writable:
+                return self.error_byte(p2.ERR_ACCESS)
+            if reg.address != a or reg.end > end:
+                return self.error_byte(p2.ERR_DATA_LENGTH)
+            touched.append(reg)
+            a = reg.end
+        new: list[tuple[Register, int]] = []
+        error = 0
+        for reg in touched:
+            raw = int.from_bytes(data[reg.address - address:reg.end - address], "little")
+            value = reg.to_signed(raw)
+            if reg.eeprom and self.torque_on:
+                return self.error_byte(p2.ERR_ACCESS)
+            if reg.name in GOAL_REGISTERS and self.watchdog_tripped:
+                return self.error_byte(p2.ERR_DATA_RANGE)
+            if reg.name == "goal_current":
+                limit = self.value("current_limit")
+                if abs(value) > limit:
+                    value = max(-limit, min(limit, value))
+                    error = p2.ERR_DATA_LIMIT
+            elif reg.name == "bus_watchdog":
+                if not 0 <= value <= 127 or (self.watchdog_tripped and value != 0):
+                    return self.error_byte(p2.ERR_DATA_RANGE)
+            elif reg.name == "torque_enable":
+                if value not in (0, 1):
+                    return self.error_byte(p2.ERR_DATA_RANGE)
+                if value == 1 and self.hardware_error:
+                    return self.error_byte(p2.ERR_RESULT_FAIL)
+            elif reg.minimum is not None and not reg.minimum <= value <= reg.maximum:
+                return self.error_byte(p2.ERR_DATA_RANGE)
+            new.append((reg, value))
+        for reg, value in new:
+            self._set(reg.name, value)
+            if reg.name == "operating_mode":
+                self._set("goal_current", self.value("current_limit"))
+            elif reg.name == "current_limit":
+                goal = self.value("goal_current")
+                self._set("goal_current", max(-value, min(value, goal)))
+        return self.error_byte(error)
+
+    def reboot(self, now: float) -> None:
+        """REBOOT: RAM back to power-on values (clears hardware errors and the watchdog)."""
+        self._power_on_ram()
+        self.tick_origin = now
+        self.last_instruction_at = now
+        self.reboots += 1
+
+    # -- faults ------------------------------------------------------------------------------
+    def raise_hardware_error(self, bits: int) -> None:
+        """Latch Hardware Error Status bits; a bit enabled in Shutdown (63) switches torque off."""
+        self._set("hardware_error_status", self.hardware_error | (bits & 0x3F))
+        if bits & self.value("shutdown"):
+            self._set("torque_enable", 0)

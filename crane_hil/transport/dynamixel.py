@@ -1,0 +1,588 @@
+"""The real arm bus: seven Dynamixel X motors in current mode over Protocol 2.0 with dynamixel-sdk.
+
+Per tick :class:`DynamixelArmBus` costs the bus exactly one Sync Write of Goal Current (102, 2
+bytes, all seven motors) and one group read of Present Current/Velocity/Position (126..135, 10
+bytes): a Fast Sync Read where the firmware answers one at ``open()``, else a Sync Read. Every
+``error_poll_period`` one small extra Sync Read is added, round robin: torque enable ... hardware
+error status (64..70), input voltage + temperature (144..146), 64..70 again, bus watchdog (98); so
+Hardware Error Status is read at least every 2 x error_poll_period (40 ms by default), and the
+Alert bit of every status packet (kept here, unlike GroupSyncRead, which drops the error bytes)
+triggers an immediate read of it.
+
+dynamixel-sdk 4.1.0 quirks handled here (facts/dynamixel-x-series.md sec. 0, 3):
+
+* timeouts: the SDK's packet timeout is ``bytes x byte_time + 2 x LATENCY_TIMER + 2`` ms with the
+  module constant ``LATENCY_TIMER = 16``, i.e. 34 ms per missing reply.
+  :class:`BoundedPortHandler` (a PortHandler subclass) overrides ``setPacketTimeout`` with
+  per-instance values: the port's real USB latency (FTDI ``latency_timer`` for ttyUSB ports, 0
+  otherwise) and a margin (``timeout_margin_ms`` in the loop, ``config_timeout_ms`` for set-up
+  transactions). The module constant is not touched, so other PortHandlers are unaffected;
+* Fast Sync Read replies are un-stuffed here (the SDK does not), so stuffed replies decode;
+* GroupSyncRead discards error bytes and returns unsigned values: the group read is done with the
+  packet handler's ``syncReadTx`` / ``readRx`` / ``rxPacket`` so each motor's error byte is kept,
+  and the 10 bytes are decoded as int16/int32/int32;
+* a failed read is retried at most once, and only if another attempt fits in the period; after a
+  failed ``read_state`` ``write_currents`` raises :class:`StaleStateError` until a read succeeds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import struct
+import time
+import warnings
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import dynamixel_sdk as sdk
+import numpy as np
+import serial
+
+from crane_hil.errors import (
+    BusCorruptError,
+    BusTimeoutError,
+    ConfigError,
+    MotorHardwareError,
+    MotorModelMismatchError,
+    PortError,
+    TransportError,
+)
+from crane_hil.profiles.motors import ArmProfile, load_arm_profile, motor_by_model_number
+from crane_hil.transport.base import ArmBus, ArmState
+
+log = logging.getLogger(__name__)
+
+STATE_ADDRESS = 126  # Present Current (2) + Present Velocity (4) + Present Position (4)
+STATE_LENGTH = 10
+GOAL_CURRENT_ADDRESS = 102
+_STATE = struct.Struct("<hii")
+_ALERT = 0x80
+_STUFFED = b"\xff\xff\xfd\xfd"
+#: error-poll transactions, round robin: (address, length)
+_POLLS = ((64, 7), (144, 3), (64, 7), (98, 1))
+SDK_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
+             1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
+
+
+class StaleStateError(TransportError):
+    """write_currents was called after a failed read_state (the command would be stale)."""
+
+
+class WatchdogTrippedError(TransportError):
+    """A motor's Bus Watchdog tripped: it ignores goal writes until the watchdog is cleared."""
+
+
+# -- port --------------------------------------------------------------------------------------
+
+class BoundedPortHandler(sdk.PortHandler):
+    """A dynamixel-sdk PortHandler whose packet timeout is set per instance.
+
+    timeout (ms) = expected bytes x byte time + 2 x latency_ms + margin_ms, instead of the SDK's
+    fixed ``2 x LATENCY_TIMER + 2`` = 34 ms.
+    """
+
+    def __init__(self, port_name: str, latency_ms: float = 0.0, margin_ms: float = 1.0) -> None:
+        super().__init__(port_name)
+        self.latency_ms = latency_ms
+        self.margin_ms = margin_ms
+
+    def setPacketTimeout(self, packet_length):  # noqa: N802 - SDK API
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = (self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms
+                               + self.margin_ms)
+
+    def timeout_ms(self, packet_length: int) -> float:
+        return self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + self.margin_ms
+
+    @contextlib.contextmanager
+    def margin(self, margin_ms: float):
+        saved = self.margin_ms
+        self.margin_ms = margin_ms
+        try:
+            yield
+        finally:
+            self.margin_ms = saved
+
+
+def usb_latency_timer_ms(port: str) -> int | None:
+    """The FTDI latency timer (ms) of a ``ttyUSB`` port from sysfs, or None if not applicable."""
+    name = Path(os.path.realpath(port)).name
+    if not name.startswith("ttyUSB"):
+        return None
+    path = Path("/sys/bus/usb-serial/devices") / name / "latency_timer"
+    try:
+        return int(path.read_text().strip())
+    except (OSError, ValueError):
+        return None
+
+
+def check_latency_timer(port: str) -> int | None:
+    """Warn (one line, with the fix) when a ttyUSB port's latency timer is above 1 ms."""
+    latency = usb_latency_timer_ms(port)
+    if latency is not None and latency > 1:
+        name = Path(os.path.realpath(port)).name
+        warnings.warn(
+            f"{port}: USB latency_timer is {latency} ms, every read waits for it; fix: "
+            f"echo 1 | sudo tee /sys/bus/usb-serial/devices/{name}/latency_timer",
+            stacklevel=3,
+        )
+    return latency
+
+
+def open_port(port: str, baud: int, latency_ms: float | None,
+              margin_ms: float) -> BoundedPortHandler:
+    """Open ``port`` at ``baud`` with dynamixel-sdk; PortError / ConfigError name what is wrong."""
+    if baud not in SDK_BAUDS:
+        raise ConfigError(f"baud {baud} is not one dynamixel-sdk accepts; allowed: "
+                          f"{', '.join(map(str, SDK_BAUDS))}")
+    if latency_ms is None:
+        latency_ms = float(check_latency_timer(port) or 0)
+    handler = BoundedPortHandler(port, latency_ms=latency_ms, margin_ms=margin_ms)
+    handler.baudrate = baud
+    try:
+        handler.openPort()
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise PortError(f"cannot open port {port}: {_reason(exc)}") from None
+    return handler
+
+
+def _reason(exc: BaseException) -> str:
+    text = getattr(exc, "strerror", None) or str(exc)
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _comm_error(port: str, what: str, ph, comm: int) -> TransportError:
+    text = ph.getTxRxResult(comm)
+    if comm == sdk.COMM_RX_TIMEOUT:
+        return BusTimeoutError(f"{port}: {what}: {text}")
+    if comm == sdk.COMM_RX_CORRUPT:
+        return BusCorruptError(f"{port}: {what}: {text}")
+    return PortError(f"{port}: {what}: {text}")
+
+
+# -- the bus -----------------------------------------------------------------------------------
+
+class DynamixelArmBus(ArmBus):
+    """CRANE-X7 arm over a U2D2 (or the emulator's pty).
+
+    port: serial device; baud: bps (3 Mbps default, the CRANE-X7's); profile: arm profile name or
+    object; watchdog_ms: Bus Watchdog armed at open (20 ms units, 0 = off); period: the loop
+    period, s, bounding read retries; fast_sync_read: "auto" (probe at open), True, False;
+    error_poll_period: s between error-poll transactions; latency_ms: USB latency assumed in
+    timeouts (None = read it for ttyUSB ports, else 0); timeout_margin_ms: added to each loop
+    transaction's wire time; config_timeout_ms: margin for set-up transactions (open/close/torque);
+    clock: time source of ArmState.t (s).
+    """
+
+    name = "dynamixel"
+
+    def __init__(self, port: str, baud: int = 3_000_000, profile: str | ArmProfile = "crane_x7",
+                 watchdog_ms: int = 100, period: float = 0.002,
+                 fast_sync_read: bool | str = "auto", error_poll_period: float = 0.02,
+                 latency_ms: float | None = None, timeout_margin_ms: float = 1.0,
+                 config_timeout_ms: float = 50.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if fast_sync_read not in ("auto", True, False):
+            raise ConfigError(f"fast_sync_read={fast_sync_read!r}; allowed: 'auto', True, False")
+        self.port_name = port
+        self.baud = baud
+        self.arm = load_arm_profile(profile) if isinstance(profile, str) else profile
+        self.watchdog_ms = watchdog_ms
+        self.period = float(period)
+        self.fast_sync_read_option = fast_sync_read
+        self.error_poll_period = float(error_poll_period)
+        self.latency_ms = latency_ms
+        self.timeout_margin_ms = timeout_margin_ms
+        self.config_timeout_ms = config_timeout_ms
+        self.clock = clock
+        self._ids = list(self.arm.ids)
+        self._port: BoundedPortHandler | None = None
+        self._ph = sdk.PacketHandler(2.0)
+        self._open = False
+        self._stale = False
+        self._fatal: TransportError | None = None
+        self._fast = False
+        self._firmware: dict[int, int] = {}
+        self._hw_error = [0] * len(self._ids)
+        self._alert_pending = False
+        self._poll_index = 0
+        self._next_poll = 0.0
+        self._poll_failures = 0
+        self.torque_enabled = (False,) * len(self._ids)
+        self.watchdog_values = (0,) * len(self._ids)
+        self.stats = {"reads": 0, "read_retries": 0, "read_failures": 0, "writes": 0, "polls": 0,
+                      "poll_failures": 0}
+
+    # -- properties --------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        return self._open
+
+    @property
+    def firmware_versions(self) -> dict[int, int]:
+        """Firmware Version (6) per Dynamixel ID, read at open."""
+        return dict(self._firmware)
+
+    @property
+    def uses_fast_sync_read(self) -> bool:
+        return self._fast
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def open(self) -> None:
+        """Connect, check models, safe start (see module docstring). Torque stays off."""
+        if self._open:
+            return
+        self._port = open_port(self.port_name, self.baud, self.latency_ms, self.timeout_margin_ms)
+        try:
+            with self._port.margin(self.config_timeout_ms):
+                self._check_models()
+                self._safe_start()
+                self._fast = self._probe_fast_sync_read()
+        except BaseException:
+            self._release()
+            raise
+        self._open = True
+        self._stale = False
+        self._fatal = None
+        self._next_poll = 0.0
+
+    def _check_models(self) -> None:
+        for joint in self.arm.joints:
+            model, comm, _ = self._guard(self._ph.ping, joint.dxl_id)
+            if comm != sdk.COMM_SUCCESS:
+                raise _comm_error(self.port_name, f"motor ID {joint.dxl_id} ({joint.name}) "
+                                  f"does not answer ping", self._ph, comm)
+            if model != joint.motor.model_number:
+                found = motor_by_model_number(model)
+                raise MotorModelMismatchError(
+                    f"{self.port_name}: ID {joint.dxl_id} ({joint.name}): expected model "
+                    f"{joint.motor.model_number} ({joint.motor.name}), found {model} "
+                    f"({found.name if found else 'unknown model'})")
+            self._firmware[joint.dxl_id] = self._read(joint.dxl_id, "firmware_version")
+
+    def _safe_start(self) -> None:
+        """Torque off, watchdog cleared, RDT, mode 0 (current), goal current 0 *after* the mode
+        change (which resets it to Current Limit), watchdog armed. Torque stays off."""
+        self._write_all("torque_enable", 0)
+        self._write_all("bus_watchdog", 0)
+        for joint in self.arm.joints:
+            if self._read(joint.dxl_id, "return_delay_time") != self.arm.return_delay_time:
+                try:
+                    self._write(joint.dxl_id, "return_delay_time", self.arm.return_delay_time)
+                except TransportError as exc:
+                    warnings.warn(f"{self.port_name}: cannot set Return Delay Time of ID "
+                                  f"{joint.dxl_id}: {exc}", stacklevel=3)
+        self._write_all("operating_mode", 0)
+        self._write_all("goal_current", 0)
+        if self.watchdog_ms:
+            from crane_hil.profiles.motors import watchdog_counts
+
+            self._write_all("bus_watchdog", watchdog_counts(self.watchdog_ms))
+        for i, joint in enumerate(self.arm.joints):
+            self._hw_error[i] = self._read(joint.dxl_id, "hardware_error_status")
+            if self._hw_error[i]:
+                warnings.warn(f"{self.port_name}: ID {joint.dxl_id} ({joint.name}) reports "
+                              f"hardware error 0x{self._hw_error[i]:02X}; torque cannot come on "
+                              f"until it is rebooted", stacklevel=3)
+
+    def _probe_fast_sync_read(self) -> bool:
+        if self.fast_sync_read_option is False:
+            return False
+        comm, _ = self._transact_state(fast=True)
+        if comm == sdk.COMM_SUCCESS:
+            return True
+        if self.fast_sync_read_option is True:
+            raise _comm_error(self.port_name, "Fast Sync Read probe", self._ph, comm)
+        log.info("%s: Fast Sync Read not answered (%s); using Sync Read", self.port_name,
+                 self._ph.getTxRxResult(comm))
+        return False
+
+    def close(self) -> None:
+        """Goal current 0, torque off, watchdog cleared, port released. Idempotent, never raises."""
+        if self._port is None:
+            self._open = False
+            return
+        try:
+            with self._port.margin(self.config_timeout_ms):
+                steps = (
+                    lambda: self._sync_write_goal(np.zeros(len(self._ids), dtype=np.int64)),
+                    lambda: self._write_all("torque_enable", 0, strict=False),
+                    lambda: self._write_all("bus_watchdog", 0, strict=False),
+                )
+                for step in steps:
+                    try:
+                        step()
+                    except Exception as exc:  # the device may be gone: keep going, never raise
+                        log.warning("%s: close: %s", self.port_name, exc)
+        finally:
+            self._release()
+
+    def _release(self) -> None:
+        port, self._port = self._port, None
+        self._open = False
+        if port is not None and port.is_open:
+            with contextlib.suppress(Exception):
+                port.closePort()
+
+    # -- torque ------------------------------------------------------------------------------
+    def enable_torque(self) -> None:
+        self._require_open()
+        if self._fatal is not None:
+            raise self._fatal
+        with self._port.margin(self.config_timeout_ms):
+            self._write_all("torque_enable", 1)
+        self.torque_enabled = (True,) * len(self._ids)
+
+    def disable_torque(self) -> None:
+        self._require_open()
+        with self._port.margin(self.config_timeout_ms):
+            self._write_all("torque_enable", 0)
+        self.torque_enabled = (False,) * len(self._ids)
+
+    # -- per tick ----------------------------------------------------------------------------
+    def write_currents(self, current: np.ndarray) -> None:
+        """One Sync Write of Goal Current (A, (7,), clamped at each Current Limit)."""
+        self._require_open()
+        if self._fatal is not None:
+            raise self._fatal
+        if self._stale:
+            raise StaleStateError(f"{self.port_name}: refusing to write currents: the last "
+                                  f"read_state failed; a successful read must come first")
+        amps = np.asarray(current, dtype=float)
+        if amps.shape != (len(self._ids),) or not np.all(np.isfinite(amps)):
+            raise ValueError(f"current must be {len(self._ids)} finite values in A, got {amps!r}")
+        self._sync_write_goal(self.arm.current_to_counts(amps))
+        self.stats["writes"] += 1
+
+    def read_state(self) -> ArmState:
+        """One group read of current/velocity/position (plus an error poll when due)."""
+        self._require_open()
+        if self._fatal is not None:
+            raise self._fatal
+        t_start = time.perf_counter()
+        attempts = 0
+        while True:
+            attempts += 1
+            comm, result = self._transact_state(self._fast)
+            if comm == sdk.COMM_SUCCESS:
+                break
+            elapsed_ms = (time.perf_counter() - t_start) * 1000.0
+            retry_ms = self._port.timeout_ms((11 + STATE_LENGTH) * len(self._ids))
+            if attempts >= 2 or elapsed_ms + retry_ms > self.period * 1000.0:
+                self._stale = True
+                self.stats["read_failures"] += 1
+                raise _comm_error(self.port_name, f"{'fast ' if self._fast else ''}sync read "
+                                  f"of IDs {self._ids} failed after {attempts} attempt(s), "
+                                  f"{elapsed_ms:.1f} ms", self._ph, comm)
+            self.stats["read_retries"] += 1
+        t = self.clock()
+        self._stale = False
+        self.stats["reads"] += 1
+        counts, errors = result
+        for i, err in enumerate(errors):
+            if err & _ALERT and not self._hw_error[i]:
+                self._alert_pending = True
+        voltage = np.full(len(self._ids), np.nan)
+        temperature = np.full(len(self._ids), np.nan)
+        self._poll(voltage, temperature)
+        return ArmState(
+            t=t,
+            q=self.arm.counts_to_q(counts[:, 2]),
+            dq=self.arm.counts_to_dq(counts[:, 1]),
+            current=self.arm.counts_to_current(counts[:, 0]),
+            hardware_error=tuple(self._hw_error),
+            input_voltage=voltage,
+            temperature=temperature,
+        )
+
+    def _poll(self, voltage: np.ndarray, temperature: np.ndarray) -> None:
+        now = time.monotonic()
+        if not self._alert_pending and now < self._next_poll:
+            return
+        address, length = (64, 7) if self._alert_pending else _POLLS[self._poll_index]
+        if not self._alert_pending:
+            self._poll_index = (self._poll_index + 1) % len(_POLLS)
+        comm, rows = self._sync_read(address, length, fast=False)
+        self._next_poll = now + self.error_poll_period
+        self.stats["polls"] += 1
+        if comm != sdk.COMM_SUCCESS:
+            # the tick's state read succeeded; a lost poll is retried on the next tick
+            self.stats["poll_failures"] += 1
+            self._next_poll = now
+            return
+        self._alert_pending = False
+        if address == 64:
+            self.torque_enabled = tuple(bool(r[0]) for r, _ in rows)
+            self._hw_error = [r[6] for r, _ in rows]
+        elif address == 144:
+            for i, (r, _) in enumerate(rows):
+                joint = self.arm.joints[i]
+                voltage[i] = (r[0] | r[1] << 8) * joint.motor.input_voltage_unit_v
+                temperature[i] = r[2] * joint.motor.temperature_unit_c
+        else:
+            self.watchdog_values = tuple(r[0] - 256 if r[0] > 127 else r[0] for r, _ in rows)
+            tripped = [self._ids[i] for i, v in enumerate(self.watchdog_values) if v < 0]
+            if tripped:
+                self._fatal = WatchdogTrippedError(
+                    f"{self.port_name}: Bus Watchdog tripped on ID(s) {tripped}: the host was "
+                    f"silent longer than {self.watchdog_ms} ms; goal writes are ignored until "
+                    f"close()/open()")
+                raise self._fatal
+
+    # -- transactions ------------------------------------------------------------------------
+    def _transact_state(self, fast: bool) -> tuple[int, tuple[np.ndarray, list[int]] | None]:
+        comm, rows = self._sync_read(STATE_ADDRESS, STATE_LENGTH, fast)
+        if comm != sdk.COMM_SUCCESS:
+            return comm, None
+        counts = np.array([_STATE.unpack(bytes(r)) for r, _ in rows], dtype=np.int64)
+        return comm, (counts, [e for _, e in rows])
+
+    def _sync_read(self, address: int, length: int, fast: bool):
+        """Sync Read (or Fast Sync Read) of all IDs; returns (comm, [(data, error) per ID])."""
+        ph, n = self._ph, len(self._ids)
+        comm = self._guard(ph.syncReadTx, address, length, self._ids, n, fast)
+        if comm != sdk.COMM_SUCCESS:
+            return comm, None
+        if not fast:
+            rows = []
+            for dxl_id in self._ids:
+                data, comm, error = self._guard(ph.readRx, dxl_id, length)
+                if comm != sdk.COMM_SUCCESS:
+                    return comm, None
+                rows.append((data, error))
+            return comm, rows
+        packet, comm = self._guard(ph.rxPacket, True)
+        if comm != sdk.COMM_SUCCESS:
+            return comm, None
+        if packet[4] != sdk.BROADCAST_ID:
+            return sdk.COMM_RX_CORRUPT, None
+        if _STUFFED in bytes(packet):  # the SDK does not un-stuff fast replies
+            packet = ph.removeStuffing(packet)
+        rows, block = [], length + 4  # ERR ID DATA CRC
+        base = 8
+        if len(packet) < base + n * block:
+            return sdk.COMM_RX_CORRUPT, None
+        for k, dxl_id in enumerate(self._ids):
+            at = base + k * block
+            if packet[at + 1] != dxl_id:
+                return sdk.COMM_RX_CORRUPT, None
+            rows.append((packet[at + 2:at + 2 + length], packet[at]))
+        return comm, rows
+
+    def _sync_write_goal(self, counts: np.ndarray) -> None:
+        param: list[int] = []
+        for dxl_id, c in zip(self._ids, counts, strict=True):
+            raw = int(c) & 0xFFFF
+            param += (dxl_id, raw & 0xFF, raw >> 8)
+        comm = self._guard(self._ph.syncWriteTxOnly, GOAL_CURRENT_ADDRESS, 2, param, len(param))
+        if comm != sdk.COMM_SUCCESS:
+            raise _comm_error(self.port_name, "sync write of Goal Current", self._ph, comm)
+
+    def _guard(self, fn, *args):
+        """Call an SDK function on the port; a vanished device becomes PortError."""
+        try:
+            return fn(self._port, *args)
+        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+            if self._port is not None:
+                self._port.is_using = False
+            raise PortError(f"{self.port_name}: port failed: {_reason(exc)}") from None
+
+    def _read(self, dxl_id: int, name: str) -> int:
+        reg = self.arm.joint_by_id(dxl_id).motor.registers[name]
+        data, comm, error = self._guard(self._ph.readTxRx, dxl_id, reg.address, reg.size)
+        if comm != sdk.COMM_SUCCESS:
+            raise _comm_error(self.port_name, f"read {name} of ID {dxl_id}", self._ph, comm)
+        self._check_error(dxl_id, f"read {name}", error)
+        return reg.to_signed(int.from_bytes(bytes(data), "little"))
+
+    def _write(self, dxl_id: int, name: str, value: int) -> None:
+        reg = self.arm.joint_by_id(dxl_id).motor.registers[name]
+        data = list(reg.to_unsigned(int(value)).to_bytes(reg.size, "little"))
+        comm, error = self._guard(self._ph.writeTxRx, dxl_id, reg.address, reg.size, data)
+        if comm != sdk.COMM_SUCCESS:
+            raise _comm_error(self.port_name, f"write {name}={value} to ID {dxl_id}", self._ph,
+                              comm)
+        self._check_error(dxl_id, f"write {name}={value}", error, alert_ok=name != "torque_enable")
+
+    def _write_all(self, name: str, value: int, strict: bool = True) -> None:
+        failures = []
+        for dxl_id in self._ids:
+            try:
+                self._write(dxl_id, name, value)
+            except TransportError as exc:
+                if strict:
+                    raise
+                failures.append(str(exc))
+        if failures:
+            raise TransportError("; ".join(failures))
+
+    def _check_error(self, dxl_id: int, what: str, error: int, alert_ok: bool = True) -> None:
+        if error & _ALERT and not alert_ok:
+            raise MotorHardwareError(f"{self.port_name}: ID {dxl_id}: {what}: hardware error "
+                                     f"(Alert); read Hardware Error Status (70) and reboot")
+        if error & 0x7F:
+            text = self._ph.getRxPacketError(error & 0x7F)
+            raise TransportError(f"{self.port_name}: ID {dxl_id}: {what}: {text} "
+                                 f"(0x{error & 0x7F:02X})")
+
+    def _require_open(self) -> None:
+        if not self._open or self._port is None:
+            raise PortError(f"{self.port_name}: the arm bus is not open")
+
+
+# -- scan --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class MotorInfo:
+    """One motor found by :func:`scan` (SI units)."""
+
+    dxl_id: int
+    model_number: int
+    model_name: str
+    firmware: int
+    operating_mode: int
+    torque_enabled: bool
+    temperature_c: float
+    input_voltage_v: float
+    hardware_error: int
+
+
+def scan(port: str, baud: int = 3_000_000, ids: Iterable[int] | None = None,
+         margin_ms: float = 5.0) -> list[MotorInfo]:
+    """Ping ``ids`` (default 0..252) on ``port`` and read each motor that answers.
+
+    A motor is read in one transaction (addresses 0..146). Raises PortError if the port cannot
+    be opened.
+    """
+    handler = open_port(port, baud, None, margin_ms)
+    ph = sdk.PacketHandler(2.0)
+    found: list[MotorInfo] = []
+    try:
+        for dxl_id in (range(0, 253) if ids is None else ids):
+            try:
+                model, comm, _ = ph.ping(handler, dxl_id)
+            except (serial.SerialException, OSError) as exc:
+                raise PortError(f"{port}: port failed: {_reason(exc)}") from None
+            if comm != sdk.COMM_SUCCESS:
+                continue
+            profile = motor_by_model_number(model)
+            name = profile.name if profile else "unknown"
+            with handler.margin(max(margin_ms, 20.0)):
+                data, comm, _ = ph.readTxRx(handler, dxl_id, 0, 147)
+            if comm != sdk.COMM_SUCCESS or len(data) < 147:
+                found.append(MotorInfo(dxl_id, model, name, -1, -1, False, math.nan, math.nan, -1))
+                continue
+            found.append(MotorInfo(
+                dxl_id=dxl_id, model_number=model, model_name=name, firmware=data[6],
+                operating_mode=data[11], torque_enabled=bool(data[64]),
+                temperature_c=float(data[146]), input_voltage_v=(data[144] | data[145] << 8) * 0.1,
+                hardware_error=data[70],
+            ))
+    finally:
+        with contextlib.suppress(Exception):
+            handler.closePort()
+    return found

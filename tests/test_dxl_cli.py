@@ -1,0 +1,47 @@
+"""``crane-hil emulate`` and ``crane-hil scan`` as a user runs them (subprocesses)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+
+CLI = [sys.executable, "-m", "crane_hil"]
+
+
+def test_scan_lists_the_emulated_arm_and_emulate_exits_cleanly():
+    emu = subprocess.Popen(CLI + ["emulate"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    try:
+        line = emu.stdout.readline()
+        paths = json.loads(line)
+        assert set(paths) >= {"arm"}
+        scan = subprocess.run(CLI + ["scan", "--port", paths["arm"], "--ids", "0-12"],
+                              capture_output=True, text=True, timeout=60)
+        assert scan.returncode == 0, scan.stderr
+        rows = [r.split() for r in scan.stdout.splitlines()[1:]]
+        assert [int(r[0]) for r in rows] == [2, 3, 4, 5, 6, 7, 8]
+        assert {int(r[0]): int(r[1]) for r in rows} == {2: 1020, 3: 1120, 4: 1020, 5: 1020,
+                                                       6: 1020, 7: 1020, 8: 1020}
+        assert all(r[-1] == "0x00" for r in rows)
+    finally:
+        emu.send_signal(signal.SIGINT)
+        out, err = emu.communicate(timeout=20)
+    assert emu.returncode == 0, err
+    assert out == ""                                # exactly one JSON line was printed
+
+
+def test_scan_bad_port_is_one_line_exit_1():
+    result = subprocess.run(CLI + ["scan", "--port", "/dev/no-such-u2d2"], capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 1
+    assert result.stderr.count("\n") == 1 and "/dev/no-such-u2d2" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_emulate_bad_fault_is_exit_2_listing_forms():
+    result = subprocess.run(CLI + ["emulate", "--fault", "melt:id=3"], capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "drop:id=3,at=2.5,count=5" in result.stderr

@@ -1,0 +1,190 @@
+"""The Dynamixel driver over dynamixel-sdk, against the emulator on a pty (MuJoCo plant)."""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+import pytest
+from contract_arm_bus import ArmBusContract, BackendHandle
+from test_dxl_plant import DecoupledPlant
+
+from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
+from crane_hil.errors import MotorModelMismatchError, PortError
+from crane_hil.profiles.motors import load_arm_profile
+from crane_hil.transport import create_arm_bus
+from crane_hil.transport.dynamixel import DynamixelArmBus, StaleStateError, WatchdogTrippedError
+
+ARM = load_arm_profile("crane_x7")
+# the emulator thread shares the GIL with the SDK's busy-wait; generous margins keep tests stable
+LOOSE = {"timeout_margin_ms": 25.0, "period": 0.08}
+
+
+def _truth(emulator):
+    motors = [emulator.motors[i] for i in ARM.ids]
+
+    def goal_currents():
+        return ARM.counts_to_current([m.value("goal_current") for m in motors])
+
+    def q_true():
+        with emulator.plant.lock:
+            return emulator.plant.joint_positions()
+
+    return dict(torque_on=lambda: [m.torque_on for m in motors], goal_currents=goal_currents,
+                q_true=q_true)
+
+
+def _mujoco_plant():
+    from crane_hil.sim.plant import MujocoClampPlant
+
+    return MujocoClampPlant()
+
+
+@pytest.fixture
+def emulator():
+    emu = DynamixelBusEmulator(_mujoco_plant())
+    emu.start()
+    yield emu
+    emu.stop()
+    assert emu.error is None
+
+
+class TestDynamixelOnEmulator(ArmBusContract):
+    @pytest.fixture(params=["fast", "sync"])
+    def backend(self, request, emulator):
+        bus = DynamixelArmBus(emulator.path, fast_sync_read=request.param == "fast", **LOOSE)
+        yield BackendHandle(bus=bus, period=LOOSE["period"],
+                            drop_next_reads=lambda n: emulator.inject("drop", dxl_id=2, count=n),
+                            **_truth(emulator))
+        bus.close()
+
+
+def test_registry_creates_the_driver(emulator):
+    bus = create_arm_bus("dynamixel", port=emulator.path, **LOOSE)
+    assert isinstance(bus, DynamixelArmBus)
+
+
+def test_safe_start_order_and_watchdog(emulator):
+    with DynamixelArmBus(emulator.path, **LOOSE) as bus:
+        assert bus.uses_fast_sync_read
+        assert bus.firmware_versions == {i: 48 for i in ARM.ids}
+        for dxl_id in ARM.ids:
+            log = [(addr, data) for _, i, addr, data in emulator.write_log if i == dxl_id]
+            order = [addr for addr, _ in log]
+            mode_at = order.index(11)
+            assert log[mode_at][1] == b"\x00"
+            goal_writes = [k for k, a in enumerate(order) if a == 102]
+            assert goal_writes and goal_writes[-1] > mode_at       # goal 0 after the mode change
+            assert order.index(64) < mode_at                        # torque off first
+            motor = emulator.motors[dxl_id]
+            assert motor.value("operating_mode") == 0
+            assert motor.value("goal_current") == 0
+            assert motor.value("return_delay_time") == 0
+            assert motor.value("bus_watchdog") == 5                 # 100 ms armed
+            assert not motor.torque_on
+        bus.read_state()
+        assert not any(m.torque_on for m in emulator.motors.values())
+        bus.enable_torque()
+        assert all(m.torque_on for m in emulator.motors.values())
+    assert all(m.value("bus_watchdog") == 0 for m in emulator.motors.values())
+
+
+def test_model_mismatch_names_id_expected_and_found(emulator):
+    emulator.motors[3].mem[0:2] = (1020).to_bytes(2, "little")
+    with pytest.raises(MotorModelMismatchError,
+                       match=r"ID 3 \(J2\): expected model 1120 \(XM540-W270\), found 1020 "
+                             r"\(XM430-W350\)"):
+        DynamixelArmBus(emulator.path, **LOOSE).open()
+
+
+def test_bad_port_is_port_error():
+    with pytest.raises(PortError, match="/dev/does-not-exist"):
+        DynamixelArmBus("/dev/does-not-exist").open()
+
+
+def test_stuffed_fast_sync_read_is_decoded():
+    """A stuffed Fast Sync Read reply (current -1, velocity -3) decodes; the bare SDK cannot."""
+    plant = DecoupledPlant(damping=1e-9)
+    with DynamixelBusEmulator(plant, lockstep=True) as emu:
+        bus = DynamixelArmBus(emu.path, fast_sync_read=True, **LOOSE)
+        with bus:
+            bus.read_state()
+            bus.enable_torque()
+            bus.write_currents(np.full(7, -0.00269))
+            with plant.lock:
+                plant._dq[:] = -3 * ARM.joints[0].motor.velocity_unit_rad_s
+                plant._tau[:] = 0.0
+            state = bus.read_state()
+        assert state.current == pytest.approx(np.full(7, -0.00269))
+        assert state.dq == pytest.approx(np.full(7, -3 * ARM.joints[0].motor.velocity_unit_rad_s))
+        assert emu.stats["dropped"] == 0
+
+
+def test_alert_is_seen_within_50_ms(emulator):
+    with DynamixelArmBus(emulator.path, period=0.002, timeout_margin_ms=25.0) as bus:
+        bus.read_state()
+        bus.enable_torque()
+        emulator.inject("hwerror", dxl_id=5, bits=0x20)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.2:
+            state = bus.read_state()
+            bus.write_currents(np.zeros(7))
+            if state.hardware_error[3]:
+                break
+            time.sleep(0.002)
+        assert state.hardware_error == (0, 0, 0, 0x20, 0, 0, 0)
+        assert time.monotonic() - t0 < 0.05
+
+
+def test_voltage_and_temperature_are_filled_round_robin(emulator):
+    with DynamixelArmBus(emulator.path, error_poll_period=0.0, **LOOSE) as bus:
+        states = [bus.read_state() for _ in range(4)]
+    filled = [s for s in states if np.all(np.isfinite(s.input_voltage))]
+    assert filled and filled[0].input_voltage == pytest.approx(np.full(7, 12.0))
+    assert filled[0].temperature == pytest.approx(np.full(7, 35.0))
+
+
+def test_watchdog_trip_is_reported_and_close_clears_it(emulator):
+    bus = DynamixelArmBus(emulator.path, error_poll_period=0.0, watchdog_ms=40, **LOOSE)
+    with bus:
+        bus.read_state()
+        bus.enable_torque()
+        time.sleep(0.15)                 # the host goes silent longer than 40 ms
+        with pytest.raises(WatchdogTrippedError, match="Bus Watchdog tripped"):
+            for _ in range(4):
+                bus.read_state()
+        with pytest.raises(WatchdogTrippedError):
+            bus.write_currents(np.zeros(7))
+    for motor in emulator.motors.values():
+        assert motor.value("bus_watchdog") == 0 and not motor.torque_on
+
+
+def test_stale_error_class(emulator):
+    with DynamixelArmBus(emulator.path, **LOOSE) as bus:
+        bus.read_state()
+        emulator.inject("drop", dxl_id=2, count=2)
+        with pytest.raises(Exception):  # noqa: B017 - the timeout itself is tested in the contract
+            bus.read_state()
+        with pytest.raises(StaleStateError, match="last read_state failed"):
+            bus.write_currents(np.zeros(7))
+
+
+def test_close_survives_a_vanished_device(emulator):
+    bus = DynamixelArmBus(emulator.path, config_timeout_ms=5.0, **LOOSE)
+    bus.open()
+    emulator.inject("drop", count=float("inf"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        bus.close()
+    assert not bus.is_open
+
+
+def test_return_delay_time_failure_only_warns(emulator):
+    emulator.motors[4].write(64, b"\x01")     # torque on: EEPROM locked ...
+    emulator.motors[4].write(9, b"\x00")
+    # ... the driver switches torque off first, so RDT can be written: nothing to warn
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with DynamixelArmBus(emulator.path, **LOOSE) as bus:
+            bus.read_state()

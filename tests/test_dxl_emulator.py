@@ -1,0 +1,322 @@
+"""The emulated motors, exercised through dynamixel-sdk itself on the pty (facts sec. 6)."""
+
+from __future__ import annotations
+
+import time
+
+import dynamixel_sdk as sdk
+import numpy as np
+import pytest
+from test_dxl_plant import DecoupledPlant
+
+from crane_hil.emulator.dxl_bus import DynamixelBusEmulator, Fault, parse_fault
+from crane_hil.errors import ConfigError
+
+IDS = (2, 3, 4, 5, 6, 7, 8)
+OK = sdk.COMM_SUCCESS
+
+
+@pytest.fixture
+def emu_factory():
+    made = []
+
+    def make(**options):
+        plant = options.pop("plant", None) or DecoupledPlant()
+        emulator = DynamixelBusEmulator(plant, **options)
+        path = emulator.start()
+        port = sdk.PortHandler(path)
+        assert port.openPort() and port.setBaudRate(3_000_000)
+        made.append((emulator, port))
+        return emulator, port, sdk.PacketHandler(2.0)
+
+    yield make
+    for emulator, port in made:
+        port.closePort()
+        emulator.stop()
+        assert emulator.error is None
+
+
+@pytest.fixture
+def emu(emu_factory):
+    return emu_factory()
+
+
+def test_ping_models_and_firmware(emu):
+    emulator, port, ph = emu
+    models = {i: ph.ping(port, i)[:2] for i in IDS}
+    assert models == {2: (1020, OK), 3: (1120, OK), **{i: (1020, OK) for i in IDS[2:]}}
+    assert ph.ping(port, 1)[1] == sdk.COMM_RX_TIMEOUT
+    assert ph.read1ByteTxRx(port, 3, 6) == (48, OK, 0)
+
+
+def test_broadcast_ping_answers_in_id_order(emu):
+    emulator, port, ph = emu
+    found, comm = ph.broadcastPing(port)
+    assert comm == OK and sorted(found) == list(IDS) and found[3][0] == 1120
+
+
+def test_start_posture_and_signed_present_values(emu):
+    emulator, port, ph = emu
+    pos, comm, err = ph.read4ByteTxRx(port, 5, 132)
+    assert (comm, err) == (OK, 0) and pos == 2048 - 1024  # J4 at -90 deg
+    data, comm, _ = ph.readTxRx(port, 3, 126, 10)
+    assert int.from_bytes(bytes(data[6:10]), "little", signed=True) == round(2048 - 20 / 360 * 4096)
+
+
+def test_eeprom_locked_while_torque_on(emu):
+    emulator, port, ph = emu
+    assert ph.write1ByteTxRx(port, 2, 11, 0) == (OK, 0)
+    assert ph.write1ByteTxRx(port, 2, 64, 1) == (OK, 0)
+    assert ph.write1ByteTxRx(port, 2, 11, 3) == (OK, 0x07)        # Access Error
+    assert ph.write2ByteTxRx(port, 2, 38, 100) == (OK, 0x07)
+    assert ph.read1ByteTxRx(port, 2, 11)[0] == 0
+    assert ph.write1ByteTxRx(port, 2, 64, 0) == (OK, 0)
+    assert ph.write1ByteTxRx(port, 2, 11, 3) == (OK, 0)
+
+
+def test_mode_change_resets_goal_current_to_limit(emu):
+    emulator, port, ph = emu
+    assert ph.write2ByteTxRx(port, 3, 102, 0) == (OK, 0)
+    assert ph.write1ByteTxRx(port, 3, 11, 0) == (OK, 0)
+    assert ph.read2ByteTxRx(port, 3, 102)[0] == 2047              # XM540 Current Limit
+    assert ph.write1ByteTxRx(port, 4, 11, 0) == (OK, 0)
+    assert ph.read2ByteTxRx(port, 4, 102)[0] == 1193
+
+
+def test_goal_current_clamped_with_data_limit_error(emu):
+    emulator, port, ph = emu
+    assert ph.write2ByteTxRx(port, 2, 102, 1500) == (OK, 0x06)
+    assert ph.read2ByteTxRx(port, 2, 102)[0] == 1193
+    assert ph.write2ByteTxRx(port, 2, 102, (-5000) & 0xFFFF) == (OK, 0x06)
+    assert ph.read2ByteTxRx(port, 2, 102)[0] == (-1193) & 0xFFFF
+    assert ph.write2ByteTxRx(port, 2, 102, 100) == (OK, 0)
+    # lowering Current Limit pulls the goal inside it
+    assert ph.write2ByteTxRx(port, 2, 38, 50) == (OK, 0)
+    assert ph.read2ByteTxRx(port, 2, 102)[0] == 50
+
+
+def test_access_and_length_errors(emu):
+    emulator, port, ph = emu
+    assert ph.write2ByteTxRx(port, 2, 132, 0)[1] == 0x07         # read-only
+    assert ph.write1ByteTxRx(port, 2, 14, 0)[1] == 0x07          # undefined address
+    assert ph.write2ByteTxRx(port, 2, 116, 0)[1] == 0x05         # half of a 4-byte item
+    assert ph.write1ByteTxRx(port, 2, 64, 2)[1] == 0x04          # out of range
+    assert ph.readTxRx(port, 2, 660, 10)[2] == 0x07              # past the table
+
+
+def test_status_return_level(emu):
+    emulator, port, ph = emu
+    ph.write1ByteTxOnly(port, 4, 68, 1)                           # SRL 1: ping and read only
+    assert ph.read1ByteTxRx(port, 4, 68) == (1, OK, 0)
+    assert ph.write1ByteTxRx(port, 4, 65, 1)[0] == sdk.COMM_RX_TIMEOUT
+    assert ph.read1ByteTxRx(port, 4, 65)[0] == 1                  # the write was applied
+    ph.write1ByteTxOnly(port, 4, 68, 0)
+    assert ph.read1ByteTxRx(port, 4, 68)[1] == sdk.COMM_RX_TIMEOUT
+    assert ph.ping(port, 4)[1] == OK                              # ping is always answered
+
+
+def test_realtime_tick_counts_ms_and_wraps(emu):
+    emulator, port, ph = emu
+    t1, _, _ = ph.read2ByteTxRx(port, 2, 120)
+    time.sleep(0.05)
+    t2, _, _ = ph.read2ByteTxRx(port, 2, 120)
+    assert 40 <= (t2 - t1) % 32768 <= 200
+    motor = emulator.motors[2]
+    motor.update_clock(motor.tick_origin + 32.768 + 0.005)
+    assert motor.value("realtime_tick") == 5
+
+
+def test_bus_watchdog_trips_stops_and_clears(emu):
+    emulator, port, ph = emu
+    assert ph.write1ByteTxRx(port, 6, 11, 0) == (OK, 0)
+    assert ph.write2ByteTxRx(port, 6, 102, 200) == (OK, 0)
+    assert ph.write1ByteTxRx(port, 6, 98, 2) == (OK, 0)           # 40 ms
+    time.sleep(0.1)                                               # torque off: never trips
+    assert ph.read1ByteTxRx(port, 6, 98)[0] == 2
+    assert ph.write1ByteTxRx(port, 6, 98, 0) == (OK, 0)
+    assert ph.write1ByteTxRx(port, 6, 64, 1) == (OK, 0)
+    assert emulator.joint_torques[4] == pytest.approx(200 * 0.00269 * 1.783)
+    assert ph.write1ByteTxRx(port, 6, 98, 2) == (OK, 0)
+    time.sleep(0.1)
+    assert ph.read1ByteTxRx(port, 6, 98)[0] == 0xFF              # tripped
+    assert ph.read2ByteTxRx(port, 6, 102)[0] == 0
+    assert emulator.joint_torques[4] == 0.0
+    assert ph.write2ByteTxRx(port, 6, 102, 100) == (OK, 0x04)     # goals read-only
+    assert ph.write1ByteTxRx(port, 6, 98, 3)[1] == 0x04           # only 0 clears
+    assert ph.write1ByteTxRx(port, 6, 98, 0) == (OK, 0)
+    assert ph.write2ByteTxRx(port, 6, 102, 100) == (OK, 0)
+    assert ph.read1ByteTxRx(port, 6, 64)[0] == 1
+
+
+def test_hardware_error_alert_torque_off_until_reboot(emu):
+    emulator, port, ph = emu
+    assert ph.write1ByteTxRx(port, 5, 64, 1) == (OK, 0)
+    emulator.inject("hwerror", dxl_id=5, bits=0x20)
+    time.sleep(0.01)
+    value, comm, err = ph.read1ByteTxRx(port, 5, 70)
+    assert (value, comm, err) == (0x20, OK, 0x80)
+    assert ph.read1ByteTxRx(port, 5, 64)[0] == 0                  # overload is in Shutdown (52)
+    assert ph.ping(port, 5)[2] == 0x80                            # Alert in every status
+    assert ph.write1ByteTxRx(port, 5, 64, 1) == (OK, 0x81)        # Result Fail + Alert
+    assert ph.reboot(port, 5) == (OK, 0x80)
+    time.sleep(0.01)
+    assert ph.read1ByteTxRx(port, 5, 70) == (0, OK, 0)
+    assert ph.write1ByteTxRx(port, 5, 64, 1) == (OK, 0)
+
+
+def _sync_read(port, ph, fast, address=126, length=10):
+    group = sdk.GroupSyncRead(port, ph, address, length)
+    for i in IDS:
+        group.addParam(i)
+    comm = group.fastSyncRead() if fast else group.txRxPacket()
+    return comm, group
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_sync_read_and_sync_write(emu, fast):
+    emulator, port, ph = emu
+    for i in IDS:
+        assert ph.write1ByteTxRx(port, i, 11, 0) == (OK, 0)
+    write = sdk.GroupSyncWrite(port, ph, 102, 2)
+    for k, i in enumerate(IDS):
+        write.addParam(i, list(((-10 * (k + 1)) & 0xFFFF).to_bytes(2, "little")))
+    assert write.txPacket() == OK
+    for i in IDS:
+        assert ph.write1ByteTxRx(port, i, 64, 1) == (OK, 0)
+    comm, group = _sync_read(port, ph, fast)
+    assert comm == OK
+    currents = [group.getData(i, 126, 2) for i in IDS]
+    assert currents == [(-10 * (k + 1)) & 0xFFFF for k in range(7)]
+    assert group.getData(5, 132, 4) >= 1000
+
+
+def test_stuffed_fast_sync_read_breaks_the_sdk_unstuffed_does_not(emu_factory):
+    """facts sec. 3.6: current -1 (FF FF) then velocity -3 (FD FF FF FF) needs stuffing."""
+    for stuff, expect in ((True, sdk.COMM_RX_CORRUPT), (False, OK)):
+        emulator, port, ph = emu_factory(stuff_replies=stuff)
+        for i in IDS:
+            ph.write1ByteTxRx(port, i, 11, 0)
+            ph.write2ByteTxRx(port, i, 102, 0xFFFF)           # -1 count
+            ph.write1ByteTxRx(port, i, 64, 1)
+        with emulator.plant.lock:
+            emulator.plant._dq[:] = -3 * 0.229 * 2 * np.pi / 60  # -3 velocity counts
+            emulator.plant._tau[:] = 0
+            emulator.plant.damping = 1e-9
+        assert ph.read4ByteTxRx(port, 2, 128)[0] == 0xFFFFFFFD
+        comm, group = _sync_read(port, ph, fast=True)
+        assert comm == expect, (stuff, ph.getTxRxResult(comm))
+        comm, group = _sync_read(port, ph, fast=False)               # normal reads un-stuff
+        assert comm == OK and group.getData(2, 128, 4) == 0xFFFFFFFD
+
+
+def test_bulk_read_and_bulk_write(emu):
+    emulator, port, ph = emu
+    write = sdk.GroupBulkWrite(port, ph)
+    write.addParam(2, 65, 1, [1])
+    write.addParam(3, 98, 1, [7])
+    assert write.txPacket() == OK
+    read = sdk.GroupBulkRead(port, ph)
+    read.addParam(2, 65, 1)
+    read.addParam(3, 98, 1)
+    read.addParam(4, 0, 2)
+    assert read.txRxPacket() == OK
+    assert (read.getData(2, 65, 1), read.getData(3, 98, 1), read.getData(4, 0, 2)) == (1, 7, 1020)
+
+
+def test_lockstep_advances_the_plant_by_one_period_per_goal_write(emu_factory):
+    emulator, port, ph = emu_factory(lockstep=True, period=0.002)
+    write = sdk.GroupSyncWrite(port, ph, 102, 2)
+    for i in IDS:
+        write.addParam(i, [0, 0])
+    t0 = emulator.plant.time
+    for _ in range(3):
+        ph.read4ByteTxRx(port, 2, 132)
+    time.sleep(0.02)
+    assert emulator.plant.time == t0
+    for _ in range(5):
+        assert write.txPacket() == OK
+        ph.ping(port, 2)  # a round trip makes sure the write was handled
+    assert emulator.plant.time == pytest.approx(t0 + 5 * 0.002)
+    assert emulator.ticks == 5
+
+
+def test_goal_current_times_kt_drives_the_plant(emu_factory):
+    emulator, port, ph = emu_factory(lockstep=True, period=0.002)
+    for i in IDS:
+        ph.write1ByteTxRx(port, i, 11, 0)
+    write = sdk.GroupSyncWrite(port, ph, 102, 2)
+    for i in IDS:
+        write.addParam(i, [100, 0])
+    write.txPacket()
+    ph.ping(port, 2)
+    assert emulator.joint_torques.tolist() == [0.0] * 7              # torque off
+    for i in IDS:
+        ph.write1ByteTxRx(port, i, 64, 1)
+    write.txPacket()
+    ph.ping(port, 2)
+    expected = 100 * 0.00269 * np.array([1.783, 2.409, 1.783, 1.783, 1.783, 1.783, 1.783])
+    assert emulator.joint_torques == pytest.approx(expected)
+    assert ph.read2ByteTxRx(port, 3, 126)[0] == 100                  # present = commanded
+
+
+def test_faults_drop_corrupt_delay(emu):
+    emulator, port, ph = emu
+    emulator.inject("drop", dxl_id=3, count=2)
+    assert ph.ping(port, 2)[1] == OK
+    assert ph.ping(port, 3)[1] == sdk.COMM_RX_TIMEOUT
+    assert ph.ping(port, 3)[1] == sdk.COMM_RX_TIMEOUT
+    assert ph.ping(port, 3)[1] == OK
+    emulator.inject(Fault("corrupt", dxl_id=4))
+    assert ph.ping(port, 4)[1] == sdk.COMM_RX_CORRUPT
+    assert ph.ping(port, 4)[1] == OK
+    emulator.inject("delay", ms=10)
+    t = time.perf_counter()
+    assert ph.ping(port, 2)[1] == OK
+    assert time.perf_counter() - t >= 0.010
+    emulator.inject("drop", at=emulator.now() + 0.05)
+    assert ph.ping(port, 2)[1] == OK
+    time.sleep(0.06)
+    assert ph.ping(port, 2)[1] == sdk.COMM_RX_TIMEOUT
+    assert emulator.stats["dropped"] == 3 and emulator.stats["corrupted"] == 1
+
+
+def test_fault_at_tick(emu_factory):
+    emulator, port, ph = emu_factory(faults=(parse_fault("hwerror:id=7,bits=0x04,tick=2"),))
+    write = sdk.GroupSyncWrite(port, ph, 102, 2)
+    for i in IDS:
+        write.addParam(i, [0, 0])
+    write.txPacket()
+    assert ph.read1ByteTxRx(port, 7, 70) == (0, OK, 0)
+    write.txPacket()
+    assert ph.read1ByteTxRx(port, 7, 70) == (0x04, OK, 0x80)
+
+
+def test_wire_time_delays_replies(emu_factory):
+    emulator, port, ph = emu_factory(wire_time=True, baud=57600)
+    ph.write1ByteTxRx(port, 2, 9, 250)                 # RDT 500 us
+    t = time.perf_counter()
+    assert ph.ping(port, 2)[1] == OK
+    elapsed = time.perf_counter() - t
+    wire = (10 + 14) * 10 / 57600 + 500e-6            # request + reply + RDT
+    assert wire <= elapsed < wire + 0.03
+
+
+def test_parse_fault_grammar():
+    f = parse_fault("drop:id=3,at=2.5,count=5")
+    assert (f.kind, f.dxl_id, f.at, f.count) == ("drop", 3, 2.5, 5)
+    assert parse_fault("hwerror:id=5,bits=0x20,at=4").bits == 0x20
+    assert parse_fault("delay:ms=10,at=3,count=all").count == float("inf")
+    for bad in ("explode:id=1", "drop:id=x", "drop:speed=3", "hwerror:bits=0x20", "delay:at=1"):
+        with pytest.raises(ConfigError, match="allowed forms: drop:id=3"):
+            parse_fault(bad)
+
+
+def test_client_closing_its_port_does_not_kill_the_emulator(emu):
+    emulator, port, ph = emu
+    port.closePort()
+    time.sleep(0.02)
+    again = sdk.PortHandler(emulator.path)
+    assert again.openPort()
+    assert ph.ping(again, 2)[1] == OK
+    again.closePort()
+    port.openPort()
