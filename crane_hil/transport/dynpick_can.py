@@ -1,0 +1,212 @@
+"""DynPick over CAN with python-can: the ``dynpick-can`` force-sensor backend.
+
+No public WACOH CAN specification exists (facts/dynpick-force-sensor.md section 2): every
+identifier, the payload layout, the byte order, the scaling and the bit rate come from the CAN
+profile (``firmware_profiles/dynpick_can.toml``, a proposal shaped like the Robotous RFT layout).
+Change the profile, not this code, to match a real device.
+
+One ``read()`` sends the request frame and collects the response frames that make up one sample
+(forces, then moments, 3 x int16 each in the shipped profile), with a deadline. The user picks the
+interface and channel as ``INTERFACE:CHANNEL`` (``socketcan:can0``, ``pcan:PCAN_USBBUS1``,
+``virtual:crane-ft``, ...). The bus is created with explicit keyword arguments only
+(``ignore_config=True``), so a user's ``~/can.conf`` cannot change it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import can
+import numpy as np
+
+from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
+from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
+from crane_hil.transport.base import ForceSensor, WrenchSample
+from crane_hil.transport.dynpick_protocol import WrenchConverter, decode_can_payload
+
+SPEC_FORM = "INTERFACE:CHANNEL (e.g. socketcan:can0, pcan:PCAN_USBBUS1, virtual:crane-ft)"
+
+
+def parse_channel_spec(spec: str) -> tuple[str, str]:
+    """Split ``INTERFACE:CHANNEL``; ConfigError with the allowed form and interfaces otherwise."""
+    interface, sep, channel = str(spec).partition(":")
+    if not sep or not interface or not channel:
+        raise ConfigError(f"CAN channel {spec!r} must be {SPEC_FORM}")
+    if interface not in can.VALID_INTERFACES:
+        known = ", ".join(sorted(can.VALID_INTERFACES))
+        raise ConfigError(f"CAN interface {interface!r} in {spec!r} is unknown; known: {known}")
+    return interface, channel
+
+
+class DynPickCanSensor(ForceSensor):
+    """DynPick six-axis sensor on a CAN bus (layout from the profile; hypothetical, see module doc).
+
+    channel_spec: ``INTERFACE:CHANNEL``. timeout: s, deadline of one ``read()`` (default 10 ms, two
+    periods of a 200 Hz loop). mounting_rotation (3, 3), mounting_offset (3,) m: sensor-to-base
+    transform (see :class:`~crane_hil.transport.dynpick_protocol.WrenchConverter`). bus: an already
+    created ``can.BusABC`` to use instead of creating one (it is shut down by ``close()``).
+    """
+
+    name = "dynpick-can"
+
+    def __init__(
+        self,
+        channel_spec: str = "virtual:crane-ft",
+        profile: str | DynPickProfile = "dynpick_can",
+        timeout: float = 0.010,
+        mounting_rotation=None,
+        mounting_offset=(0.0, 0.0, 0.0),
+        bus: can.BusABC | None = None,
+    ) -> None:
+        self.profile = (
+            profile if isinstance(profile, DynPickProfile) else load_dynpick_profile(profile)
+        )
+        if self.profile.can is None:
+            raise ConfigError(
+                f"profile {self.profile.name!r} has no [can] layout; "
+                "the CAN driver needs a CAN profile (e.g. dynpick_can)"
+            )
+        if not timeout > 0:
+            raise ConfigError(f"timeout must be > 0 s, got {timeout}")
+        self.interface, self.channel = parse_channel_spec(channel_spec)
+        self.channel_spec = channel_spec
+        self.layout = self.profile.can
+        self.timeout = float(timeout)
+        self._converter = WrenchConverter(
+            self.profile, rotation=mounting_rotation, offset=mounting_offset
+        )
+        self._given_bus = bus
+        self._bus: can.BusABC | None = None
+        self.sensitivity_source = "profile"
+        self.malformed_frames = 0
+        self.stale_frames = 0
+        self.timeouts = 0
+
+    @property
+    def is_open(self) -> bool:
+        return self._bus is not None
+
+    @property
+    def can_filters(self) -> list[dict]:
+        """Acceptance filters: exactly the response IDs of the profile."""
+        mask = 0x1FFFFFFF if self.layout.is_extended_id else 0x7FF
+        return [
+            {"can_id": i, "can_mask": mask, "extended": self.layout.is_extended_id}
+            for i in self.layout.response_ids
+        ]
+
+    def open(self) -> None:
+        if self._bus is not None:
+            return
+        if self._given_bus is not None:
+            self._bus = self._given_bus
+            self._bus.set_filters(self.can_filters)
+            return
+        try:
+            self._bus = can.Bus(
+                interface=self.interface,
+                channel=self.channel,
+                bitrate=self.layout.bitrate,
+                can_filters=self.can_filters,
+                receive_own_messages=False,
+                ignore_config=True,
+            )
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise PortError(f"cannot open CAN {self.channel_spec}: {exc}") from None
+
+    def close(self) -> None:
+        """Shut the bus down. Idempotent; never raises."""
+        bus, self._bus = self._bus, None
+        if bus is not None:
+            with contextlib.suppress(Exception):
+                bus.shutdown()
+
+    def read(self) -> WrenchSample:
+        """Request one sample and return it tared, in the base frame (SensorTimeoutError if the
+        response frames are not all in within ``timeout``)."""
+        t, counts = self.read_counts()
+        return self._converter.sample(t, counts)
+
+    def read_counts(self) -> tuple[float, tuple[int, ...]]:
+        """(host monotonic timestamp s, the six raw counts) of one requested sample, untared."""
+        bus = self._require_open()
+        deadline = time.monotonic() + self.timeout
+        while bus.recv(0.0) is not None:  # frames left from an earlier, timed-out request
+            self.stale_frames += 1
+        self._send(self.layout.request_data)
+        ids = self.layout.response_ids
+        parts: list[tuple[int, ...]] = []
+        while len(parts) < len(ids):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self.timeouts += 1
+                raise SensorTimeoutError(
+                    f"DynPick on CAN {self.channel_spec}: {len(parts)} of {len(ids)} response "
+                    f"frames within {self.timeout * 1e3:.1f} ms"
+                )
+            try:
+                msg = bus.recv(remaining)
+            except can.CanError as exc:
+                raise PortError(f"CAN {self.channel_spec}: receive failed: {exc}") from None
+            if (
+                msg is None
+                or msg.is_error_frame
+                or msg.is_extended_id != self.layout.is_extended_id
+            ):
+                continue
+            if msg.arbitration_id not in ids:
+                continue
+            values = decode_can_payload(bytes(msg.data), self.layout)
+            index = ids.index(msg.arbitration_id)
+            if values is None or index != len(parts):
+                # wrong length, or out of order: this sample is lost, start again at frame 0
+                self.malformed_frames += 1
+                parts = [values] if values is not None and index == 0 else []
+                continue
+            parts.append(values)
+        counts = tuple(c for part in parts for c in part)
+        return time.monotonic(), counts
+
+    def tare(self, samples: int = 100) -> None:
+        """Average ``samples`` readings at rest: those counts read as zero from now on."""
+        if samples < 1:
+            raise ConfigError(f"tare needs at least 1 sample, got {samples}")
+        total = np.zeros(6)
+        for _ in range(samples):
+            total += self.read_counts()[1]
+        self._converter.set_zero(total / samples)
+
+    def hardware_zero(self) -> None:
+        """Send the profile's offset-reset frame ``hardware_zero_repeats`` times, 1 ms apart."""
+        self._require_open()
+        for i in range(self.profile.hardware_zero_repeats):
+            if i:
+                time.sleep(self.profile.hardware_zero_pause)
+            self._send(self.layout.zero_data)
+        self._converter.set_zero(np.full(6, float(self.profile.zero_count)))
+
+    @property
+    def sensitivity(self) -> np.ndarray:
+        return self._converter.sensitivity
+
+    @property
+    def zero_counts(self) -> np.ndarray:
+        return self._converter.zero
+
+    def _send(self, data: bytes) -> None:
+        msg = can.Message(
+            arbitration_id=self.layout.request_id,
+            data=data,
+            is_extended_id=self.layout.is_extended_id,
+            check=True,
+        )
+        try:
+            self._require_open().send(msg, timeout=self.timeout)
+        except can.CanError as exc:
+            raise PortError(f"CAN {self.channel_spec}: send failed: {exc}") from None
+
+    def _require_open(self) -> can.BusABC:
+        if self._bus is None:
+            raise PortError(f"CAN {self.channel_spec} is not open")
+        return self._bus

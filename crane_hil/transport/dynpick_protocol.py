@@ -1,0 +1,241 @@
+"""DynPick wire format and count conversion, shared by the drivers, the emulators and the simulated
+sensor (facts/dynpick-force-sensor.md section 1).
+
+Serial data record (reply to ``R``, and each frame of ``S``), 27 bytes, no checksum::
+
+    N HHHH HHHH HHHH HHHH HHHH HHHH CR LF     N: record number 0..9; H: hex, Fx Fy Fz Mx My Mz
+
+Counts are 14-bit (0..16383) with the nominal zero at 8192; SI values are [facts 1.5]::
+
+    F_i = (count_i - zero_i) / S_i      S_i in LSB/N (forces), LSB/(N*m) (moments)
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from crane_hil.errors import ConfigError
+from crane_hil.profiles.dynpick import CanLayout, DynPickProfile
+from crane_hil.transport.base import WrenchSample
+
+RECORD_LENGTH = 27
+_TERMINATOR = b"\r\n"
+_HEX = frozenset(b"0123456789abcdefABCDEF")
+_NUMBER = re.compile(rb"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+@dataclass(frozen=True)
+class Record:
+    """One parsed data record: ``number`` 0..9 and the six raw ``counts`` (Fx Fy Fz Mx My Mz)."""
+
+    number: int
+    counts: tuple[int, int, int, int, int, int]
+
+
+def encode_record(record_number: int, counts) -> bytes:
+    """The 27-byte record a DynPick sends: digit, 6 x 4 uppercase hex digits, CR LF."""
+    values = [int(c) for c in counts]
+    if len(values) != 6:
+        raise ValueError(f"a record carries 6 counts, got {len(values)}")
+    if not 0 <= record_number <= 9:
+        raise ValueError(f"record number must be 0..9, got {record_number}")
+    if any(not 0 <= v <= 0xFFFF for v in values):
+        raise ValueError(f"counts must fit 4 hex digits, got {values}")
+    return f"{record_number}{''.join(f'{v:04X}' for v in values)}\r\n".encode("ascii")
+
+
+def decode_record(line: bytes, max_count: int | None = 16383) -> Record | None:
+    """Parse one complete record (27 bytes ending in CR LF); None if it is not a valid record.
+
+    Lowercase hex is accepted. Counts above ``max_count`` (a 14-bit sensor never sends them) make
+    the record invalid; ``max_count=None`` accepts any 16-bit value.
+    """
+    if len(line) != RECORD_LENGTH or line[-2:] != _TERMINATOR:
+        return None
+    digit, body = line[0], line[1:25]
+    if not 0x30 <= digit <= 0x39 or not _HEX.issuperset(body):
+        return None
+    counts = tuple(int(body[i : i + 4], 16) for i in range(0, 24, 4))
+    if max_count is not None and max(counts) > max_count:
+        return None
+    return Record(digit - 0x30, counts)  # type: ignore[arg-type]
+
+
+class RecordParser:
+    """Incremental parser for a byte stream of records: resynchronises on CR LF.
+
+    ``feed(data)`` returns the complete valid records found so far, oldest first. Every LF ends a
+    line; a line whose last 27 bytes are a valid record yields it (leading garbage before it counts
+    as one malformed chunk); any other line counts as malformed and yields nothing. Bytes that pile
+    up without an LF for longer than a few records are dropped and counted too. ``malformed`` is
+    the running count of such rejected chunks; ``records`` the count of good ones.
+    """
+
+    def __init__(self, max_count: int | None = 16383, max_pending: int = 4 * RECORD_LENGTH) -> None:
+        self.max_count = max_count
+        self.max_pending = max_pending
+        self.malformed = 0
+        self.records = 0
+        self._pending = bytearray()
+
+    def feed(self, data: bytes) -> list[Record]:
+        self._pending += data
+        out: list[Record] = []
+        while (end := self._pending.find(b"\n")) >= 0:
+            line = bytes(self._pending[: end + 1])
+            del self._pending[: end + 1]
+            record = decode_record(line[-RECORD_LENGTH:], self.max_count)
+            if record is None:
+                self.malformed += 1
+                continue
+            if len(line) > RECORD_LENGTH:
+                self.malformed += 1
+            out.append(record)
+        if len(self._pending) > self.max_pending:
+            # no LF for several record lengths: keep only what could still be the start of one
+            del self._pending[: -(RECORD_LENGTH - 1)]
+            self.malformed += 1
+        self.records += len(out)
+        return out
+
+    def reset(self) -> None:
+        """Forget a partial line (after a flush of the port)."""
+        self._pending.clear()
+
+
+def wrench_to_counts(
+    wrench,
+    profile: DynPickProfile,
+    offset,
+    rng: np.random.Generator | None = None,
+    noise_counts: float = 0.0,
+    sensitivity=None,
+) -> np.ndarray:
+    """What a DynPick reports for a wrench: counts = round(offset + S * wrench + noise).
+
+    wrench: (6,) = (F [N], M [N*m]) in the sensor frame. offset: (6,) raw counts at zero load
+    (nominally ``profile.zero_count``). noise_counts: standard deviation of Gaussian noise, counts
+    (needs ``rng``). sensitivity: (6,) LSB per unit, default ``profile.sensitivity``.
+    Returns (6,) ints, quantised and clipped to 0..max_count.
+    """
+    sens = profile.sensitivity if sensitivity is None else np.asarray(sensitivity, dtype=float)
+    raw = np.asarray(offset, dtype=float) + sens * np.asarray(wrench, dtype=float)
+    if noise_counts > 0.0:
+        if rng is None:
+            raise ValueError("noise_counts > 0 needs an rng (np.random.default_rng(seed))")
+        raw = raw + rng.normal(0.0, noise_counts, 6)
+    return np.clip(np.rint(raw), 0, profile.max_count).astype(np.int64)
+
+
+def counts_to_wrench(counts, zero, profile: DynPickProfile, sensitivity=None) -> np.ndarray:
+    """(count - zero) / S [facts 1.5]: (6,) = (F [N], M [N*m]) in the sensor frame.
+
+    counts, zero: (6,) counts; sensitivity: (6,) LSB per unit, default ``profile.sensitivity``.
+    """
+    sens = profile.sensitivity if sensitivity is None else np.asarray(sensitivity, dtype=float)
+    return (np.asarray(counts, dtype=float) - np.asarray(zero, dtype=float)) / sens
+
+
+def encode_sensitivity_reply(sensitivity) -> bytes:
+    """The ASCII reply to ``p``: six decimals separated by commas, then CR LF (facts 1.3)."""
+    return (",".join(f"{float(s):.3f}" for s in sensitivity) + "\r\n").encode("ascii")
+
+
+def parse_sensitivity_reply(reply: bytes) -> np.ndarray | None:
+    """Six positive numbers from a ``p`` reply, (6,) LSB/N x3, LSB/(N*m) x3; None if not exactly
+    six positive finite numbers (a model without ``p`` answers nothing or something else)."""
+    numbers = _NUMBER.findall(reply)
+    if len(numbers) != 6:
+        return None
+    values = np.array([float(n) for n in numbers])
+    if not np.all(np.isfinite(values)) or np.any(values <= 0):
+        return None
+    return values
+
+
+# --- CAN payloads (layout from the profile: no public WACOH CAN specification exists) ---
+
+
+def encode_can_payloads(counts, layout: CanLayout) -> list[tuple[int, bytes]]:
+    """(arbitration ID, payload) of each response frame carrying these six counts."""
+    per = layout.values_per_frame
+    wire = [int(c) - layout.wire_offset for c in counts]
+    return [
+        (can_id, struct.pack(layout.frame_format, *wire[i * per : (i + 1) * per]))
+        for i, can_id in enumerate(layout.response_ids)
+    ]
+
+
+def decode_can_payload(data: bytes, layout: CanLayout) -> tuple[int, ...] | None:
+    """Counts carried by one response frame's payload; None if its length does not match."""
+    if len(data) != layout.frame_length:
+        return None
+    return tuple(v + layout.wire_offset for v in struct.unpack(layout.frame_format, data))
+
+
+# --- what both drivers do with counts: tare, saturation, mounting ---
+
+
+class WrenchConverter:
+    """Raw counts -> :class:`WrenchSample`: tare, sensitivity, saturation flags, mounting.
+
+    Mounting (from configuration): ``rotation`` (3, 3) takes sensor-frame vectors into the base
+    frame; ``offset`` (3,) m is the sensor origin relative to the point the torque is wanted about,
+    in base coordinates. Then F_base = R F_s and M_base = R M_s + offset x F_base. Identity mounting
+    keeps the sensor's own frame (z up): pressing down on its top plate gives negative z, the force
+    the robot exerts on the environment (the loop's convention).
+    """
+
+    def __init__(
+        self, profile: DynPickProfile, sensitivity=None, rotation=None, offset=None
+    ) -> None:
+        self.profile = profile
+        self.sensitivity = _readonly(
+            profile.sensitivity if sensitivity is None else sensitivity, (6,)
+        )
+        self.rotation = _rotation(np.eye(3) if rotation is None else rotation)
+        self.offset = _readonly(
+            (0.0, 0.0, 0.0) if offset is None else offset, (3,), "mounting_offset"
+        )
+        self.zero = _readonly(np.full(6, float(profile.zero_count)), (6,))
+
+    def set_zero(self, zero) -> None:
+        """Raw counts that read as zero wrench from now on, (6,)."""
+        self.zero = _readonly(zero, (6,))
+
+    def saturated(self, counts) -> tuple[bool, ...]:
+        low, high = self.profile.saturation_low, self.profile.saturation_high
+        return tuple(bool(c <= low or c >= high) for c in counts)
+
+    def sample(self, t: float, counts) -> WrenchSample:
+        wrench = counts_to_wrench(counts, self.zero, self.profile, self.sensitivity)
+        force = self.rotation @ wrench[:3]
+        torque = self.rotation @ wrench[3:] + np.cross(self.offset, force)
+        return WrenchSample(
+            t=t,
+            force=force,
+            torque=torque,
+            saturated=self.saturated(counts),
+            raw=tuple(int(c) for c in counts),
+        )
+
+
+def _readonly(values, shape: tuple[int, ...], name: str = "value") -> np.ndarray:
+    out = np.array(values, dtype=float, copy=True)
+    if out.shape != shape or not np.all(np.isfinite(out)):
+        raise ConfigError(f"{name} must be {shape} finite numbers, got {values!r}")
+    out.setflags(write=False)
+    return out
+
+
+def _rotation(matrix) -> np.ndarray:
+    r = _readonly(matrix, (3, 3), "mounting_rotation")
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+        raise ConfigError(
+            "mounting_rotation must be a proper rotation matrix (R R^T = I, det R = +1)"
+        )
+    return r

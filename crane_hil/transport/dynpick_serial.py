@@ -1,0 +1,337 @@
+"""WACOH DynPick (WEF-6A200) over serial: the ``dynpick-serial`` force-sensor backend.
+
+Protocol: facts/dynpick-force-sensor.md section 1. The port is opened raw with
+``serial.serial_for_url``, so a device path, ``COM3``, ``socket://host:port`` or ``spy://...`` all
+work. A reader thread parses every byte that arrives into records (resynchronising on CR LF,
+counting and skipping malformed ones) and stamps each with ``time.monotonic()`` when it is taken
+off the port. Two modes:
+
+* ``"pipelined"`` (default, the vendor sample's pattern): one ``R`` is always outstanding; each
+  ``read()`` takes the reply to the previous request and sends the next ``R``;
+* ``"stream"``: ``S`` starts continuous output at open, ``read()`` returns the newest record,
+  ``E`` stops it at close.
+
+Unlike every public driver, a read that gets no new complete record within ``timeout`` raises
+:class:`~crane_hil.errors.SensorTimeoutError` naming the port instead of spinning forever.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+
+import numpy as np
+import serial
+
+from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
+from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
+from crane_hil.transport.base import ForceSensor, WrenchSample
+from crane_hil.transport.dynpick_protocol import (
+    RecordParser,
+    WrenchConverter,
+    parse_sensitivity_reply,
+)
+
+MODES = ("pipelined", "stream")
+_QUIET = 0.02  # s without a byte that ends a free-text reply (V)
+_READER_POLL = 0.05  # s: the reader thread's read timeout (bounds how long close() waits)
+
+
+class DynPickSerialSensor(ForceSensor):
+    """DynPick six-axis sensor on a serial port.
+
+    port: device path or pyserial URL. baud: None for the profile's (921600); otherwise one of the
+    profile's ``other_bauds``. mode: "pipelined" or "stream". timeout: s, deadline of one ``read()``
+    (default 10 ms: two periods of a 200 Hz loop; pass 2 x your loop period). setup_timeout: s,
+    deadline of the replies read at open (``V``, ``p``, ``0F``).
+    mounting_rotation (3, 3) and mounting_offset (3,) m: sensor-to-base transform, see
+    :class:`~crane_hil.transport.dynpick_protocol.WrenchConverter`. use_sensor_sensitivities: read
+    them with ``p`` (falls back to the profile's where the model has no ``p``). filter_points: set
+    the built-in moving average (1, 2, 4, 8) at open; None leaves the sensor's setting.
+    """
+
+    name = "dynpick-serial"
+
+    def __init__(
+        self,
+        port: str,
+        baud: int | None = None,
+        profile: str | DynPickProfile = "dynpick_wef6a200",
+        mode: str = "pipelined",
+        timeout: float = 0.010,
+        mounting_rotation=None,
+        mounting_offset=(0.0, 0.0, 0.0),
+        use_sensor_sensitivities: bool = True,
+        filter_points: int | None = None,
+        setup_timeout: float = 0.2,
+    ) -> None:
+        self.profile = (
+            profile if isinstance(profile, DynPickProfile) else load_dynpick_profile(profile)
+        )
+        if self.profile.transport != "serial":
+            raise ConfigError(
+                f"profile {self.profile.name!r} is a {self.profile.transport} profile; "
+                "the serial driver needs a serial one (e.g. dynpick_wef6a200)"
+            )
+        if mode not in MODES:
+            raise ConfigError(f"DynPick mode {mode!r}; allowed: {', '.join(MODES)}")
+        self.baud = self.profile.baud if baud is None else int(baud)
+        if self.baud not in self.profile.other_bauds:
+            allowed = ", ".join(map(str, self.profile.other_bauds))
+            raise ConfigError(f"DynPick baud {self.baud}; allowed: {allowed}")
+        if not timeout > 0 or not setup_timeout > 0:
+            raise ConfigError(
+                f"timeout ({timeout}) and setup_timeout ({setup_timeout}) must be > 0 s"
+            )
+        if filter_points is not None and filter_points not in self.profile.filter_points:
+            allowed = ", ".join(map(str, self.profile.filter_points))
+            raise ConfigError(f"DynPick filter_points {filter_points}; allowed: {allowed}")
+        self.port = port
+        self.mode = mode
+        self.timeout = float(timeout)
+        self.setup_timeout = float(setup_timeout)
+        self.use_sensor_sensitivities = use_sensor_sensitivities
+        self.requested_filter_points = filter_points
+        self._rotation = np.eye(3) if mounting_rotation is None else mounting_rotation
+        self._offset = mounting_offset
+        self._converter = WrenchConverter(
+            self.profile, rotation=self._rotation, offset=self._offset
+        )
+        self._serial: serial.SerialBase | None = None
+        self._parser = RecordParser(max_count=self.profile.max_count)
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._newest: tuple[float, tuple[int, ...]] | None = None
+        self._seq = 0
+        self._consumed = 0
+        self._discard_before = 0.0
+        self._request_lost = False
+        self._error: BaseException | None = None
+        self.version = ""
+        self.sensitivity_source = "profile"
+        self.filter_points: int | None = None
+        self.timeouts = 0
+        self.skipped_records = 0
+
+    # --- lifecycle ---
+    @property
+    def is_open(self) -> bool:
+        return self._serial is not None
+
+    def open(self) -> None:
+        """Open the port, stop a stream left running, read ``V`` and ``p``, start sampling."""
+        if self._serial is not None:
+            return
+        try:
+            self._serial = serial.serial_for_url(
+                self.port,
+                baudrate=self.baud,
+                bytesize=8,
+                parity="N",
+                stopbits=1,
+                timeout=self.setup_timeout,
+                write_timeout=self.setup_timeout,
+            )
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise PortError(f"cannot open DynPick port {self.port}: {exc}") from None
+        try:
+            self._setup()
+        except BaseException:
+            self.close()
+            raise
+
+    def _setup(self) -> None:
+        port = self._serial
+        with contextlib.suppress(AttributeError, ValueError, OSError, NotImplementedError):
+            port.set_low_latency_mode(True)  # FTDI/CP210x buffering; a pty refuses it
+        self._write(b"E")  # a sensor left streaming must not corrupt the first reply
+        self._read_until_quiet(self.setup_timeout)
+        port.reset_input_buffer()
+        self._write(b"V")
+        self.version = self._read_until_quiet(self.setup_timeout).decode("ascii", "replace").strip()
+        if self.use_sensor_sensitivities:
+            self._write(b"p")
+            sensitivity = parse_sensitivity_reply(port.read_until(b"\n"))
+            self._flush_stray()
+            if sensitivity is not None:
+                self._converter = WrenchConverter(
+                    self.profile, sensitivity, self._rotation, self._offset
+                )
+                self.sensitivity_source = "sensor"
+        if self.requested_filter_points is not None:
+            self._write(f"{self.requested_filter_points}F".encode("ascii"))
+            self._flush_stray()
+        self._write(b"0F")
+        reply = port.read(3)
+        self._flush_stray()
+        if reply[:1].isdigit() and int(reply[:1]) in self.profile.filter_points:
+            self.filter_points = int(reply[:1])
+        port.timeout = _READER_POLL
+        self._stop.clear()
+        self._thread = threading.Thread(
+            target=self._reader, name=f"dynpick-reader {self.port}", daemon=True
+        )
+        self._thread.start()
+        self._write(b"S" if self.mode == "stream" else b"R")
+
+    def close(self) -> None:
+        """Stop the reader, send ``E`` in stream mode, release the port. Idempotent; never raises
+        for a port that is gone."""
+        port, self._serial = self._serial, None
+        if port is None:
+            return
+        self._stop.set()
+        with contextlib.suppress(Exception):
+            port.cancel_read()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+        with contextlib.suppress(Exception):
+            if self.mode == "stream":
+                port.write(b"E")
+                port.flush()
+        with contextlib.suppress(Exception):
+            port.close()
+
+    # --- samples ---
+    def read(self) -> WrenchSample:
+        """The newest record that arrived since the previous read, tared, in the base frame.
+
+        Raises SensorTimeoutError (no new complete record within ``timeout``) or PortError.
+        """
+        t, counts = self._next_record()
+        return self._converter.sample(t, counts)
+
+    def read_counts(self) -> tuple[float, tuple[int, ...]]:
+        """(host monotonic timestamp s, the six raw counts) of the next record, untared."""
+        return self._next_record()
+
+    def tare(self, samples: int = 100) -> None:
+        """Average ``samples`` records at rest: those counts read as zero from now on."""
+        if samples < 1:
+            raise ConfigError(f"tare needs at least 1 sample, got {samples}")
+        total = np.zeros(6)
+        for _ in range(samples):
+            total += self._next_record()[1]
+        self._converter.set_zero(total / samples)
+
+    def hardware_zero(self, settle: float = 0.01) -> None:
+        """The sensor's own offset reset: ``O`` sent ``hardware_zero_repeats`` (3) times with 1 ms
+        pauses, as the WEF-6A specification quoted by S7 asks. Records that arrive within ``settle``
+        s after it are discarded; the software zero returns to the nominal ``zero_count``."""
+        self._require_open()
+        for i in range(self.profile.hardware_zero_repeats):
+            if i:
+                time.sleep(self.profile.hardware_zero_pause)
+            self._write(b"O")
+        time.sleep(settle)
+        with self._cond:
+            self._discard_before = time.monotonic()
+        self._converter.set_zero(np.full(6, float(self.profile.zero_count)))
+
+    @property
+    def sensitivity(self) -> np.ndarray:
+        """(6,) LSB/N x3, LSB/(N*m) x3 in use; ``sensitivity_source`` says "sensor" or "profile"."""
+        return self._converter.sensitivity
+
+    @property
+    def zero_counts(self) -> np.ndarray:
+        """(6,) raw counts that read as zero (the tare), nominally the profile's zero_count."""
+        return self._converter.zero
+
+    @property
+    def malformed_records(self) -> int:
+        return self._parser.malformed
+
+    @property
+    def records_received(self) -> int:
+        return self._parser.records
+
+    # --- internals ---
+    def _next_record(self) -> tuple[float, tuple[int, ...]]:
+        self._require_open()
+        deadline = time.monotonic() + self.timeout
+        with self._cond:
+            while True:
+                if self._error is not None:
+                    raise PortError(f"DynPick port {self.port} failed: {self._error}")
+                if self._seq > self._consumed:
+                    t, counts = self._newest  # type: ignore[misc]
+                    self.skipped_records += self._seq - self._consumed - 1
+                    self._consumed = self._seq
+                    if t >= self._discard_before:
+                        break
+                    self._request_lost = True  # predates a hardware zero: ask again
+                if self._request_lost and self.mode == "pipelined":
+                    self._request_lost = False
+                    self._write(b"R")
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    self.timeouts += 1
+                    self._request_lost = True
+                    raise SensorTimeoutError(
+                        f"DynPick on {self.port}: no complete record within "
+                        f"{self.timeout * 1e3:.1f} ms ({self.mode} mode)"
+                    )
+                self._cond.wait(remaining)
+        if self.mode == "pipelined":
+            self._write(b"R")  # keep one request outstanding
+        return t, counts
+
+    def _reader(self) -> None:
+        port = self._serial
+        while not self._stop.is_set():
+            try:
+                data = port.read(max(1, port.in_waiting))
+            except Exception as exc:  # noqa: BLE001 - any failure of the port ends the reader
+                if not self._stop.is_set():
+                    with self._cond:
+                        self._error = exc
+                        self._cond.notify_all()
+                return
+            if not data:
+                continue
+            t = time.monotonic()
+            records = self._parser.feed(data)
+            if records:
+                with self._cond:
+                    self._newest = (t, records[-1].counts)
+                    self._seq += len(records)
+                    self._cond.notify_all()
+
+    def _write(self, data: bytes) -> None:
+        port = self._serial
+        if port is None:
+            raise PortError(f"DynPick port {self.port} is not open")
+        try:
+            port.write(data)
+        except (serial.SerialException, OSError) as exc:
+            raise PortError(f"DynPick port {self.port}: write failed: {exc}") from None
+
+    def _read_until_quiet(self, limit: float) -> bytes:
+        """Bytes until the line has been quiet for 20 ms (or ``limit`` s have passed)."""
+        port = self._serial
+        out = bytearray()
+        end = time.monotonic() + limit
+        port.timeout = _QUIET
+        try:
+            while time.monotonic() < end:
+                chunk = port.read(max(1, port.in_waiting))
+                if not chunk:
+                    break
+                out += chunk
+        finally:
+            port.timeout = self.setup_timeout
+        return bytes(out)
+
+    def _flush_stray(self) -> None:
+        """Discard stray bytes some models send after configuration commands (S1 0.2.0)."""
+        time.sleep(0.002)
+        self._read_until_quiet(_QUIET)
+        self._serial.reset_input_buffer()
+
+    def _require_open(self) -> None:
+        if self._serial is None:
+            raise PortError(f"DynPick port {self.port} is not open")

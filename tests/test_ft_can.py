@@ -1,0 +1,167 @@
+"""The DynPick CAN driver against the CAN emulator on python-can's virtual interface."""
+
+from __future__ import annotations
+
+import time
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from crane_hil.emulator.dynpick_can import DynPickCanEmulator
+from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
+from crane_hil.sim.interface import Plant
+from crane_hil.transport.dynpick_can import DynPickCanSensor, parse_channel_spec
+from crane_hil.transport.registry import create_force_sensor
+
+PERIOD = 0.02  # s; deadline = 2 periods
+SLACK = 0.02  # s of scheduling slack
+
+
+class WrenchPlant(Plant):
+    """A plant that only has a settable sensor wrench (F [N], M [N*m]), sensor frame."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.wrench = np.zeros(6)
+
+    time = property(lambda self: 0.0)
+    timestep = property(lambda self: 0.001)
+
+    def reset(self, q0) -> None: ...
+    def apply_joint_torques(self, tau) -> None: ...
+    def advance_to(self, t) -> None: ...
+    def joint_positions(self):
+        return np.zeros(7)
+
+    def joint_velocities(self):
+        return np.zeros(7)
+
+    def contact_force(self):
+        return self.wrench[:3].copy()
+
+    def contact_impulse(self):
+        return np.zeros(3)
+
+    def sensor_wrench(self):
+        return self.wrench.copy()
+
+
+@pytest.fixture
+def plant():
+    return WrenchPlant()
+
+
+@pytest.fixture
+def emulator(plant):
+    emu = DynPickCanEmulator(plant, channel=f"ft-{uuid.uuid4().hex}", noise_counts=1.0, seed=4)
+    emu.start()
+    yield emu
+    emu.stop()
+
+
+@pytest.fixture
+def sensor(emulator):
+    s = DynPickCanSensor(emulator.channel_spec, timeout=2 * PERIOD)
+    s.open()
+    yield s
+    s.close()
+
+
+def test_tared_unloaded_reading_is_within_the_noise(sensor, emulator):
+    sensor.tare(100)
+    assert np.all(np.abs(sensor.zero_counts - emulator.element.offset) < 0.5)
+    bound = 5.0 / sensor.sensitivity
+    for _ in range(20):
+        sample = sensor.read()
+        assert np.all(np.abs(np.concatenate([sample.force, sample.torque])) < bound)
+
+
+def test_counts_convert_to_the_plant_wrench_within_one_count(plant):
+    with (
+        DynPickCanEmulator(plant, channel=uuid.uuid4().hex, noise_counts=0.0) as emu,
+        DynPickCanSensor(emu.channel_spec, timeout=2 * PERIOD) as sensor,
+    ):
+        sensor.tare(5)
+        plant.wrench[:] = [-3.0, 0.4, -25.0, 0.2, 0.05, -0.3]
+        sample = sensor.read()
+        one_count = 1.0 / sensor.sensitivity
+        assert np.all(np.abs(sample.force - plant.wrench[:3]) <= one_count[:3])
+        assert np.all(np.abs(sample.torque - plant.wrench[3:]) <= one_count[3:])
+        assert sample.t <= time.monotonic()
+
+
+def test_silent_sensor_times_out_within_two_periods(sensor, emulator):
+    sensor.read()
+    emulator.inject("silent")
+    start = time.monotonic()
+    with pytest.raises(SensorTimeoutError, match=emulator.channel_spec):
+        sensor.read()
+    elapsed = time.monotonic() - start
+    assert 2 * PERIOD - 0.002 <= elapsed <= 2 * PERIOD + SLACK
+    emulator.clear_faults()
+    sensor.read()
+
+
+def test_saturated_axis_is_flagged(sensor, emulator):
+    emulator.inject("saturate", axis=0, level="low")
+    sample = sensor.read()
+    assert sample.saturated == (True, False, False, False, False, False)
+
+
+def test_garbled_frame_is_counted_and_the_sample_dropped(sensor, emulator):
+    sensor.tare(10)
+    emulator.inject("garble", count=1)
+    with pytest.raises(SensorTimeoutError):
+        sensor.read()
+    assert sensor.malformed_frames >= 1
+    sample = sensor.read()  # the next request is answered cleanly
+    assert np.all(np.abs(sample.force) < 5.0 / sensor.sensitivity[:3])
+
+
+def test_requests_use_explicit_standard_ids(sensor, emulator):
+    sniffer = can.Bus(interface="virtual", channel=emulator.channel, ignore_config=True)
+    try:
+        sensor.read()
+        seen = [sniffer.recv(0.1) for _ in range(3)]
+    finally:
+        sniffer.shutdown()
+    request = next(m for m in seen if m is not None and m.arbitration_id == 0x064)
+    assert request.is_extended_id is False and bytes(request.data) == b"R"
+    assert {m.arbitration_id for m in seen if m is not None} == {0x064, 0x001, 0x002}
+    assert sensor.can_filters[0] == {"can_id": 0x001, "can_mask": 0x7FF, "extended": False}
+
+
+def test_hardware_zero(sensor, emulator):
+    sensor.hardware_zero()
+    sample = sensor.read()
+    assert emulator.zero_requests == 3
+    assert np.all(np.abs(np.asarray(sample.raw) - 8192) <= 5)
+
+
+@pytest.mark.parametrize("spec", ["can0", ":can0", "socketcan:", "nosuch:can0"])
+def test_bad_channel_spec_says_the_allowed_form(spec):
+    with pytest.raises(ConfigError, match="INTERFACE:CHANNEL|unknown"):
+        DynPickCanSensor(spec)
+
+
+def test_spec_splits_on_the_first_colon():
+    assert parse_channel_spec("slcan:/dev/ttyACM0@115200") == ("slcan", "/dev/ttyACM0@115200")
+    assert parse_channel_spec("pcan:PCAN_USBBUS1") == ("pcan", "PCAN_USBBUS1")
+
+
+def test_unopenable_bus_is_a_port_error_naming_it():
+    sensor = DynPickCanSensor("socketcan:crane-no-such-can9")
+    with pytest.raises(PortError, match="socketcan:crane-no-such-can9"):
+        sensor.open()
+    sensor.close()
+
+
+def test_registered_as_dynpick_can(emulator):
+    sensor = create_force_sensor(
+        "dynpick-can", channel_spec=emulator.channel_spec, timeout=2 * PERIOD
+    )
+    with sensor:
+        assert sensor.name == "dynpick-can"
+        sensor.read()
