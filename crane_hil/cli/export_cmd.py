@@ -1,0 +1,39 @@
+"""``crane-hil export LOG --csv OUT [--summary OUT.json]``: a recording as CSV and/or a summary."""
+
+from __future__ import annotations
+
+import argparse
+
+from crane_hil import export, summary
+from crane_hil.errors import ConfigError
+from crane_hil.recording import read_log
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "export",
+        help="write a recording as CSV (one row per tick) and/or its run summary as JSON",
+        description="Write a recording (.mcap) as one CSV table, one row per tick, SI units, "
+        "and/or its run summary as JSON (the summary table is also printed).",
+    )
+    parser.add_argument("log", metavar="LOG", help="recording (.mcap) written by crane-hil run")
+    parser.add_argument("--csv", metavar="OUT", help="CSV file to write")
+    parser.add_argument("--summary", metavar="OUT.json", help="summary JSON file to write")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.csv and not args.summary:
+        raise ConfigError("nothing to do: give --csv OUT and/or --summary OUT.json")
+    log = read_log(args.log)
+    if log.truncated:
+        print(f"note: {args.log} has no footer (its writer was stopped); read up to its last flush")
+    if args.csv:
+        table = export.log_to_table(log)
+        path = export.write_csv(table, args.csv)
+        print(f"wrote {path} ({len(table['t'])} rows, {len(table)} columns)")
+    if args.summary:
+        result = summary.summarize(log)
+        print(summary.format_summary(result))
+        print(f"wrote {summary.write_summary_json(result, args.summary)}")
+    return 0

@@ -1,0 +1,183 @@
+"""Figures like the article's Figs. 6, 7 and 8, drawn from a recording's table (matplotlib, Agg).
+
+Times in s, positions in mm, orientation errors in mrad, forces in N, momenta in N·s. Each function
+takes the column table of :func:`crane_hil.export.log_to_table` and writes one PNG.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
+import numpy as np  # noqa: E402
+
+from crane_hil import export  # noqa: E402
+from crane_hil import recording as rec  # noqa: E402
+from crane_hil.errors import CraneHilError  # noqa: E402
+
+#: top surface of the dummy, base frame z (SPEC section 4: contact point at z = 70 mm)
+DUMMY_SURFACE_Z = 0.070  # m
+#: momentum injury-onset threshold per axis when the config does not give one (Table 2)
+DEFAULT_L_INDEX = 10.0  # N*s
+
+FIG6 = "fig6_tracking_error.png"
+FIG7 = "fig7_momentum.png"
+FIG8 = "fig8_z_position_force.png"
+
+_AXIS_COLOURS = {"x": "tab:red", "y": "tab:green", "z": "tab:blue"}
+
+
+class PlotError(CraneHilError):
+    """A figure cannot be written (exit code 1)."""
+
+
+def l_index_from_config(config: Mapping) -> tuple[float, bool]:
+    """L_index along z (N·s) from ``config["control"]["l_index"]`` (a number or a list of 6),
+    and whether it came from the config (False: :data:`DEFAULT_L_INDEX`)."""
+    value = (config.get("control") or {}).get("l_index")
+    if value is None:
+        return DEFAULT_L_INDEX, False
+    if isinstance(value, Sequence) and not isinstance(value, str):
+        return float(value[2]), True
+    return float(value), True
+
+
+def _has(table: Mapping[str, np.ndarray], *names: str) -> bool:
+    return any(np.isfinite(table[name]).any() for name in names if name in table)
+
+
+def _missing(ax: plt.Axes, what: str) -> None:
+    ax.text(0.5, 0.5, f"{what} not recorded in this log", transform=ax.transAxes,
+            ha="center", va="center", color="0.4")
+
+
+def _shade_reshaping(ax: plt.Axes, table: Mapping[str, np.ndarray]) -> None:
+    """Shade the spans where the motion reshaping [16], [17] acted."""
+    active = np.nan_to_num(table["reshaping_active"]) == 1.0
+    if not active.any():
+        return
+    t = table["t"]
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], active.astype(int), [0]))))
+    for i, (start, stop) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
+        ax.axvspan(t[start], t[stop - 1], color="tab:orange", alpha=0.08,
+                   label="reshaping active" if i == 0 else None)
+
+
+def _finish(fig: plt.Figure, path: Path) -> Path:
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as exc:
+        raise PlotError(f"cannot write {path}: {exc.strerror}") from exc
+    finally:
+        plt.close(fig)
+    return path
+
+
+def plot_tracking_error(table: Mapping[str, np.ndarray], path: Path, title: str = "") -> Path:
+    """Fig. 6: position error e = x_rsp − x (mm) and orientation error (mrad) against time."""
+    t = table["t"]
+    fig, (upper, lower) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for axis in "xyz":
+        upper.plot(t, table[f"e_{axis}"] * 1e3, color=_AXIS_COLOURS[axis], label=f"$e_{axis}$")
+        lower.plot(t, table[f"e_r{axis}"] * 1e3, color=_AXIS_COLOURS[axis],
+                   label=f"$e_{{\\theta {axis}}}$")
+    if not _has(table, "e_x", "e_y", "e_z"):
+        _missing(upper, "/task")
+    upper.axhline(0.0, color="0.6", linewidth=0.8)
+    lower.axhline(0.0, color="0.6", linewidth=0.8)
+    upper.set_ylabel("position error (mm)")
+    lower.set_ylabel("orientation error (mrad)\nrotation vector, base frame")
+    lower.set_xlabel("time (s)")
+    upper.set_title(f"Tracking error $e = x_{{rsp}} - x${title}")
+    for ax in (upper, lower):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=9)
+    return _finish(fig, path)
+
+
+def plot_momentum(table: Mapping[str, np.ndarray], path: Path, l_index: float,
+                  l_index_note: str = "", title: str = "") -> Path:
+    """Fig. 7: estimated external momentum L̂ [15] against the measured ∫F dt, per axis (N·s)."""
+    t = table["t"]
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for ax, axis in zip(axes, "xyz", strict=True):
+        ax.plot(t, table[f"L_hat_{axis}"], color="tab:blue", label=f"estimated $\\hat L_{axis}$")
+        ax.plot(t, table[f"L_meas_{axis}"], color="tab:orange", linestyle="--",
+                label=f"measured $L_{axis} = \\int F_{axis}\\,dt$")
+        if axis == "z":
+            _shade_reshaping(ax, table)
+            for sign in (1.0, -1.0):
+                ax.axhline(sign * l_index, color="tab:red", linestyle=":", linewidth=1.2,
+                           label=f"$\\pm L_{{index}}$ = {l_index:g} N·s{l_index_note}"
+                           if sign > 0 else None)
+        if not _has(table, f"L_hat_{axis}", f"L_meas_{axis}"):
+            _missing(ax, "/observer and /sensor")
+        ax.set_ylabel(f"momentum {axis} (N·s)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=9)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].set_title(f"External momentum: estimate vs. measurement{title}")
+    return _finish(fig, path)
+
+
+def plot_z_position_force(table: Mapping[str, np.ndarray], path: Path,
+                          surface_z: float = DUMMY_SURFACE_Z, title: str = "") -> Path:
+    """Fig. 8: z of the command, the reshaped command and the TCP (mm); contact force F_z (N)."""
+    t = table["t"]
+    fig, (upper, lower) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True,
+                                       gridspec_kw={"height_ratios": [3, 2]})
+    upper.plot(t, table["x_cmd_z"] * 1e3, color="0.3", linestyle="--", label="command $x_{cmd,z}$")
+    upper.plot(t, table["x_rsp_z"] * 1e3, color="tab:orange", label="reshaped $x_{rsp,z}$")
+    upper.plot(t, table["x_z"] * 1e3, color="tab:blue", label="TCP $x_z$")
+    upper.axhline(surface_z * 1e3, color="tab:brown", linestyle=":", linewidth=1.5,
+                  label=f"dummy surface ({surface_z * 1e3:g} mm)")
+    _shade_reshaping(upper, table)
+    if not _has(table, "x_cmd_z", "x_rsp_z", "x_z"):
+        _missing(upper, "/task")
+    upper.set_ylabel("z position (mm)")
+    upper.set_title(f"z position and contact force{title}")
+    lower.plot(t, table["F_meas_z"], color="tab:purple", label="measured $F_z$")
+    lower.axhline(0.0, color="0.6", linewidth=0.8)
+    if not _has(table, "F_meas_z"):
+        _missing(lower, "/sensor")
+    lower.set_ylabel("contact force $F_z$ (N)\n(pressing down < 0)")
+    lower.set_xlabel("time (s)")
+    for ax in (upper, lower):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=9)
+    return _finish(fig, path)
+
+
+def default_out_dir(log_path: str | os.PathLike) -> Path:
+    """The folder next to the log, named after it: ``runs/a.mcap`` -> ``runs/a``."""
+    log_path = Path(log_path)
+    return log_path.with_name(log_path.stem if log_path.suffix else log_path.name + "_plots")
+
+
+def plot_log(log: rec.Log, out_dir: str | os.PathLike) -> list[Path]:
+    """Draw Figs. 6, 7 and 8 of ``log`` into ``out_dir`` (created); returns the PNG paths."""
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PlotError(f"cannot create {out_dir}: {exc.strerror}") from exc
+    table = export.log_to_table(log)
+    pattern = log.meta.get("pattern")
+    backend = log.meta.get("backend")
+    parts = [f"pattern {pattern}" if pattern else "", backend or ""]
+    parts += ["truncated log"] if log.truncated else []
+    label = ", ".join(part for part in parts if part)
+    title = f" ({label})" if label else ""
+    l_index, from_config = l_index_from_config(log.config)
+    return [
+        plot_tracking_error(table, out_dir / FIG6, title=title),
+        plot_momentum(table, out_dir / FIG7, l_index,
+                      l_index_note="" if from_config else " (default)", title=title),
+        plot_z_position_force(table, out_dir / FIG8, title=title),
+    ]

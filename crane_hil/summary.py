@@ -1,0 +1,232 @@
+"""The run summary: the handful of figures the article reports (Section IV), from a log or a table.
+
+:func:`summarize` takes a :class:`~crane_hil.recording.Log` (or the column table of
+:func:`crane_hil.export.log_to_table` / :func:`crane_hil.export.read_csv` plus the run's meta) and
+returns a flat dict in SI units (None where the log lacks the data); :func:`format_summary` prints
+it as a table in display units; :func:`write_summary_json` writes it.
+
+Definitions:
+
+- *hold*: from the end of the descent (the first time after which ``x_cmd_z`` stays within 1 um of
+  its final value) to the end of the run. The steady-state errors are the means of ``e_x, e_y,
+  e_z`` over the last ``STEADY_WINDOW`` s of the hold (the whole hold if it is shorter); the window
+  is reported.
+- *final* force: the mean of ``|F_meas_z|`` over the last ``FINAL_WINDOW`` s.
+- ``x_rsp_z`` movement: ``x_rsp_z`` at the end minus its value ``STEADY_WINDOW`` s before.
+- injury probability [1]: ``p(L) = 1 / (1 + exp(-(L - beta1) / beta2))`` at the largest magnitude
+  of the measured momentum vector ``|L_meas|``, when ``config["injury"]`` has ``beta1``/``beta2``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crane_hil import export
+from crane_hil import recording as rec
+from crane_hil.errors import CraneHilError
+
+STEADY_WINDOW = 2.0  # s
+FINAL_WINDOW = 0.1  # s
+COMMAND_SETTLED = 1e-6  # m
+_TIME_EPS = 1e-9  # s: window edges include a sample that rounding puts a hair outside
+
+#: key -> (label, SI unit, display factor, display unit); the order of the printed table
+FIELDS: dict[str, tuple[str, str, float, str]] = {
+    "pattern": ("pattern", "", 1.0, ""),
+    "backend": ("backend", "", 1.0, ""),
+    "duration": ("duration", "s", 1.0, "s"),
+    "ticks": ("ticks", "", 1.0, ""),
+    "truncated": ("log truncated (writer killed)", "", 1.0, ""),
+    "max_abs_L_hat_z": ("max |L_hat_z|", "N*s", 1.0, "N·s"),
+    "max_abs_L_meas_z": ("max |L_meas_z|", "N*s", 1.0, "N·s"),
+    "max_L_meas_norm": ("max |L_meas|", "N*s", 1.0, "N·s"),
+    "injury_probability": ("injury probability p(max |L_meas|) [1]", "", 1.0, ""),
+    "peak_abs_F_meas_z": ("peak |F_meas_z|", "N", 1.0, "N"),
+    "final_abs_F_meas_z": ("final |F_meas_z| (last 0.1 s)", "N", 1.0, "N"),
+    "reshaping_first_active_t": ("reshaping first active at", "s", 1.0, "s"),
+    "hold_start_t": ("hold starts (descent ends) at", "s", 1.0, "s"),
+    "steady_window_start_t": ("steady-state window from", "s", 1.0, "s"),
+    "steady_window_end_t": ("steady-state window to", "s", 1.0, "s"),
+    "e_ss_x": ("steady-state e_x", "m", 1e3, "mm"),
+    "e_ss_y": ("steady-state e_y", "m", 1e3, "mm"),
+    "e_ss_z": ("steady-state e_z", "m", 1e3, "mm"),
+    "max_x_rsp_z": ("max x_rsp_z", "m", 1e3, "mm"),
+    "final_x_rsp_z": ("final x_rsp_z", "m", 1e3, "mm"),
+    "x_rsp_z_movement_last_2s": ("x_rsp_z movement, last 2 s", "m", 1e3, "mm"),
+    "compute_median": ("tick compute, median", "s", 1e3, "ms"),
+    "compute_p99": ("tick compute, p99", "s", 1e3, "ms"),
+    "overruns": ("overruns", "", 1.0, ""),
+    "faults": ("faults", "", 1.0, ""),
+}
+
+
+def injury_probability(momentum: float, beta1: float, beta2: float) -> float:
+    """Probability of a slight injury at momentum ``momentum`` (N·s), logistic model [1]."""
+    return 1.0 / (1.0 + math.exp(-(momentum - beta1) / beta2))
+
+
+def _finite(values: np.ndarray) -> np.ndarray:
+    return values[np.isfinite(values)]
+
+
+def _max_abs(values: np.ndarray) -> float | None:
+    values = _finite(values)
+    return float(np.max(np.abs(values))) if values.size else None
+
+
+def _mean(values: np.ndarray) -> float | None:
+    values = _finite(values)
+    return float(np.mean(values)) if values.size else None
+
+
+def _first_time(t: np.ndarray, flags: np.ndarray) -> float | None:
+    hits = np.flatnonzero(flags == 1.0)
+    return float(t[hits[0]]) if hits.size else None
+
+
+def _hold_start(t: np.ndarray, x_cmd_z: np.ndarray) -> float | None:
+    """First time after which x_cmd_z stays within COMMAND_SETTLED of its final value."""
+    valid = np.isfinite(x_cmd_z)
+    if not valid.any():
+        return None
+    t, x_cmd_z = t[valid], x_cmd_z[valid]
+    away = np.flatnonzero(np.abs(x_cmd_z - x_cmd_z[-1]) > COMMAND_SETTLED)
+    return float(t[away[-1] + 1]) if away.size else float(t[0])
+
+
+def summarize(
+    source: rec.Log | Mapping[str, np.ndarray], meta: Mapping[str, Any] | None = None,
+    faults: list[str] | None = None, truncated: bool | None = None,
+) -> dict[str, Any]:
+    """Summary of one run (SI units; None where the data is missing), see the module docstring.
+
+    ``source`` is a Log, or a column table (then ``meta`` gives the pattern, backend and config).
+    """
+    if isinstance(source, rec.Log):
+        log = source
+        table = export.log_to_table(log)
+        meta = log.meta
+        truncated = log.truncated
+        # the supervisor's fault names; the fault events' messages for a log without /fault_log
+        faults = [str(m.get("fault", "")) for m in log.messages(rec.FAULT_LOG)] or [
+            str(m.get("message", "")) for m in log.messages(rec.EVENTS) if m.get("kind") == "fault"
+        ]
+    else:
+        table = {name: np.asarray(values, dtype=float) for name, values in source.items()}
+    meta = dict(meta or {})
+
+    n = len(table.get("t", ()))
+
+    def column(name: str) -> np.ndarray:
+        return np.asarray(table.get(name, np.full(n, np.nan)), dtype=float)
+
+    t = column("t")
+    summary: dict[str, Any] = {key: None for key in FIELDS}
+    summary["pattern"] = meta.get("pattern")
+    summary["backend"] = meta.get("backend")
+    summary["ticks"] = n
+    summary["truncated"] = truncated
+    summary["faults"] = sorted(set(faults)) if faults is not None else None
+    if n == 0:
+        return summary
+    t_end = float(t[-1])
+    summary["duration"] = t_end - float(t[0])
+
+    summary["max_abs_L_hat_z"] = _max_abs(column("L_hat_z"))
+    summary["max_abs_L_meas_z"] = _max_abs(column("L_meas_z"))
+    norm = np.sqrt(column("L_meas_x") ** 2 + column("L_meas_y") ** 2 + column("L_meas_z") ** 2)
+    summary["max_L_meas_norm"] = _max_abs(norm)
+    injury = (meta.get("config") or {}).get("injury") or {}
+    if summary["max_L_meas_norm"] is not None and "beta1" in injury and "beta2" in injury:
+        summary["injury_probability"] = injury_probability(
+            summary["max_L_meas_norm"], float(injury["beta1"]), float(injury["beta2"])
+        )
+
+    force_z = column("F_meas_z")
+    summary["peak_abs_F_meas_z"] = _max_abs(force_z)
+    summary["final_abs_F_meas_z"] = _mean(np.abs(force_z[t >= t_end - FINAL_WINDOW - _TIME_EPS]))
+    summary["reshaping_first_active_t"] = _first_time(t, column("reshaping_active"))
+
+    hold_start = _hold_start(t, column("x_cmd_z"))
+    summary["hold_start_t"] = hold_start
+    if hold_start is not None:
+        window = t >= max(hold_start, t_end - STEADY_WINDOW - _TIME_EPS)
+        summary["steady_window_start_t"] = float(t[window][0])
+        summary["steady_window_end_t"] = t_end
+        for axis in "xyz":
+            summary[f"e_ss_{axis}"] = _mean(column(f"e_{axis}")[window])
+
+    x_rsp_z = column("x_rsp_z")
+    if np.isfinite(x_rsp_z).any():
+        summary["max_x_rsp_z"] = float(np.nanmax(x_rsp_z))
+        last = _finite(x_rsp_z)
+        summary["final_x_rsp_z"] = float(last[-1])
+        recent = _finite(x_rsp_z[t >= t_end - STEADY_WINDOW - _TIME_EPS])
+        summary["x_rsp_z_movement_last_2s"] = float(recent[-1] - recent[0])
+
+    compute = _finite(column("compute_s"))
+    if compute.size:
+        summary["compute_median"] = float(np.median(compute))
+        summary["compute_p99"] = float(np.percentile(compute, 99))
+    overrun = _finite(column("overrun"))
+    if overrun.size:
+        summary["overruns"] = int(np.sum(overrun == 1.0))
+    return summary
+
+
+def _display(key: str, value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, Mapping):  # a nested block a caller added (e.g. the loop's statistics)
+        return ", ".join(f"{name}={_display('', item)}" for name, item in value.items()) or "-"
+    _, _, factor, unit = FIELDS.get(key, (key, "", 1.0, ""))
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, list):
+        return ", ".join(value) if value else "none"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if key not in FIELDS:
+            return f"{value:.6g}"
+        if key == "injury_probability":
+            return f"{value:.3g} ({value * 100:.3g} %)"
+        return f"{value * factor:.3f} {unit}".rstrip()
+    return str(value)
+
+
+def format_summary(summary: Mapping[str, Any]) -> str:
+    """The summary as a two-column text table (display units: mm, ms, N, N·s, s)."""
+    keys = [key for key in FIELDS if key in summary] + [key for key in summary if key not in FIELDS]
+    labels = {key: FIELDS[key][0] if key in FIELDS else key for key in keys}
+    width = max(len(label) for label in labels.values())
+    return "\n".join(f"{labels[key]:<{width}}  {_display(key, summary[key])}" for key in keys)
+
+
+def summary_json(summary: Mapping[str, Any]) -> str:
+    """JSON text of the summary, SI units, with a ``units`` map (key -> unit)."""
+    units = {key: FIELDS[key][1] for key in summary if key in FIELDS and FIELDS[key][1]}
+    return json.dumps({**summary, "units": units}, indent=2) + "\n"
+
+
+def summarize_log(path: str | os.PathLike) -> dict[str, Any]:
+    """:func:`summarize` of the recording at ``path`` (raises LogReadError if unreadable)."""
+    return summarize(rec.read_log(path))
+
+
+def write_summary_json(summary: Mapping[str, Any], path: str | os.PathLike) -> Path:
+    """Write :func:`summary_json` to ``path`` (parent folders are created)."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(summary_json(summary))
+    except OSError as exc:
+        raise CraneHilError(f"cannot write summary {path}: {exc.strerror}") from exc
+    return path
