@@ -1,0 +1,281 @@
+"""The clamping experiment of the article (SPEC section 4) through the loop, on any arm backend.
+
+One tick: read the arm -> model terms -> command sample -> controller -> torque to current (the
+profile, one place) -> one batched write -> read the force sensor -> record. The same code runs on the
+simulated bus, on the Dynamixel driver against the emulator and on a real arm; only the
+:class:`Session` differs.
+
+Safety in this module is structural: the bus is closed (goal current 0, torque off) in a ``finally``
+whatever ends the run, the recorder is closed after it, and torque comes on only after the first
+command (gravity compensation at the held pose) has been written. The supervisor
+(:mod:`crane_hil.safety`) decides *when* to stop; this module guarantees *how*.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from crane_hil.config import Config
+from crane_hil.control.pipeline import ControlOutput, SafetyController
+from crane_hil.control.trajectory import ClampTrajectory
+from crane_hil.errors import CraneHilError, SafetyFault, SensorTimeoutError
+from crane_hil.loop import Clock, FixedRateLoop, TickTiming
+from crane_hil.model.robot import RobotModel
+from crane_hil.profiles.motors import ArmProfile
+from crane_hil.safety import Supervisor, SupervisorConfig, TickSnapshot
+from crane_hil.transport.base import ArmBus, ArmState, ForceSensor, WrenchSample
+
+
+class StartPostureError(CraneHilError):
+    """The arm is too far from the experiment's start posture to start safely."""
+
+
+@dataclass
+class Session:
+    """Everything one run needs; built by the CLI for ``--sim`` or ``--port``."""
+
+    config: Config
+    bus: ArmBus
+    model: RobotModel
+    arm_profile: ArmProfile
+    clock: Clock
+    sensor: ForceSensor | None = None
+    recorder: Any | None = None  # crane_hil.recording.Recorder
+    supervisor_config: SupervisorConfig = field(default_factory=SupervisorConfig)
+    start_tolerance_rad: float = np.deg2rad(5.0)
+    tare_samples: int = 100
+    plant: Any | None = None  # the simulated plant, for tests and ground truth (sim only)
+
+
+@dataclass
+class RunResult:
+    """How the run ended. ``fault`` is None for a run that reached its duration."""
+
+    ticks: int
+    duration: float
+    loop_stats: dict[str, float | int]
+    fault: str | None = None
+    reaction: str | None = None
+    interrupted: bool = False
+
+
+def _vec(a: np.ndarray) -> list[float]:
+    return [float(v) for v in a]
+
+
+class ClampExperiment:
+    """Runs the clamping experiment on ``session`` for ``duration`` seconds."""
+
+    def __init__(self, session: Session, duration: float) -> None:
+        self.s = session
+        self.duration = float(duration)
+        cfg = session.config
+        self.period = cfg.loop.period
+        self.controller = SafetyController(cfg, self.period)
+        self.supervisor = Supervisor(session.supervisor_config, session.arm_profile,
+                                     self.period, session.model)
+        self.L_meas = np.zeros(3)
+        self.last_sample: WrenchSample | None = None
+        self.trajectory: ClampTrajectory | None = None
+        self._t0 = 0.0
+        self._reshaping_reported = False
+        self._last_timing: TickTiming | None = None
+
+    # ---------------------------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        s = self.s
+        loop = FixedRateLoop(self.period, s.clock)
+        n_ticks = int(round(self.duration / self.period)) + 1
+        result_fault: str | None = None
+        reaction: str | None = None
+        interrupted = False
+        try:
+            s.bus.open()
+            if s.sensor is not None:
+                s.sensor.open()
+            self._start()
+            loop.run(self._tick, max_ticks=n_ticks, on_timing=self._on_timing)
+        except SafetyFault as fault:
+            result_fault, reaction = str(fault), self.supervisor.reaction
+            self._event("fault", str(fault), reaction=reaction)
+            self._react(reaction)
+            raise
+        except (KeyboardInterrupt, SystemExit):
+            interrupted = True
+            self._event("stop", "interrupted by signal")
+            raise
+        except CraneHilError as exc:
+            result_fault = str(exc)
+            self._event("fault", str(exc), reaction="torque-off")
+            raise
+        finally:
+            self.supervisor.finish()
+            self._shutdown()
+            self.result = RunResult(ticks=loop.stats.ticks, duration=self.duration,
+                                    loop_stats=loop.stats.summary(), fault=result_fault,
+                                    reaction=reaction, interrupted=interrupted)
+            if s.recorder is not None:
+                self._event("stop", "run ended", **self.result.loop_stats)
+                if self.supervisor.fault_log:
+                    s.recorder.write("/fault_log", self._t(), {
+                        "t": self._t(), "fault": result_fault or "",
+                        "ticks": list(self.supervisor.fault_log)})
+        return self.result
+
+    # ---------------------------------------------------------------------------------------------
+    def _t(self) -> float:
+        return self.s.clock.now() - self._t0
+
+    def _start(self) -> None:
+        """Check the start posture, tare, hold the pose with torque still off, then enable torque."""
+        s, cfg = self.s, self.s.config
+        self._t0 = s.clock.now()
+        state = s.bus.read_state()
+        q_start = np.deg2rad(np.asarray(cfg.experiment.start_posture_deg, dtype=float))
+        worst = int(np.argmax(np.abs(state.q - q_start)))
+        if abs(state.q[worst] - q_start[worst]) > s.start_tolerance_rad:
+            raise StartPostureError(
+                f"joint J{worst + 1} is at {np.rad2deg(state.q[worst]):.1f} deg, the start posture "
+                f"wants {np.rad2deg(q_start[worst]):.1f} deg (tolerance "
+                f"{np.rad2deg(s.start_tolerance_rad):.1f} deg): move the arm to "
+                f"{list(cfg.experiment.start_posture_deg)} deg first")
+        if s.sensor is not None:
+            s.sensor.tare(s.tare_samples)
+        terms = s.model.terms(state.q, state.dq)
+        e = cfg.experiment
+        self.trajectory = ClampTrajectory(terms.position, terms.rotation, hold_s=e.hold_s,
+                                          speed=e.speed, target_z=e.target_z,
+                                          max_accel=e.max_accel)
+        self.controller.reset(terms, state.dq)
+        self._event("start", "experiment started", pattern=cfg.control.pattern,
+                    start_position=_vec(terms.position), q=_vec(state.q))
+        # the first command: what the controller wants at the held pose, written before torque on
+        out = self.controller.step(terms, state.dq, self.trajectory.sample(0.0))
+        amps, _ = s.arm_profile.torque_to_current(out.tau)
+        s.bus.write_currents(amps)
+        s.bus.enable_torque()
+        self.controller.reset(terms, state.dq)
+        self._t0 = s.clock.now()
+
+    def _tick(self, tick: int, deadline: float) -> bool:
+        s = self.s
+        t = deadline - self._t0
+        state: ArmState | None = None
+        out: ControlOutput | None = None
+        amps = saturated = None
+        sample = None
+        error: Exception | None = None
+        try:
+            state = s.bus.read_state()
+            if s.sensor is not None:
+                # read before the control step: the force cap needs it; a late record costs the
+                # cap one tick, never the arm its command
+                try:
+                    sample = s.sensor.read()
+                except SensorTimeoutError as exc:
+                    error = exc
+                if sample is not None:
+                    self.L_meas = self.L_meas + sample.force * self.period
+                    self.last_sample = sample
+            terms = s.model.terms(state.q, state.dq)
+            command = self.trajectory.sample(t)
+            out = self.controller.step(terms, state.dq, command,
+                                       f_measured=sample.force if sample is not None else None)
+            amps, saturated = s.arm_profile.torque_to_current(out.tau)
+            self.supervisor.check_command(t, state, out, amps, saturated)
+            s.bus.write_currents(amps)
+        except CraneHilError as exc:
+            error = exc
+        snapshot = TickSnapshot(t=t, tick=tick, state=state, output=out, current=amps,
+                                saturated=saturated, sensor=sample, timing=self._last_timing,
+                                error=error)
+        self._record(snapshot)
+        # raises SafetyFault when a condition trips; a failure below its streak bound (a single
+        # late sensor record) is tolerated: the controller does not need the sensor, and a failed
+        # bus read never reached the write, so no stale command went out
+        self.supervisor.observe(snapshot)
+        return True
+
+    def _on_timing(self, timing: TickTiming) -> None:
+        self._last_timing = timing
+        rec = self.s.recorder
+        if rec is not None:
+            t = timing.deadline - self._t0
+            rec.write("/loop", t, {"t": t, "tick": timing.tick, "compute_s": timing.compute_s,
+                                   "lateness_s": timing.lateness_s, "overrun": timing.overrun})
+        self.supervisor.observe_timing(timing)
+
+    # ---------------------------------------------------------------------------------------------
+    def _record(self, snap: TickSnapshot) -> None:
+        rec = self.s.recorder
+        if rec is None:
+            return
+        t, tick = snap.t, snap.tick
+        if snap.state is not None:
+            st = snap.state
+            rec.write("/joint_state", t, {"t": t, "tick": tick, "q": _vec(st.q), "dq": _vec(st.dq),
+                                          "current": _vec(st.current),
+                                          "hardware_error": list(st.hardware_error)})
+        out = snap.output
+        if out is not None:
+            rec.write("/command", t, {"t": t, "tick": tick, "tau": _vec(out.tau),
+                                      "current": _vec(snap.current) if snap.current is not None
+                                      else [0.0] * 7,
+                                      "saturated": [bool(b) for b in snap.saturated]
+                                      if snap.saturated is not None else [False] * 7})
+            rec.write("/task", t, {"t": t, "tick": tick, "x": _vec(out.x),
+                                   "rotation": _vec(out.rotation.ravel()), "x_cmd": _vec(out.x_cmd),
+                                   "x_rsp": _vec(out.x_rsp), "e": _vec(out.e)})
+            rec.write("/observer", t, {"t": t, "tick": tick, "L_ref": _vec(out.L_ref),
+                                       "L_hat": _vec(out.L_hat), "F_hat": _vec(out.F_hat)})
+            rec.write("/reshaping", t, {"t": t, "tick": tick, "L_adj": _vec(out.L_adj),
+                                        "active": bool(out.reshaping_active),
+                                        "gate": [bool(g) for g in out.gate]})
+            if out.reshaping_active and not self._reshaping_reported:
+                self._reshaping_reported = True
+                self._event("reshaping-started", "the momentum limit was reached",
+                            L_hat=_vec(out.L_hat))
+        if snap.sensor is not None:
+            sm = snap.sensor
+            rec.write("/sensor", t, {"t": t, "tick": tick, "F": _vec(sm.force), "M": _vec(sm.torque),
+                                     "L": _vec(self.L_meas),
+                                     "saturated": [bool(b) for b in sm.saturated]})
+
+    def _event(self, kind: str, message: str, **data: Any) -> None:
+        rec = self.s.recorder
+        if rec is not None:
+            rec.event(self._t(), kind, message, **data)
+
+    def _react(self, reaction: str | None) -> None:
+        """Carry out a supervisor reaction that is not plain torque-off, for its hold time."""
+        if reaction in (None, "torque-off"):
+            return
+        s = self.s
+        hold_until = time.monotonic() + self.s.supervisor_config.reaction_hold_s
+        loop_clock = s.clock
+        try:
+            for _ in range(int(self.s.supervisor_config.reaction_hold_s / self.period)):
+                state = s.bus.read_state()
+                terms = s.model.terms(state.q, state.dq)
+                tau = self.supervisor.reaction_torque(reaction, terms, state)
+                amps, _ = s.arm_profile.torque_to_current(tau)
+                s.bus.write_currents(amps)
+                loop_clock.sleep_until(loop_clock.now() + self.period)
+                if time.monotonic() > hold_until + 1.0:
+                    break
+        except CraneHilError as exc:
+            self._event("fault", f"reaction {reaction} aborted: {exc}", reaction="torque-off")
+
+    def _shutdown(self) -> None:
+        s = self.s
+        for device in (s.bus, s.sensor):
+            if device is None:
+                continue
+            try:
+                device.close()
+            except Exception as exc:  # closing must go on for the other device
+                self._event("fault", f"closing {device.name} failed: {exc}")

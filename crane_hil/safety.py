@@ -1,0 +1,288 @@
+"""The safety supervisor between the loop and the transports.
+
+It watches every tick and decides when the run must stop and how. Detection is per tick, so every
+bound below is a number of periods; the reaction is one of three, always followed by torque off:
+
+========== ===================================================== =====================================
+reaction   what the motors get                                    used when
+========== ===================================================== =====================================
+hold       gravity compensation + joint velocity damping          the bus works and the arm must stop
+                                                                  where it is: joint near a limit, joint
+                                                                  too fast, loop deadline misses, the
+                                                                  reshaped command out of its bounds
+release    gravity compensation only (the arm can be pushed)      the bus works but the contact cannot
+                                                                  be judged or is too hard: force
+                                                                  sensor stale/silent/saturated, goal
+                                                                  current saturated for a streak
+torque-off goal current 0, torque off (the Bus Watchdog is the    the bus or the model cannot be
+           last line if even that write is lost)                  trusted: bus read/write failures,
+                                                                  NaN/inf, motor hardware error, input
+                                                                  voltage or temperature out of range
+========== ===================================================== =====================================
+
+*hold* and *release* last ``reaction_hold_s`` and then the motors are switched off too (the run is
+over either way). The states follow ros2_control's lifecycle in spirit:
+initialising -> ready -> running -> (stopping | faulted) -> stopped.
+
+Like libfranka's ControlException log, the last ``history_ticks`` ticks (state and command) are kept
+in a ring buffer and written into the recording with the fault.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from crane_hil.errors import SafetyFault, SensorTimeoutError, TransportError
+from crane_hil.loop import TickTiming
+from crane_hil.transport.base import ArmState, WrenchSample
+
+
+class State(enum.Enum):
+    INITIALISING = "initialising"
+    READY = "ready"
+    RUNNING = "running"
+    STOPPING = "stopping"
+    FAULTED = "faulted"
+    STOPPED = "stopped"
+
+
+HOLD, RELEASE, TORQUE_OFF = "hold", "release", "torque-off"
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Thresholds; every default is documented in the README's safety table.
+
+    overrun_streak: consecutive deadline misses that stop the run (libfranka: 20).
+    max_tick_lateness_periods: a single tick starting this many periods late stops the run.
+    bus_error_streak: consecutive failed ticks (after the driver's own retry) that stop the run; 1
+        means the first failed tick (the driver already retried once within the period).
+    sensor_error_streak: consecutive sensor failures that stop the run.
+    sensor_stale_periods: a sample older than this many periods counts as a failure.
+    sensor_frozen_ticks: this many identical raw records in a row mean a frozen sensor (a live
+        DynPick never repeats all six counts for long: its noise is a few counts).
+    joint_limit_margin_rad: distance to a joint limit that stops the run (servo limits are off in
+        current mode).
+    velocity_limit_scale: fraction of the model's joint velocity limit that stops the run.
+    saturation_streak: ticks of goal current at a current limit in a row that stop the run.
+    voltage_range_v, max_temperature_c: motor supply and temperature bounds.
+    max_retreat_m: largest |x_rsp - x_cmd| (m) the reshaping may take the command away.
+    workspace_min_m / workspace_max_m: box the reshaped command must stay in (base frame).
+    reaction_hold_s: how long hold/release last before torque off.
+    history_ticks: ring-buffer length written with a fault.
+    """
+
+    overrun_streak: int = 20
+    max_tick_lateness_periods: float = 10.0
+    bus_error_streak: int = 1
+    sensor_error_streak: int = 2
+    sensor_stale_periods: float = 2.0
+    sensor_frozen_ticks: int = 25
+    joint_limit_margin_rad: float = math.radians(3.0)
+    velocity_limit_scale: float = 0.9
+    saturation_streak: int = 50
+    voltage_range_v: tuple[float, float] = (9.5, 16.0)
+    max_temperature_c: float = 70.0
+    max_retreat_m: float = 0.15
+    workspace_min_m: tuple[float, float, float] = (0.05, -0.40, 0.02)
+    workspace_max_m: tuple[float, float, float] = (0.60, 0.40, 0.60)
+    reaction_hold_s: float = 0.5
+    history_ticks: int = 500
+
+
+@dataclass
+class TickSnapshot:
+    """What one tick saw and did; any field may be None when the tick failed before it."""
+
+    t: float
+    tick: int
+    state: ArmState | None
+    output: Any | None  # crane_hil.control.pipeline.ControlOutput
+    current: np.ndarray | None
+    saturated: np.ndarray | None
+    sensor: WrenchSample | None
+    timing: TickTiming | None
+    error: Exception | None = None
+
+
+@dataclass
+class _Counter:
+    streak: int = 0
+
+    def step(self, bad: bool) -> int:
+        self.streak = self.streak + 1 if bad else 0
+        return self.streak
+
+
+@dataclass
+class Supervisor:
+    """Watches ticks; raises :class:`SafetyFault` with ``reaction`` set when a condition trips."""
+
+    config: SupervisorConfig
+    arm_profile: Any
+    period: float
+    model: Any
+    state: State = State.INITIALISING
+    reaction: str | None = None
+    detected_at: float | None = None
+    fault_kind: str | None = None
+    fault_log: deque = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.fault_log = deque(maxlen=self.config.history_ticks)
+        self._bus = _Counter()
+        self._sensor = _Counter()
+        self._saturation = _Counter()
+        self._overruns = _Counter()
+        self._q_low = np.asarray(self.model.q_lower) + self.config.joint_limit_margin_rad
+        self._q_high = np.asarray(self.model.q_upper) - self.config.joint_limit_margin_rad
+        self._dq_max = np.asarray(self.model.velocity_limit) * self.config.velocity_limit_scale
+        self._frozen = _Counter()
+        self._last_raw: tuple[int, ...] | None = None
+        self.state = State.READY
+
+    # -- what the experiment calls ---------------------------------------------------------------
+    def check_command(self, t: float, state: ArmState, output: Any, current: np.ndarray,
+                      saturated: np.ndarray) -> None:
+        """Checks that must run *before* the command is written (a bad command is never sent)."""
+        self.state = State.RUNNING
+        if not np.all(np.isfinite(output.tau)) or not np.all(np.isfinite(current)):
+            self._trip(t, "non-finite command (NaN/inf in the model output or torque)", TORQUE_OFF)
+        x_rsp = np.asarray(output.x_rsp)
+        if not np.all(np.isfinite(x_rsp)):
+            self._trip(t, "non-finite reshaped command", TORQUE_OFF)
+        retreat = float(np.linalg.norm(x_rsp - np.asarray(output.x_cmd)))
+        if retreat > self.config.max_retreat_m:
+            self._trip(t, f"reshaped command {retreat * 1e3:.0f} mm away from the command "
+                          f"(limit {self.config.max_retreat_m * 1e3:.0f} mm)", HOLD)
+        low, high = np.asarray(self.config.workspace_min_m), np.asarray(self.config.workspace_max_m)
+        if np.any(x_rsp < low) or np.any(x_rsp > high):
+            self._trip(t, f"reshaped command {np.round(x_rsp * 1e3, 1).tolist()} mm outside the "
+                          f"workspace box {low.tolist()}..{high.tolist()} m", HOLD)
+
+    def observe(self, snap: TickSnapshot) -> None:
+        """Called once per tick after it ran (also when it failed); raises SafetyFault."""
+        cfg = self.config
+        self.fault_log.append(_history_entry(snap))
+        if snap.error is not None and not isinstance(snap.error, (TransportError, SafetyFault)):
+            raise snap.error
+        if isinstance(snap.error, SafetyFault):
+            raise snap.error
+        sensor_failed = isinstance(snap.error, SensorTimeoutError)
+        bus_failed = isinstance(snap.error, TransportError) and not sensor_failed
+        if self._bus.step(bus_failed) >= cfg.bus_error_streak:
+            self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
+        if snap.state is not None:
+            self._check_state(snap.t, snap.state)
+        if snap.saturated is not None:
+            if self._saturation.step(bool(np.any(snap.saturated))) >= cfg.saturation_streak:
+                joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
+                self._trip(snap.t, f"goal current saturated for {cfg.saturation_streak} ticks on "
+                                   f"{', '.join(joints)}", RELEASE)
+        self._check_sensor(snap, sensor_failed)
+
+    def observe_timing(self, timing: TickTiming) -> None:
+        cfg = self.config
+        if self._overruns.step(timing.overrun) >= cfg.overrun_streak:
+            self._trip(timing.deadline, f"{cfg.overrun_streak} deadline misses in a row", HOLD)
+        if timing.lateness_s > cfg.max_tick_lateness_periods * self.period:
+            self._trip(timing.deadline, f"a tick started {timing.lateness_s * 1e3:.1f} ms late "
+                                        f"(limit {cfg.max_tick_lateness_periods:g} periods)", HOLD)
+
+    def reaction_torque(self, reaction: str, terms: Any, state: ArmState) -> np.ndarray:
+        """Joint torque for a hold (gravity + damping) or release (gravity only) reaction."""
+        tau = np.array(terms.gravity, dtype=float)
+        if reaction == HOLD:
+            damping = np.diag(terms.mass) * 20.0  # ~20 rad/s velocity bandwidth per joint
+            tau -= damping * np.asarray(state.dq)
+        return tau
+
+    def finish(self) -> None:
+        self.state = State.STOPPED
+
+    # -- internals -------------------------------------------------------------------------------
+    def _check_state(self, t: float, st: ArmState) -> None:
+        cfg = self.config
+        if not (np.all(np.isfinite(st.q)) and np.all(np.isfinite(st.dq))
+                and np.all(np.isfinite(st.current))):
+            self._trip(t, "non-finite joint state (NaN/inf)", TORQUE_OFF)
+        errors = [(i, b) for i, b in enumerate(st.hardware_error) if b]
+        if errors:
+            text = ", ".join(f"J{i + 1}: 0x{b:02X}" for i, b in errors)
+            self._trip(t, f"motor hardware error ({text})", TORQUE_OFF)
+        low = np.flatnonzero(st.q < self._q_low)
+        high = np.flatnonzero(st.q > self._q_high)
+        if low.size or high.size:
+            j = int((low.tolist() + high.tolist())[0])
+            self._trip(t, f"J{j + 1} at {math.degrees(st.q[j]):.1f} deg is within "
+                          f"{math.degrees(cfg.joint_limit_margin_rad):.1f} deg of its limit", HOLD)
+        fast = np.flatnonzero(np.abs(st.dq) > self._dq_max)
+        if fast.size:
+            j = int(fast[0])
+            self._trip(t, f"J{j + 1} at {st.dq[j]:.2f} rad/s exceeds {self._dq_max[j]:.2f} rad/s",
+                       HOLD)
+        v = st.input_voltage[np.isfinite(st.input_voltage)]
+        if v.size and (v.min() < cfg.voltage_range_v[0] or v.max() > cfg.voltage_range_v[1]):
+            self._trip(t, f"input voltage {v.min():.1f}..{v.max():.1f} V outside "
+                          f"{cfg.voltage_range_v[0]}..{cfg.voltage_range_v[1]} V", TORQUE_OFF)
+        temp = st.temperature[np.isfinite(st.temperature)]
+        if temp.size and temp.max() > cfg.max_temperature_c:
+            self._trip(t, f"motor temperature {temp.max():.0f} degC above "
+                          f"{cfg.max_temperature_c:.0f} degC", TORQUE_OFF)
+
+    def _check_sensor(self, snap: TickSnapshot, failed: bool) -> None:
+        cfg = self.config
+        sample = snap.sensor
+        stale = False
+        if sample is not None:
+            if not (np.all(np.isfinite(sample.force)) and np.all(np.isfinite(sample.torque))):
+                self._trip(snap.t, "non-finite force sensor sample", RELEASE)
+            if any(sample.saturated):
+                axes = [n for n, s in zip(("Fx", "Fy", "Fz", "Mx", "My", "Mz"), sample.saturated)
+                        if s]
+                self._trip(snap.t, f"force sensor saturated on {', '.join(axes)}", RELEASE)
+            now = snap.state.t if snap.state is not None else None
+            if now is not None and now - sample.t > cfg.sensor_stale_periods * self.period:
+                stale = True
+            if sample.raw:
+                same = sample.raw == self._last_raw
+                self._last_raw = sample.raw
+                if self._frozen.step(same) >= cfg.sensor_frozen_ticks:
+                    self._trip(snap.t, f"force sensor frozen: {cfg.sensor_frozen_ticks} identical "
+                                       "records in a row", RELEASE)
+        if self._sensor.step(failed or stale) >= cfg.sensor_error_streak:
+            why = snap.error if failed else "sample older than " \
+                f"{cfg.sensor_stale_periods:g} periods"
+            self._trip(snap.t, f"force sensor stale or silent: {why}", RELEASE)
+
+    def _trip(self, t: float, message: str, reaction: str) -> None:
+        if self.state is State.FAULTED:
+            return
+        self.state = State.FAULTED
+        self.reaction = reaction
+        self.detected_at = t
+        self.fault_kind = message
+        raise SafetyFault(f"{message} at t = {t:.3f} s; reaction: {reaction}")
+
+
+def _history_entry(snap: TickSnapshot) -> dict[str, Any]:
+    entry: dict[str, Any] = {"t": snap.t, "tick": snap.tick}
+    if snap.state is not None:
+        entry.update(q=[float(v) for v in snap.state.q], dq=[float(v) for v in snap.state.dq],
+                     current=[float(v) for v in snap.state.current])
+    if snap.output is not None:
+        entry["tau"] = [float(v) for v in snap.output.tau]
+        entry["x"] = [float(v) for v in snap.output.x]
+    if snap.current is not None:
+        entry["goal_current"] = [float(v) for v in snap.current]
+    if snap.sensor is not None:
+        entry["F"] = [float(v) for v in snap.sensor.force]
+    if snap.error is not None:
+        entry["error"] = str(snap.error)
+    return entry

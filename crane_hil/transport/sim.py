@@ -1,0 +1,255 @@
+"""Simulated backends: the arm bus and the force sensor on a MuJoCo plant, peers of the real ones.
+
+They behave like the devices where it matters to the controller:
+
+* positions quantised to 4096 counts per turn, velocities to 0.229 rpm, currents to 2.69 mA, goal
+  current clamped at each motor's current limit (all from the motor profiles, the same conversion
+  code the Dynamixel driver uses);
+* goal current becomes joint torque through the profile's torque constants (``true_torque_scale``
+  lets the plant's real constant differ from the nominal one, as it does on hardware);
+* torque off means zero motor torque; the gear friction lives in the MJCF model;
+* the force sensor reports 14-bit counts around an offset near 8192 with noise, so it must be tared
+  exactly like the DynPick.
+
+Both read the plant at the clock's current time: ``read_state`` advances the physics to
+``clock.now()`` first, so in simulated time the loop's ``sleep_until`` is what lets time pass.
+Injected faults (see :class:`SimFaults`) reproduce bus and sensor failures in-process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from crane_hil.errors import BusTimeoutError, PortError, SensorTimeoutError, TransportError
+from crane_hil.loop import Clock
+from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
+from crane_hil.profiles.motors import ArmProfile, load_arm_profile
+from crane_hil.sim.interface import Plant
+from crane_hil.transport.base import N_JOINTS, ArmBus, ArmState, ForceSensor, WrenchSample
+from crane_hil.transport.dynpick_protocol import WrenchConverter, wrench_to_counts
+
+
+@dataclass
+class SimFaults:
+    """Faults the simulated devices inject, each active from its time (s, plant clock) on.
+
+    bus_dead_from: every read/write raises BusTimeoutError (a cut cable, a dead U2D2).
+    bus_drop_reads: (t, n): the first n reads at or after t time out.
+    hardware_error: (t, joint index, bits): the joint reports the bits and its torque is cut.
+    nan_state_from: reads return NaN positions (a corrupted decoder path).
+    sensor_silent_from / sensor_frozen_from: the sensor stops answering / repeats its last sample.
+    sensor_saturate: (t, axis): that axis sits at the top of its range.
+    input_voltage: (t, volts): every motor reports that input voltage.
+    """
+
+    bus_dead_from: float | None = None
+    bus_drop_reads: tuple[float, int] | None = None
+    hardware_error: tuple[float, int, int] | None = None
+    nan_state_from: float | None = None
+    sensor_silent_from: float | None = None
+    sensor_frozen_from: float | None = None
+    sensor_saturate: tuple[float, int] | None = None
+    input_voltage: tuple[float, float] | None = None
+    _dropped: int = field(default=0, repr=False)
+
+    @staticmethod
+    def _on(start: float | None, t: float) -> bool:
+        return start is not None and t >= start
+
+
+class SimArmBus(ArmBus):
+    """The CRANE-X7 bus on a :class:`~crane_hil.sim.interface.Plant`."""
+
+    name = "sim"
+
+    def __init__(self, plant: Plant, clock: Clock, profile: str | ArmProfile = "crane_x7",
+                 true_torque_scale: float | np.ndarray = 1.0, input_voltage: float = 12.0,
+                 temperature: float = 35.0, faults: SimFaults | None = None) -> None:
+        self.plant = plant
+        self.clock = clock
+        self.profile = load_arm_profile(profile) if isinstance(profile, str) else profile
+        self._kt_true = self.profile.torque_constants * np.asarray(true_torque_scale, dtype=float)
+        self._voltage = float(input_voltage)
+        self._temperature = float(temperature)
+        self.faults = faults or SimFaults()
+        self._open = False
+        self._torque_on = False
+        self._goal_counts = np.zeros(N_JOINTS, dtype=np.int64)
+        self._hw_error = [0] * N_JOINTS
+        self._last_read_failed = False
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        return self._open
+
+    @property
+    def torque_enabled(self) -> bool:
+        return self._torque_on
+
+    @property
+    def goal_currents(self) -> np.ndarray:
+        """Goal current the motors hold now, A (7,) (0 when torque is off)."""
+        if not self._torque_on:
+            return np.zeros(N_JOINTS)
+        return self.profile.counts_to_current(self._goal_counts)
+
+    def open(self) -> None:
+        self._goal_counts[:] = 0
+        self._torque_on = False
+        self._apply()
+        self._open = True
+
+    def close(self) -> None:
+        if not self._open:
+            return
+        self._goal_counts[:] = 0
+        self._torque_on = False
+        self._apply()
+        self._open = False
+
+    def enable_torque(self) -> None:
+        self._require_open()
+        if any(self._hw_error):
+            raise TransportError("torque cannot come on: a motor reports a hardware error "
+                                 "(reboot it first)")
+        self._torque_on = True
+        self._apply()
+
+    def disable_torque(self) -> None:
+        self._require_open()
+        self._torque_on = False
+        self._apply()
+
+    # -- per tick --------------------------------------------------------------------------------
+    def read_state(self) -> ArmState:
+        self._require_open()
+        t = self.clock.now()
+        faults = self.faults
+        if faults._on(faults.bus_dead_from, t):
+            self._last_read_failed = True
+            raise BusTimeoutError("sim bus: no status packet (injected: bus dead)")
+        if faults.bus_drop_reads is not None and t >= faults.bus_drop_reads[0] \
+                and faults._dropped < faults.bus_drop_reads[1]:
+            faults._dropped += 1
+            self._last_read_failed = True
+            raise BusTimeoutError("sim bus: no status packet (injected: dropped reply)")
+        with self.plant.lock:
+            self.plant.advance_to(t)
+            q = self.plant.joint_positions()
+            dq = self.plant.joint_velocities()
+        if faults.hardware_error is not None and t >= faults.hardware_error[0]:
+            _, joint, bits = faults.hardware_error
+            if not self._hw_error[joint]:
+                self._hw_error[joint] = int(bits)
+                self._apply()  # a shutdown error cuts that motor's torque
+        profile = self.profile
+        q = profile.counts_to_q(profile.q_to_counts(q))
+        dq = profile.counts_to_dq(profile.dq_to_counts(dq))
+        if faults._on(faults.nan_state_from, t):
+            q = np.full(N_JOINTS, np.nan)
+        current = self.goal_currents * (np.asarray(self._hw_error) == 0)
+        voltage = self._voltage
+        if faults.input_voltage is not None and t >= faults.input_voltage[0]:
+            voltage = faults.input_voltage[1]
+        self._last_read_failed = False
+        return ArmState(
+            t=t, q=q, dq=dq, current=current, hardware_error=tuple(self._hw_error),
+            input_voltage=np.full(N_JOINTS, voltage),
+            temperature=np.full(N_JOINTS, self._temperature),
+        )
+
+    def write_currents(self, current: np.ndarray) -> None:
+        self._require_open()
+        if self._last_read_failed:
+            raise TransportError("sim bus: refusing to write goal currents after a failed read "
+                                 "(the command would be stale)")
+        if self.faults._on(self.faults.bus_dead_from, self.clock.now()):
+            raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
+        current = np.asarray(current, dtype=float)
+        if current.shape != (N_JOINTS,) or not np.all(np.isfinite(current)):
+            raise ValueError(f"goal currents must be 7 finite values in A, got {current!r}")
+        self._goal_counts = self.profile.current_to_counts(current)
+        self._apply()
+
+    # -- internals -------------------------------------------------------------------------------
+    def _apply(self) -> None:
+        """Motor torque = goal current (quantised, clamped) x true torque constant, if torque on."""
+        amps = self.goal_currents * (np.asarray(self._hw_error) == 0)
+        with self.plant.lock:
+            self.plant.apply_joint_torques(amps * self._kt_true)
+
+    def _require_open(self) -> None:
+        if not self._open:
+            raise PortError("sim bus is not open")
+
+
+class SimForceSensor(ForceSensor):
+    """A DynPick-like sensor under the dummy: counts with offset, noise and 14-bit quantisation."""
+
+    name = "sim"
+
+    def __init__(self, plant: Plant, clock: Clock, profile: str | DynPickProfile = "dynpick_wef6a200",
+                 noise_counts: float = 1.0, seed: int | None = 0,
+                 offset_counts: np.ndarray | None = None,
+                 mounting_rotation: np.ndarray | None = None,
+                 faults: SimFaults | None = None, timeout: float = 0.004) -> None:
+        self.plant = plant
+        self.clock = clock
+        self.profile = load_dynpick_profile(profile) if isinstance(profile, str) else profile
+        self.noise_counts = float(noise_counts)
+        self._rng = np.random.default_rng(seed)
+        if offset_counts is None:
+            # a real WEF-6A200 rests anywhere in 8192 +- 655 counts (facts: dynpick section 1.4)
+            offset_counts = self.profile.zero_count + self._rng.integers(-400, 400, size=6)
+        self._offset = np.asarray(offset_counts, dtype=float)
+        # tare, saturation flags and mounting: the same code the DynPick drivers use
+        self._converter = WrenchConverter(self.profile, rotation=mounting_rotation)
+        self.faults = faults or SimFaults()
+        self.timeout = float(timeout)
+        self._open = False
+        self._last: WrenchSample | None = None
+
+    @property
+    def is_open(self) -> bool:
+        return self._open
+
+    def open(self) -> None:
+        self._open = True
+
+    def close(self) -> None:
+        self._open = False
+
+    def raw_counts(self) -> np.ndarray:
+        """One raw record's counts (6,) as the sensor would send them now."""
+        with self.plant.lock:
+            self.plant.advance_to(self.clock.now())
+            wrench = self.plant.sensor_wrench()
+        counts = wrench_to_counts(wrench, self.profile, self._offset, rng=self._rng,
+                                  noise_counts=self.noise_counts)
+        saturate = self.faults.sensor_saturate
+        if saturate is not None and self.clock.now() >= saturate[0]:
+            counts[saturate[1]] = self.profile.max_count
+        return counts
+
+    def tare(self, samples: int = 100) -> None:
+        if samples < 1:
+            raise ValueError("tare needs at least one sample")
+        self._converter.set_zero(np.mean([self.raw_counts() for _ in range(samples)], axis=0))
+
+    def read(self) -> WrenchSample:
+        if not self._open:
+            raise PortError("sim force sensor is not open")
+        t = self.clock.now()
+        if self.faults._on(self.faults.sensor_silent_from, t):
+            raise SensorTimeoutError(f"sim force sensor: no record within {self.timeout * 1e3:.1f} ms "
+                                     "(injected: silent)")
+        if self.faults._on(self.faults.sensor_frozen_from, t) and self._last is not None:
+            # the sensor keeps sending, but the same record
+            return WrenchSample(t=t, force=self._last.force, torque=self._last.torque,
+                                saturated=self._last.saturated, raw=self._last.raw)
+        sample = self._converter.sample(t, self.raw_counts())
+        self._last = sample
+        return sample

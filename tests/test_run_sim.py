@@ -1,0 +1,125 @@
+"""The simulated clamping experiment as a user runs it: CLI -> MCAP -> `crane-hil export` -> CSV.
+
+The figures checked are those of the simulated-experiment issue (article Figs. 6-8, SPEC section 5).
+One run per pattern is shared by the tests of this module.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from crane_hil.control.observer import MomentumObserver
+
+
+def crane_hil(*args: str, cwd: Path | None = None, timeout: float = 180) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "crane_hil", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=timeout)
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    columns = {}
+    for key in rows[0]:
+        try:
+            columns[key] = np.array([float(r[key]) if r[key] != "" else np.nan for r in rows])
+        except ValueError:
+            columns[key] = np.array([r[key] for r in rows])
+    return columns
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, dict]:
+    out = {}
+    root = tmp_path_factory.mktemp("runs")
+    for pattern in ("I", "II", "III"):
+        log = root / f"p{pattern}.mcap"
+        summary = root / f"p{pattern}.json"
+        done = crane_hil("run", "--sim", "--pattern", pattern, "--log", str(log),
+                         "--summary", str(summary), cwd=root)
+        assert done.returncode == 0, done.stderr
+        csv_path = root / f"p{pattern}.csv"
+        exported = crane_hil("export", str(log), "--csv", str(csv_path))
+        assert exported.returncode == 0, exported.stderr
+        out[pattern] = {"csv": read_csv(csv_path), "summary": json.loads(summary.read_text()),
+                        "stdout": done.stdout}
+    return out
+
+
+def last(c: dict[str, np.ndarray], seconds: float) -> np.ndarray:
+    return c["t"] >= c["t"][-1] - seconds
+
+
+def test_default_run_leaves_a_log_a_summary_and_nothing_else(tmp_path):
+    done = crane_hil("run", "--sim", cwd=tmp_path, timeout=60)
+    assert done.returncode == 0, done.stderr
+    files = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
+    assert len(files) == 2, files
+    assert {f.suffix for f in files} == {".mcap", ".json"}
+    assert all(f.parts[0] == "runs" for f in files)
+    summary = json.loads(next(f for f in (tmp_path / "runs").iterdir()
+                              if f.suffix == ".json").read_text())
+    assert summary["pattern"] == "III"
+    assert "Traceback" not in done.stderr
+
+
+def test_pattern_iii_releases_the_dummy(runs):
+    c = runs["III"]["csv"]
+    assert np.nanmax(np.abs(c["L_meas_z"])) <= 10.5
+    assert np.all(np.abs(c["F_meas_z"][last(c, 2.0)]) < 0.2)
+    active = c["reshaping_active"].astype(float) > 0
+    first = c["t"][np.argmax(active)]
+    assert active.any() and 3.5 <= first <= 5.5
+    x_rsp = c["x_rsp_z"]
+    assert np.nanmax(x_rsp) > 0.070  # above the dummy's surface
+    tail = x_rsp[last(c, 2.0)]
+    assert tail.max() - tail.min() < 0.001  # settled
+    assert tail[-1] <= 0.160  # no higher than the start pose
+
+
+def test_pattern_ii_keeps_pressing(runs):
+    c = runs["II"]["csv"]
+    assert abs(c["F_meas_z"][-1]) > 1.0
+    assert abs(c["L_meas_z"][-1]) > 15.0
+    assert abs(np.nanmean(c["e_z"][last(c, 2.0)])) < 0.001
+
+
+def test_pattern_i_has_the_steady_state_error_pattern_ii_removes(runs):
+    e_i = abs(np.nanmean(runs["I"]["csv"]["e_z"][last(runs["I"]["csv"], 2.0)]))
+    e_ii = abs(np.nanmean(runs["II"]["csv"]["e_z"][last(runs["II"]["csv"], 2.0)]))
+    assert e_i >= 0.002
+    assert e_i >= 2 * e_ii
+
+
+def test_pattern_ii_estimate_follows_the_filtered_measurement(runs):
+    """Fig. 7: L_hat_z equals L_meas_z through (K2 s + K1)/(s^2 + K2 s + K1) within 10 % of peak."""
+    c = runs["II"]["csv"]
+    period = float(np.median(np.diff(c["t"])))
+    observer = MomentumObserver(np.full(6, 49.0), np.full(6, 14.0), period, "article")
+    filtered = []
+    for value in c["L_meas_z"]:
+        L = np.zeros(6)
+        L[2] = value
+        filtered.append(observer.step(L).l_hat[2])
+    filtered = np.asarray(filtered)
+    peak = np.nanmax(np.abs(c["L_meas_z"]))
+    assert np.nanmax(np.abs(c["L_hat_z"] - filtered)) <= 0.10 * peak
+
+
+def test_summary_reports_the_figures(runs):
+    s = runs["III"]["summary"]
+    for key in ("pattern", "max_abs_L_hat_z", "max_abs_L_meas_z", "peak_abs_F_meas_z",
+                "final_abs_F_meas_z", "reshaping_first_active_t", "e_ss_x", "e_ss_y", "e_ss_z",
+                "compute_median", "compute_p99", "overruns"):
+        assert s[key] is not None, key
+    assert s["pattern"] == "III"
+    assert 3.5 <= s["reshaping_first_active_t"] <= 5.5
+    assert s["max_abs_L_meas_z"] <= 10.5
+    assert "max |L_meas_z|" in runs["III"]["stdout"]
