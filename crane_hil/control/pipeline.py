@@ -155,7 +155,8 @@ class SafetyController:
         capped = self._closed
         if self._reshape:
             capped = self._over_cap(observed.f_hat, f_measured)
-            rs = self.reshaper.step(observed.l_hat, observed.f_hat, ops.inverse, capped)
+            rs = self.reshaper.step(observed.l_hat, observed.f_hat, ops.inverse, capped,
+                                    command.velocity)
             l_adj, offset, gate, active, f_filtered = (rs.l_adj, rs.offset, rs.gate, rs.any_active,
                                                        rs.f_filtered)
             x_rsp = command.position - offset[:3]

@@ -32,8 +32,10 @@ F̂ is not used because its sign chatters at the sampling frequency once the con
 Retreat speed cap (not in the article). The observer lags the contact (2.77 Hz): after the contact
 ends L̂ still rises to its overshoot and the gate stays open for a few hundred ms, so the uncapped
 retreat ΣM̂_inv·L_adj reaches ~0.8 m/s and takes the command ~125 mm up (1-D model of SPEC §2). The
-translational part of ΣM̂_inv·L_adj is therefore limited to ``max_speed`` (default 0.25 m/s, the
-approach speed and ISO 10218's reduced speed) and the rotational part to ``max_angular_speed``; in
+translational part of ΣM̂_inv·L_adj is therefore limited so that x_rsp moves away from x_cmd's own
+motion no faster than ``max_speed`` (default 0.25 m/s, the approach speed and ISO 10218's reduced
+speed; the offset may reach max_speed + |ẋ_cmd|, so a retreat during the approach reverses it), the
+rotational part likewise with ``max_angular_speed``; in
 the same model the command then settles ~40 mm above the surface, and the peak impulse is unchanged
 (10.24 N·s), because the contact is left within the first few millimetres of the retreat.
 
@@ -121,9 +123,11 @@ class MotionReshaper:
         self._capped = np.zeros(6, dtype=bool)
 
     def step(self, l_hat: np.ndarray, f_hat: np.ndarray, inverse_mass: np.ndarray,
-             force_over_cap: np.ndarray | None = None) -> ReshapingStep:
-        """Advance one tick with L̂_ext (6,), F̂_ext (6,), ΣM̂_inv (6, 6) and the axes over the
-        force cap (6 bools, optional)."""
+             force_over_cap: np.ndarray | None = None,
+             command_velocity: np.ndarray | None = None) -> ReshapingStep:
+        """Advance one tick with L̂_ext (6,), F̂_ext (6,), ΣM̂_inv (6, 6), the axes over the
+        force cap (6 bools, optional) and ẋ_cmd (6,, optional: the speed caps then bound the
+        reshaped command's own speed, so a retreat during the approach does reverse it)."""
         over = self._no_cap if force_over_cap is None else np.asarray(force_over_cap, dtype=bool)
         self._capped |= over
         self._f_filtered += self._alpha * (f_hat - self._f_filtered)
@@ -138,6 +142,8 @@ class MotionReshaper:
         velocity = inverse_mass @ l_adj
         acceleration = -(inverse_mass @ np.where(active, f_hat, 0.0))
         for part, limit in ((slice(0, 3), self.max_speed), (slice(3, 6), self.max_angular_speed)):
+            if command_velocity is not None:
+                limit = limit + float(np.linalg.norm(command_velocity[part]))
             speed = float(np.linalg.norm(velocity[part]))
             if speed > limit:
                 velocity[part] *= limit / speed
