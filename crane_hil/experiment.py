@@ -13,7 +13,6 @@ command (gravity compensation at the held pose) has been written. The supervisor
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -84,6 +83,7 @@ class ClampExperiment:
         self._t0 = 0.0
         self._reshaping_reported = False
         self._last_timing: TickTiming | None = None
+        self._last_tick = -1
 
     # ---------------------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -164,6 +164,7 @@ class ClampExperiment:
     def _tick(self, tick: int, deadline: float) -> bool:
         s = self.s
         t = deadline - self._t0
+        self._last_tick = tick
         state: ArmState | None = None
         out: ControlOutput | None = None
         amps = saturated = None
@@ -171,6 +172,7 @@ class ClampExperiment:
         error: Exception | None = None
         try:
             state = s.bus.read_state()
+            self.supervisor.check_state(t, state)  # a bad state never reaches the model
             if s.sensor is not None:
                 # read before the control step: the force cap needs it; a late record costs the
                 # cap one tick, never the arm its command
@@ -214,36 +216,34 @@ class ClampExperiment:
         rec = self.s.recorder
         if rec is None:
             return
+        # arrays go in as they are: the recorder's per-tick path formats them in one go
         t, tick = snap.t, snap.tick
         if snap.state is not None:
             st = snap.state
-            rec.write("/joint_state", t, {"t": t, "tick": tick, "q": _vec(st.q), "dq": _vec(st.dq),
-                                          "current": _vec(st.current),
-                                          "hardware_error": list(st.hardware_error)})
+            rec.write_tick("/joint_state", t, {"tick": tick, "q": st.q, "dq": st.dq,
+                                               "current": st.current,
+                                               "hardware_error": st.hardware_error})
         out = snap.output
         if out is not None:
-            rec.write("/command", t, {"t": t, "tick": tick, "tau": _vec(out.tau),
-                                      "current": _vec(snap.current) if snap.current is not None
-                                      else [0.0] * 7,
-                                      "saturated": [bool(b) for b in snap.saturated]
-                                      if snap.saturated is not None else [False] * 7})
-            rec.write("/task", t, {"t": t, "tick": tick, "x": _vec(out.x),
-                                   "rotation": _vec(out.rotation.ravel()), "x_cmd": _vec(out.x_cmd),
-                                   "x_rsp": _vec(out.x_rsp), "e": _vec(out.e)})
-            rec.write("/observer", t, {"t": t, "tick": tick, "L_ref": _vec(out.L_ref),
-                                       "L_hat": _vec(out.L_hat), "F_hat": _vec(out.F_hat)})
-            rec.write("/reshaping", t, {"t": t, "tick": tick, "L_adj": _vec(out.L_adj),
-                                        "active": bool(out.reshaping_active),
-                                        "gate": [bool(g) for g in out.gate]})
+            rec.write_tick("/command", t, {
+                "tick": tick, "tau": out.tau,
+                "current": snap.current if snap.current is not None else (0.0,) * 7,
+                "saturated": snap.saturated if snap.saturated is not None else (False,) * 7})
+            rec.write_tick("/task", t, {"tick": tick, "x": out.x, "rotation": out.rotation.ravel(),
+                                        "x_cmd": out.x_cmd, "x_rsp": out.x_rsp, "e": out.e})
+            rec.write_tick("/observer", t, {"tick": tick, "L_ref": out.L_ref, "L_hat": out.L_hat,
+                                            "F_hat": out.F_hat})
+            rec.write_tick("/reshaping", t, {"tick": tick, "L_adj": out.L_adj,
+                                             "active": bool(out.reshaping_active),
+                                             "gate": out.gate})
             if out.reshaping_active and not self._reshaping_reported:
                 self._reshaping_reported = True
                 self._event("reshaping-started", "the momentum limit was reached",
                             L_hat=_vec(out.L_hat))
         if snap.sensor is not None:
             sm = snap.sensor
-            rec.write("/sensor", t, {"t": t, "tick": tick, "F": _vec(sm.force), "M": _vec(sm.torque),
-                                     "L": _vec(self.L_meas),
-                                     "saturated": [bool(b) for b in sm.saturated]})
+            rec.write_tick("/sensor", t, {"tick": tick, "F": sm.force, "M": sm.torque,
+                                          "L": self.L_meas, "saturated": sm.saturated})
 
     def _event(self, kind: str, message: str, **data: Any) -> None:
         rec = self.s.recorder
@@ -251,24 +251,47 @@ class ClampExperiment:
             rec.event(self._t(), kind, message, **data)
 
     def _react(self, reaction: str | None) -> None:
-        """Carry out a supervisor reaction that is not plain torque-off, for its hold time."""
+        """Carry out a hold or release reaction for ``reaction_hold_s`` (torque off follows in
+        ``_shutdown``). Its ticks are recorded like any other; any failure ends it at once."""
         if reaction in (None, "torque-off"):
             return
         s = self.s
-        hold_until = time.monotonic() + self.s.supervisor_config.reaction_hold_s
-        loop_clock = s.clock
+        clock = s.clock
+        ticks = int(round(s.supervisor_config.reaction_hold_s / self.period))
+        start = clock.now()
         try:
-            for _ in range(int(self.s.supervisor_config.reaction_hold_s / self.period)):
+            for k in range(ticks):
+                clock.sleep_until(start + (k + 1) * self.period)
                 state = s.bus.read_state()
+                sample = s.sensor.read() if s.sensor is not None else None
+                if sample is not None:
+                    self.L_meas = self.L_meas + sample.force * self.period
                 terms = s.model.terms(state.q, state.dq)
                 tau = self.supervisor.reaction_torque(reaction, terms, state)
-                amps, _ = s.arm_profile.torque_to_current(tau)
+                amps, saturated = s.arm_profile.torque_to_current(tau)
+                if not (np.all(np.isfinite(amps)) and np.all(np.isfinite(state.q))):
+                    raise SafetyFault(f"non-finite values during the {reaction} reaction")
                 s.bus.write_currents(amps)
-                loop_clock.sleep_until(loop_clock.now() + self.period)
-                if time.monotonic() > hold_until + 1.0:
-                    break
+                self._record_reaction(clock.now() - self._t0, self._last_tick + 1 + k, state, tau,
+                                      amps, saturated, sample)
         except CraneHilError as exc:
             self._event("fault", f"reaction {reaction} aborted: {exc}", reaction="torque-off")
+
+    def _record_reaction(self, t: float, tick: int, state: ArmState, tau: np.ndarray,
+                         amps: np.ndarray, saturated: np.ndarray,
+                         sample: WrenchSample | None) -> None:
+        rec = self.s.recorder
+        if rec is None:
+            return
+        rec.write("/joint_state", t, {"t": t, "tick": tick, "q": _vec(state.q), "dq": _vec(state.dq),
+                                      "current": _vec(state.current),
+                                      "hardware_error": list(state.hardware_error)})
+        rec.write("/command", t, {"t": t, "tick": tick, "tau": _vec(tau), "current": _vec(amps),
+                                  "saturated": [bool(b) for b in saturated]})
+        if sample is not None:
+            rec.write("/sensor", t, {"t": t, "tick": tick, "F": _vec(sample.force),
+                                     "M": _vec(sample.torque), "L": _vec(self.L_meas),
+                                     "saturated": [bool(b) for b in sample.saturated]})
 
     def _shutdown(self) -> None:
         s = self.s

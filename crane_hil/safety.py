@@ -178,8 +178,6 @@ class Supervisor:
         bus_failed = isinstance(snap.error, TransportError) and not sensor_failed
         if self._bus.step(bus_failed) >= cfg.bus_error_streak:
             self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
-        if snap.state is not None:
-            self._check_state(snap.t, snap.state)
         if snap.saturated is not None:
             if self._saturation.step(bool(np.any(snap.saturated))) >= cfg.saturation_streak:
                 joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
@@ -207,8 +205,11 @@ class Supervisor:
         self.state = State.STOPPED
 
     # -- internals -------------------------------------------------------------------------------
-    def _check_state(self, t: float, st: ArmState) -> None:
+    def check_state(self, t: float, st: ArmState) -> None:
+        """Checks on a fresh read, before the model sees it: NaN, hardware errors, joint limits,
+        joint speed, supply voltage, temperature."""
         cfg = self.config
+        self.state = State.RUNNING
         if not (np.all(np.isfinite(st.q)) and np.all(np.isfinite(st.dq))
                 and np.all(np.isfinite(st.current))):
             self._trip(t, "non-finite joint state (NaN/inf)", TORQUE_OFF)

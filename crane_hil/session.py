@@ -28,6 +28,16 @@ class ElapsedClock:
         self.base.sleep_until(deadline + self.start)
 
 
+def supervisor_config(cfg: Config) -> SupervisorConfig:
+    """The supervisor's thresholds from the [safety] section (the rest keep their defaults)."""
+    s = cfg.safety
+    return SupervisorConfig(max_retreat_m=s.max_retreat_m, overrun_streak=s.overrun_streak,
+                            sensor_error_streak=s.sensor_error_streak,
+                            saturation_streak=s.saturation_streak,
+                            joint_limit_margin_rad=np.deg2rad(s.joint_limit_margin_deg),
+                            reaction_hold_s=s.reaction_hold_s, history_ticks=s.history_ticks)
+
+
 def start_posture(cfg: Config) -> np.ndarray:
     """The experiment's start posture, rad (7,)."""
     return np.deg2rad(np.asarray(cfg.experiment.start_posture_deg, dtype=float))
@@ -49,7 +59,8 @@ def sim_session(cfg: Config, realtime: bool = False,
                                  noise_counts=cfg.plant.sensor_noise_counts, seed=cfg.plant.seed,
                                  timeout=2 * cfg.loop.period, faults=faults)
     return Session(config=cfg, bus=bus, model=model, arm_profile=arm_profile, clock=clock,
-                   sensor=sensor, supervisor_config=supervisor or SupervisorConfig(), plant=plant)
+                   sensor=sensor, supervisor_config=supervisor or supervisor_config(cfg),
+                   plant=plant)
 
 
 def bus_session(cfg: Config, port: str, baud: int = 3_000_000, watchdog_ms: int = 100,
@@ -70,5 +81,5 @@ def bus_session(cfg: Config, port: str, baud: int = 3_000_000, watchdog_ms: int 
         sensor = create_force_sensor("dynpick-can", channel_spec=ft_can,
                                      timeout=2 * cfg.loop.period)
     return Session(config=cfg, bus=bus, model=model, arm_profile=arm_profile, clock=MonotonicClock(),
-                   sensor=sensor, supervisor_config=supervisor or SupervisorConfig(),
+                   sensor=sensor, supervisor_config=supervisor or supervisor_config(cfg),
                    start_tolerance_rad=np.deg2rad(start_tolerance_deg))

@@ -36,12 +36,20 @@ class SimFaults:
     """Faults the simulated devices inject, each active from its time (s, plant clock) on.
 
     bus_dead_from: every read/write raises BusTimeoutError (a cut cable, a dead U2D2).
-    bus_drop_reads: (t, n): the first n reads at or after t time out.
+    bus_drop_reads: (t, n): the first n read attempts at or after t get no reply (a read retries
+        once within the period, like the Dynamixel driver, so n = 1 is absorbed and n = 2 fails).
     hardware_error: (t, joint index, bits): the joint reports the bits and its torque is cut.
     nan_state_from: reads return NaN positions (a corrupted decoder path).
-    sensor_silent_from / sensor_frozen_from: the sensor stops answering / repeats its last sample.
+    sensor_silent_from / sensor_frozen_from: the sensor stops answering / no new record arrives
+        (the last one, with its old timestamp, stays the newest).
     sensor_saturate: (t, axis): that axis sits at the top of its range.
     input_voltage: (t, volts): every motor reports that input voltage.
+    encoder_offset: (t, joint index, rad): that joint's reading jumps by the offset (a slipped or
+        glitching encoder; the plant does not move).
+    velocity_spike: (t, joint index, rad/s): that joint reports the velocity from t on.
+    stall: (t, seconds): from t on every read takes that long (a stalled host or bus); needs a clock
+        with ``advance`` (simulated time).
+    weak_motors: (t, scale): from t on the motors make ``scale`` x the torque asked (brown-out).
     """
 
     bus_dead_from: float | None = None
@@ -52,7 +60,24 @@ class SimFaults:
     sensor_frozen_from: float | None = None
     sensor_saturate: tuple[float, int] | None = None
     input_voltage: tuple[float, float] | None = None
+    encoder_offset: tuple[float, int, float] | None = None
+    velocity_spike: tuple[float, int, float] | None = None
+    stall: tuple[float, float] | None = None
+    weak_motors: tuple[float, float] | None = None
     _dropped: int = field(default=0, repr=False)
+
+    def drop_next_reads(self, n: int) -> None:
+        """From now on, the next ``n`` read attempts get no reply."""
+        self.bus_drop_reads = (-np.inf, int(n))
+        self._dropped = 0
+
+    def _drop(self, t: float) -> bool:
+        if self.bus_drop_reads is None or t < self.bus_drop_reads[0]:
+            return False
+        if self._dropped >= self.bus_drop_reads[1]:
+            return False
+        self._dropped += 1
+        return True
 
     @staticmethod
     def _on(start: float | None, t: float) -> bool:
@@ -91,10 +116,15 @@ class SimArmBus(ArmBus):
 
     @property
     def goal_currents(self) -> np.ndarray:
-        """Goal current the motors hold now, A (7,) (0 when torque is off)."""
+        """The Goal Current registers, A (7,) (what the motors apply once torque is on)."""
+        return self.profile.counts_to_current(self._goal_counts)
+
+    @property
+    def motor_currents(self) -> np.ndarray:
+        """Current the motors drive now, A (7,): the goal while torque is on and no error, else 0."""
         if not self._torque_on:
             return np.zeros(N_JOINTS)
-        return self.profile.counts_to_current(self._goal_counts)
+        return self.goal_currents * (np.asarray(self._hw_error) == 0)
 
     def open(self) -> None:
         self._goal_counts[:] = 0
@@ -131,15 +161,21 @@ class SimArmBus(ArmBus):
         if faults._on(faults.bus_dead_from, t):
             self._last_read_failed = True
             raise BusTimeoutError("sim bus: no status packet (injected: bus dead)")
-        if faults.bus_drop_reads is not None and t >= faults.bus_drop_reads[0] \
-                and faults._dropped < faults.bus_drop_reads[1]:
-            faults._dropped += 1
+        if faults._drop(t) and faults._drop(t):  # the retry within the period is lost too
             self._last_read_failed = True
-            raise BusTimeoutError("sim bus: no status packet (injected: dropped reply)")
+            raise BusTimeoutError("sim bus: no status packet, also on the retry (injected: "
+                                  "dropped replies)")
+        if faults.stall is not None and t >= faults.stall[0] and hasattr(self.clock, "advance"):
+            self.clock.advance(faults.stall[1])
+            t = self.clock.now()
         with self.plant.lock:
             self.plant.advance_to(t)
             q = self.plant.joint_positions()
             dq = self.plant.joint_velocities()
+        if faults.encoder_offset is not None and t >= faults.encoder_offset[0]:
+            q[faults.encoder_offset[1]] += faults.encoder_offset[2]
+        if faults.velocity_spike is not None and t >= faults.velocity_spike[0]:
+            dq[faults.velocity_spike[1]] = faults.velocity_spike[2]
         if faults.hardware_error is not None and t >= faults.hardware_error[0]:
             _, joint, bits = faults.hardware_error
             if not self._hw_error[joint]:
@@ -150,7 +186,7 @@ class SimArmBus(ArmBus):
         dq = profile.counts_to_dq(profile.dq_to_counts(dq))
         if faults._on(faults.nan_state_from, t):
             q = np.full(N_JOINTS, np.nan)
-        current = self.goal_currents * (np.asarray(self._hw_error) == 0)
+        current = self.motor_currents
         voltage = self._voltage
         if faults.input_voltage is not None and t >= faults.input_voltage[0]:
             voltage = faults.input_voltage[1]
@@ -177,9 +213,12 @@ class SimArmBus(ArmBus):
     # -- internals -------------------------------------------------------------------------------
     def _apply(self) -> None:
         """Motor torque = goal current (quantised, clamped) x true torque constant, if torque on."""
-        amps = self.goal_currents * (np.asarray(self._hw_error) == 0)
+        torque = self.motor_currents * self._kt_true
+        weak = self.faults.weak_motors
+        if weak is not None and self.clock.now() >= weak[0]:
+            torque = torque * weak[1]
         with self.plant.lock:
-            self.plant.apply_joint_torques(amps * self._kt_true)
+            self.plant.apply_joint_torques(torque)
 
     def _require_open(self) -> None:
         if not self._open:
@@ -247,9 +286,8 @@ class SimForceSensor(ForceSensor):
             raise SensorTimeoutError(f"sim force sensor: no record within {self.timeout * 1e3:.1f} ms "
                                      "(injected: silent)")
         if self.faults._on(self.faults.sensor_frozen_from, t) and self._last is not None:
-            # the sensor keeps sending, but the same record
-            return WrenchSample(t=t, force=self._last.force, torque=self._last.torque,
-                                saturated=self._last.saturated, raw=self._last.raw)
+            # the newest record stays the old one: its timestamp stops advancing
+            return self._last
         sample = self._converter.sample(t, self.raw_counts())
         self._last = sample
         return sample

@@ -1,0 +1,27 @@
+"""Every simulated row of the bench matrix is a test with its expectation written in crane_hil.bench:
+detected within its bound, the stated reaction, every motor at zero current with torque off, and a
+recording that is readable and holds the fault with the ticks before it."""
+
+import pytest
+
+from crane_hil.bench import SIM_CASES, run_sim_case
+from crane_hil.recording import read_log
+
+
+@pytest.mark.parametrize("case", SIM_CASES, ids=[c.name for c in SIM_CASES])
+def test_fault_row_meets_its_expectation(case, tmp_path):
+    row = run_sim_case(case, tmp_path)
+    assert row.passed, f"{case.name}: {row.failures} ({row.message})"
+    assert row.reaction == case.reaction
+    assert all(not m["torque"] and m["current_A"] == 0.0 for m in row.motors)
+
+
+def test_fault_log_holds_the_last_ticks_before_the_fault(tmp_path):
+    case = next(c for c in SIM_CASES if c.name == "bus-dead")
+    run_sim_case(case, tmp_path)
+    log = read_log(tmp_path / "bus-dead.mcap")
+    (entry,) = log.topics["/fault_log"]
+    ticks = entry["ticks"]
+    assert len(ticks) == 500  # the default history; the run had 750 ticks before the fault
+    assert ticks[-1]["t"] == pytest.approx(case.at)
+    assert "error" in ticks[-1] and "q" in ticks[-2] and "tau" in ticks[-2]
