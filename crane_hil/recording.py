@@ -11,6 +11,12 @@ chunk finalisation, so no periodic latency spike in the loop); the file is flush
 system at least every ``flush_interval`` s of wall time, on every event and on close, so a killed
 run loses at most its last ``flush_interval`` of data. ``close`` writes the summary section
 (schemas, channels, statistics) and the footer.
+
+Number precision. :meth:`Recorder.write` writes every float at full precision (shortest repr, as
+``json`` does). :meth:`Recorder.write_tick`, the loop's path for the per-tick topics, writes them
+with 9 significant digits (``t`` exact): one bytes ``%``-format per message instead of ``json`` and
+``repr``, about twice as fast, and finer than any sensor or model in the loop (9 digits of a
+0.3 m position are 1 nm); numbers keep their decimal point, so they read back as floats.
 """
 
 from __future__ import annotations
@@ -244,6 +250,78 @@ def encode_message(message: Mapping[str, Any]) -> bytes:
         return _encoder.encode(_finite_or_none(message)).encode()
 
 
+_JSON_BOOL = {True: b"true", False: b"false"}
+#: 9 significant digits; ``#`` keeps the decimal point, so a number reads back as a float
+_NUMBER_FORMAT, _INTEGER_FORMAT, _BOOLEAN_FORMAT = b"%#.9g", b"%d", b"%s"
+
+
+class _TickTemplate:
+    """The JSON text of one per-tick topic's messages by a single bytes ``%``-format.
+
+    Built from the topic's schema in :data:`TOPICS`: the fields in schema order, vectors with their
+    fixed length. ``t`` is written with ``repr`` (exact, it equals log_time), other numbers with
+    9 significant digits, integers as integers, booleans as ``true``/``false``. :meth:`encode`
+    returns None when a message does not fit the template (a missing or extra field, a vector of
+    another length, a non-finite number): the caller then takes the general path.
+    """
+
+    def __init__(self, schema: Mapping[str, Any]) -> None:
+        pieces: list[bytes] = []
+        fields: list[tuple[str, str, int]] = []  # (name, item type, length; 0 = scalar)
+        for name, prop in schema["properties"].items():
+            kind = prop["type"]
+            length = 0
+            if kind == "array":
+                kind, length = prop["items"]["type"], prop["minItems"]
+                if prop["maxItems"] != length:
+                    raise ValueError(f"{schema['title']}.{name}: a template needs a fixed length")
+            if name == "t":
+                item = b"%r"
+            else:
+                item = {"number": _NUMBER_FORMAT, "integer": _INTEGER_FORMAT,
+                        "boolean": _BOOLEAN_FORMAT}[kind]
+            text = item if length == 0 else b"[" + b",".join([item] * length) + b"]"
+            pieces.append(json.dumps(name).encode() + b":" + text)
+            fields.append((name, kind, length))
+        self.format = b"{" + b",".join(pieces) + b"}"
+        static = self.format.replace(b"%r", b"").replace(_NUMBER_FORMAT, b"")
+        # a non-finite number prints as nan/inf: the check in encode needs the rest free of both
+        if b"nan" in static or b"inf" in static:
+            raise ValueError(f"{schema['title']}: field names must not contain 'nan' or 'inf'")
+        self.fields = tuple(fields)
+
+    def encode(self, t: float, message: Mapping[str, Any]) -> bytes | None:
+        if len(message) != len(self.fields) - ("t" not in message):
+            return None
+        values: list[Any] = []
+        try:
+            for name, kind, length in self.fields:
+                value = t if name == "t" else message[name]
+                if length:
+                    if type(value) is np.ndarray:
+                        value = value.tolist()
+                    if len(value) != length:
+                        return None
+                    values += map(_JSON_BOOL.__getitem__, value) if kind == "boolean" else value
+                elif kind == "boolean":
+                    values.append(_JSON_BOOL[value])
+                else:
+                    values.append(float(value) if name == "t" else value)
+            data = self.format % tuple(values)
+        except (KeyError, TypeError, ValueError):
+            return None
+        if b"nan" in data or b"inf" in data:
+            return None
+        return data
+
+
+#: per-tick topic -> its template for :meth:`Recorder.write_tick`
+_TICK_TEMPLATES = {
+    topic: _TickTemplate(schema) for topic, schema in TOPICS.items()
+    if "tick" in schema.get("properties", {})
+}
+
+
 def time_ns(t: float) -> int:
     """MCAP timestamp of loop time ``t`` (s): ``int(t * 1e9)`` ns."""
     if not t >= 0.0 or math.isinf(t):
@@ -341,6 +419,22 @@ class Recorder:
         if time.monotonic() - self._last_flush >= self.flush_interval:
             self.flush()
 
+    def write_tick(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
+        """:meth:`write` for the per-tick topics (those with a ``tick`` field), about 3x faster.
+
+        Numbers are written with 9 significant digits (``t`` exactly); everything else is as in
+        :meth:`write`. A message that does not match its schema's fields and vector lengths, or
+        holds NaN or infinity, goes through :meth:`write` unchanged (NaN/inf become null).
+        """
+        template = _TICK_TEMPLATES.get(topic)
+        data = template.encode(t, message) if template is not None else None
+        if data is None:
+            self.write(topic, t, message)
+            return
+        self._add(topic, t, data)
+        if time.monotonic() - self._last_flush >= self.flush_interval:
+            self.flush()
+
     def event(self, t: float, kind: str, message: str, **data: Any) -> None:
         """Record an event (start, stop, fault, reshaping-started, ...) and flush at once."""
         self._write(EVENTS, t, {"t": t, "kind": str(kind), "message": str(message), "data": data})
@@ -357,6 +451,9 @@ class Recorder:
         self._last_flush = time.monotonic()
 
     def _write(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
+        self._add(topic, t, encode_message(message))
+
+    def _add(self, topic: str, t: float, data: bytes) -> None:
         if self._closed:
             raise RecordingError(f"recording {self.path} is closed; cannot write {topic}")
         channel = self._channels.get(topic)
@@ -366,7 +463,7 @@ class Recorder:
         sequence = self._sequence[topic] = self._sequence[topic] + 1
         try:
             self._writer.add_message(
-                channel, log_time=stamp, data=encode_message(message), publish_time=stamp,
+                channel, log_time=stamp, data=data, publish_time=stamp,
                 sequence=sequence,
             )
         except OSError as exc:

@@ -4,8 +4,8 @@ Prints:
 * the simulation's speed as a ratio to real time at the default period (aim: >= 10x), with and
   without the MCAP recorder;
 * the median and p99 tick compute time of the loop against the bare Pinocchio calls one tick needs
-  (``RobotModel.terms``: one pass of kinematics, Jacobian, M, C, g), measured on the same postures in
-  the same process, as a ratio;
+  (``RobotModel.terms``: one pass of kinematics, Jacobian, M, C, g), measured on the same postures
+  in the same process, as a ratio;
 * the bare MuJoCo physics cost of one tick (two 1 ms steps) for reference.
 
 Run: ``.venv/bin/python tools/bench_sim.py [--duration 8]``.
@@ -31,7 +31,8 @@ def run_once(duration: float, record: bool) -> tuple[float, dict]:
     cfg = load_config(None, overrides={"experiment.duration": duration})
     session = sim_session(cfg)
     with tempfile.TemporaryDirectory() as tmp:
-        rec = Recorder(Path(tmp) / "bench.mcap", meta={"backend": "sim"}) if record else None
+        meta = {"backend": "sim", "period": cfg.loop.period}
+        rec = Recorder(Path(tmp) / "bench.mcap", meta=meta) if record else None
         session.recorder = rec
         wall = time.perf_counter()
         experiment = ClampExperiment(session, duration)
@@ -47,7 +48,7 @@ def pinocchio_floor(n: int = 4000) -> np.ndarray:
     cfg = load_config(None)
     session = sim_session(cfg)
     model = session.model
-    pm, pd = model.pin_model, model.pin_data
+    pm, pd = model.model, model.data
     frame = model.tcp_frame_id
     rng = np.random.default_rng(0)
     q0 = start_posture(cfg)
@@ -109,12 +110,12 @@ def main() -> None:
     print("tick compute (loop, recording)  median {:.3f} ms  p99 {:.3f} ms".format(
         stats_rec["compute_median_ms"], stats_rec["compute_p99_ms"]))
     print(f"bare Pinocchio calls per tick   median {f_med:.3f} ms  p99 {f_p99:.3f} ms")
-    print("RobotModel.terms per tick       median {:.3f} ms  p99 {:.3f} ms".format(
-        np.median(terms) * 1e3, np.percentile(terms, 99) * 1e3))
-    print("physics per tick (2 x 1 ms)     median {:.3f} ms".format(np.median(physics) * 1e3))
+    t_med, t_p99 = np.median(terms) * 1e3, np.percentile(terms, 99) * 1e3
+    print(f"RobotModel.terms per tick       median {t_med:.3f} ms  p99 {t_p99:.3f} ms")
+    print(f"physics per tick (2 x 1 ms)     median {np.median(physics) * 1e3:.3f} ms")
     print("ratio tick / bare Pinocchio     median {:.1f}  p99 {:.1f}".format(
         stats_rec["compute_median_ms"] / f_med, stats_rec["compute_p99_ms"] / f_p99))
-    print("ratio terms / bare Pinocchio    median {:.2f}".format(np.median(terms) / np.median(floor)))
+    print(f"ratio terms / bare Pinocchio    median {t_med / f_med:.2f}")
 
 
 if __name__ == "__main__":

@@ -39,7 +39,8 @@ def inverse_operational_mass(jacobian: np.ndarray,
     """ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6), and M̂⁻¹Jᵀ, (7, 6); M̂⁻¹ is applied by a solve."""
     mass_inv_jt = np.linalg.solve(mass, jacobian.T)
     inverse = jacobian @ mass_inv_jt
-    inverse = 0.5 * (inverse + inverse.T)
+    inverse += inverse.T  # numpy buffers the overlapping operands: the symmetric sum, in place
+    inverse *= 0.5
     return inverse, mass_inv_jt
 
 
@@ -51,8 +52,10 @@ def regularised_operational_mass(inverse: np.ndarray, mu: float) -> tuple[np.nda
     det = float(np.linalg.det(inverse))
     regularised = det < mu
     matrix = inverse + (mu - det) * _IDENTITY6 if regularised else inverse
-    operational = np.linalg.solve(matrix, _IDENTITY6)
-    return 0.5 * (operational + operational.T), det, regularised
+    operational = np.linalg.inv(matrix)  # the same LAPACK solve against I, less wrapping
+    operational += operational.T
+    operational *= 0.5
+    return operational, det, regularised
 
 
 def operational_space(jacobian: np.ndarray, mass: np.ndarray, mu: float) -> OperationalSpace:

@@ -54,11 +54,17 @@ derivative.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 STOPS = ("force-gate", "literal")
+
+
+def _norm(vector: np.ndarray) -> float:
+    """Euclidean norm of a small vector: np.linalg.norm's sqrt(x·x), without its overhead."""
+    return math.sqrt(vector @ vector)
 
 
 def excess_momentum(l_hat: np.ndarray, l_index: np.ndarray) -> np.ndarray:
@@ -131,20 +137,24 @@ class MotionReshaper:
         over = self._no_cap if force_over_cap is None else np.asarray(force_over_cap, dtype=bool)
         self._capped |= over
         self._f_filtered += self._alpha * (f_hat - self._f_filtered)
-        excess = excess_momentum(l_hat, np.where(self._capped, 0.0, self.l_index))
+        l_index = np.where(self._capped, 0.0, self.l_index) if self._capped.any() else self.l_index
+        excess = excess_momentum(l_hat, l_index)
         if self.stop == "force-gate":
             pushing = np.sign(l_hat) * self._f_filtered
             self._gate = ((self._gate | (pushing >= self.hysteresis_n) | over)
                           & ((pushing > 0.0) | over))
             self._capped &= self._gate
         active = self._gate & (excess != 0.0)
+        if not active.any():  # the common tick: nothing to reshape, the offset holds
+            return ReshapingStep(np.zeros(6), self._offset.copy(), np.zeros(6), np.zeros(6),
+                                 self._gate.copy(), active, self._f_filtered.copy())
         l_adj = np.where(active, excess, 0.0)
         velocity = inverse_mass @ l_adj
         acceleration = -(inverse_mass @ np.where(active, f_hat, 0.0))
         for part, limit in ((slice(0, 3), self.max_speed), (slice(3, 6), self.max_angular_speed)):
             if command_velocity is not None:
-                limit = limit + float(np.linalg.norm(command_velocity[part]))
-            speed = float(np.linalg.norm(velocity[part]))
+                limit = limit + _norm(command_velocity[part])
+            speed = _norm(velocity[part])
             if speed > limit:
                 velocity[part] *= limit / speed
                 acceleration[part] = 0.0  # at the cap the retreat moves at constant speed

@@ -206,13 +206,12 @@ class RobotModel:
         return float(sum(self._body_masses[name] for name in self._moving_bodies))
 
 
-_LOWER = np.tril_indices(N_JOINTS, -1)
+_UPPER = np.triu(np.ones((N_JOINTS, N_JOINTS), dtype=bool))
 
 
 def _symmetric_from_upper(upper: np.ndarray) -> np.ndarray:
     """Pinocchio fills the upper triangle of M only; return a read-only symmetric copy."""
-    mass = np.array(upper, dtype=float)
-    mass[_LOWER] = mass.T[_LOWER]
+    mass = np.where(_UPPER, upper, upper.T)  # one pass, a new array (half the cost of a copy+fill)
     mass.setflags(write=False)
     return mass
 
