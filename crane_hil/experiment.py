@@ -25,7 +25,7 @@ from crane_hil.errors import CraneHilError, SafetyFault, SensorTimeoutError
 from crane_hil.loop import Clock, FixedRateLoop, TickTiming
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile
-from crane_hil.safety import Supervisor, SupervisorConfig, TickSnapshot
+from crane_hil.safety import Supervisor, SupervisorConfig, TickSnapshot, history_as_json
 from crane_hil.transport.base import ArmBus, ArmState, ForceSensor, WrenchSample
 
 
@@ -123,7 +123,7 @@ class ClampExperiment:
                 if self.supervisor.fault_log:
                     s.recorder.write("/fault_log", self._t(), {
                         "t": self._t(), "fault": result_fault or "",
-                        "ticks": list(self.supervisor.fault_log)})
+                        "ticks": history_as_json(self.supervisor.fault_log)})
         return self.result
 
     # ---------------------------------------------------------------------------------------------
@@ -207,8 +207,9 @@ class ClampExperiment:
         rec = self.s.recorder
         if rec is not None:
             t = timing.deadline - self._t0
-            rec.write("/loop", t, {"t": t, "tick": timing.tick, "compute_s": timing.compute_s,
-                                   "lateness_s": timing.lateness_s, "overrun": timing.overrun})
+            rec.write_tick("/loop", t, {"tick": timing.tick, "compute_s": timing.compute_s,
+                                        "lateness_s": timing.lateness_s,
+                                        "overrun": timing.overrun})
         self.supervisor.observe_timing(timing)
 
     # ---------------------------------------------------------------------------------------------

@@ -144,6 +144,8 @@ class Supervisor:
         self._q_high = np.asarray(self.model.q_upper) - self.config.joint_limit_margin_rad
         self._dq_max = np.asarray(self.model.velocity_limit) * self.config.velocity_limit_scale
         self._frozen = _Counter()
+        self._box_low = np.asarray(self.config.workspace_min_m, dtype=float)
+        self._box_high = np.asarray(self.config.workspace_max_m, dtype=float)
         self._last_raw: tuple[int, ...] | None = None
         self.state = State.READY
 
@@ -161,8 +163,8 @@ class Supervisor:
         if retreat > self.config.max_retreat_m:
             self._trip(t, f"reshaped command {retreat * 1e3:.0f} mm away from the command "
                           f"(limit {self.config.max_retreat_m * 1e3:.0f} mm)", HOLD)
-        low, high = np.asarray(self.config.workspace_min_m), np.asarray(self.config.workspace_max_m)
-        if np.any(x_rsp < low) or np.any(x_rsp > high):
+        low, high = self._box_low, self._box_high
+        if (x_rsp < low).any() or (x_rsp > high).any():
             self._trip(t, f"reshaped command {np.round(x_rsp * 1e3, 1).tolist()} mm outside the "
                           f"workspace box {low.tolist()}..{high.tolist()} m", HOLD)
 
@@ -273,17 +275,29 @@ class Supervisor:
 
 
 def _history_entry(snap: TickSnapshot) -> dict[str, Any]:
-    entry: dict[str, Any] = {"t": snap.t, "tick": snap.tick}
-    if snap.state is not None:
-        entry.update(q=[float(v) for v in snap.state.q], dq=[float(v) for v in snap.state.dq],
-                     current=[float(v) for v in snap.state.current])
-    if snap.output is not None:
-        entry["tau"] = [float(v) for v in snap.output.tau]
-        entry["x"] = [float(v) for v in snap.output.x]
-    if snap.current is not None:
-        entry["goal_current"] = [float(v) for v in snap.current]
-    if snap.sensor is not None:
-        entry["F"] = [float(v) for v in snap.sensor.force]
-    if snap.error is not None:
-        entry["error"] = str(snap.error)
-    return entry
+    """One tick for the ring buffer. It keeps references (the arrays are read-only or fresh each
+    tick); :func:`history_as_json` converts them only when a fault is written."""
+    return {"t": snap.t, "tick": snap.tick, "state": snap.state, "output": snap.output,
+            "goal_current": snap.current, "sensor": snap.sensor,
+            "error": None if snap.error is None else str(snap.error)}
+
+
+def history_as_json(entries) -> list[dict[str, Any]]:
+    """The ring buffer as plain JSON-ready dicts (t, tick, q, dq, current, tau, x, F, error)."""
+    out = []
+    for e in entries:
+        item: dict[str, Any] = {"t": e["t"], "tick": e["tick"]}
+        if e["state"] is not None:
+            item.update(q=e["state"].q.tolist(), dq=e["state"].dq.tolist(),
+                        current=e["state"].current.tolist())
+        if e["output"] is not None:
+            item.update(tau=np.asarray(e["output"].tau).tolist(),
+                        x=np.asarray(e["output"].x).tolist())
+        if e["goal_current"] is not None:
+            item["goal_current"] = np.asarray(e["goal_current"]).tolist()
+        if e["sensor"] is not None:
+            item["F"] = e["sensor"].force.tolist()
+        if e["error"] is not None:
+            item["error"] = e["error"]
+        out.append(item)
+    return out

@@ -19,6 +19,7 @@ import numpy as np
 from crane_hil.errors import ConfigError
 from crane_hil.resources import data_file
 from crane_hil.sim.interface import Plant
+from crane_hil.transport.dynpick_protocol import cross3
 
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 #: damping ratio of the dummy's damper with the dummy's own moving mass, when no damping is given:
@@ -207,9 +208,12 @@ class MujocoClampPlant(Plant):
         force_on_sensor = -data.sensordata[self._force_adr]
         torque_on_sensor = -data.sensordata[self._torque_adr]
         lever = data.site_xpos[self._support_site] - data.site_xpos[self._sensor_site]
-        moment = torque_on_sensor + np.cross(lever, force_on_sensor)
-        rotation = data.site_xmat[self._sensor_site].reshape(3, 3)
-        return np.concatenate([rotation.T @ force_on_sensor, rotation.T @ moment])
+        moment = torque_on_sensor + cross3(lever, force_on_sensor)
+        rotation_t = data.site_xmat[self._sensor_site].reshape(3, 3).T
+        out = np.empty(6)
+        out[:3] = rotation_t @ force_on_sensor
+        out[3:] = rotation_t @ moment
+        return out
 
     # --- extras for tests and tools ------------------------------------------------------------
 

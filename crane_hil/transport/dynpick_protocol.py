@@ -201,6 +201,7 @@ class WrenchConverter:
         self.offset = _readonly(
             (0.0, 0.0, 0.0) if offset is None else offset, (3,), "mounting_offset"
         )
+        self._has_offset = bool(np.any(self.offset))
         self.zero = _readonly(np.full(6, float(profile.zero_count)), (6,))
 
     def set_zero(self, zero) -> None:
@@ -208,13 +209,16 @@ class WrenchConverter:
         self.zero = _readonly(zero, (6,))
 
     def saturated(self, counts) -> tuple[bool, ...]:
-        low, high = self.profile.saturation_low, self.profile.saturation_high
-        return tuple(bool(c <= low or c >= high) for c in counts)
+        counts = np.asarray(counts)
+        flags = (counts <= self.profile.saturation_low) | (counts >= self.profile.saturation_high)
+        return tuple(flags.tolist())
 
     def sample(self, t: float, counts) -> WrenchSample:
         wrench = counts_to_wrench(counts, self.zero, self.profile, self.sensitivity)
         force = self.rotation @ wrench[:3]
-        torque = self.rotation @ wrench[3:] + np.cross(self.offset, force)
+        torque = self.rotation @ wrench[3:]
+        if self._has_offset:
+            torque = torque + cross3(self.offset, force)
         return WrenchSample(
             t=t,
             force=force,
@@ -222,6 +226,13 @@ class WrenchConverter:
             saturated=self.saturated(counts),
             raw=tuple(int(c) for c in counts),
         )
+
+
+def cross3(a, b) -> np.ndarray:
+    """a x b for two 3-vectors (np.cross costs ~20 us a call; this ~2 us)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
 
 
 def _readonly(values, shape: tuple[int, ...], name: str = "value") -> np.ndarray:
