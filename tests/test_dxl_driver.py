@@ -188,3 +188,46 @@ def test_return_delay_time_failure_only_warns(emulator):
         warnings.simplefilter("error")
         with DynamixelArmBus(emulator.path, **LOOSE) as bus:
             bus.read_state()
+
+
+def test_ctrl_c_inside_a_transaction_does_not_block_close(emulator):
+    """A KeyboardInterrupt in the SDK's receive loop used to leave the port 'in use': every
+    later transaction answered COMM_PORT_BUSY and close() sent nothing (torque stayed on)."""
+    bus = DynamixelArmBus(emulator.path, **LOOSE)
+    bus.open()
+    bus.read_state()
+    bus.write_currents(np.full(7, 0.05))
+    bus.enable_torque()
+    original = bus._port.readPort
+
+    def interrupted(length):
+        raise KeyboardInterrupt
+
+    bus._port.readPort = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        bus.read_state()
+    bus._port.readPort = original
+    bus.close()
+    assert [m.torque_on for m in emulator.motors.values()] == [False] * 7
+    assert [m.value("goal_current") for m in emulator.motors.values()] == [0] * 7
+
+
+def test_reads_wait_in_select_not_in_a_spin(emulator):
+    """While a reply is awaited the driver sleeps: a 20 ms delayed reply costs ~no CPU."""
+    bus = DynamixelArmBus(emulator.path, **LOOSE)
+    bus.open()
+    emulator.inject("delay", ms=20, count=5)
+    cpu, wall = time.process_time(), time.perf_counter()
+    for _ in range(5):
+        bus.read_state()
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    bus.close()
+    assert wall >= 0.1 and cpu < 0.3 * wall
+
+
+def test_pty_ports_get_a_period_based_timeout_margin(emulator):
+    from crane_hil.transport.dynamixel import SERIAL_MARGIN_MS, is_pseudo_terminal, loop_margin_ms
+
+    assert is_pseudo_terminal(emulator.path) and not is_pseudo_terminal("/dev/null")
+    assert loop_margin_ms(emulator.path, 0.002) == pytest.approx(4.0)
+    assert loop_margin_ms("/dev/ttyUSB-none", 0.002) == SERIAL_MARGIN_MS

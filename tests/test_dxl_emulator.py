@@ -273,11 +273,27 @@ def test_faults_drop_corrupt_delay(emu):
     t = time.perf_counter()
     assert ph.ping(port, 2)[1] == OK
     assert time.perf_counter() - t >= 0.010
-    emulator.inject("drop", at=emulator.now() + 0.05)
+    assert emulator.stats["dropped"] == 2 and emulator.stats["corrupted"] == 1
+
+
+def test_fault_time_counts_from_the_first_torque_enable(emu):
+    """``at=`` is on the run clock: a fault never fires before torque comes on, and fires ``at``
+    seconds after the first Torque Enable = 1 (not after the emulator started)."""
+    emulator, port, ph = emu
+    emulator.inject("drop", at=0.05)
+    time.sleep(0.08)
+    assert emulator.run_time() is None
+    assert ph.ping(port, 2)[1] == OK                                # torque never came on
+    assert ph.write1ByteTxRx(port, 4, 64, 1) == (OK, 0)              # the run starts here
+    enabled = time.monotonic()
     assert ph.ping(port, 2)[1] == OK
-    time.sleep(0.06)
+    while time.monotonic() - enabled < 0.045:
+        assert ph.ping(port, 2)[1] == OK
+    time.sleep(0.01)
     assert ph.ping(port, 2)[1] == sdk.COMM_RX_TIMEOUT
-    assert emulator.stats["dropped"] == 3 and emulator.stats["corrupted"] == 1
+    fired = [e for e in emulator.events if e[1] == "fault"]
+    assert len(fired) == 1 and 0.05 <= fired[0][0] < 0.07
+    assert [e[1] for e in emulator.events][0] == "start"
 
 
 def test_fault_at_tick(emu_factory):
@@ -320,3 +336,101 @@ def test_client_closing_its_port_does_not_kill_the_emulator(emu):
     assert ph.ping(again, 2)[1] == OK
     again.closePort()
     port.openPort()
+
+
+class _Sink:
+    """A truth sink that keeps what it is given (the interface TruthLog implements)."""
+
+    def __init__(self):
+        self.samples, self.events = [], []
+
+    def on_sample(self, sample):
+        self.samples.append(sample)
+
+    def on_event(self, t, kind, message, data):
+        self.events.append((t, kind, data))
+
+
+def _torque_on(port, ph, ids=IDS):
+    for i in ids:
+        assert ph.write1ByteTxRx(port, i, 64, 1) == (OK, 0)
+
+
+def test_plant_held_until_the_first_torque_enable_then_sampled_every_period(emu_factory):
+    sink = _Sink()
+    emulator, port, ph = emu_factory(truth=sink, truth_period=0.002)
+    emulator.plant.apply_joint_torques(np.ones(7))        # would move the plant if it ran
+    time.sleep(0.05)
+    assert ph.ping(port, 2)[1] == OK
+    assert emulator.plant.time == 0.0 and sink.samples == []
+    _torque_on(port, ph, (3,))
+    time.sleep(0.05)
+    assert ph.ping(port, 2)[1] == OK
+    assert 0.05 <= emulator.plant.time < 0.2
+    ticks = [s.tick for s in sink.samples]
+    assert ticks == list(range(len(ticks))) and len(ticks) >= 25
+    assert [s.t for s in sink.samples] == pytest.approx([0.002 * k for k in ticks])
+    first = sink.samples[0]
+    assert first.torque_enabled == (False, True, False, False, False, False, False)
+    assert first.watchdog_tripped == (False,) * 7 and first.impulse.tolist() == [0.0] * 3
+    assert sink.events[0][:2] == (0.0, "start")
+
+
+def test_voltage_and_disconnect_faults_on_the_run_clock(emu_factory):
+    sink = _Sink()
+    emulator, port, ph = emu_factory(truth=sink, faults=(
+        parse_fault("voltage:v=9.0,at=0.03"), parse_fault("disconnect:at=0.3")))
+    assert ph.read2ByteTxRx(port, 2, 144)[0] == 120                  # 12.0 V
+    time.sleep(0.1)
+    assert ph.read2ByteTxRx(port, 2, 144)[0] == 120                  # the run has not started
+    _torque_on(port, ph, (2,))
+    time.sleep(0.04)
+    assert [ph.read2ByteTxRx(port, i, 144)[0] for i in IDS] == [90] * 7
+    ph.reboot(port, 5)
+    assert ph.read2ByteTxRx(port, 5, 144)[0] == 90                   # the supply, not the RAM
+    assert not emulator.disconnected
+    while emulator.run_time() < 0.32:
+        time.sleep(0.01)
+    assert emulator.disconnected
+    with pytest.raises(OSError):                                     # the pty is gone
+        for _ in range(3):
+            port.ser.write(b"\xff\xff\xfd\x00\x02\x03\x00\x01\x00\x00")
+            port.ser.read(16)
+            time.sleep(0.01)
+    fired = [(t, data["fault"]) for t, kind, data in sink.events if kind == "fault"]
+    assert [f for _, f in fired] == ["voltage:v=9,at=0.03", "disconnect:at=0.3"]
+    assert 0.03 <= fired[0][0] < 0.045 and 0.3 <= fired[1][0] < 0.315
+
+
+def test_sensor_faults_are_handed_over_when_due(emu_factory):
+    handed = []
+    emulator, port, ph = emu_factory(sensor_faults=handed.append, faults=(
+        parse_fault("ft-saturate:axis=4,level=low,at=0.02"), parse_fault("ft-silent:tick=1")))
+    _torque_on(port, ph, (2,))
+    time.sleep(0.05)
+    assert [f.kind for f in handed] == ["ft-saturate"] and handed[0].axis == 4
+    write = sdk.GroupSyncWrite(port, ph, 102, 2)
+    for i in IDS:
+        write.addParam(i, [0, 0])
+    write.txPacket()
+    ph.ping(port, 2)
+    assert [f.kind for f in handed] == ["ft-saturate", "ft-silent"]
+
+
+def test_watchdog_trips_at_its_deadline_and_is_reported(emu_factory):
+    sink = _Sink()
+    emulator, port, ph = emu_factory(truth=sink)
+    for i in IDS:
+        assert ph.write1ByteTxRx(port, i, 98, 5) == (OK, 0)          # 100 ms
+        assert ph.write2ByteTxRx(port, i, 102, 50) == (OK, 0)
+    _torque_on(port, ph)
+    time.sleep(0.25)
+    trips = [(t, data) for t, kind, data in sink.events if kind == "watchdog"]
+    assert len(trips) == 1 and trips[0][1]["ids"] == list(IDS)
+    t, data = trips[0]
+    assert 0.100 <= t - data["last_instruction_t"] <= 0.1002
+    after = [s for s in sink.samples if s.t >= t]
+    assert after[0].t - t <= 0.002 and all(s.current.tolist() == [0.0] * 7 for s in after)
+    assert all(s.watchdog_tripped == (True,) * 7 for s in after)
+    before = [s for s in sink.samples if s.t < t - 0.002]
+    assert all(s.current[0] == pytest.approx(50 * 0.00269) for s in before)

@@ -2,19 +2,29 @@
 
 One process owns the MuJoCo plant (arm + impactor + dummy). It prints exactly one JSON line on
 stdout, ``{"arm": "/dev/pts/N", "ft": "/dev/pts/M"}``, then serves until SIGINT or SIGTERM (exit 0).
+The arm rests at the start posture until the first torque enable; that moment is t = 0 of the run
+clock, which ``--fault ... at=T`` and the ground-truth log (``--log PATH``) use.
 Faults: ``--fault SPEC`` (repeatable), forms: drop:id=3,at=2.5,count=5 | corrupt:id=4,at=1.0 |
-delay:ms=10,at=3 | hwerror:id=5,bits=0x20,at=4 (at = s since start, or tick=N Goal Current writes).
+delay:ms=10,at=3 | hwerror:id=5,bits=0x20,at=4 | voltage:v=9.0,at=T | disconnect:at=T |
+ft-silent:at=T | ft-freeze:at=T | ft-saturate:axis=2,at=T | ft-garble:at=T,count=N
+(at = s since the first torque enable, tick = N Goal Current Sync Writes).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
 import threading
 
 from crane_hil.errors import ConfigError
+
+#: GIL switch interval of the emulator process, s: a thread woken by a request gets the
+#: interpreter within this (Python's default, 5 ms, would let the log writer delay a reply by
+#: more than a 2 ms control period)
+SWITCH_INTERVAL = 2e-4
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -28,43 +38,64 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="delay replies by their wire time at --baud plus Return Delay Time")
     parser.add_argument("--no-stuff", action="store_true",
                         help="do not byte-stuff status packets")
-    parser.add_argument("--period", type=float, default=0.002, help="lock-step period, s")
+    parser.add_argument("--period", type=float, default=0.002,
+                        help="lock-step period and ground-truth sampling period, s "
+                             "(default 0.002)")
     parser.add_argument("--dummy-stiffness", type=float, default=0.7, metavar="N/mm",
                         help="dummy stiffness, N/mm (default 0.7; 75 = ISO/TS 15066 hand)")
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                        help="inject a fault (repeatable), e.g. drop:id=3,at=2.5,count=5")
+                        help="inject a fault (repeatable), e.g. drop:id=3,at=2.5,count=5; "
+                             "at = s since the first torque enable")
     parser.add_argument("--no-ft", action="store_true", help="do not start the force sensor")
+    parser.add_argument("--log", metavar="PATH",
+                        help="record the ground truth (plant and motors) to this MCAP file")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from crane_hil.emulator.dxl_bus import DynamixelBusEmulator, parse_fault
+    from crane_hil.emulator.faults import SENSOR_KINDS
 
     faults = tuple(parse_fault(spec) for spec in args.fault)
     if not args.period > 0:
         raise ConfigError(f"--period must be > 0 s, got {args.period}")
     if not args.dummy_stiffness > 0:
         raise ConfigError(f"--dummy-stiffness must be > 0 N/mm, got {args.dummy_stiffness}")
+    if args.no_ft and any(f.kind in SENSOR_KINDS for f in faults):
+        raise ConfigError("ft-* faults need the force sensor; drop --no-ft")
     from crane_hil.sim.plant import MujocoClampPlant
 
+    sys.setswitchinterval(SWITCH_INTERVAL)
     plant = MujocoClampPlant(dummy_stiffness=args.dummy_stiffness * 1000.0)
+    truth = None
+    if args.log:
+        from crane_hil.emulator.truth import TruthLog
+
+        truth = TruthLog(args.log, args.period, config={
+            "dummy_stiffness": args.dummy_stiffness, "lockstep": args.lockstep,
+            "wire_time": args.wire_time, "baud": args.baud,
+            "faults": [f.describe() for f in faults], "time_base": "s since the first torque "
+            "enable"})
+    ft = None
     arm = DynamixelBusEmulator(plant, stuff_replies=not args.no_stuff, wire_time=args.wire_time,
                                baud=args.baud, lockstep=args.lockstep, period=args.period,
-                               faults=faults)
+                               faults=faults, truth=truth,
+                               sensor_faults=lambda fault: _sensor_fault(ft, fault))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    ft = None
     paths = {"arm": arm.start()}
     try:
         if not args.no_ft:
-            try:
-                from crane_hil.emulator.dynpick_serial import DynPickSerialEmulator
-            except ModuleNotFoundError:
-                DynPickSerialEmulator = None  # noqa: N806
-            if DynPickSerialEmulator is not None:
-                ft = DynPickSerialEmulator(plant)
-                paths["ft"] = ft.start()
+            from crane_hil.emulator.dynpick_serial import DynPickSerialEmulator
+
+            ft = DynPickSerialEmulator(plant)
+            paths["ft"] = ft.start()
+        # everything built so far lives as long as the process: keep it out of the collector's
+        # full passes, which otherwise stop every thread for 10-30 ms now and then (a reply that
+        # late makes the driver's read time out)
+        gc.collect()
+        gc.freeze()
         print(json.dumps(paths), flush=True)
         while not stop.wait(0.2):
             if arm.error is not None:
@@ -75,4 +106,22 @@ def run(args: argparse.Namespace) -> int:
         arm.stop()
         if ft is not None:
             ft.stop()
+        if truth is not None:
+            truth.close()
+            if truth.error is not None:
+                print(f"crane-hil emulate: error: ground-truth log {args.log}: {truth.error}",
+                      file=sys.stderr)
     return 0
+
+
+def _sensor_fault(ft, fault) -> None:
+    """Start an ``ft-*`` fault on the DynPick emulator (called from the bus thread)."""
+    if ft is None:
+        return
+    kind = fault.kind.removeprefix("ft-")
+    if kind == "saturate":
+        ft.inject(kind, axis=fault.axis, level=fault.level)
+    elif kind == "garble":
+        ft.inject(kind, count=int(fault.count))
+    else:
+        ft.inject(kind)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import gc
 import signal
 import sys
 from pathlib import Path
@@ -106,6 +107,13 @@ def _build_session(args: argparse.Namespace, cfg: Config) -> tuple[Session, str]
                        start_tolerance_deg=args.start_tolerance_deg), "dynamixel"
 
 
+def _motor_state(experiment: ClampExperiment | None) -> str:
+    if experiment is not None and getattr(experiment, "stopped_cleanly", False):
+        return "motors at zero current, torque off"
+    return ("the bus did not confirm the stop: the Bus Watchdog stops the motors within its "
+            "time; check the arm")
+
+
 def run(args: argparse.Namespace) -> int:
     from crane_hil.recording import Recorder
     from crane_hil.summary import format_summary, summarize_log, write_summary_json
@@ -131,17 +139,18 @@ def run(args: argparse.Namespace) -> int:
             session.recorder = recorder
             experiment = ClampExperiment(session, cfg.experiment.duration)
             try:
+                gc.freeze()  # start-up heap out of full GC passes (10-30 ms stalls at 2 ms)
                 experiment.run()
             except SafetyFault as fault:
                 print(f"crane-hil run: safety stop: {fault}", file=sys.stderr)
                 exit_code = 3
     except KeyboardInterrupt:
-        print("crane-hil run: interrupted (Ctrl-C): motors at zero current, torque off; "
-              f"recording closed: {log_path}", file=sys.stderr)
+        print(f"crane-hil run: interrupted (Ctrl-C): {_motor_state(experiment)}; recording "
+              f"closed: {log_path}", file=sys.stderr)
         exit_code = 130
     except Terminated:
-        print(f"crane-hil run: terminated (SIGTERM): motors at zero current, torque off; "
-              f"recording closed: {log_path}", file=sys.stderr)
+        print(f"crane-hil run: terminated (SIGTERM): {_motor_state(experiment)}; recording "
+              f"closed: {log_path}", file=sys.stderr)
         exit_code = 143
     finally:
         signal.signal(signal.SIGTERM, previous)

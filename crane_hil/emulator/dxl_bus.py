@@ -10,19 +10,31 @@ Physics: each motor's effective goal current times the joint's torque constant (
 Kt) is the plant's joint torque, held until it changes (0 with torque off). The plant is advanced
 either against wall time (default: before every packet is handled and every ``period`` while idle,
 ``plant.advance_to(elapsed)``) or in lock-step (``lockstep=True``: each Sync Write of Goal Current
-advances it by exactly ``period`` and nothing else does). The emulator clock (Realtime Tick, Bus
-Watchdog, fault times) is wall time since ``start()`` or, in lock-step, the plant's time; so in
-lock-step the watchdog never trips.
+advances it by exactly ``period`` and nothing else does).
+
+Against wall time the plant stays at rest at ``q0`` until the first Torque Enable = 1 any motor
+accepts (``hold_until_torque=True``, the default): the arm is held at the start posture, as an
+operator's hand or a stand would hold a real one, instead of falling while the driver sets up.
+That moment starts the *run clock* (:meth:`DynamixelBusEmulator.run_time`): plant time, the
+ground-truth log and fault times (``at=``) all count from it. After it the physics never stops,
+whatever the motors do (an arm whose torque goes off falls).
+
+The emulator clock (Realtime Tick, Bus Watchdog) is wall time since ``start()`` or, in lock-step,
+the plant's time; so in lock-step the watchdog never trips.
 
 Wire time (``wire_time=True``): a packet occupies the bus for 10 bits per byte at ``baud``; each
 status packet waits for the request (and the previous reply) plus the motor's Return Delay Time
 (2 us per LSB), and is written to the pty when its last byte would have arrived.
 
-Faults (:class:`Fault`, from ``faults=`` or :meth:`DynamixelBusEmulator.inject` at run time):
-``drop`` the next N replies, ``corrupt`` the CRC of the next N replies, ``delay`` the next N
-replies by X ms, ``hwerror`` latch Hardware Error bits on an ID; each fires at a time (``at``, s on
-the emulator clock) or tick (``tick``, number of Goal Current Sync Writes), or at once. See
-:func:`parse_fault` for the text form the CLI takes.
+Faults (:class:`~crane_hil.emulator.faults.Fault`, from ``faults=`` or
+:meth:`DynamixelBusEmulator.inject` at run time; kinds and the text form in
+:mod:`crane_hil.emulator.faults`): reply faults, motor faults (``hwerror``, ``voltage``), the port
+going away (``disconnect``), and force-sensor faults, which are handed to ``sensor_faults`` (a
+callable) when they fire.
+
+Ground truth: with ``truth=`` (a :class:`TruthSink`, e.g. :class:`~crane_hil.emulator.truth.
+TruthLog`) the plant and motor state are sampled every ``truth_period`` of plant time from the run
+start, and events (start, faults, watchdog trips, stop) are reported with their run-clock time.
 """
 
 from __future__ import annotations
@@ -30,95 +42,45 @@ from __future__ import annotations
 import collections
 import contextlib
 import errno
-import math
 import os
-import re
 import select
 import termios
 import threading
 import time
 import tty
-from dataclasses import dataclass
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
 from crane_hil.emulator import protocol2 as p2
 from crane_hil.emulator.dxl_motor import DxlMotor
-from crane_hil.errors import ConfigError
+from crane_hil.emulator.faults import (
+    FAULT_FORMS,
+    FAULT_KINDS,
+    REPLY_KINDS,
+    SENSOR_KINDS,
+    Fault,
+    parse_fault,
+)
+from crane_hil.emulator.truth import TruthSample
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
 
 #: the article's start posture (SPEC sec. 4), degrees, J1..J7
 START_POSTURE_DEG = (0.0, -20.0, 0.0, -90.0, 0.0, -70.0, 0.0)
 GOAL_CURRENT_ADDRESS = 102
-FAULT_KINDS = ("drop", "corrupt", "delay", "hwerror")
-FAULT_FORMS = ("drop:id=3,at=2.5,count=5", "corrupt:id=4,at=1.0[,count=N]",
-               "delay:ms=10,at=3[,id=N][,count=N]", "hwerror:id=5,bits=0x20,at=4")
+#: a watchdog trips once the silence exceeds its timeout: checked this long after it, s
+WATCHDOG_MARGIN_S = 1e-4
+__all__ = ["FAULT_FORMS", "FAULT_KINDS", "DynamixelBusEmulator", "Fault", "parse_fault"]
 
 
-@dataclass
-class Fault:
-    """One injected fault.
+class TruthSink(Protocol):
+    """Where the ground truth goes (:class:`~crane_hil.emulator.truth.TruthLog` is one)."""
 
-    kind: "drop", "corrupt", "delay" or "hwerror"; dxl_id: the motor it concerns (None = any reply,
-    not allowed for hwerror); count: replies affected (drop/corrupt/delay; ``math.inf`` = all from
-    then on); ms: delay; bits: Hardware Error Status bits; at / tick: when it becomes active
-    (emulator clock s / Goal Current Sync Write count); neither = at once.
-    """
+    def on_sample(self, sample: TruthSample) -> None: ...
 
-    kind: str
-    dxl_id: int | None = None
-    count: float = 1
-    ms: float = 0.0
-    bits: int = 0
-    at: float | None = None
-    tick: int | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            allowed = ", ".join(FAULT_KINDS)
-            raise ConfigError(f"unknown fault kind {self.kind!r}; allowed: {allowed}")
-        if self.kind == "hwerror" and (self.dxl_id is None or not 0 < self.bits <= 0xFF):
-            raise ConfigError("a hwerror fault needs id=N and bits=0x01..0xFF")
-        if self.kind == "delay" and self.ms <= 0:
-            raise ConfigError("a delay fault needs ms > 0")
-        if self.count <= 0:
-            raise ConfigError("fault count must be >= 1 (or 'all')")
-
-    def due(self, now: float, tick: int) -> bool:
-        if self.at is not None and now < self.at:
-            return False
-        return not (self.tick is not None and tick < self.tick)
-
-
-def parse_fault(spec: str) -> Fault:
-    """Parse ``kind:key=value,...`` (see :data:`FAULT_FORMS`); ConfigError lists the forms."""
-    allowed = "; ".join(FAULT_FORMS)
-    m = re.fullmatch(r"\s*(\w+)\s*:\s*(.*)", spec)
-    if not m or m.group(1) not in FAULT_KINDS:
-        raise ConfigError(f"bad fault {spec!r}; allowed forms: {allowed}")
-    kind, rest = m.group(1), m.group(2)
-    keys = {"id": int, "at": float, "tick": int, "count": float, "ms": float, "bits": int}
-    args: dict[str, object] = {}
-    for item in filter(None, (s.strip() for s in rest.split(","))):
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or key not in keys:
-            raise ConfigError(f"bad fault {spec!r}: {item!r}; allowed forms: {allowed}")
-        try:
-            if key == "count" and value.strip() == "all":
-                args[key] = math.inf
-            else:
-                args[key] = int(value, 0) if keys[key] is int else float(value)
-        except ValueError:
-            raise ConfigError(f"bad fault {spec!r}: {item!r} is not a number; "
-                              f"allowed forms: {allowed}") from None
-    if "id" in args:
-        args["dxl_id"] = args.pop("id")
-    try:
-        return Fault(kind, **args)  # type: ignore[arg-type]
-    except ConfigError as exc:
-        raise ConfigError(f"bad fault {spec!r}: {exc}; allowed forms: {allowed}") from None
+    def on_event(self, t: float, kind: str, message: str, data: dict[str, Any]) -> None: ...
 
 
 class DynamixelBusEmulator:
@@ -127,13 +89,20 @@ class DynamixelBusEmulator:
     plant: the physics (a :class:`~crane_hil.sim.interface.Plant`); it is reset to ``q0`` (rad,
     default :data:`START_POSTURE_DEG`) on ``start()`` unless ``reset_plant=False``.
     profile: arm profile name or object; stuff_replies: byte-stuff status packets as real motors
-    do; wire_time / baud: emulate the wire; lockstep / period: see the module docstring.
+    do; wire_time / baud: emulate the wire; lockstep / period: see the module docstring;
+    hold_until_torque: keep the plant at rest until the first torque enable (wall-time mode).
+    truth / truth_period: ground-truth sink and its sampling period (s of plant time; default
+    ``period``); sensor_faults: called with each ``ft-*`` fault when it fires.
+    ``events`` keeps every reported event as (t, kind, message, data), t on the run clock.
     """
 
     def __init__(self, plant: Plant, profile: str | ArmProfile = "crane_x7",
                  stuff_replies: bool = True, wire_time: bool = False, baud: int = 3_000_000,
                  lockstep: bool = False, period: float = 0.002, faults: tuple[Fault, ...] = (),
-                 q0: np.ndarray | None = None, reset_plant: bool = True) -> None:
+                 q0: np.ndarray | None = None, reset_plant: bool = True,
+                 hold_until_torque: bool = True, truth: TruthSink | None = None,
+                 truth_period: float | None = None,
+                 sensor_faults: Callable[[Fault], None] | None = None) -> None:
         self.plant = plant
         self.arm = load_arm_profile(profile) if isinstance(profile, str) else profile
         self.stuff_replies = stuff_replies
@@ -143,15 +112,23 @@ class DynamixelBusEmulator:
         self.period = float(period)
         self.q0 = np.radians(START_POSTURE_DEG) if q0 is None else np.asarray(q0, dtype=float)
         self.reset_plant = reset_plant
+        self.hold_until_torque = hold_until_torque
+        self.truth = truth
+        self.truth_period = float(truth_period or period)
+        self.sensor_faults = sensor_faults
         self.motors: dict[int, DxlMotor] = {
             j.dxl_id: DxlMotor(j.motor, j.dxl_id) for j in self.arm.joints
         }
         self._index = {j.dxl_id: i for i, j in enumerate(self.arm.joints)}
+        self._joint_motors = [self.motors[j.dxl_id] for j in self.arm.joints]
+        self._counts: list[int] = [0] * self.arm.n_joints
         self._faults: list[Fault] = list(faults)
         self._faults_lock = threading.Lock()
         self.ticks = 0
         self.write_log: collections.deque[tuple[float, int, int, bytes]] = collections.deque(
             maxlen=20000)
+        self.events: collections.deque[tuple[float, str, str, dict]] = collections.deque(
+            maxlen=1000)
         self.stats = collections.Counter()
         self._master: int | None = None
         self._slave: int | None = None
@@ -159,6 +136,14 @@ class DynamixelBusEmulator:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._t0 = 0.0
+        self._plant_t0 = 0.0
+        self._run_origin: float | None = None   # emulator clock at the first torque enable
+        self._truth_t0 = 0.0                    # plant time at the first torque enable
+        self._next_sample = 0
+        self._impulse0 = np.zeros(3)
+        self._last_instruction_at = 0.0
+        self._tripped: set[int] = set()
+        self._disconnected = False
         self._bus_free_at = 0.0
         self._torques = np.zeros(self.arm.n_joints)
         self.error: BaseException | None = None
@@ -167,6 +152,11 @@ class DynamixelBusEmulator:
     @property
     def path(self) -> str | None:
         return self._path
+
+    @property
+    def disconnected(self) -> bool:
+        """True once a ``disconnect`` fault closed the pty."""
+        return self._disconnected
 
     def start(self) -> str:
         """Open the pty, reset the plant, start serving; returns the slave path ("/dev/pts/N")."""
@@ -184,6 +174,7 @@ class DynamixelBusEmulator:
             self._plant_t0 = self.plant.time
         self._t0 = time.monotonic()
         now = self.now()
+        self._last_instruction_at = now
         for motor in self.motors.values():
             motor.last_instruction_at = now
             motor.tick_origin = now
@@ -194,11 +185,15 @@ class DynamixelBusEmulator:
         return self._path
 
     def stop(self) -> None:
-        """Stop serving and close the pty. Idempotent."""
-        self._stop.set()
+        """Stop serving and close the pty (a ``stop`` event goes to the truth sink). Idempotent."""
         if self._thread is not None:
+            self._stop.set()
             self._thread.join(timeout=2.0)
             self._thread = None
+            self._emit("stop", "emulator stopped", ticks=self.ticks)
+        self._close_pty()
+
+    def _close_pty(self) -> None:
         for fd in (self._master, self._slave):
             if fd is not None:
                 with contextlib.suppress(OSError):
@@ -212,17 +207,92 @@ class DynamixelBusEmulator:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    # -- clock and physics -------------------------------------------------------------------
+    # -- clocks and physics ------------------------------------------------------------------
     def now(self) -> float:
         """Emulator clock, s: wall time since start, or plant time in lock-step mode."""
         if self.lockstep:
             return self.plant.time - self._plant_t0
         return time.monotonic() - self._t0
 
-    def _advance_wall(self) -> None:
-        if not self.lockstep:
-            with self.plant.lock:
-                self.plant.advance_to(self._plant_t0 + time.monotonic() - self._t0)
+    def run_time(self) -> float | None:
+        """Run clock, s: since the first torque enable the emulator accepted (None before)."""
+        if self._run_origin is None:
+            return None
+        return self.now() - self._run_origin
+
+    def _start_run(self, now: float) -> None:
+        """The first Torque Enable = 1: start the run clock (and the physics, if held)."""
+        self._run_origin = now
+        with self.plant.lock:
+            self._truth_t0 = self.plant.time
+        self._next_sample = 0
+        self._emit("start", "first torque enable: the run clock starts", at=now, ticks=self.ticks)
+        self._sample_due(self._truth_t0)
+
+    def _advance_wall(self, at: float) -> None:
+        """Advance the plant to emulator-clock time ``at`` (wall-time mode; no-op in lock-step
+        and, with ``hold_until_torque``, before the run starts)."""
+        if self.lockstep:
+            return
+        if self._run_origin is None:
+            if self.hold_until_torque:
+                return
+            target = self._plant_t0 + at
+        else:
+            target = self._truth_t0 + at - self._run_origin
+        self._advance_plant(target)
+
+    def _catch_up(self) -> float:
+        """Advance the plant to now; a Bus Watchdog that expired since the last instruction trips
+        on the way, at its deadline (in the physics and in the events too), however late this
+        thread got to run. Returns now (emulator clock)."""
+        now = self.now()
+        while True:
+            timeouts = [t for m in self._joint_motors if (t := m.watchdog_timeout_s) is not None]
+            if not timeouts:
+                break
+            deadline = self._last_instruction_at + min(timeouts) + WATCHDOG_MARGIN_S
+            if deadline > now:
+                break
+            self._advance_wall(deadline)
+            for motor in self._joint_motors:
+                motor.update_clock(deadline)
+            self._check_watchdogs(self._last_instruction_at, deadline)
+            self._update_torques()
+        self._advance_wall(now)
+        return now
+
+    def _advance_plant(self, target: float) -> None:
+        """Step the plant to ``target`` (plant time, s), sampling the truth on the way."""
+        with self.plant.lock:
+            if self.truth is not None and self._run_origin is not None:
+                while True:
+                    at = self._truth_t0 + self._next_sample * self.truth_period
+                    if at > target + 1e-9:
+                        break
+                    self.plant.advance_to(at)
+                    self._sample_due(at)
+            self.plant.advance_to(target)
+
+    def _sample_due(self, at: float) -> None:
+        """Hand the truth sink sample number ``_next_sample`` (plant time ``at``)."""
+        if self.truth is None:
+            return
+        arm, motors = self.arm, self._joint_motors
+        with self.plant.lock:
+            q, dq = self.plant.joint_positions(), self.plant.joint_velocities()
+            force, impulse = self.plant.contact_force(), self.plant.contact_impulse()
+        if self._next_sample == 0:
+            self._impulse0 = impulse
+        self.truth.on_sample(TruthSample(
+            t=self._next_sample * self.truth_period, tick=self._next_sample, q=q, dq=dq,
+            current=arm.counts_to_current([m.effective_goal_current() for m in motors]),
+            goal_current=arm.counts_to_current([m.value("goal_current") for m in motors]),
+            torque_enabled=tuple(m.torque_on for m in motors),
+            watchdog_tripped=tuple(m.watchdog_tripped for m in motors),
+            hardware_error=tuple(m.hardware_error for m in motors),
+            force=force, impulse=impulse - self._impulse0))
+        self._next_sample += 1
 
     def _refresh_present(self, now: float) -> None:
         with self.plant.lock:
@@ -235,8 +305,11 @@ class DynamixelBusEmulator:
             motor.set_present(pos[i], vel[i], now)
 
     def _update_torques(self) -> None:
-        counts = np.array([self.motors[j.dxl_id].effective_goal_current() for j in self.arm.joints])
-        tau = self.arm.current_to_torque(self.arm.counts_to_current(counts))
+        counts = [motor.effective_goal_current() for motor in self._joint_motors]
+        if counts == self._counts:
+            return
+        self._counts = counts
+        tau = self.arm.current_to_torque(self.arm.counts_to_current(np.array(counts)))
         if not np.array_equal(tau, self._torques):
             self._torques = tau
             with self.plant.lock:
@@ -246,6 +319,38 @@ class DynamixelBusEmulator:
     def joint_torques(self) -> np.ndarray:
         """The torque the motors currently apply to the plant, N*m, (7,)."""
         return self._torques.copy()
+
+    # -- events ------------------------------------------------------------------------------
+    def _emit(self, kind: str, message: str, at: float | None = None, **data: Any) -> None:
+        """Report an event; ``at``: when it happened (emulator clock; default now)."""
+        origin = self._run_origin
+        t = 0.0 if origin is None else max(0.0, (self.now() if at is None else at) - origin)
+        self.events.append((t, kind, message, data))
+        if self.truth is not None:
+            self.truth.on_event(t, kind, message, data)
+
+    def _check_watchdogs(self, last_instruction: float, now: float) -> None:
+        """Report motors whose Bus Watchdog tripped since the last check (an ``/events`` entry
+        with the run-clock time of the trip and of the last instruction packet before it)."""
+        tripped = {i for i, m in self.motors.items() if m.watchdog_tripped}
+        new = sorted(tripped - self._tripped)
+        self._tripped = tripped
+        if not new:
+            return
+        origin = self._run_origin if self._run_origin is not None else 0.0
+        self._emit("watchdog", f"Bus Watchdog tripped on ID(s) {new}: goal current 0", at=now,
+                   ids=new, last_instruction_t=last_instruction - origin,
+                   silent_s=now - last_instruction)
+
+    def _watchdog_wake(self, now: float) -> float:
+        """Seconds until the earliest armed watchdog would trip (``period`` if none is sooner)."""
+        wait = self.period
+        for motor in self.motors.values():
+            timeout = motor.watchdog_timeout_s
+            if timeout is not None:
+                due = self._last_instruction_at + timeout + WATCHDOG_MARGIN_S - now
+                wait = min(wait, max(due, 0.0))
+        return wait
 
     # -- faults ------------------------------------------------------------------------------
     def inject(self, kind: str | Fault, **options) -> Fault:
@@ -259,23 +364,44 @@ class DynamixelBusEmulator:
         with self._faults_lock:
             self._faults.clear()
 
-    def _apply_hw_faults(self, now: float) -> None:
+    def _apply_timed_faults(self, now: float) -> None:
+        """Fire the faults that are due: motor, port and sensor faults act once and are removed;
+        reply faults are announced once and then wait for replies to consume them."""
+        run_t = self.run_time()
         with self._faults_lock:
-            due = [f for f in self._faults if f.kind == "hwerror" and f.due(now, self.ticks)]
+            due = [f for f in self._faults if not f.announced and f.due(run_t, self.ticks)]
             for fault in due:
-                motor = self.motors.get(fault.dxl_id)  # type: ignore[arg-type]
-                if motor is not None:
-                    motor.raise_hardware_error(fault.bits)
-                self._faults.remove(fault)
-                self.stats["hwerror_injected"] += 1
+                fault.announced = True
+                if fault.kind not in REPLY_KINDS:
+                    self._faults.remove(fault)
+        for fault in due:
+            self._fire(fault)
+
+    def _fire(self, fault: Fault) -> None:
+        if fault.kind == "hwerror":
+            motor = self.motors.get(fault.dxl_id)  # type: ignore[arg-type]
+            if motor is not None:
+                motor.raise_hardware_error(fault.bits)
+            self.stats["hwerror_injected"] += 1
+        elif fault.kind == "voltage":
+            for dxl_id, motor in self.motors.items():
+                if fault.dxl_id in (None, dxl_id):
+                    motor.set_input_voltage(fault.volts)
+        elif fault.kind == "disconnect":
+            self._disconnected = True
+            self._close_pty()
+        elif fault.kind in SENSOR_KINDS and self.sensor_faults is not None:
+            self.sensor_faults(fault)
+        self._emit("fault", f"fault injected: {fault.describe()}", fault=fault.describe())
 
     def _take_reply_fault(self, ids: list[int], now: float) -> tuple[bool, bool, float]:
         """(drop, corrupt, delay_s) for a reply carrying data of ``ids``; consumes counts."""
         drop = corrupt = False
         delay = 0.0
+        run_t = self.run_time()
         with self._faults_lock:
             for fault in list(self._faults):
-                if fault.kind == "hwerror" or not fault.due(now, self.ticks):
+                if fault.kind not in REPLY_KINDS or not fault.due(run_t, self.ticks):
                     continue
                 if fault.dxl_id is not None and fault.dxl_id not in ids:
                     continue
@@ -293,16 +419,20 @@ class DynamixelBusEmulator:
     # -- serving -----------------------------------------------------------------------------
     def _serve(self) -> None:
         parser = p2.PacketParser()
-        master = self._master
         try:
             while not self._stop.is_set():
-                ready, _, _ = select.select([master], [], [], self.period)
+                if self._disconnected:
+                    self._stop.wait(self._watchdog_wake(self.now()))
+                    self._idle()
+                    continue
+                ready, _, _ = select.select([self._master], [], [],
+                                            self._watchdog_wake(self.now()))
                 now_wall = time.monotonic()
                 if not ready:
                     self._idle()
                     continue
                 try:
-                    data = os.read(master, 4096)
+                    data = os.read(self._master, 4096)  # type: ignore[arg-type]
                 except OSError as exc:
                     if exc.errno == errno.EIO:  # no slave open (cannot happen: we keep one)
                         time.sleep(self.period)
@@ -311,28 +441,33 @@ class DynamixelBusEmulator:
                 self.stats["rx_bytes"] += len(data)
                 for packet in parser.feed(data):
                     self._handle(packet, now_wall)
+                    if self._disconnected:
+                        break
                 self.stats["crc_errors"] = parser.crc_errors
         except BaseException as exc:  # keep the failure for the owner: never die silently
             self.error = exc
             raise
 
     def _idle(self) -> None:
-        self._advance_wall()
-        now = self.now()
-        self._apply_hw_faults(now)
+        now = self._catch_up()
+        self._apply_timed_faults(now)
         for motor in self.motors.values():
             motor.update_clock(now)
+        self._check_watchdogs(self._last_instruction_at, now)
         self._update_torques()
 
     def _handle(self, packet: p2.Packet, arrived: float) -> None:
         self.stats["packets"] += 1
         if not packet.crc_ok:
             return  # a device ignores a packet with a bad CRC (choice; see facts sec. 2.4)
-        self._advance_wall()
-        now = self.now()
-        self._apply_hw_faults(now)
+        now = self._catch_up()
+        self._apply_timed_faults(now)
+        if self._disconnected:
+            return
         for motor in self.motors.values():
             motor.heard_instruction(now)
+        self._check_watchdogs(self._last_instruction_at, now)
+        self._last_instruction_at = now
         request_bytes = len(packet.body) + 9
         if self.wire_time:
             start = max(arrived, self._bus_free_at)
@@ -397,6 +532,8 @@ class DynamixelBusEmulator:
     def _write_motor(self, motor: DxlMotor, address: int, data: bytes, now: float) -> int:
         error = motor.write(address, data)
         self.write_log.append((now, motor.dxl_id, address, bytes(data)))
+        if self._run_origin is None and motor.torque_on:
+            self._start_run(now)
         return error
 
     def _reboot(self, inst, dxl_id, params, broadcast, now) -> None:
@@ -467,8 +604,7 @@ class DynamixelBusEmulator:
             self.ticks += 1
             if self.lockstep:
                 self._update_torques()
-                with self.plant.lock:
-                    self.plant.advance_to(self.plant.time + self.period)
+                self._advance_plant(self.plant.time + self.period)
 
     def _bulk_write(self, inst, dxl_id, params, broadcast, now) -> None:
         k = 0
@@ -483,6 +619,7 @@ class DynamixelBusEmulator:
     # -- output ------------------------------------------------------------------------------
     def _send(self, replies: list, now: float) -> None:
         """Write status packets in order; ``replies`` = [(id, packet) or (None, packet, ids)]."""
+        self._update_torques()  # a write's effect is in the physics before its status goes out
         for reply in replies:
             ids = [reply[0]] if reply[0] is not None else reply[2]
             packet = reply[1]

@@ -20,6 +20,8 @@ follow facts/dynamixel-x-series.md sec. 0, 1, 2.8-2.10 and 6. Choices where the 
 
 from __future__ import annotations
 
+import struct
+
 from crane_hil.emulator import protocol2 as p2
 from crane_hil.profiles.motors import MotorProfile, Register
 
@@ -48,17 +50,32 @@ class DxlMotor:
             for a in range(reg.address, reg.end):
                 self._by_addr[a] = reg
         self._watchdog_address = self._regs["bus_watchdog"].address
+        # the registers touched on every packet, as (address, struct) for pack_into/unpack_from
+        self._hot = {name: (self._regs[name].address, _struct_of(self._regs[name]))
+                     for name in HOT_REGISTERS}
+        self._torque_address = self._regs["torque_enable"].address
+        self._goal_address = self._regs["goal_current"].address
         self._set("model_number", profile.model_number)
         for name, value in profile.defaults.items():
             self._set(name, value)
         self._set("id", dxl_id)
         self._set("current_limit", profile.current_limit_counts)
+        #: Present Input Voltage the supply gives, counts (0.1 V); survives a reboot
+        self.input_voltage_counts = INPUT_VOLTAGE_COUNTS
         self._power_on_ram()
         self.last_instruction_at = now
         self.tick_origin = now
         self.reboots = 0
 
     # -- raw access --------------------------------------------------------------------------
+    def _get_hot(self, name: str) -> int:
+        address, fmt = self._hot[name]
+        return fmt.unpack_from(self.mem, address)[0]
+
+    def _set_hot(self, name: str, value: int) -> None:
+        address, fmt = self._hot[name]
+        fmt.pack_into(self.mem, address, value)
+
     @property
     def dxl_id(self) -> int:
         return self.value("id")
@@ -86,25 +103,33 @@ class DxlMotor:
             if name in self.profile.defaults:
                 self._set(name, self.profile.defaults[name])
         self._set("goal_current", self.value("current_limit"))
-        self._set("present_input_voltage", INPUT_VOLTAGE_COUNTS)
+        self._set("present_input_voltage", self.input_voltage_counts)
         self._set("present_temperature", TEMPERATURE_C)
 
     # -- state the bus asks about ------------------------------------------------------------
     @property
     def torque_on(self) -> bool:
-        return self.value("torque_enable") == 1
+        return self.mem[self._torque_address] == 1
 
     @property
     def watchdog_tripped(self) -> bool:
         return self.mem[self._watchdog_address] == WATCHDOG_TRIPPED
 
     @property
+    def watchdog_timeout_s(self) -> float | None:
+        """The armed Bus Watchdog's timeout, s, while it can trip (torque on), else None."""
+        counts = self.mem[self._watchdog_address]
+        if 0 < counts < 128 and self.torque_on:
+            return counts * 0.02
+        return None
+
+    @property
     def hardware_error(self) -> int:
-        return self.value("hardware_error_status")
+        return self._get_hot("hardware_error_status")
 
     @property
     def status_return_level(self) -> int:
-        return self.value("status_return_level")
+        return self._get_hot("status_return_level")
 
     @property
     def return_delay_s(self) -> float:
@@ -116,24 +141,25 @@ class DxlMotor:
 
     def effective_goal_current(self) -> int:
         """Goal Current counts that act on the motor: 0 with torque off or watchdog tripped."""
-        if not self.torque_on or self.watchdog_tripped:
+        if self.mem[self._torque_address] != 1 or self.watchdog_tripped:
             return 0
-        return self.value("goal_current")
+        return self._get_hot("goal_current")
 
     def set_present(self, position: int, velocity: int, now: float) -> None:
         """Update the present values from the plant (counts) and the Realtime Tick."""
-        self._set("present_position", int(position))
-        self._set("present_velocity", int(velocity))
-        self._set("present_current", self.effective_goal_current())
-        self._set("moving", 1 if abs(int(velocity)) > self.value("moving_threshold") else 0)
+        position, velocity = int(position), int(velocity)
+        self._set_hot("present_position", _wrap(position, 32))
+        self._set_hot("present_velocity", _wrap(velocity, 32))
+        self._set_hot("present_current", self.effective_goal_current())
+        self._set_hot("moving", 1 if abs(velocity) > self._get_hot("moving_threshold") else 0)
         self.update_clock(now)
 
     def update_clock(self, now: float) -> None:
         """Realtime Tick (1 ms, wraps after 32767) and the Bus Watchdog check."""
-        self._set("realtime_tick", int((now - self.tick_origin) * 1000.0) % 32768)
+        self._set_hot("realtime_tick", int((now - self.tick_origin) * 1000.0) % 32768)
         watchdog = self.mem[self._watchdog_address]
-        silent = now - self.last_instruction_at
-        if 0 < watchdog < 128 and self.torque_on and silent > watchdog * 0.02:
+        if 0 < watchdog < 128 and self.mem[self._torque_address] == 1 \
+                and now - self.last_instruction_at > watchdog * 0.02:
             self.mem[self._watchdog_address] = WATCHDOG_TRIPPED
             self._set("goal_current", 0)
 
@@ -151,6 +177,8 @@ class DxlMotor:
 
     def write(self, address: int, data: bytes) -> int:
         """WRITE: apply ``data`` at ``address`` if every rule allows it; returns the error byte."""
+        if address == self._goal_address and len(data) == 2:
+            return self._write_goal_current(int.from_bytes(data, "little", signed=True))
         end = address + len(data)
         if not data or end > TABLE_SIZE:
             return self.error_byte(p2.ERR_ACCESS)
@@ -198,6 +226,18 @@ class DxlMotor:
                 self._set("goal_current", max(-value, min(value, goal)))
         return self.error_byte(error)
 
+    def _write_goal_current(self, value: int) -> int:
+        """The per-tick write, without the general path's bookkeeping (same rules)."""
+        if self.watchdog_tripped:
+            return self.error_byte(p2.ERR_DATA_RANGE)
+        limit = self._get_hot("current_limit")
+        error = 0
+        if abs(value) > limit:
+            value = max(-limit, min(limit, value))
+            error = p2.ERR_DATA_LIMIT
+        self._set_hot("goal_current", value)
+        return self.error_byte(error)
+
     def reboot(self, now: float) -> None:
         """REBOOT: RAM back to power-on values (clears hardware errors and the watchdog)."""
         self._power_on_ram()
@@ -206,8 +246,31 @@ class DxlMotor:
         self.reboots += 1
 
     # -- faults ------------------------------------------------------------------------------
+    def set_input_voltage(self, volts: float) -> None:
+        """The supply now gives ``volts`` (V): Present Input Voltage reads it from now on, also
+        after a reboot. No Input Voltage Error bit is raised (inject ``hwerror`` bits 0x01 too for
+        that)."""
+        self.input_voltage_counts = int(round(volts / self.profile.input_voltage_unit_v))
+        self._set("present_input_voltage", self.input_voltage_counts)
+
     def raise_hardware_error(self, bits: int) -> None:
         """Latch Hardware Error Status bits; a bit enabled in Shutdown (63) switches torque off."""
         self._set("hardware_error_status", self.hardware_error | (bits & 0x3F))
         if bits & self.value("shutdown"):
             self._set("torque_enable", 0)
+
+
+HOT_REGISTERS = ("goal_current", "current_limit", "present_current", "present_velocity",
+                 "present_position", "moving", "moving_threshold", "realtime_tick",
+                 "hardware_error_status", "status_return_level")
+
+
+def _struct_of(reg: Register) -> struct.Struct:
+    code = {1: "b", 2: "h", 4: "i"}[reg.size]
+    return struct.Struct("<" + (code if reg.signed else code.upper()))
+
+
+def _wrap(value: int, bits: int) -> int:
+    """``value`` as a two's-complement ``bits``-bit integer (what the register would hold)."""
+    value &= (1 << bits) - 1
+    return value - (1 << bits) if value >= 1 << (bits - 1) else value

@@ -3,11 +3,11 @@
 Per tick :class:`DynamixelArmBus` costs the bus exactly one Sync Write of Goal Current (102, 2
 bytes, all seven motors) and one group read of Present Current/Velocity/Position (126..135, 10
 bytes): a Fast Sync Read where the firmware answers one at ``open()``, else a Sync Read. Every
-``error_poll_period`` one small extra Sync Read is added, round robin: torque enable ... hardware
-error status (64..70), input voltage + temperature (144..146), 64..70 again, bus watchdog (98); so
-Hardware Error Status is read at least every 2 x error_poll_period (40 ms by default), and the
-Alert bit of every status packet (kept here, unlike GroupSyncRead, which drops the error bytes)
-triggers an immediate read of it.
+``error_poll_period`` one small extra group read of the same kind is added, round robin: torque
+enable ... hardware error status (64..70), input voltage + temperature (144..146), 64..70 again,
+bus watchdog (98); so Hardware Error Status is read at least every 2 x error_poll_period (40 ms
+by default), and the Alert bit of every status packet (kept here, unlike GroupSyncRead, which
+drops the error bytes) triggers an immediate read of it.
 
 dynamixel-sdk 4.1.0 quirks handled here (facts/dynamixel-x-series.md sec. 0, 3):
 
@@ -16,7 +16,12 @@ dynamixel-sdk 4.1.0 quirks handled here (facts/dynamixel-x-series.md sec. 0, 3):
   :class:`BoundedPortHandler` (a PortHandler subclass) overrides ``setPacketTimeout`` with
   per-instance values: the port's real USB latency (FTDI ``latency_timer`` for ttyUSB ports, 0
   otherwise) and a margin (``timeout_margin_ms`` in the loop, ``config_timeout_ms`` for set-up
-  transactions). The module constant is not touched, so other PortHandlers are unaffected;
+  transactions). The module constant is not touched, so other PortHandlers are unaffected. The
+  loop margin defaults to 1 ms on a serial port, where the motors answer within their wire time,
+  and to two control periods on a pseudo-terminal, whose far end is a process (an emulator) that
+  the operating system may not schedule for a few milliseconds (:func:`loop_margin_ms`);
+* the SDK spins on the port while it waits for a reply; :class:`BoundedPortHandler` blocks in
+  ``select`` instead, so the wait leaves the CPU to the device (or anything else);
 * Fast Sync Read replies are un-stuffed here (the SDK does not), so stuffed replies decode;
 * GroupSyncRead discards error bytes and returns unsigned values: the group read is done with the
   packet handler's ``syncReadTx`` / ``readRx`` / ``rxPacket`` so each motor's error byte is kept,
@@ -31,6 +36,7 @@ import contextlib
 import logging
 import math
 import os
+import select
 import struct
 import time
 import warnings
@@ -79,16 +85,37 @@ class WatchdogTrippedError(TransportError):
 # -- port --------------------------------------------------------------------------------------
 
 class BoundedPortHandler(sdk.PortHandler):
-    """A dynamixel-sdk PortHandler whose packet timeout is set per instance.
+    """A dynamixel-sdk PortHandler whose packet timeout is set per instance, and which waits for
+    bytes instead of spinning.
 
     timeout (ms) = expected bytes x byte time + 2 x latency_ms + margin_ms, instead of the SDK's
     fixed ``2 x LATENCY_TIMER + 2`` = 34 ms.
+
+    The SDK polls ``readPort`` in a loop on a port opened with ``timeout=0``, which keeps one core
+    at 100 % for as long as a reply takes (facts sec. 0 item 5). Here ``readPort`` blocks in
+    ``select`` until bytes arrive or the packet's deadline passes; the SDK's loop and its timeout
+    logic are unchanged, it just runs once per arrival instead of millions of times. On a machine
+    where the device is a process too (an emulator on a pty) the spin starved it of the CPU.
     """
 
     def __init__(self, port_name: str, latency_ms: float = 0.0, margin_ms: float = 1.0) -> None:
         super().__init__(port_name)
         self.latency_ms = latency_ms
         self.margin_ms = margin_ms
+
+    def readPort(self, length):  # noqa: N802 - SDK API
+        data = self.ser.read(length)
+        if data:
+            return data
+        remaining_ms = self.packet_timeout - self.getTimeSinceStart()
+        if remaining_ms > 0:
+            try:
+                fd = self.ser.fileno()
+            except (AttributeError, OSError, ValueError):  # not a file-backed port: poll as before
+                return data
+            select.select([fd], [], [], remaining_ms / 1000.0 + 5e-5)
+            data = self.ser.read(length)
+        return data
 
     def setPacketTimeout(self, packet_length):  # noqa: N802 - SDK API
         self.packet_start_time = self.getCurrentTime()
@@ -118,6 +145,36 @@ def usb_latency_timer_ms(port: str) -> int | None:
         return int(path.read_text().strip())
     except (OSError, ValueError):
         return None
+
+
+#: loop-transaction timeout margin on a serial port, ms: real motors answer within their wire time
+SERIAL_MARGIN_MS = 1.0
+#: loop-transaction timeout margin on a pseudo-terminal, in control periods (see loop_margin_ms)
+PTY_MARGIN_PERIODS = 2.0
+#: major device numbers of Unix98 pty slaves (Linux Documentation/admin-guide/devices.txt)
+_PTY_SLAVE_MAJORS = range(136, 144)
+
+
+def is_pseudo_terminal(port: str) -> bool:
+    """True if ``port`` is the slave end of a pseudo-terminal (``/dev/pts/N``): an emulator."""
+    try:
+        rdev = os.stat(port).st_rdev
+    except (OSError, ValueError):
+        return False
+    return os.major(rdev) in _PTY_SLAVE_MAJORS or os.path.realpath(port).startswith("/dev/pts/")
+
+
+def loop_margin_ms(port: str, period: float) -> float:
+    """Default timeout margin of a loop transaction, ms: :data:`SERIAL_MARGIN_MS` on a serial
+    port; :data:`PTY_MARGIN_PERIODS` control periods (at least 1 ms) on a pseudo-terminal, whose
+    far end is a process sharing the CPU: its reply comes when the scheduler runs it, after
+    0.4 ms typically but a few ms now and then on a busy machine (measured on 2 cores, emulator
+    and driver as two processes: p99 0.9 ms, max 3-6 ms). A reply that late is still worth
+    waiting for: the tick runs late, which the loop and the supervisor count and bound, while a
+    timeout stops the run."""
+    if is_pseudo_terminal(port):
+        return max(SERIAL_MARGIN_MS, PTY_MARGIN_PERIODS * period * 1000.0)
+    return SERIAL_MARGIN_MS
 
 
 def check_latency_timer(port: str) -> int | None:
@@ -174,7 +231,8 @@ class DynamixelArmBus(ArmBus):
     period, s, bounding read retries; fast_sync_read: "auto" (probe at open), True, False;
     error_poll_period: s between error-poll transactions; latency_ms: USB latency assumed in
     timeouts (None = read it for ttyUSB ports, else 0); timeout_margin_ms: added to each loop
-    transaction's wire time; config_timeout_ms: margin for set-up transactions (open/close/torque);
+    transaction's wire time (None: 1 ms, or one period on a pseudo-terminal, see
+    :func:`loop_margin_ms`); config_timeout_ms: margin for set-up transactions (open/close/torque);
     clock: time source of ArmState.t (s).
     """
 
@@ -183,7 +241,7 @@ class DynamixelArmBus(ArmBus):
     def __init__(self, port: str, baud: int = 3_000_000, profile: str | ArmProfile = "crane_x7",
                  watchdog_ms: int = 100, period: float = 0.002,
                  fast_sync_read: bool | str = "auto", error_poll_period: float = 0.02,
-                 latency_ms: float | None = None, timeout_margin_ms: float = 1.0,
+                 latency_ms: float | None = None, timeout_margin_ms: float | None = None,
                  config_timeout_ms: float = 50.0,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if fast_sync_read not in ("auto", True, False):
@@ -236,7 +294,10 @@ class DynamixelArmBus(ArmBus):
         """Connect, check models, safe start (see module docstring). Torque stays off."""
         if self._open:
             return
-        self._port = open_port(self.port_name, self.baud, self.latency_ms, self.timeout_margin_ms)
+        margin = self.timeout_margin_ms
+        if margin is None:
+            margin = loop_margin_ms(self.port_name, self.period)
+        self._port = open_port(self.port_name, self.baud, self.latency_ms, margin)
         try:
             with self._port.margin(self.config_timeout_ms):
                 self._check_models()
@@ -306,6 +367,7 @@ class DynamixelArmBus(ArmBus):
         if self._port is None:
             self._open = False
             return
+        self._port.is_using = False  # a transaction cut short (Ctrl-C) must not block these
         try:
             with self._port.margin(self.config_timeout_ms):
                 steps = (
@@ -406,7 +468,7 @@ class DynamixelArmBus(ArmBus):
         address, length = (64, 7) if self._alert_pending else _POLLS[self._poll_index]
         if not self._alert_pending:
             self._poll_index = (self._poll_index + 1) % len(_POLLS)
-        comm, rows = self._sync_read(address, length, fast=False)
+        comm, rows = self._sync_read(address, length, fast=self._fast)
         self._next_poll = now + self.error_poll_period
         self.stats["polls"] += 1
         if comm != sdk.COMM_SUCCESS:
@@ -483,13 +545,20 @@ class DynamixelArmBus(ArmBus):
             raise _comm_error(self.port_name, "sync write of Goal Current", self._ph, comm)
 
     def _guard(self, fn, *args):
-        """Call an SDK function on the port; a vanished device becomes PortError."""
+        """Call an SDK function on the port; a vanished device becomes PortError.
+
+        Whatever escapes the SDK (also Ctrl-C in the middle of a transaction) leaves its
+        ``is_using`` flag set, and the SDK then refuses every later transaction with
+        COMM_PORT_BUSY: close() could no longer switch the torque off. The flag is cleared here.
+        """
         try:
             return fn(self._port, *args)
-        except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+        except BaseException as exc:
             if self._port is not None:
                 self._port.is_using = False
-            raise PortError(f"{self.port_name}: port failed: {_reason(exc)}") from None
+            if isinstance(exc, (serial.SerialException, OSError, TypeError, AttributeError)):
+                raise PortError(f"{self.port_name}: port failed: {_reason(exc)}") from None
+            raise
 
     def _read(self, dxl_id: int, name: str) -> int:
         reg = self.arm.joint_by_id(dxl_id).motor.registers[name]

@@ -1,0 +1,144 @@
+"""Faults the emulators inject, and the text form ``crane-hil emulate --fault SPEC`` takes.
+
+Every fault fires at a time ``at`` (seconds on the *run clock*: since the first Torque Enable = 1
+the Dynamixel emulator accepts, i.e. since the driver started the run; a fault with ``at`` never
+fires before torque has been switched on), or at a tick ``tick`` (the number of Goal Current Sync
+Writes received), or at once when neither is given.
+
+Kinds, by what they act on:
+
+* replies of the arm bus: ``drop`` (the next ``count`` replies are not sent), ``corrupt`` (their
+  CRC is wrong), ``delay`` (they leave ``ms`` late); ``id`` limits them to replies carrying that
+  motor's data; ``count=all`` = every reply from then on;
+* motors: ``hwerror`` (latch Hardware Error Status ``bits`` on ``id``), ``voltage`` (Present Input
+  Voltage reads ``v`` volts on every motor, or on ``id``; no error bit is raised by it);
+* the arm port: ``disconnect`` (the pty goes away: its master is closed, so the driver's next
+  transaction fails; the motors keep running on their own, so their Bus Watchdog trips);
+* the DynPick sensor: ``ft-silent`` (no more answers), ``ft-freeze`` (the last record again and
+  again), ``ft-saturate`` (``axis`` 0..5 at its ``level``, high or low), ``ft-garble`` (the next
+  ``count`` records corrupted).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+from crane_hil.errors import ConfigError
+
+REPLY_KINDS = ("drop", "corrupt", "delay")
+MOTOR_KINDS = ("hwerror", "voltage")
+PORT_KINDS = ("disconnect",)
+SENSOR_KINDS = ("ft-silent", "ft-freeze", "ft-saturate", "ft-garble")
+FAULT_KINDS = REPLY_KINDS + MOTOR_KINDS + PORT_KINDS + SENSOR_KINDS
+FAULT_FORMS = (
+    "drop:id=3,at=2.5,count=5", "corrupt:id=4,at=1.0[,count=N]",
+    "delay:ms=10,at=3[,id=N][,count=N]", "hwerror:id=5,bits=0x20,at=4",
+    "voltage:v=9.0,at=T[,id=N]", "disconnect:at=T", "ft-silent:at=T", "ft-freeze:at=T",
+    "ft-saturate:axis=2,at=T[,level=low]", "ft-garble:at=T[,count=N]",
+)
+#: what the time keys mean, appended to every grammar error
+TIME_BASE = ("at = s since the first torque enable (the run start), tick = N Goal Current "
+             "Sync Writes")
+_KEYS = {"id": int, "at": float, "tick": int, "count": float, "ms": float, "bits": int,
+         "v": float, "axis": int, "level": str}
+_FIELD = {"id": "dxl_id", "v": "volts"}
+
+
+@dataclass
+class Fault:
+    """One injected fault (see the module docstring for the kinds).
+
+    dxl_id: the motor it concerns (None = any reply, or every motor for ``voltage``; required for
+    ``hwerror``); count: replies or records affected (``math.inf`` = all from then on); ms: delay;
+    bits: Hardware Error Status bits; volts: input voltage, V; axis / level: the saturated DynPick
+    channel (0..5 = Fx..Mz) and "high" or "low"; at / tick: when it fires (run clock s / Goal
+    Current Sync Write count); neither = at once.
+    """
+
+    kind: str
+    dxl_id: int | None = None
+    count: float = 1
+    ms: float = 0.0
+    bits: int = 0
+    volts: float = 0.0
+    axis: int = 2
+    level: str = "high"
+    at: float | None = None
+    tick: int | None = None
+    announced: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            allowed = ", ".join(FAULT_KINDS)
+            raise ConfigError(f"unknown fault kind {self.kind!r}; allowed: {allowed}")
+        if self.kind == "hwerror" and (self.dxl_id is None or not 0 < self.bits <= 0xFF):
+            raise ConfigError("a hwerror fault needs id=N and bits=0x01..0xFF")
+        if self.kind == "delay" and self.ms <= 0:
+            raise ConfigError("a delay fault needs ms > 0")
+        if self.kind == "voltage" and not (math.isfinite(self.volts) and self.volts > 0):
+            raise ConfigError("a voltage fault needs v > 0 (volts)")
+        if self.kind == "ft-saturate" and (not 0 <= self.axis <= 5
+                                           or self.level not in ("high", "low")):
+            raise ConfigError("an ft-saturate fault needs axis=0..5 and level=high or low")
+        if self.count <= 0:
+            raise ConfigError("fault count must be >= 1 (or 'all')")
+        if self.at is not None and not (math.isfinite(self.at) and self.at >= 0):
+            raise ConfigError("at must be >= 0 s (since the first torque enable)")
+
+    def due(self, run_time: float | None, tick: int) -> bool:
+        """Whether the fault is active at run clock ``run_time`` (None: torque never came on)."""
+        if self.at is not None and (run_time is None or run_time < self.at):
+            return False
+        return not (self.tick is not None and tick < self.tick)
+
+    def describe(self) -> str:
+        """The fault in the ``--fault`` text form."""
+        parts = []
+        if self.dxl_id is not None:
+            parts.append(f"id={self.dxl_id}")
+        if self.kind == "hwerror":
+            parts.append(f"bits=0x{self.bits:02X}")
+        if self.kind == "delay":
+            parts.append(f"ms={self.ms:g}")
+        if self.kind == "voltage":
+            parts.append(f"v={self.volts:g}")
+        if self.kind == "ft-saturate":
+            parts += [f"axis={self.axis}", f"level={self.level}"]
+        if self.kind in (*REPLY_KINDS, "ft-garble") and self.count != 1:
+            parts.append("count=all" if math.isinf(self.count) else f"count={self.count:g}")
+        if self.at is not None:
+            parts.append(f"at={self.at:g}")
+        if self.tick is not None:
+            parts.append(f"tick={self.tick}")
+        return f"{self.kind}:{','.join(parts)}"
+
+
+def parse_fault(spec: str) -> Fault:
+    """Parse ``kind:key=value,...`` (see :data:`FAULT_FORMS`); ConfigError lists every form."""
+    allowed = f"allowed forms: {'; '.join(FAULT_FORMS)} ({TIME_BASE})"
+    m = re.fullmatch(r"\s*([\w-]+)\s*:?\s*(.*)", spec)
+    if not m or m.group(1) not in FAULT_KINDS:
+        raise ConfigError(f"bad fault {spec!r}; {allowed}")
+    kind, rest = m.group(1), m.group(2)
+    args: dict[str, object] = {}
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        key, sep, value = item.partition("=")
+        key, value = key.strip(), value.strip()
+        if not sep or key not in _KEYS:
+            raise ConfigError(f"bad fault {spec!r}: {item!r}; {allowed}")
+        try:
+            if key == "count" and value == "all":
+                parsed: object = math.inf
+            elif _KEYS[key] is int:
+                parsed = int(value, 0)
+            else:
+                parsed = _KEYS[key](value)
+        except ValueError:
+            raise ConfigError(f"bad fault {spec!r}: {item!r} is not a number; {allowed}") from None
+        args[_FIELD.get(key, key)] = parsed
+    try:
+        return Fault(kind, **args)  # type: ignore[arg-type]
+    except ConfigError as exc:
+        raise ConfigError(f"bad fault {spec!r}: {exc}; {allowed}") from None

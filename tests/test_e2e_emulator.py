@@ -1,0 +1,265 @@
+"""Two processes, as a user runs them: ``crane-hil emulate`` and ``crane-hil run --port``.
+
+Each test starts the emulator as a subprocess, reads its JSON line, runs the driver as a second
+subprocess, then SIGINTs the emulator. The emulator's ground-truth log (``emulate --log``) is the
+reference: its time base is plant time since the first torque enable; the driver's log counts from
+just after its last torque-enable write returned, a few ms later (7 unicast writes), so the two
+are compared on quantities that a few ms do not change (impulses, peaks, windows of seconds).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from crane_hil.recording import read_log
+
+CLI = [sys.executable, "-m", "crane_hil"]
+PERIOD = 0.002
+WATCHDOG_S = 0.100
+
+
+class Emulator:
+    """``crane-hil emulate`` in a subprocess; ``paths`` is its JSON line."""
+
+    def __init__(self, *args: str) -> None:
+        self.proc = subprocess.Popen(CLI + ["emulate", *args], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        self.paths = json.loads(_readline(self.proc, timeout=60.0))
+
+    def stop(self) -> str:
+        """SIGINT; returns stderr; the emulator must exit 0 with nothing more on stdout."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        out, err = self.proc.communicate(timeout=30)
+        assert self.proc.returncode == 0, err
+        assert out == ""
+        return err
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.communicate(timeout=30)
+
+
+def _readline(proc: subprocess.Popen, timeout: float) -> str:
+    selector = selectors.DefaultSelector()
+    selector.register(proc.stdout, selectors.EVENT_READ)
+    if not selector.select(timeout):
+        proc.kill()
+        raise AssertionError(f"no JSON line within {timeout} s: {proc.communicate()[1]}")
+    return proc.stdout.readline()
+
+
+def _run_args(emu: Emulator, log, *extra: str) -> list[str]:
+    return CLI + ["run", "--port", emu.paths["arm"], "--ft-port", emu.paths["ft"],
+                  "--pattern", "III", "--log", str(log), *extra]
+
+
+def _start_run(emu: Emulator, log, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(_run_args(emu, log, *extra), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_ticks(run: subprocess.Popen, log, size: int = 300_000,
+                    timeout: float = 60.0) -> None:
+    """Wait until the driver's recording (flushed every 100 ms) has grown to ``size`` bytes,
+    a few hundred ms of ticks. Watching the size costs nothing; parsing the log while it grows
+    would take CPU from the two processes under test (2 cores)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert run.poll() is None, run.communicate()[1]
+        if os.path.exists(log) and os.path.getsize(log) >= size:
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"the run did not record {size} bytes within {timeout} s")
+
+
+def _series(log, topic: str, field: str) -> tuple[np.ndarray, np.ndarray]:
+    messages = log.messages(topic)
+    return (np.array([m["t"] for m in messages]), np.array([m[field] for m in messages]))
+
+
+def _events(log, kind: str) -> list[dict]:
+    return [e for e in log.messages("/events") if e["kind"] == kind]
+
+
+def test_pattern_iii_end_to_end_against_the_ground_truth(tmp_path):
+    truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
+    emu = Emulator("--log", str(truth_path))
+    try:
+        run = subprocess.run(_run_args(emu, run_path), capture_output=True, text=True,
+                             timeout=120)
+    finally:
+        emu.stop()
+    assert run.returncode == 0, run.stderr
+    truth, driver = read_log(truth_path), read_log(run_path)
+    assert not truth.truncated and truth.meta["backend"] == "emulator-truth"
+    assert truth.meta["period"] == PERIOD
+    assert [e["kind"] for e in truth.messages("/events")][0] == "start"
+
+    t, impulse = _series(truth, "/sensor", "L")
+    _, force = _series(truth, "/sensor", "F")
+    t_end = driver.messages("/joint_state")[-1]["t"]
+    assert 7.99 <= t_end <= 8.01
+    in_run = t <= t_end + 0.01
+    # the momentum limit holds in the true contact (article: <= 10 N*s; the observer's in-advance
+    # estimate stops the reshaping a little late)
+    assert np.max(np.abs(impulse[in_run, 2])) <= 11.0
+    assert np.max(np.abs(impulse[in_run, 2])) >= 9.0              # the run did reach the limit
+    last_2s = in_run & (t >= t_end - 2.0)
+    assert np.max(np.linalg.norm(force[last_2s], axis=1)) < 0.2  # the arm let go
+    # the driver's sensor against the truth: momentum within 0.3 N*s, peak force within 0.5 N
+    # (measured: 0.04 N*s and 0.06 N; the sensor resolves 0.04 N, 1 count of noise). The truth
+    # is the contact force at each 1 ms physics step; where the impactor leaves the dummy it
+    # chatters in single steps of up to 11 N (0.01 N*s each) that the dummy's own mass filters
+    # out before the sensor under it: its peak is taken over 10 ms (5 samples).
+    t_d, impulse_d = _series(driver, "/sensor", "L")
+    _, force_d = _series(driver, "/sensor", "F")
+    delta = 0.002  # driver t = 0 about one round trip per motor after the first torque enable
+    true_at_driver = np.interp(t_d + delta, t, impulse[:, 2])
+    assert np.max(np.abs(impulse_d[:, 2] - true_at_driver)) < 0.3
+    true_peak = np.min(np.convolve(force[in_run, 2], np.ones(5) / 5, mode="same"))
+    assert true_peak < -5.0                                       # it pressed (article: ~5 N)
+    assert abs(np.min(force_d[:, 2]) - true_peak) < 0.5
+    # the export of the truth: F_meas/L_meas are the true contact force and its integral
+    csv_path = tmp_path / "truth.csv"
+    export = subprocess.run(CLI + ["export", str(truth_path), "--csv", str(csv_path)],
+                            capture_output=True, text=True, timeout=60)
+    assert export.returncode == 0, export.stderr
+    table = np.genfromtxt(csv_path, delimiter=",", names=True)
+    assert table["L_meas_z"] == pytest.approx(impulse[:, 2], abs=1e-6)
+    assert table["F_meas_z"] == pytest.approx(force[:, 2], abs=1e-6)
+    # the truth log's motor fields: torque on during the run, off at the end, no watchdog trip
+    states = truth.messages("/joint_state")
+    during = [s for s in states if 0.1 < s["t"] < t_end - 0.1]
+    assert all(all(s["torque_enabled"]) for s in during)
+    assert not any(any(s["watchdog_tripped"]) for s in states)
+    assert states[-1]["torque_enabled"] == [False] * 7 and states[-1]["current"] == [0.0] * 7
+
+
+def test_ctrl_c_during_a_run_exits_130_with_every_motor_off(tmp_path):
+    truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
+    emu = Emulator("--log", str(truth_path))
+    try:
+        run = _start_run(emu, run_path, "--duration", "3")
+        _wait_for_ticks(run, run_path)
+        run.send_signal(signal.SIGINT)
+        _, err = run.communicate(timeout=60)
+        time.sleep(0.05)
+    finally:
+        emu.stop()
+    assert run.returncode == 130, err
+    driver, truth = read_log(run_path), read_log(truth_path)
+    assert not driver.truncated
+    stop = _events(driver, "stop")[0]
+    assert stop["message"] == "interrupted by signal"
+    last_tick = driver.messages("/joint_state")[-1]["t"]
+    assert last_tick > 0.1                                   # the loop was running
+    assert stop["t"] - 0.1 <= last_tick <= stop["t"]        # data up to the signal
+    last = truth.messages("/joint_state")[-1]
+    assert last["torque_enabled"] == [False] * 7 and last["current"] == [0.0] * 7
+    # and the motors went off right after the signal (truth time ~ driver time + a few ms)
+    off = [s["t"] for s in truth.messages("/joint_state") if not any(s["torque_enabled"])
+           and s["t"] > 0.1]
+    assert off and stop["t"] <= off[0] + 0.01 and off[0] - stop["t"] < 0.1
+
+
+def test_driver_killed_the_bus_watchdog_stops_the_motors(tmp_path):
+    truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
+    emu = Emulator("--log", str(truth_path))
+    try:
+        run = _start_run(emu, run_path, "--duration", "3")
+        _wait_for_ticks(run, run_path)
+        run.kill()
+        run.communicate(timeout=30)
+        time.sleep(0.3)                                  # > the 100 ms watchdog
+    finally:
+        emu.stop()
+    truth = read_log(truth_path)
+    trips = _events(truth, "watchdog")
+    assert len(trips) == 1 and trips[0]["data"]["ids"] == [2, 3, 4, 5, 6, 7, 8]
+    last_instruction = trips[0]["data"]["last_instruction_t"]
+    silent = trips[0]["t"] - last_instruction
+    assert WATCHDOG_S <= silent <= WATCHDOG_S + PERIOD
+    # the driver was running right up to the kill (its log may miss its last 100 ms)
+    driver = read_log(run_path)
+    assert driver.truncated
+    assert 0.0 <= last_instruction - driver.messages("/joint_state")[-1]["t"] < 0.2
+    # the motors' own state: output 0 from the trip on, torque enable left on, watchdog -1
+    states = truth.messages("/joint_state")
+    after = [s for s in states if s["t"] >= trips[0]["t"]]
+    before = [s for s in states if last_instruction - 0.05 < s["t"] < last_instruction]
+    assert after[0]["t"] - trips[0]["t"] <= PERIOD
+    assert all(s["current"] == [0.0] * 7 and s["goal_current"] == [0.0] * 7 for s in after)
+    assert all(s["watchdog_tripped"] == [True] * 7 for s in after)
+    assert all(s["torque_enabled"] == [True] * 7 for s in after)
+    assert before and all(any(c != 0.0 for c in s["current"]) for s in before)
+
+
+def test_emulator_killed_the_driver_stops_naming_the_port(tmp_path):
+    run_path = tmp_path / "run.mcap"
+    emu = Emulator()
+    try:
+        run = _start_run(emu, run_path, "--duration", "3")
+        _wait_for_ticks(run, run_path)
+        emu.proc.kill()
+        killed = time.monotonic()
+        _, err = run.communicate(timeout=60)
+        exited = time.monotonic()
+    finally:
+        emu.kill()
+    assert run.returncode != 0
+    assert "Traceback" not in err
+    assert emu.paths["arm"] in err or emu.paths["ft"] in err, err
+    driver = read_log(run_path)
+    faults = _events(driver, "fault")
+    assert faults, driver.messages("/events")
+    named = faults[0]["message"]
+    assert emu.paths["arm"] in named or emu.paths["ft"] in named
+    # detected within two periods plus one read timeout of the kill; the kill came at most one
+    # period after the last good tick, and a killed process closes its ptys only as it exits,
+    # so the first transaction after it may time out instead of failing at once
+    timeout = 0.35e-3 + 2 * PERIOD      # Fast Sync Read wire time + the pty margin (2 periods)
+    last_tick = driver.messages("/joint_state")[-1]["t"]
+    assert last_tick > 0.1
+    assert faults[0]["t"] - last_tick <= 3 * PERIOD + timeout
+    assert exited - killed < 10.0
+
+
+def test_fault_times_count_from_the_run_start(tmp_path):
+    """``--fault voltage:v=9.0,at=1.0``: the driver sees 9 V about 1 s into its own run, however
+    long the emulator had been waiting before (the supervisor stops it, torque off)."""
+    run_path = tmp_path / "run.mcap"
+    emu = Emulator("--fault", "voltage:v=9.0,at=1.0")
+    try:
+        time.sleep(1.5)                               # the emulator's age must not matter
+        run = subprocess.run(_run_args(emu, run_path, "--duration", "3"), capture_output=True,
+                             text=True, timeout=120)
+    finally:
+        emu.stop()
+    assert run.returncode == 3, run.stderr
+    assert "input voltage 9.0" in run.stderr
+    fault = _events(read_log(run_path), "fault")[0]
+    # voltage is polled every 4th error poll (20 ms each): seen within 0.1 s of the fault
+    assert 1.0 <= fault["t"] <= 1.1, fault
+
+
+@pytest.mark.parametrize("spec", ["voltage:v=x", "disconnect:at=-1", "ft-saturate:axis=9",
+                                  "melt:at=1"])
+def test_bad_fault_specs_are_one_line_listing_every_form(spec):
+    result = subprocess.run(CLI + ["emulate", "--fault", spec], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1
+    for form in ("voltage:v=9.0,at=T", "disconnect:at=T", "ft-silent:at=T", "ft-freeze:at=T",
+                 "ft-saturate:axis=2,at=T", "since the first torque enable"):
+        assert form in result.stderr
