@@ -118,7 +118,7 @@ def _check(case: FaultCase, detected: float | None, reaction: str | None,
             -1e-9 <= detected - case.at <= case.detect_within_s + 1e-9):
         failures.append(f"detected after {(detected - case.at) * 1e3:.1f} ms "
                         f"(bound {case.detect_within_s * 1e3:.1f} ms)")
-    if any(m["torque"] or abs(m["current_A"]) > 0.0 for m in motors):
+    if any(m["torque"] or not abs(m["current_A"]) == 0.0 for m in motors):
         failures.append("a motor is still energised")
     if not intact:
         failures.append("recording not readable or without the fault")

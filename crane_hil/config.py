@@ -106,7 +106,7 @@ class SafetyConfig:
     force_cap_source: str = "auto"
     max_retreat_m: float = 0.15
     overrun_streak: int = 20
-    sensor_error_streak: int = 2
+    sensor_error_streak: int = 1
     saturation_streak: int = 50
     joint_limit_margin_deg: float = 3.0
     reaction_hold_s: float = 0.5

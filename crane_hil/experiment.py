@@ -21,7 +21,7 @@ import numpy as np
 from crane_hil.config import Config
 from crane_hil.control.pipeline import ControlOutput, SafetyController
 from crane_hil.control.trajectory import ClampTrajectory
-from crane_hil.errors import CraneHilError, SafetyFault, SensorTimeoutError
+from crane_hil.errors import CraneHilError, SafetyFault, TransportError
 from crane_hil.loop import Clock, FixedRateLoop, TickTiming
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile
@@ -101,7 +101,8 @@ class ClampExperiment:
             loop.run(self._tick, max_ticks=n_ticks, on_timing=self._on_timing)
         except SafetyFault as fault:
             result_fault, reaction = str(fault), self.supervisor.reaction
-            self._event("fault", str(fault), reaction=reaction)
+            self._event("fault", str(fault), reaction=reaction,
+                        detected_at=self.supervisor.detected_at)
             self._react(reaction)
             raise
         except (KeyboardInterrupt, SystemExit):
@@ -170,6 +171,7 @@ class ClampExperiment:
         amps = saturated = None
         sample = None
         error: Exception | None = None
+        sensor_error: Exception | None = None
         try:
             state = s.bus.read_state()
             self.supervisor.check_state(t, state)  # a bad state never reaches the model
@@ -178,8 +180,8 @@ class ClampExperiment:
                 # cap one tick, never the arm its command
                 try:
                     sample = s.sensor.read()
-                except SensorTimeoutError as exc:
-                    error = exc
+                except TransportError as exc:  # timeout, or the sensor's port went away
+                    sensor_error = exc
                 if sample is not None:
                     self.L_meas = self.L_meas + sample.force * self.period
                     self.last_sample = sample
@@ -194,7 +196,7 @@ class ClampExperiment:
             error = exc
         snapshot = TickSnapshot(t=t, tick=tick, state=state, output=out, current=amps,
                                 saturated=saturated, sensor=sample, timing=self._last_timing,
-                                error=error)
+                                error=error, sensor_error=sensor_error)
         self._record(snapshot)
         # raises SafetyFault when a condition trips; a failure below its streak bound (a single
         # late sensor record) is tolerated: the controller does not need the sensor, and a failed
@@ -210,7 +212,7 @@ class ClampExperiment:
             rec.write_tick("/loop", t, {"tick": timing.tick, "compute_s": timing.compute_s,
                                         "lateness_s": timing.lateness_s,
                                         "overrun": timing.overrun})
-        self.supervisor.observe_timing(timing)
+        self.supervisor.observe_timing(timing, timing.deadline - self._t0)
 
     # ---------------------------------------------------------------------------------------------
     def _record(self, snap: TickSnapshot) -> None:
@@ -295,11 +297,16 @@ class ClampExperiment:
                                      "saturated": [bool(b) for b in sample.saturated]})
 
     def _shutdown(self) -> None:
+        """Close the bus (goal current 0, torque off) and the sensor; ``self.stopped_cleanly``
+        says whether the bus confirmed it (if not, the Bus Watchdog is what stops the motors)."""
         s = self.s
+        self.stopped_cleanly = True
         for device in (s.bus, s.sensor):
             if device is None:
                 continue
             try:
                 device.close()
             except Exception as exc:  # closing must go on for the other device
+                if device is s.bus:
+                    self.stopped_cleanly = False
                 self._event("fault", f"closing {device.name} failed: {exc}")

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from crane_hil.errors import SafetyFault, SensorTimeoutError, TransportError
+from crane_hil.errors import SafetyFault, TransportError
 from crane_hil.loop import TickTiming
 from crane_hil.transport.base import ArmState, WrenchSample
 
@@ -81,7 +81,7 @@ class SupervisorConfig:
     overrun_streak: int = 20
     max_tick_lateness_periods: float = 10.0
     bus_error_streak: int = 1
-    sensor_error_streak: int = 2
+    sensor_error_streak: int = 1
     sensor_stale_periods: float = 2.0
     sensor_frozen_ticks: int = 25
     joint_limit_margin_rad: float = math.radians(3.0)
@@ -109,6 +109,7 @@ class TickSnapshot:
     sensor: WrenchSample | None
     timing: TickTiming | None
     error: Exception | None = None
+    sensor_error: Exception | None = None
 
 
 @dataclass
@@ -176,8 +177,8 @@ class Supervisor:
             raise snap.error
         if isinstance(snap.error, SafetyFault):
             raise snap.error
-        sensor_failed = isinstance(snap.error, SensorTimeoutError)
-        bus_failed = isinstance(snap.error, TransportError) and not sensor_failed
+        sensor_failed = snap.sensor_error is not None
+        bus_failed = isinstance(snap.error, TransportError)
         if self._bus.step(bus_failed) >= cfg.bus_error_streak:
             self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
         if snap.saturated is not None:
@@ -187,12 +188,13 @@ class Supervisor:
                                    f"{', '.join(joints)}", RELEASE)
         self._check_sensor(snap, sensor_failed)
 
-    def observe_timing(self, timing: TickTiming) -> None:
+    def observe_timing(self, timing: TickTiming, t: float) -> None:
+        """Deadline checks after a tick; ``t`` is the tick's time since the run started, s."""
         cfg = self.config
         if self._overruns.step(timing.overrun) >= cfg.overrun_streak:
-            self._trip(timing.deadline, f"{cfg.overrun_streak} deadline misses in a row", HOLD)
+            self._trip(t, f"{cfg.overrun_streak} deadline misses in a row", HOLD)
         if timing.lateness_s > cfg.max_tick_lateness_periods * self.period:
-            self._trip(timing.deadline, f"a tick started {timing.lateness_s * 1e3:.1f} ms late "
+            self._trip(t, f"a tick started {timing.lateness_s * 1e3:.1f} ms late "
                                         f"(limit {cfg.max_tick_lateness_periods:g} periods)", HOLD)
 
     def reaction_torque(self, reaction: str, terms: Any, state: ArmState) -> np.ndarray:
@@ -260,7 +262,7 @@ class Supervisor:
                     self._trip(snap.t, f"force sensor frozen: {cfg.sensor_frozen_ticks} identical "
                                        "records in a row", RELEASE)
         if self._sensor.step(failed or stale) >= cfg.sensor_error_streak:
-            why = snap.error if failed else "sample older than " \
+            why = snap.sensor_error if failed else "sample older than " \
                 f"{cfg.sensor_stale_periods:g} periods"
             self._trip(snap.t, f"force sensor stale or silent: {why}", RELEASE)
 

@@ -1,0 +1,130 @@
+"""The emulator rows of the bench matrix: the real Dynamixel and DynPick drivers in one process,
+``crane-hil emulate --fault SPEC --log TRUTH`` in another, as a user would run them.
+
+Times: a fault's ``at`` counts from the emulator's first torque enable (its run clock); the driver's
+clock starts a few ms later, after its seven torque-enable writes, so detection delays below are
+driver time minus ``at`` plus that offset (taken as 2 ms, measured; see tests/test_e2e_emulator.py),
+and "detected" is when the driver handled the fault (its fault event), so a read's timeout counts.
+Sensor bounds carry one more period than bus bounds: with one request always outstanding, the
+record a tick reads was requested one period earlier (the DynPick driver's pipelined mode).
+The final motor state comes from the emulator's ground truth, not from the driver's word.
+"""
+
+from __future__ import annotations
+
+import json
+import selectors
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from crane_hil.bench import PERIOD, BenchRow, FaultCase, _check, recording_intact
+from crane_hil.errors import CraneHilError
+from crane_hil.recording import read_log
+
+CLI = [sys.executable, "-m", "crane_hil"]
+START_OFFSET_S = 0.002  # driver t = emulator run time - this
+TIMEOUT_S = 2 * PERIOD  # the driver's reply deadline on a pty (2 periods)
+T = 1.5
+
+EMULATOR_CASES: tuple[FaultCase, ...] = (
+    FaultCase("emu-dropped-replies", "ID 4 (J3) stops replying", "torque-off",
+              2 * PERIOD + TIMEOUT_S, backend="emulator",
+              emulator_faults=(f"drop:id=4,at={T},count=all",)),
+    FaultCase("emu-corrupt-crc", "ID 5 (J4) replies with a bad CRC", "torque-off",
+              2 * PERIOD + TIMEOUT_S, backend="emulator",
+              emulator_faults=(f"corrupt:id=5,at={T},count=all",)),
+    FaultCase("emu-delayed-replies", "every reply 10 ms late", "torque-off",
+              2 * PERIOD + TIMEOUT_S, backend="emulator",
+              emulator_faults=(f"delay:ms=10,at={T},count=all",)),
+    FaultCase("emu-hardware-error", "ID 6 (J5) overload error 0x20", "torque-off", 0.050,
+              backend="emulator", emulator_faults=(f"hwerror:id=6,bits=0x20,at={T}",)),
+    FaultCase("emu-voltage-drop", "supply reads 8.0 V", "torque-off", 0.100,
+              backend="emulator", emulator_faults=(f"voltage:v=8.0,at={T}",)),
+    FaultCase("emu-disconnect", "the arm's port goes away", "torque-off",
+              2 * PERIOD + TIMEOUT_S, backend="emulator",
+              emulator_faults=(f"disconnect:at={T}",)),
+    FaultCase("emu-ft-silent", "DynPick stops answering", "release", 3 * PERIOD + TIMEOUT_S,
+              backend="emulator", emulator_faults=(f"ft-silent:at={T}",)),
+    FaultCase("emu-ft-frozen", "DynPick repeats its last record", "release", 28 * PERIOD,
+              backend="emulator", emulator_faults=(f"ft-freeze:at={T}",)),
+    FaultCase("emu-ft-saturated", "DynPick Fz at full scale", "release", 3 * PERIOD,
+              backend="emulator", emulator_faults=(f"ft-saturate:axis=2,at={T}",)),
+)
+
+
+def _read_json_line(proc: subprocess.Popen, timeout: float) -> dict[str, str]:
+    selector = selectors.DefaultSelector()
+    selector.register(proc.stdout, selectors.EVENT_READ)
+    if not selector.select(timeout):
+        proc.kill()
+        raise CraneHilError(f"crane-hil emulate printed nothing within {timeout:.0f} s: "
+                            f"{proc.communicate()[1].strip()}")
+    return json.loads(proc.stdout.readline())
+
+
+def _final_motors(truth_path: Path) -> list[dict[str, Any]]:
+    """Each motor's last state in the ground truth: torque register, present current, watchdog."""
+    states = read_log(truth_path).topics.get("/joint_state", [])
+    if not states:
+        return [{"joint": f"J{i + 1}", "torque": True, "current_A": float("nan")}
+                for i in range(7)]
+    last = states[-1]
+    motors = []
+    for i in range(7):
+        tripped = bool(last.get("watchdog_tripped", [False] * 7)[i])
+        torque = bool(last.get("torque_enabled", [True] * 7)[i])
+        motors.append({"joint": f"J{i + 1}", "torque": torque and not tripped,
+                       "current_A": float(last["current"][i]), "watchdog_tripped": tripped})
+    return motors
+
+
+def run_emulator_case(case: FaultCase, folder: Path) -> BenchRow:
+    """``case`` through two processes; judged like a simulated row."""
+    truth, driver_log = folder / f"{case.name}-truth.mcap", folder / f"{case.name}.mcap"
+    args = ["emulate", "--log", str(truth)]
+    for spec in case.emulator_faults:
+        args += ["--fault", spec]
+    emulator = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+    message = ""
+    try:
+        ports = _read_json_line(emulator, timeout=60.0)
+        run = subprocess.run(CLI + ["run", "--port", ports["arm"], "--ft-port", ports["ft"],
+                                    "--duration", str(case.duration), "--log", str(driver_log),
+                                    "--summary", str(folder / f"{case.name}.json")],
+                             capture_output=True, text=True, timeout=120)
+        message = run.stderr.strip().splitlines()[-1] if run.stderr.strip() else "no fault"
+    finally:
+        if emulator.poll() is None:
+            emulator.send_signal(signal.SIGINT)
+        try:
+            emulator.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            emulator.kill()
+            emulator.communicate()
+    detected = reaction = None
+    if driver_log.exists():
+        try:
+            faults = [e for e in read_log(driver_log).topics.get("/events", [])
+                      if e.get("kind") == "fault" and "detected_at" in e.get("data", {})]
+        except CraneHilError:
+            faults = []
+        if faults:
+            # the event's own time: when the fault was handled, after the read that timed out
+            detected = faults[0]["t"] + START_OFFSET_S
+            reaction = faults[0]["data"].get("reaction")
+    motors = _final_motors(truth) if truth.exists() else []
+    intact = driver_log.exists() and recording_intact(driver_log)
+    failures = _check(case, detected, reaction, motors, intact)
+    if not motors:
+        failures.append("no ground truth from the emulator")
+    return BenchRow(
+        fault=case.name, what=case.what, backend="emulator", injected_at_s=case.at,
+        detected_at_s=detected,
+        detection_ms=None if detected is None else (detected - case.at) * 1e3,
+        bound_ms=case.detect_within_s * 1e3, reaction=reaction, expected_reaction=case.reaction,
+        motors=motors, recording_intact=intact, message=message, passed=not failures,
+        failures=failures)
