@@ -76,49 +76,130 @@ class BenchRow:
 
 T = FAULT_AT
 SIM_CASES: tuple[FaultCase, ...] = (
-    FaultCase("bus-dead", "arm bus stops answering (cable cut)", "torque-off", 2 * PERIOD,
-              sim_faults={"bus_dead_from": T}),
-    FaultCase("bus-dropped-replies", "two replies lost in a row (retry lost too)", "torque-off",
-              2 * PERIOD, sim_faults={"bus_drop_reads": (T, 2)}),
-    FaultCase("motor-hardware-error", "J4 reports an overload error (0x20)", "torque-off",
-              2 * PERIOD, sim_faults={"hardware_error": (T, 3, 0x20)}),
-    FaultCase("input-voltage-drop", "supply sags to 8.0 V", "torque-off", 2 * PERIOD,
-              sim_faults={"input_voltage": (T, 8.0)}),
-    FaultCase("nan-state", "joint state becomes NaN", "torque-off", PERIOD,
-              sim_faults={"nan_state_from": T}),
-    FaultCase("joint-near-limit", "J4 reading jumps to 2.3 deg from its limit", "hold", PERIOD,
-              sim_faults={"encoder_offset": (T, 3, np.deg2rad(87.7))}),
-    FaultCase("joint-overspeed", "J1 reports 6 rad/s", "hold", PERIOD,
-              sim_faults={"velocity_spike": (T, 0, 6.0)}),
-    FaultCase("loop-stall", "one 30 ms stall of the host", "hold", 2 * PERIOD,
-              sim_faults={"stall": (T, 0.030)}),
-    FaultCase("deadline-miss-streak", "every tick 2.1 ms long (> 2 ms period)", "hold",
-              21 * PERIOD, sim_faults={"stall": (T, 0.0021)}),
-    FaultCase("current-saturation", "motors deliver 5 % of the torque asked", "release", 0.6,
-              sim_faults={"weak_motors": (T, 0.05)}),
-    FaultCase("sensor-silent", "force sensor stops answering", "release", 2 * PERIOD,
-              sim_faults={"sensor_silent_from": T}),
-    FaultCase("sensor-frozen", "force sensor delivers no new record", "release", 3 * PERIOD,
-              sim_faults={"sensor_frozen_from": T}),
-    FaultCase("sensor-saturated", "force sensor Fz at full scale", "release", PERIOD,
-              sim_faults={"sensor_saturate": (T, 2)}),
-    FaultCase("reshaping-runaway", "literal reshaping [17] with no stop condition", "hold",
-              2 * PERIOD, overrides={"reshaping.stop": "literal"}, duration=8.0, at=3.9),
+    FaultCase(
+        "bus-dead",
+        "arm bus stops answering (cable cut)",
+        "torque-off",
+        2 * PERIOD,
+        sim_faults={"bus_dead_from": T},
+    ),
+    FaultCase(
+        "bus-dropped-replies",
+        "two replies lost in a row (retry lost too)",
+        "torque-off",
+        2 * PERIOD,
+        sim_faults={"bus_drop_reads": (T, 2)},
+    ),
+    FaultCase(
+        "motor-hardware-error",
+        "J4 reports an overload error (0x20)",
+        "torque-off",
+        2 * PERIOD,
+        sim_faults={"hardware_error": (T, 3, 0x20)},
+    ),
+    FaultCase(
+        "input-voltage-drop",
+        "supply sags to 8.0 V",
+        "torque-off",
+        2 * PERIOD,
+        sim_faults={"input_voltage": (T, 8.0)},
+    ),
+    FaultCase(
+        "nan-state",
+        "joint state becomes NaN",
+        "torque-off",
+        PERIOD,
+        sim_faults={"nan_state_from": T},
+    ),
+    FaultCase(
+        "joint-near-limit",
+        "J4 reading jumps to 2.3 deg from its limit",
+        "hold",
+        PERIOD,
+        sim_faults={"encoder_offset": (T, 3, np.deg2rad(87.7))},
+    ),
+    FaultCase(
+        "joint-overspeed",
+        "J1 reports 6 rad/s",
+        "hold",
+        PERIOD,
+        sim_faults={"velocity_spike": (T, 0, 6.0)},
+    ),
+    FaultCase(
+        "loop-stall",
+        "one 30 ms stall of the host",
+        "hold",
+        2 * PERIOD,
+        sim_faults={"stall": (T, 0.030)},
+    ),
+    FaultCase(
+        "deadline-miss-streak",
+        "every tick 2.1 ms long (> 2 ms period)",
+        "hold",
+        21 * PERIOD,
+        sim_faults={"stall": (T, 0.0021)},
+    ),
+    FaultCase(
+        "current-saturation",
+        "motors deliver 5 % of the torque asked",
+        "release",
+        0.6,
+        sim_faults={"weak_motors": (T, 0.05)},
+    ),
+    FaultCase(
+        "sensor-silent",
+        "force sensor stops answering",
+        "release",
+        2 * PERIOD,
+        sim_faults={"sensor_silent_from": T},
+    ),
+    FaultCase(
+        "sensor-frozen",
+        "force sensor delivers no new record",
+        "release",
+        3 * PERIOD,
+        sim_faults={"sensor_frozen_from": T},
+    ),
+    FaultCase(
+        "sensor-saturated",
+        "force sensor Fz at full scale",
+        "release",
+        PERIOD,
+        sim_faults={"sensor_saturate": (T, 2)},
+    ),
+    FaultCase(
+        "reshaping-runaway",
+        "literal reshaping [17] with no stop condition",
+        "hold",
+        2 * PERIOD,
+        overrides={"reshaping.stop": "literal"},
+        duration=8.0,
+        at=3.9,
+    ),
 )
 
 
-def _check(case: FaultCase, detected: float | None, reaction: str | None,
-           motors: list[dict[str, Any]], intact: bool) -> list[str]:
+def _check(
+    case: FaultCase,
+    detected: float | None,
+    reaction: str | None,
+    motors: list[dict[str, Any]],
+    intact: bool,
+) -> list[str]:
     failures = []
     if reaction != case.reaction:
         failures.append(f"reaction {reaction} (expected {case.reaction})")
     if detected is None:
         failures.append("not detected")
     elif case.name != "reshaping-runaway" and not (
-            -1e-9 <= detected - case.at <= case.detect_within_s + 1e-9):
-        failures.append(f"detected after {(detected - case.at) * 1e3:.1f} ms "
-                        f"(bound {case.detect_within_s * 1e3:.1f} ms)")
-    if any(m["torque"] or not abs(m["current_A"]) == 0.0 for m in motors):
+        -1e-9 <= detected - case.at <= case.detect_within_s + 1e-9
+    ):
+        failures.append(
+            f"detected after {(detected - case.at) * 1e3:.1f} ms "
+            f"(bound {case.detect_within_s * 1e3:.1f} ms)"
+        )
+    # NaN current (no ground truth) counts as energised
+    if any(m["torque"] or abs(m["current_A"]) != 0.0 for m in motors):
         failures.append("a motor is still energised")
     if not intact:
         failures.append("recording not readable or without the fault")
@@ -140,13 +221,20 @@ def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
     """Run ``case`` on the simulated backend and judge it."""
     from crane_hil.session import sim_session
 
-    cfg = load_config(None, env={}, overrides={"experiment.duration": case.duration,
-                                               **case.overrides})
+    cfg = load_config(
+        None, env={}, overrides={"experiment.duration": case.duration, **case.overrides}
+    )
     faults = SimFaults(**case.sim_faults)
     session = sim_session(cfg, faults=faults)
     path = folder / f"{case.name}.mcap"
-    meta = {"crane_hil_version": __version__, "backend": "sim", "pattern": cfg.control.pattern,
-            "period": cfg.loop.period, "config": cfg.to_dict(), "bench_case": case.name}
+    meta = {
+        "crane_hil_version": __version__,
+        "backend": "sim",
+        "pattern": cfg.control.pattern,
+        "period": cfg.loop.period,
+        "config": cfg.to_dict(),
+        "bench_case": case.name,
+    }
     message = ""
     with Recorder(path, meta=meta) as recorder:
         session.recorder = recorder
@@ -158,8 +246,10 @@ def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
             message = str(fault)
     supervisor = experiment.supervisor
     bus = session.bus
-    motors = [{"joint": f"J{i + 1}", "torque": bool(bus.torque_enabled),
-               "current_A": float(c)} for i, c in enumerate(bus.motor_currents)]
+    motors = [
+        {"joint": f"J{i + 1}", "torque": bool(bus.torque_enabled), "current_A": float(c)}
+        for i, c in enumerate(bus.motor_currents)
+    ]
     intact = recording_intact(path)
     detected = supervisor.detected_at
     at = case.at
@@ -167,16 +257,26 @@ def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
         at = detected if detected is not None else case.at  # judged on the bound, not a time
     failures = _check(case, detected, supervisor.reaction, motors, intact)
     return BenchRow(
-        fault=case.name, what=case.what, backend="sim", injected_at_s=at,
+        fault=case.name,
+        what=case.what,
+        backend="sim",
+        injected_at_s=at,
         detected_at_s=detected,
         detection_ms=None if detected is None else (detected - at) * 1e3,
-        bound_ms=case.detect_within_s * 1e3, reaction=supervisor.reaction,
-        expected_reaction=case.reaction, motors=motors, recording_intact=intact,
-        message=message, passed=not failures, failures=failures)
+        bound_ms=case.detect_within_s * 1e3,
+        reaction=supervisor.reaction,
+        expected_reaction=case.reaction,
+        motors=motors,
+        recording_intact=intact,
+        message=message,
+        passed=not failures,
+        failures=failures,
+    )
 
 
-def run_matrix(cases: tuple[FaultCase, ...] | None = None,
-               folder: Path | None = None) -> list[BenchRow]:
+def run_matrix(
+    cases: tuple[FaultCase, ...] | None = None, folder: Path | None = None
+) -> list[BenchRow]:
     """Run every case (simulated rows in-process, emulator rows through two processes)."""
     from crane_hil import bench_emulator
 
@@ -195,8 +295,10 @@ def run_matrix(cases: tuple[FaultCase, ...] | None = None,
 
 def format_rows(rows: list[BenchRow]) -> str:
     """The matrix as a fixed-width table."""
-    header = (f"{'fault':<22} {'backend':<8} {'at s':>5} {'detect ms':>9} {'bound':>6} "
-              f"{'reaction':<10} {'motors at end':<22} {'log':<5} result")
+    header = (
+        f"{'fault':<22} {'backend':<8} {'at s':>5} {'detect ms':>9} {'bound':>6} "
+        f"{'reaction':<10} {'motors at end':<22} {'log':<5} result"
+    )
     lines = [header, "-" * len(header)]
     for r in rows:
         torque_on = sum(m["torque"] for m in r.motors)
@@ -204,7 +306,9 @@ def format_rows(rows: list[BenchRow]) -> str:
         motors = f"{torque_on}/7 torque, {current:.2f} A"
         detect = "-" if r.detection_ms is None else f"{r.detection_ms:.1f}"
         result = "ok" if r.passed else "FAIL: " + "; ".join(r.failures)
-        lines.append(f"{r.fault:<22} {r.backend:<8} {r.injected_at_s:>5.2f} {detect:>9} "
-                     f"{r.bound_ms:>6.1f} {str(r.reaction):<10} {motors:<22} "
-                     f"{'ok' if r.recording_intact else 'BAD':<5} {result}")
+        lines.append(
+            f"{r.fault:<22} {r.backend:<8} {r.injected_at_s:>5.2f} {detect:>9} "
+            f"{r.bound_ms:>6.1f} {str(r.reaction):<10} {motors:<22} "
+            f"{'ok' if r.recording_intact else 'BAD':<5} {result}"
+        )
     return "\n".join(lines)

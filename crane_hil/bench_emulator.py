@@ -30,28 +30,78 @@ TIMEOUT_S = 2 * PERIOD  # the driver's reply deadline on a pty (2 periods)
 T = 1.5
 
 EMULATOR_CASES: tuple[FaultCase, ...] = (
-    FaultCase("emu-dropped-replies", "ID 4 (J3) stops replying", "torque-off",
-              2 * PERIOD + TIMEOUT_S, backend="emulator",
-              emulator_faults=(f"drop:id=4,at={T},count=all",)),
-    FaultCase("emu-corrupt-crc", "ID 5 (J4) replies with a bad CRC", "torque-off",
-              2 * PERIOD + TIMEOUT_S, backend="emulator",
-              emulator_faults=(f"corrupt:id=5,at={T},count=all",)),
-    FaultCase("emu-delayed-replies", "every reply 10 ms late", "torque-off",
-              2 * PERIOD + TIMEOUT_S, backend="emulator",
-              emulator_faults=(f"delay:ms=10,at={T},count=all",)),
-    FaultCase("emu-hardware-error", "ID 6 (J5) overload error 0x20", "torque-off", 0.050,
-              backend="emulator", emulator_faults=(f"hwerror:id=6,bits=0x20,at={T}",)),
-    FaultCase("emu-voltage-drop", "supply reads 8.0 V", "torque-off", 0.100,
-              backend="emulator", emulator_faults=(f"voltage:v=8.0,at={T}",)),
-    FaultCase("emu-disconnect", "the arm's port goes away", "torque-off",
-              2 * PERIOD + TIMEOUT_S, backend="emulator",
-              emulator_faults=(f"disconnect:at={T}",)),
-    FaultCase("emu-ft-silent", "DynPick stops answering", "release", 3 * PERIOD + TIMEOUT_S,
-              backend="emulator", emulator_faults=(f"ft-silent:at={T}",)),
-    FaultCase("emu-ft-frozen", "DynPick repeats its last record", "release", 28 * PERIOD,
-              backend="emulator", emulator_faults=(f"ft-freeze:at={T}",)),
-    FaultCase("emu-ft-saturated", "DynPick Fz at full scale", "release", 3 * PERIOD,
-              backend="emulator", emulator_faults=(f"ft-saturate:axis=2,at={T}",)),
+    FaultCase(
+        "emu-dropped-replies",
+        "ID 4 (J3) stops replying",
+        "torque-off",
+        2 * PERIOD + TIMEOUT_S,
+        backend="emulator",
+        emulator_faults=(f"drop:id=4,at={T},count=all",),
+    ),
+    FaultCase(
+        "emu-corrupt-crc",
+        "ID 5 (J4) replies with a bad CRC",
+        "torque-off",
+        2 * PERIOD + TIMEOUT_S,
+        backend="emulator",
+        emulator_faults=(f"corrupt:id=5,at={T},count=all",),
+    ),
+    FaultCase(
+        "emu-delayed-replies",
+        "every reply 10 ms late",
+        "torque-off",
+        2 * PERIOD + TIMEOUT_S,
+        backend="emulator",
+        emulator_faults=(f"delay:ms=10,at={T},count=all",),
+    ),
+    FaultCase(
+        "emu-hardware-error",
+        "ID 6 (J5) overload error 0x20",
+        "torque-off",
+        0.050,
+        backend="emulator",
+        emulator_faults=(f"hwerror:id=6,bits=0x20,at={T}",),
+    ),
+    FaultCase(
+        "emu-voltage-drop",
+        "supply reads 8.0 V",
+        "torque-off",
+        0.100,
+        backend="emulator",
+        emulator_faults=(f"voltage:v=8.0,at={T}",),
+    ),
+    FaultCase(
+        "emu-disconnect",
+        "the arm's port goes away",
+        "torque-off",
+        2 * PERIOD + TIMEOUT_S,
+        backend="emulator",
+        emulator_faults=(f"disconnect:at={T}",),
+    ),
+    FaultCase(
+        "emu-ft-silent",
+        "DynPick stops answering",
+        "release",
+        3 * PERIOD + TIMEOUT_S,
+        backend="emulator",
+        emulator_faults=(f"ft-silent:at={T}",),
+    ),
+    FaultCase(
+        "emu-ft-frozen",
+        "DynPick repeats its last record",
+        "release",
+        28 * PERIOD,
+        backend="emulator",
+        emulator_faults=(f"ft-freeze:at={T}",),
+    ),
+    FaultCase(
+        "emu-ft-saturated",
+        "DynPick Fz at full scale",
+        "release",
+        3 * PERIOD,
+        backend="emulator",
+        emulator_faults=(f"ft-saturate:axis=2,at={T}",),
+    ),
 )
 
 
@@ -60,8 +110,10 @@ def _read_json_line(proc: subprocess.Popen, timeout: float) -> dict[str, str]:
     selector.register(proc.stdout, selectors.EVENT_READ)
     if not selector.select(timeout):
         proc.kill()
-        raise CraneHilError(f"crane-hil emulate printed nothing within {timeout:.0f} s: "
-                            f"{proc.communicate()[1].strip()}")
+        raise CraneHilError(
+            f"crane-hil emulate printed nothing within {timeout:.0f} s: "
+            f"{proc.communicate()[1].strip()}"
+        )
     return json.loads(proc.stdout.readline())
 
 
@@ -69,15 +121,20 @@ def _final_motors(truth_path: Path) -> list[dict[str, Any]]:
     """Each motor's last state in the ground truth: torque register, present current, watchdog."""
     states = read_log(truth_path).topics.get("/joint_state", [])
     if not states:
-        return [{"joint": f"J{i + 1}", "torque": True, "current_A": float("nan")}
-                for i in range(7)]
+        return [{"joint": f"J{i + 1}", "torque": True, "current_A": float("nan")} for i in range(7)]
     last = states[-1]
     motors = []
     for i in range(7):
         tripped = bool(last.get("watchdog_tripped", [False] * 7)[i])
         torque = bool(last.get("torque_enabled", [True] * 7)[i])
-        motors.append({"joint": f"J{i + 1}", "torque": torque and not tripped,
-                       "current_A": float(last["current"][i]), "watchdog_tripped": tripped})
+        motors.append(
+            {
+                "joint": f"J{i + 1}",
+                "torque": torque and not tripped,
+                "current_A": float(last["current"][i]),
+                "watchdog_tripped": tripped,
+            }
+        )
     return motors
 
 
@@ -87,15 +144,31 @@ def run_emulator_case(case: FaultCase, folder: Path) -> BenchRow:
     args = ["emulate", "--log", str(truth)]
     for spec in case.emulator_faults:
         args += ["--fault", spec]
-    emulator = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
+    emulator = subprocess.Popen(
+        CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     message = ""
     try:
         ports = _read_json_line(emulator, timeout=60.0)
-        run = subprocess.run(CLI + ["run", "--port", ports["arm"], "--ft-port", ports["ft"],
-                                    "--duration", str(case.duration), "--log", str(driver_log),
-                                    "--summary", str(folder / f"{case.name}.json")],
-                             capture_output=True, text=True, timeout=120)
+        run = subprocess.run(
+            CLI
+            + [
+                "run",
+                "--port",
+                ports["arm"],
+                "--ft-port",
+                ports["ft"],
+                "--duration",
+                str(case.duration),
+                "--log",
+                str(driver_log),
+                "--summary",
+                str(folder / f"{case.name}.json"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         message = run.stderr.strip().splitlines()[-1] if run.stderr.strip() else "no fault"
     finally:
         if emulator.poll() is None:
@@ -108,8 +181,11 @@ def run_emulator_case(case: FaultCase, folder: Path) -> BenchRow:
     detected = reaction = None
     if driver_log.exists():
         try:
-            faults = [e for e in read_log(driver_log).topics.get("/events", [])
-                      if e.get("kind") == "fault" and "detected_at" in e.get("data", {})]
+            faults = [
+                e
+                for e in read_log(driver_log).topics.get("/events", [])
+                if e.get("kind") == "fault" and "detected_at" in e.get("data", {})
+            ]
         except CraneHilError:
             faults = []
         if faults:
@@ -122,9 +198,18 @@ def run_emulator_case(case: FaultCase, folder: Path) -> BenchRow:
     if not motors:
         failures.append("no ground truth from the emulator")
     return BenchRow(
-        fault=case.name, what=case.what, backend="emulator", injected_at_s=case.at,
+        fault=case.name,
+        what=case.what,
+        backend="emulator",
+        injected_at_s=case.at,
         detected_at_s=detected,
         detection_ms=None if detected is None else (detected - case.at) * 1e3,
-        bound_ms=case.detect_within_s * 1e3, reaction=reaction, expected_reaction=case.reaction,
-        motors=motors, recording_intact=intact, message=message, passed=not failures,
-        failures=failures)
+        bound_ms=case.detect_within_s * 1e3,
+        reaction=reaction,
+        expected_reaction=case.reaction,
+        motors=motors,
+        recording_intact=intact,
+        message=message,
+        passed=not failures,
+        failures=failures,
+    )

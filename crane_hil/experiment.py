@@ -75,8 +75,9 @@ class ClampExperiment:
         cfg = session.config
         self.period = cfg.loop.period
         self.controller = SafetyController(cfg, self.period)
-        self.supervisor = Supervisor(session.supervisor_config, session.arm_profile,
-                                     self.period, session.model)
+        self.supervisor = Supervisor(
+            session.supervisor_config, session.arm_profile, self.period, session.model
+        )
         self.L_meas = np.zeros(3)
         self.last_sample: WrenchSample | None = None
         self.trajectory: ClampTrajectory | None = None
@@ -101,30 +102,46 @@ class ClampExperiment:
             loop.run(self._tick, max_ticks=n_ticks, on_timing=self._on_timing)
         except SafetyFault as fault:
             result_fault, reaction = str(fault), self.supervisor.reaction
-            self._event("fault", str(fault), reaction=reaction,
-                        detected_at=self.supervisor.detected_at)
+            self._event(
+                "fault", str(fault), reaction=reaction, detected_at=self.supervisor.detected_at
+            )
             self._react(reaction)
-            raise
-        except (KeyboardInterrupt, SystemExit):
-            interrupted = True
-            self._event("stop", "interrupted by signal")
             raise
         except CraneHilError as exc:
             result_fault = str(exc)
             self._event("fault", str(exc), reaction="torque-off")
             raise
+        except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's Terminated), or a bug
+            if isinstance(exc, Exception):
+                result_fault = f"internal error: {exc!r}"
+                self._event("fault", result_fault, reaction="torque-off")
+            else:
+                interrupted = True
+                self._event("stop", "interrupted by signal")
+            raise
         finally:
             self.supervisor.finish()
             self._shutdown()
-            self.result = RunResult(ticks=loop.stats.ticks, duration=self.duration,
-                                    loop_stats=loop.stats.summary(), fault=result_fault,
-                                    reaction=reaction, interrupted=interrupted)
+            self.result = RunResult(
+                ticks=loop.stats.ticks,
+                duration=self.duration,
+                loop_stats=loop.stats.summary(),
+                fault=result_fault,
+                reaction=reaction,
+                interrupted=interrupted,
+            )
             if s.recorder is not None:
                 self._event("stop", "run ended", **self.result.loop_stats)
                 if self.supervisor.fault_log:
-                    s.recorder.write("/fault_log", self._t(), {
-                        "t": self._t(), "fault": result_fault or "",
-                        "ticks": history_as_json(self.supervisor.fault_log)})
+                    s.recorder.write(
+                        "/fault_log",
+                        self._t(),
+                        {
+                            "t": self._t(),
+                            "fault": result_fault or "",
+                            "ticks": history_as_json(self.supervisor.fault_log),
+                        },
+                    )
         return self.result
 
     # ---------------------------------------------------------------------------------------------
@@ -143,17 +160,28 @@ class ClampExperiment:
                 f"joint J{worst + 1} is at {np.rad2deg(state.q[worst]):.1f} deg, the start posture "
                 f"wants {np.rad2deg(q_start[worst]):.1f} deg (tolerance "
                 f"{np.rad2deg(s.start_tolerance_rad):.1f} deg): move the arm to "
-                f"{list(cfg.experiment.start_posture_deg)} deg first")
+                f"{list(cfg.experiment.start_posture_deg)} deg first"
+            )
         if s.sensor is not None:
             s.sensor.tare(s.tare_samples)
         terms = s.model.terms(state.q, state.dq)
         e = cfg.experiment
-        self.trajectory = ClampTrajectory(terms.position, terms.rotation, hold_s=e.hold_s,
-                                          speed=e.speed, target_z=e.target_z,
-                                          max_accel=e.max_accel)
+        self.trajectory = ClampTrajectory(
+            terms.position,
+            terms.rotation,
+            hold_s=e.hold_s,
+            speed=e.speed,
+            target_z=e.target_z,
+            max_accel=e.max_accel,
+        )
         self.controller.reset(terms, state.dq)
-        self._event("start", "experiment started", pattern=cfg.control.pattern,
-                    start_position=_vec(terms.position), q=_vec(state.q))
+        self._event(
+            "start",
+            "experiment started",
+            pattern=cfg.control.pattern,
+            start_position=_vec(terms.position),
+            q=_vec(state.q),
+        )
         # the first command: what the controller wants at the held pose, written before torque on
         out = self.controller.step(terms, state.dq, self.trajectory.sample(0.0))
         amps, _ = s.arm_profile.torque_to_current(out.tau)
@@ -187,16 +215,26 @@ class ClampExperiment:
                     self.last_sample = sample
             terms = s.model.terms(state.q, state.dq)
             command = self.trajectory.sample(t)
-            out = self.controller.step(terms, state.dq, command,
-                                       f_measured=sample.force if sample is not None else None)
+            out = self.controller.step(
+                terms, state.dq, command, f_measured=sample.force if sample is not None else None
+            )
             amps, saturated = s.arm_profile.torque_to_current(out.tau)
             self.supervisor.check_command(t, state, out, amps, saturated)
             s.bus.write_currents(amps)
         except CraneHilError as exc:
             error = exc
-        snapshot = TickSnapshot(t=t, tick=tick, state=state, output=out, current=amps,
-                                saturated=saturated, sensor=sample, timing=self._last_timing,
-                                error=error, sensor_error=sensor_error)
+        snapshot = TickSnapshot(
+            t=t,
+            tick=tick,
+            state=state,
+            output=out,
+            current=amps,
+            saturated=saturated,
+            sensor=sample,
+            timing=self._last_timing,
+            error=error,
+            sensor_error=sensor_error,
+        )
         self._record(snapshot)
         # raises SafetyFault when a condition trips; a failure below its streak bound (a single
         # late sensor record) is tolerated: the controller does not need the sensor, and a failed
@@ -209,9 +247,16 @@ class ClampExperiment:
         rec = self.s.recorder
         if rec is not None:
             t = timing.deadline - self._t0
-            rec.write_tick("/loop", t, {"tick": timing.tick, "compute_s": timing.compute_s,
-                                        "lateness_s": timing.lateness_s,
-                                        "overrun": timing.overrun})
+            rec.write_tick(
+                "/loop",
+                t,
+                {
+                    "tick": timing.tick,
+                    "compute_s": timing.compute_s,
+                    "lateness_s": timing.lateness_s,
+                    "overrun": timing.overrun,
+                },
+            )
         self.supervisor.observe_timing(timing, timing.deadline - self._t0)
 
     # ---------------------------------------------------------------------------------------------
@@ -223,30 +268,74 @@ class ClampExperiment:
         t, tick = snap.t, snap.tick
         if snap.state is not None:
             st = snap.state
-            rec.write_tick("/joint_state", t, {"tick": tick, "q": st.q, "dq": st.dq,
-                                               "current": st.current,
-                                               "hardware_error": st.hardware_error})
+            rec.write_tick(
+                "/joint_state",
+                t,
+                {
+                    "tick": tick,
+                    "q": st.q,
+                    "dq": st.dq,
+                    "current": st.current,
+                    "hardware_error": st.hardware_error,
+                },
+            )
         out = snap.output
         if out is not None:
-            rec.write_tick("/command", t, {
-                "tick": tick, "tau": out.tau,
-                "current": snap.current if snap.current is not None else (0.0,) * 7,
-                "saturated": snap.saturated if snap.saturated is not None else (False,) * 7})
-            rec.write_tick("/task", t, {"tick": tick, "x": out.x, "rotation": out.rotation.ravel(),
-                                        "x_cmd": out.x_cmd, "x_rsp": out.x_rsp, "e": out.e})
-            rec.write_tick("/observer", t, {"tick": tick, "L_ref": out.L_ref, "L_hat": out.L_hat,
-                                            "F_hat": out.F_hat})
-            rec.write_tick("/reshaping", t, {"tick": tick, "L_adj": out.L_adj,
-                                             "active": bool(out.reshaping_active),
-                                             "gate": out.gate})
+            rec.write_tick(
+                "/command",
+                t,
+                {
+                    "tick": tick,
+                    "tau": out.tau,
+                    "current": snap.current if snap.current is not None else (0.0,) * 7,
+                    "saturated": snap.saturated if snap.saturated is not None else (False,) * 7,
+                },
+            )
+            rec.write_tick(
+                "/task",
+                t,
+                {
+                    "tick": tick,
+                    "x": out.x,
+                    "rotation": out.rotation.ravel(),
+                    "x_cmd": out.x_cmd,
+                    "x_rsp": out.x_rsp,
+                    "e": out.e,
+                },
+            )
+            rec.write_tick(
+                "/observer",
+                t,
+                {"tick": tick, "L_ref": out.L_ref, "L_hat": out.L_hat, "F_hat": out.F_hat},
+            )
+            rec.write_tick(
+                "/reshaping",
+                t,
+                {
+                    "tick": tick,
+                    "L_adj": out.L_adj,
+                    "active": bool(out.reshaping_active),
+                    "gate": out.gate,
+                },
+            )
             if out.reshaping_active and not self._reshaping_reported:
                 self._reshaping_reported = True
-                self._event("reshaping-started", "the momentum limit was reached",
-                            L_hat=_vec(out.L_hat))
+                self._event(
+                    "reshaping-started", "the momentum limit was reached", L_hat=_vec(out.L_hat)
+                )
         if snap.sensor is not None:
             sm = snap.sensor
-            rec.write_tick("/sensor", t, {"tick": tick, "F": sm.force, "M": sm.torque,
-                                          "L": self.L_meas, "saturated": sm.saturated})
+            rec.write_tick(
+                "/sensor",
+                t,
+                {
+                    "tick": tick,
+                    "F": sm.force,
+                    "M": sm.torque,
+                    "L": self.L_meas,
+                    "saturated": sm.saturated,
+                },
+            )
 
     def _event(self, kind: str, message: str, **data: Any) -> None:
         rec = self.s.recorder
@@ -275,26 +364,67 @@ class ClampExperiment:
                 if not (np.all(np.isfinite(amps)) and np.all(np.isfinite(state.q))):
                     raise SafetyFault(f"non-finite values during the {reaction} reaction")
                 s.bus.write_currents(amps)
-                self._record_reaction(clock.now() - self._t0, self._last_tick + 1 + k, state, tau,
-                                      amps, saturated, sample)
+                self._record_reaction(
+                    clock.now() - self._t0,
+                    self._last_tick + 1 + k,
+                    state,
+                    tau,
+                    amps,
+                    saturated,
+                    sample,
+                )
         except CraneHilError as exc:
             self._event("fault", f"reaction {reaction} aborted: {exc}", reaction="torque-off")
 
-    def _record_reaction(self, t: float, tick: int, state: ArmState, tau: np.ndarray,
-                         amps: np.ndarray, saturated: np.ndarray,
-                         sample: WrenchSample | None) -> None:
+    def _record_reaction(
+        self,
+        t: float,
+        tick: int,
+        state: ArmState,
+        tau: np.ndarray,
+        amps: np.ndarray,
+        saturated: np.ndarray,
+        sample: WrenchSample | None,
+    ) -> None:
         rec = self.s.recorder
         if rec is None:
             return
-        rec.write("/joint_state", t, {"t": t, "tick": tick, "q": _vec(state.q), "dq": _vec(state.dq),
-                                      "current": _vec(state.current),
-                                      "hardware_error": list(state.hardware_error)})
-        rec.write("/command", t, {"t": t, "tick": tick, "tau": _vec(tau), "current": _vec(amps),
-                                  "saturated": [bool(b) for b in saturated]})
+        rec.write(
+            "/joint_state",
+            t,
+            {
+                "t": t,
+                "tick": tick,
+                "q": _vec(state.q),
+                "dq": _vec(state.dq),
+                "current": _vec(state.current),
+                "hardware_error": list(state.hardware_error),
+            },
+        )
+        rec.write(
+            "/command",
+            t,
+            {
+                "t": t,
+                "tick": tick,
+                "tau": _vec(tau),
+                "current": _vec(amps),
+                "saturated": [bool(b) for b in saturated],
+            },
+        )
         if sample is not None:
-            rec.write("/sensor", t, {"t": t, "tick": tick, "F": _vec(sample.force),
-                                     "M": _vec(sample.torque), "L": _vec(self.L_meas),
-                                     "saturated": [bool(b) for b in sample.saturated]})
+            rec.write(
+                "/sensor",
+                t,
+                {
+                    "t": t,
+                    "tick": tick,
+                    "F": _vec(sample.force),
+                    "M": _vec(sample.torque),
+                    "L": _vec(self.L_meas),
+                    "saturated": [bool(b) for b in sample.saturated],
+                },
+            )
 
     def _shutdown(self) -> None:
         """Close the bus (goal current 0, torque off) and the sensor; ``self.stopped_cleanly``

@@ -140,8 +140,9 @@ class FixedRateLoop:
     or to let a supervisor count overruns.
     """
 
-    def __init__(self, period: float, clock: Clock,
-                 wall_clock: Callable[[], float] = time.perf_counter) -> None:
+    def __init__(
+        self, period: float, clock: Clock, wall_clock: Callable[[], float] = time.perf_counter
+    ) -> None:
         if not (period > 0 and math.isfinite(period)):
             raise ValueError(f"period must be a positive number of seconds, got {period!r}")
         self.period = float(period)
@@ -155,8 +156,12 @@ class FixedRateLoop:
         assert self.t0 is not None, "the loop has not started"
         return self.t0 + tick * self.period
 
-    def run(self, step: TickFunction, max_ticks: int | None = None,
-            on_timing: Callable[[TickTiming], None] | None = None) -> LoopStats:
+    def run(
+        self,
+        step: TickFunction,
+        max_ticks: int | None = None,
+        on_timing: Callable[[TickTiming], None] | None = None,
+    ) -> LoopStats:
         """Run until ``step`` returns False or ``max_ticks`` ticks have run."""
         self.t0 = self.clock.now()
         tick = 0

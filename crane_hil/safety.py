@@ -151,8 +151,9 @@ class Supervisor:
         self.state = State.READY
 
     # -- what the experiment calls ---------------------------------------------------------------
-    def check_command(self, t: float, state: ArmState, output: Any, current: np.ndarray,
-                      saturated: np.ndarray) -> None:
+    def check_command(
+        self, t: float, state: ArmState, output: Any, current: np.ndarray, saturated: np.ndarray
+    ) -> None:
         """Checks that must run *before* the command is written (a bad command is never sent)."""
         self.state = State.RUNNING
         if not np.all(np.isfinite(output.tau)) or not np.all(np.isfinite(current)):
@@ -162,12 +163,20 @@ class Supervisor:
             self._trip(t, "non-finite reshaped command", TORQUE_OFF)
         retreat = float(np.linalg.norm(x_rsp - np.asarray(output.x_cmd)))
         if retreat > self.config.max_retreat_m:
-            self._trip(t, f"reshaped command {retreat * 1e3:.0f} mm away from the command "
-                          f"(limit {self.config.max_retreat_m * 1e3:.0f} mm)", HOLD)
+            self._trip(
+                t,
+                f"reshaped command {retreat * 1e3:.0f} mm away from the command "
+                f"(limit {self.config.max_retreat_m * 1e3:.0f} mm)",
+                HOLD,
+            )
         low, high = self._box_low, self._box_high
         if (x_rsp < low).any() or (x_rsp > high).any():
-            self._trip(t, f"reshaped command {np.round(x_rsp * 1e3, 1).tolist()} mm outside the "
-                          f"workspace box {low.tolist()}..{high.tolist()} m", HOLD)
+            self._trip(
+                t,
+                f"reshaped command {np.round(x_rsp * 1e3, 1).tolist()} mm outside the "
+                f"workspace box {low.tolist()}..{high.tolist()} m",
+                HOLD,
+            )
 
     def observe(self, snap: TickSnapshot) -> None:
         """Called once per tick after it ran (also when it failed); raises SafetyFault."""
@@ -181,11 +190,16 @@ class Supervisor:
         bus_failed = isinstance(snap.error, TransportError)
         if self._bus.step(bus_failed) >= cfg.bus_error_streak:
             self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
-        if snap.saturated is not None:
-            if self._saturation.step(bool(np.any(snap.saturated))) >= cfg.saturation_streak:
-                joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
-                self._trip(snap.t, f"goal current saturated for {cfg.saturation_streak} ticks on "
-                                   f"{', '.join(joints)}", RELEASE)
+        if (
+            snap.saturated is not None
+            and self._saturation.step(bool(np.any(snap.saturated))) >= cfg.saturation_streak
+        ):
+            joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
+            self._trip(
+                snap.t,
+                f"goal current saturated for {cfg.saturation_streak} ticks on {', '.join(joints)}",
+                RELEASE,
+            )
         self._check_sensor(snap, sensor_failed)
 
     def observe_timing(self, timing: TickTiming, t: float) -> None:
@@ -194,8 +208,12 @@ class Supervisor:
         if self._overruns.step(timing.overrun) >= cfg.overrun_streak:
             self._trip(t, f"{cfg.overrun_streak} deadline misses in a row", HOLD)
         if timing.lateness_s > cfg.max_tick_lateness_periods * self.period:
-            self._trip(t, f"a tick started {timing.lateness_s * 1e3:.1f} ms late "
-                                        f"(limit {cfg.max_tick_lateness_periods:g} periods)", HOLD)
+            self._trip(
+                t,
+                f"a tick started {timing.lateness_s * 1e3:.1f} ms late "
+                f"(limit {cfg.max_tick_lateness_periods:g} periods)",
+                HOLD,
+            )
 
     def reaction_torque(self, reaction: str, terms: Any, state: ArmState) -> np.ndarray:
         """Joint torque for a hold (gravity + damping) or release (gravity only) reaction."""
@@ -214,8 +232,11 @@ class Supervisor:
         joint speed, supply voltage, temperature."""
         cfg = self.config
         self.state = State.RUNNING
-        if not (np.all(np.isfinite(st.q)) and np.all(np.isfinite(st.dq))
-                and np.all(np.isfinite(st.current))):
+        if not (
+            np.all(np.isfinite(st.q))
+            and np.all(np.isfinite(st.dq))
+            and np.all(np.isfinite(st.current))
+        ):
             self._trip(t, "non-finite joint state (NaN/inf)", TORQUE_OFF)
         errors = [(i, b) for i, b in enumerate(st.hardware_error) if b]
         if errors:
@@ -225,21 +246,33 @@ class Supervisor:
         high = np.flatnonzero(st.q > self._q_high)
         if low.size or high.size:
             j = int((low.tolist() + high.tolist())[0])
-            self._trip(t, f"J{j + 1} at {math.degrees(st.q[j]):.1f} deg is within "
-                          f"{math.degrees(cfg.joint_limit_margin_rad):.1f} deg of its limit", HOLD)
+            self._trip(
+                t,
+                f"J{j + 1} at {math.degrees(st.q[j]):.1f} deg is within "
+                f"{math.degrees(cfg.joint_limit_margin_rad):.1f} deg of its limit",
+                HOLD,
+            )
         fast = np.flatnonzero(np.abs(st.dq) > self._dq_max)
         if fast.size:
             j = int(fast[0])
-            self._trip(t, f"J{j + 1} at {st.dq[j]:.2f} rad/s exceeds {self._dq_max[j]:.2f} rad/s",
-                       HOLD)
+            self._trip(
+                t, f"J{j + 1} at {st.dq[j]:.2f} rad/s exceeds {self._dq_max[j]:.2f} rad/s", HOLD
+            )
         v = st.input_voltage[np.isfinite(st.input_voltage)]
         if v.size and (v.min() < cfg.voltage_range_v[0] or v.max() > cfg.voltage_range_v[1]):
-            self._trip(t, f"input voltage {v.min():.1f}..{v.max():.1f} V outside "
-                          f"{cfg.voltage_range_v[0]}..{cfg.voltage_range_v[1]} V", TORQUE_OFF)
+            self._trip(
+                t,
+                f"input voltage {v.min():.1f}..{v.max():.1f} V outside "
+                f"{cfg.voltage_range_v[0]}..{cfg.voltage_range_v[1]} V",
+                TORQUE_OFF,
+            )
         temp = st.temperature[np.isfinite(st.temperature)]
         if temp.size and temp.max() > cfg.max_temperature_c:
-            self._trip(t, f"motor temperature {temp.max():.0f} degC above "
-                          f"{cfg.max_temperature_c:.0f} degC", TORQUE_OFF)
+            self._trip(
+                t,
+                f"motor temperature {temp.max():.0f} degC above {cfg.max_temperature_c:.0f} degC",
+                TORQUE_OFF,
+            )
 
     def _check_sensor(self, snap: TickSnapshot, failed: bool) -> None:
         cfg = self.config
@@ -249,8 +282,13 @@ class Supervisor:
             if not (np.all(np.isfinite(sample.force)) and np.all(np.isfinite(sample.torque))):
                 self._trip(snap.t, "non-finite force sensor sample", RELEASE)
             if any(sample.saturated):
-                axes = [n for n, s in zip(("Fx", "Fy", "Fz", "Mx", "My", "Mz"), sample.saturated)
-                        if s]
+                axes = [
+                    n
+                    for n, s in zip(
+                        ("Fx", "Fy", "Fz", "Mx", "My", "Mz"), sample.saturated, strict=True
+                    )
+                    if s
+                ]
                 self._trip(snap.t, f"force sensor saturated on {', '.join(axes)}", RELEASE)
             now = snap.state.t if snap.state is not None else None
             if now is not None and now - sample.t > cfg.sensor_stale_periods * self.period:
@@ -259,11 +297,18 @@ class Supervisor:
                 same = sample.raw == self._last_raw
                 self._last_raw = sample.raw
                 if self._frozen.step(same) >= cfg.sensor_frozen_ticks:
-                    self._trip(snap.t, f"force sensor frozen: {cfg.sensor_frozen_ticks} identical "
-                                       "records in a row", RELEASE)
+                    self._trip(
+                        snap.t,
+                        f"force sensor frozen: {cfg.sensor_frozen_ticks} identical "
+                        "records in a row",
+                        RELEASE,
+                    )
         if self._sensor.step(failed or stale) >= cfg.sensor_error_streak:
-            why = snap.sensor_error if failed else "sample older than " \
-                f"{cfg.sensor_stale_periods:g} periods"
+            why = (
+                snap.sensor_error
+                if failed
+                else f"sample older than {cfg.sensor_stale_periods:g} periods"
+            )
             self._trip(snap.t, f"force sensor stale or silent: {why}", RELEASE)
 
     def _trip(self, t: float, message: str, reaction: str) -> None:
@@ -279,9 +324,15 @@ class Supervisor:
 def _history_entry(snap: TickSnapshot) -> dict[str, Any]:
     """One tick for the ring buffer. It keeps references (the arrays are read-only or fresh each
     tick); :func:`history_as_json` converts them only when a fault is written."""
-    return {"t": snap.t, "tick": snap.tick, "state": snap.state, "output": snap.output,
-            "goal_current": snap.current, "sensor": snap.sensor,
-            "error": None if snap.error is None else str(snap.error)}
+    return {
+        "t": snap.t,
+        "tick": snap.tick,
+        "state": snap.state,
+        "output": snap.output,
+        "goal_current": snap.current,
+        "sensor": snap.sensor,
+        "error": None if snap.error is None else str(snap.error),
+    }
 
 
 def history_as_json(entries) -> list[dict[str, Any]]:
@@ -290,11 +341,15 @@ def history_as_json(entries) -> list[dict[str, Any]]:
     for e in entries:
         item: dict[str, Any] = {"t": e["t"], "tick": e["tick"]}
         if e["state"] is not None:
-            item.update(q=e["state"].q.tolist(), dq=e["state"].dq.tolist(),
-                        current=e["state"].current.tolist())
+            item.update(
+                q=e["state"].q.tolist(),
+                dq=e["state"].dq.tolist(),
+                current=e["state"].current.tolist(),
+            )
         if e["output"] is not None:
-            item.update(tau=np.asarray(e["output"].tau).tolist(),
-                        x=np.asarray(e["output"].x).tolist())
+            item.update(
+                tau=np.asarray(e["output"].tau).tolist(), x=np.asarray(e["output"].x).tolist()
+            )
         if e["goal_current"] is not None:
             item["goal_current"] = np.asarray(e["goal_current"]).tolist()
         if e["sensor"] is not None:

@@ -31,11 +31,15 @@ class ElapsedClock:
 def supervisor_config(cfg: Config) -> SupervisorConfig:
     """The supervisor's thresholds from the [safety] section (the rest keep their defaults)."""
     s = cfg.safety
-    return SupervisorConfig(max_retreat_m=s.max_retreat_m, overrun_streak=s.overrun_streak,
-                            sensor_error_streak=s.sensor_error_streak,
-                            saturation_streak=s.saturation_streak,
-                            joint_limit_margin_rad=np.deg2rad(s.joint_limit_margin_deg),
-                            reaction_hold_s=s.reaction_hold_s, history_ticks=s.history_ticks)
+    return SupervisorConfig(
+        max_retreat_m=s.max_retreat_m,
+        overrun_streak=s.overrun_streak,
+        sensor_error_streak=s.sensor_error_streak,
+        saturation_streak=s.saturation_streak,
+        joint_limit_margin_rad=np.deg2rad(s.joint_limit_margin_deg),
+        reaction_hold_s=s.reaction_hold_s,
+        history_ticks=s.history_ticks,
+    )
 
 
 def start_posture(cfg: Config) -> np.ndarray:
@@ -43,43 +47,80 @@ def start_posture(cfg: Config) -> np.ndarray:
     return np.deg2rad(np.asarray(cfg.experiment.start_posture_deg, dtype=float))
 
 
-def sim_session(cfg: Config, realtime: bool = False,
-                supervisor: SupervisorConfig | None = None, faults=None) -> Session:
+def sim_session(
+    cfg: Config, realtime: bool = False, supervisor: SupervisorConfig | None = None, faults=None
+) -> Session:
     """The MuJoCo plant behind the simulated bus and sensor; simulated time unless ``realtime``."""
     from crane_hil.sim.plant import MujocoClampPlant
 
     model = RobotModel.from_mjcf(mass_scale=cfg.model.mass_scale)
     arm_profile = load_arm_profile("crane_x7")
-    plant = MujocoClampPlant(dummy_stiffness=cfg.plant.dummy_stiffness * 1000.0,
-                             dummy_damping=cfg.plant.dummy_damping, timestep=cfg.plant.timestep)
+    plant = MujocoClampPlant(
+        dummy_stiffness=cfg.plant.dummy_stiffness * 1000.0,
+        dummy_damping=cfg.plant.dummy_damping,
+        timestep=cfg.plant.timestep,
+    )
     plant.reset(start_posture(cfg))
     clock: Clock = ElapsedClock() if realtime else SimulatedClock()
     bus = create_arm_bus("sim", plant=plant, clock=clock, profile=arm_profile, faults=faults)
-    sensor = create_force_sensor("sim", plant=plant, clock=clock,
-                                 noise_counts=cfg.plant.sensor_noise_counts, seed=cfg.plant.seed,
-                                 timeout=2 * cfg.loop.period, faults=faults)
-    return Session(config=cfg, bus=bus, model=model, arm_profile=arm_profile, clock=clock,
-                   sensor=sensor, supervisor_config=supervisor or supervisor_config(cfg),
-                   plant=plant)
+    sensor = create_force_sensor(
+        "sim",
+        plant=plant,
+        clock=clock,
+        noise_counts=cfg.plant.sensor_noise_counts,
+        seed=cfg.plant.seed,
+        timeout=2 * cfg.loop.period,
+        faults=faults,
+    )
+    return Session(
+        config=cfg,
+        bus=bus,
+        model=model,
+        arm_profile=arm_profile,
+        clock=clock,
+        sensor=sensor,
+        supervisor_config=supervisor or supervisor_config(cfg),
+        plant=plant,
+    )
 
 
-def bus_session(cfg: Config, port: str, baud: int = 3_000_000, watchdog_ms: int = 100,
-                ft_port: str | None = None, ft_can: str | None = None,
-                supervisor: SupervisorConfig | None = None,
-                start_tolerance_deg: float = 5.0) -> Session:
+def bus_session(
+    cfg: Config,
+    port: str,
+    baud: int = 3_000_000,
+    watchdog_ms: int = 100,
+    ft_port: str | None = None,
+    ft_can: str | None = None,
+    supervisor: SupervisorConfig | None = None,
+    start_tolerance_deg: float = 5.0,
+) -> Session:
     """The Dynamixel driver on ``port`` (a U2D2 or an emulator's pty), optionally a DynPick."""
     if ft_port and ft_can:
         raise ConfigError("give --ft-port or --ft-can, not both")
     model = RobotModel.from_mjcf(mass_scale=cfg.model.mass_scale)
     arm_profile = load_arm_profile("crane_x7")
-    bus = create_arm_bus("dynamixel", port=port, baud=baud, profile="crane_x7",
-                         watchdog_ms=watchdog_ms, period=cfg.loop.period)
+    bus = create_arm_bus(
+        "dynamixel",
+        port=port,
+        baud=baud,
+        profile="crane_x7",
+        watchdog_ms=watchdog_ms,
+        period=cfg.loop.period,
+    )
     sensor = None
     if ft_port:
         sensor = create_force_sensor("dynpick-serial", port=ft_port, timeout=2 * cfg.loop.period)
     elif ft_can:
-        sensor = create_force_sensor("dynpick-can", channel_spec=ft_can,
-                                     timeout=2 * cfg.loop.period)
-    return Session(config=cfg, bus=bus, model=model, arm_profile=arm_profile, clock=MonotonicClock(),
-                   sensor=sensor, supervisor_config=supervisor or supervisor_config(cfg),
-                   start_tolerance_rad=np.deg2rad(start_tolerance_deg))
+        sensor = create_force_sensor(
+            "dynpick-can", channel_spec=ft_can, timeout=2 * cfg.loop.period
+        )
+    return Session(
+        config=cfg,
+        bus=bus,
+        model=model,
+        arm_profile=arm_profile,
+        clock=MonotonicClock(),
+        sensor=sensor,
+        supervisor_config=supervisor or supervisor_config(cfg),
+        start_tolerance_rad=np.deg2rad(start_tolerance_deg),
+    )

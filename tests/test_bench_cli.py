@@ -6,13 +6,25 @@ import sys
 
 
 def bench(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "crane_hil", "bench", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "crane_hil", "bench", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+    )
 
 
 def test_bench_rows_table_and_json(tmp_path):
-    done = bench("--only", "bus-dead", "sensor-saturated", "emu-hardware-error", "--json",
-                 "rows.json", cwd=tmp_path)
+    done = bench(
+        "--only",
+        "bus-dead",
+        "sensor-saturated",
+        "emu-hardware-error",
+        "--json",
+        "rows.json",
+        cwd=tmp_path,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     rows = json.loads((tmp_path / "rows.json").read_text())
     assert [r["fault"] for r in rows] == ["bus-dead", "sensor-saturated", "emu-hardware-error"]

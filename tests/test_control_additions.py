@@ -19,8 +19,8 @@ def push_down(l_hat_z: float, f_hat_z: float) -> tuple[np.ndarray, np.ndarray]:
 
 def test_retreat_speed_is_capped_relative_to_the_command():
     reshaper = MotionReshaper(10.0, DT, max_speed=0.25)
-    l_hat, f_hat = push_down(-12.0, -5.0)   # 2 N*s over the limit: uncapped 2.9 m/s
-    for _ in range(200):                    # let the 5 Hz gate filter open
+    l_hat, f_hat = push_down(-12.0, -5.0)  # 2 N*s over the limit: uncapped 2.9 m/s
+    for _ in range(200):  # let the 5 Hz gate filter open
         step = reshaper.step(l_hat, f_hat, INV_MASS)
     assert step.active[2]
     assert np.linalg.norm(step.velocity[:3]) == pytest.approx(0.25)
@@ -42,11 +42,11 @@ def test_uncapped_reshaping_is_the_article_law():
 
 def test_force_cap_retreats_below_the_momentum_limit_and_releases_the_latch():
     reshaper = MotionReshaper(10.0, DT, max_speed=0.25)
-    l_hat, f_hat = push_down(-0.3, -4.0)    # far below L_index
+    l_hat, f_hat = push_down(-0.3, -4.0)  # far below L_index
     over = np.array([False, False, True, False, False, False])
     step = reshaper.step(l_hat, f_hat, INV_MASS, force_over_cap=over)
-    assert step.active[2] and step.gate[2]                 # acts at once, this tick
-    assert step.l_adj[2] == pytest.approx(-0.3)            # threshold lowered to zero
+    assert step.active[2] and step.gate[2]  # acts at once, this tick
+    assert step.l_adj[2] == pytest.approx(-0.3)  # threshold lowered to zero
     # the force drops below the cap but still pushes: the retreat goes on
     step = reshaper.step(l_hat, f_hat, INV_MASS, force_over_cap=~over & over)
     assert step.active[2]
@@ -55,7 +55,7 @@ def test_force_cap_retreats_below_the_momentum_limit_and_releases_the_latch():
         step = reshaper.step(*push_down(-0.3, 0.5), INV_MASS)
     assert not step.gate[2] and not step.active[2]
     step = reshaper.step(*push_down(-0.3, -4.0), INV_MASS)
-    assert not step.active[2]                              # 0.3 N*s is under L_index again
+    assert not step.active[2]  # 0.3 N*s is under L_index again
 
 
 def test_joint_impulse_form_drops_the_jdot_term_of_a_constant_estimate():
@@ -71,10 +71,28 @@ def test_joint_impulse_form_drops_the_jdot_term_of_a_constant_estimate():
     for form in ("literal", "joint-impulse"):
         ctrl = MomentumController(np.zeros(6), np.zeros(6), DT, external_momentum=form)
         ctrl.reset(zeros6, joint_momentum=zeros7)
-        ctrl.step(zeros6, zeros6, zeros6, operational_space(j0, mass, 0.01), j0,
-                  np.zeros((7, 7)), zeros7, zeros7, l_hat)
-        out[form] = ctrl.step(zeros6, zeros6, zeros6, operational_space(j1, mass, 0.01), j1,
-                              np.zeros((7, 7)), zeros7, zeros7, l_hat).tau
+        ctrl.step(
+            zeros6,
+            zeros6,
+            zeros6,
+            operational_space(j0, mass, 0.01),
+            j0,
+            np.zeros((7, 7)),
+            zeros7,
+            zeros7,
+            l_hat,
+        )
+        out[form] = ctrl.step(
+            zeros6,
+            zeros6,
+            zeros6,
+            operational_space(j1, mass, 0.01),
+            j1,
+            np.zeros((7, 7)),
+            zeros7,
+            zeros7,
+            l_hat,
+        ).tau
     assert out["literal"] == pytest.approx((j1 - j0).T @ l_hat / DT)
     assert np.abs(out["joint-impulse"]).max() < 1e-12
 

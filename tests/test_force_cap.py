@@ -9,11 +9,18 @@ import numpy as np
 
 def test_force_cap_three_newton_on_the_default_dummy(tmp_path):
     log, out = tmp_path / "cap.mcap", tmp_path / "cap.csv"
-    done = subprocess.run([sys.executable, "-m", "crane_hil", "run", "--sim", "--force-cap", "3",
-                           "--log", str(log)], capture_output=True, text=True, cwd=tmp_path)
+    done = subprocess.run(
+        [sys.executable, "-m", "crane_hil", "run", "--sim", "--force-cap", "3", "--log", str(log)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert done.returncode == 0, done.stderr
-    subprocess.run([sys.executable, "-m", "crane_hil", "export", str(log), "--csv", str(out)],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "crane_hil", "export", str(log), "--csv", str(out)],
+        check=True,
+        capture_output=True,
+    )
     with open(out, newline="") as fh:
         rows = list(csv.DictReader(fh))
     t = np.array([float(r["t"]) for r in rows])

@@ -10,20 +10,47 @@ from crane_hil import recording as rec
 
 RNG = np.random.default_rng(1)
 MESSAGES = {
-    rec.JOINT_STATE: {"tick": 3, "q": RNG.normal(size=7), "dq": RNG.normal(size=7),
-                      "current": RNG.normal(size=7).tolist(), "hardware_error": (0, 0, 0, 0, 128, 0, 0)},
-    rec.COMMAND: {"tick": 3, "tau": RNG.normal(size=7), "current": RNG.normal(size=7),
-                  "saturated": np.array([0, 1, 0, 0, 0, 0, 1], bool)},
-    rec.TASK: {"tick": 3, "x": RNG.normal(size=3), "rotation": RNG.normal(size=(3, 3)).ravel(),
-               "x_cmd": RNG.normal(size=3), "x_rsp": RNG.normal(size=3),
-               "e": RNG.normal(size=6) * 1e-7},
-    rec.OBSERVER: {"tick": 3, "L_ref": RNG.normal(size=6), "L_hat": RNG.normal(size=6),
-                   "F_hat": RNG.normal(size=6)},
+    rec.JOINT_STATE: {
+        "tick": 3,
+        "q": RNG.normal(size=7),
+        "dq": RNG.normal(size=7),
+        "current": RNG.normal(size=7).tolist(),
+        "hardware_error": (0, 0, 0, 0, 128, 0, 0),
+    },
+    rec.COMMAND: {
+        "tick": 3,
+        "tau": RNG.normal(size=7),
+        "current": RNG.normal(size=7),
+        "saturated": np.array([0, 1, 0, 0, 0, 0, 1], bool),
+    },
+    rec.TASK: {
+        "tick": 3,
+        "x": RNG.normal(size=3),
+        "rotation": RNG.normal(size=(3, 3)).ravel(),
+        "x_cmd": RNG.normal(size=3),
+        "x_rsp": RNG.normal(size=3),
+        "e": RNG.normal(size=6) * 1e-7,
+    },
+    rec.OBSERVER: {
+        "tick": 3,
+        "L_ref": RNG.normal(size=6),
+        "L_hat": RNG.normal(size=6),
+        "F_hat": RNG.normal(size=6),
+    },
     rec.RESHAPING: {"tick": 3, "L_adj": np.zeros(6), "active": np.bool_(True), "gate": [True] * 6},
-    rec.SENSOR: {"tick": 3, "F": RNG.normal(size=3), "M": RNG.normal(size=3),
-                 "L": RNG.normal(size=3), "saturated": (False,) * 6},
-    rec.LOOP: {"tick": np.int64(3), "compute_s": 1.2345678912345e-4, "lateness_s": 0.0,
-               "overrun": False},
+    rec.SENSOR: {
+        "tick": 3,
+        "F": RNG.normal(size=3),
+        "M": RNG.normal(size=3),
+        "L": RNG.normal(size=3),
+        "saturated": (False,) * 6,
+    },
+    rec.LOOP: {
+        "tick": np.int64(3),
+        "compute_s": 1.2345678912345e-4,
+        "lateness_s": 0.0,
+        "overrun": False,
+    },
 }
 T = 0.006000000000000001
 
@@ -38,8 +65,9 @@ def test_template_matches_the_json_encoding(topic):
     for key, value in generic.items():
         if isinstance(value, list):
             assert [type(v) for v in value] == [type(v) for v in fast[key]], key
-        np.testing.assert_allclose(np.asarray(fast[key], float), np.asarray(value, float),
-                                   rtol=6e-9, atol=0)  # 9 significant digits
+        np.testing.assert_allclose(
+            np.asarray(fast[key], float), np.asarray(value, float), rtol=6e-9, atol=0
+        )  # 9 significant digits
 
 
 @pytest.mark.parametrize("change", ["nan", "short", "extra", "missing"])
@@ -60,8 +88,9 @@ def test_write_tick_round_trips_and_nan_becomes_null(tmp_path):
     path = tmp_path / "tick.mcap"
     with rec.Recorder(path, meta={"backend": "sim", "period": 0.002}) as recorder:
         recorder.write_tick(rec.SENSOR, T, MESSAGES[rec.SENSOR])
-        recorder.write_tick(rec.SENSOR, 2 * T, {**MESSAGES[rec.SENSOR],
-                                                  "F": np.array([np.nan, 1.0, 2.0])})
+        recorder.write_tick(
+            rec.SENSOR, 2 * T, {**MESSAGES[rec.SENSOR], "F": np.array([np.nan, 1.0, 2.0])}
+        )
     first, second = rec.read_log(path).topics[rec.SENSOR]
     np.testing.assert_allclose(first["F"], MESSAGES[rec.SENSOR]["F"], rtol=6e-9)
     assert second["F"][0] is None and second["F"][1:] == [1.0, 2.0]

@@ -18,9 +18,16 @@ import pytest
 from crane_hil.control.observer import MomentumObserver
 
 
-def crane_hil(*args: str, cwd: Path | None = None, timeout: float = 180) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "crane_hil", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=timeout)
+def crane_hil(
+    *args: str, cwd: Path | None = None, timeout: float = 180
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "crane_hil", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
+    )
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -42,14 +49,26 @@ def runs(tmp_path_factory) -> dict[str, dict]:
     for pattern in ("I", "II", "III"):
         log = root / f"p{pattern}.mcap"
         summary = root / f"p{pattern}.json"
-        done = crane_hil("run", "--sim", "--pattern", pattern, "--log", str(log),
-                         "--summary", str(summary), cwd=root)
+        done = crane_hil(
+            "run",
+            "--sim",
+            "--pattern",
+            pattern,
+            "--log",
+            str(log),
+            "--summary",
+            str(summary),
+            cwd=root,
+        )
         assert done.returncode == 0, done.stderr
         csv_path = root / f"p{pattern}.csv"
         exported = crane_hil("export", str(log), "--csv", str(csv_path))
         assert exported.returncode == 0, exported.stderr
-        out[pattern] = {"csv": read_csv(csv_path), "summary": json.loads(summary.read_text()),
-                        "stdout": done.stdout}
+        out[pattern] = {
+            "csv": read_csv(csv_path),
+            "summary": json.loads(summary.read_text()),
+            "stdout": done.stdout,
+        }
     return out
 
 
@@ -64,8 +83,9 @@ def test_default_run_leaves_a_log_a_summary_and_nothing_else(tmp_path):
     assert len(files) == 2, files
     assert {f.suffix for f in files} == {".mcap", ".json"}
     assert all(f.parts[0] == "runs" for f in files)
-    summary = json.loads(next(f for f in (tmp_path / "runs").iterdir()
-                              if f.suffix == ".json").read_text())
+    summary = json.loads(
+        next(f for f in (tmp_path / "runs").iterdir() if f.suffix == ".json").read_text()
+    )
     assert summary["pattern"] == "III"
     assert "Traceback" not in done.stderr
 
@@ -115,9 +135,20 @@ def test_pattern_ii_estimate_follows_the_filtered_measurement(runs):
 
 def test_summary_reports_the_figures(runs):
     s = runs["III"]["summary"]
-    for key in ("pattern", "max_abs_L_hat_z", "max_abs_L_meas_z", "peak_abs_F_meas_z",
-                "final_abs_F_meas_z", "reshaping_first_active_t", "e_ss_x", "e_ss_y", "e_ss_z",
-                "compute_median", "compute_p99", "overruns"):
+    for key in (
+        "pattern",
+        "max_abs_L_hat_z",
+        "max_abs_L_meas_z",
+        "peak_abs_F_meas_z",
+        "final_abs_F_meas_z",
+        "reshaping_first_active_t",
+        "e_ss_x",
+        "e_ss_y",
+        "e_ss_z",
+        "compute_median",
+        "compute_p99",
+        "overruns",
+    ):
         assert s[key] is not None, key
     assert s["pattern"] == "III"
     assert 3.5 <= s["reshaping_first_active_t"] <= 5.5

@@ -29,10 +29,14 @@ class TestSimArmBus(ArmBusContract):
     def backend(self, plant):
         faults = SimFaults()
         bus = SimArmBus(plant, SimulatedClock(), faults=faults)
-        yield BackendHandle(bus=bus, period=0.002, drop_next_reads=faults.drop_next_reads,
-                            torque_on=lambda: [bus.torque_enabled] * 7,
-                            goal_currents=lambda: bus.goal_currents,
-                            q_true=plant.joint_positions)
+        yield BackendHandle(
+            bus=bus,
+            period=0.002,
+            drop_next_reads=faults.drop_next_reads,
+            torque_on=lambda: [bus.torque_enabled] * 7,
+            goal_currents=lambda: bus.goal_currents,
+            q_true=plant.joint_positions,
+        )
         bus.close()
 
 

@@ -28,8 +28,19 @@ CASES = (
 
 def run(dummy: float, cap: float, env_extra: dict[str, str], args: list[str], folder: Path) -> dict:
     summary = folder / f"s-{len(list(folder.iterdir()))}.json"
-    cmd = [sys.executable, "-m", "crane_hil", "run", "--sim", "--dummy-stiffness", str(dummy),
-           "--log", str(summary.with_suffix(".mcap")), "--summary", str(summary)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "crane_hil",
+        "run",
+        "--sim",
+        "--dummy-stiffness",
+        str(dummy),
+        "--log",
+        str(summary.with_suffix(".mcap")),
+        "--summary",
+        str(summary),
+    ]
     cmd += [a.format(cap=cap) for a in args]
     env = {**os.environ, **env_extra}
     done = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -48,8 +59,10 @@ def main() -> None:
     args = parser.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for dummy, cap, label in ((0.7, args.cap_dummy, "default dummy 0.7 N/mm"),
-                                  (75.0, args.cap_hand, "ISO hand 75 N/mm")):
+        for dummy, cap, label in (
+            (0.7, args.cap_dummy, "default dummy 0.7 N/mm"),
+            (75.0, args.cap_hand, "ISO hand 75 N/mm"),
+        ):
             for name, env, extra in CASES:
                 r = run(dummy, cap, env, extra, Path(tmp))
                 rows.append((label, name, cap if "cap" in name or name == "both" else None, r))
@@ -57,10 +70,12 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for label, name, cap, r in rows:
         end = "completed" if r["exit"] == 0 else f"exit {r['exit']}: {r['stderr']}"
-        print(f"| {label} | {name} | {'-' if cap is None else f'{cap:g}'} | "
-              f"{r.get('peak_abs_F_meas_z', float('nan')):.2f} | "
-              f"{r.get('final_abs_F_meas_z', float('nan')):.2f} | "
-              f"{r.get('max_abs_L_meas_z', float('nan')):.2f} | {end} |")
+        print(
+            f"| {label} | {name} | {'-' if cap is None else f'{cap:g}'} | "
+            f"{r.get('peak_abs_F_meas_z', float('nan')):.2f} | "
+            f"{r.get('final_abs_F_meas_z', float('nan')):.2f} | "
+            f"{r.get('max_abs_L_meas_z', float('nan')):.2f} | {end} |"
+        )
 
 
 if __name__ == "__main__":

@@ -41,7 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="CRANE-X7 hardware-in-the-loop driver with momentum-regulation safety control.",
     )
     parser.add_argument("--version", action="version", version=f"crane-hil {__version__}")
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    subparsers = parser.add_subparsers(
+        dest="command", metavar="COMMAND", parser_class=OneLineParser
+    )
     for module_name in COMMAND_MODULES:
         try:
             module = importlib.import_module(module_name)

@@ -12,13 +12,19 @@ from crane_hil.errors import ConfigError
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "bench", help="run the safety fault matrix against the simulated bus and the emulator",
+        "bench",
+        help="run the safety fault matrix against the simulated bus and the emulator",
         description="Inject each fault of the matrix, check detection time, reaction, final motor "
-                    "state and the recording; exit 0 only if every row meets its expectation.")
+        "state and the recording; exit 0 only if every row meets its expectation.",
+    )
     p.add_argument("--json", type=Path, dest="json_path", help="also write the rows as a JSON list")
     p.add_argument("--only", nargs="+", metavar="FAULT", help="run only these rows")
-    p.add_argument("--backend", choices=("all", "sim", "emulator"), default="all",
-                   help="which rows to run (default all)")
+    p.add_argument(
+        "--backend",
+        choices=("all", "sim", "emulator"),
+        default="all",
+        help="which rows to run (default all)",
+    )
     p.add_argument("--keep", type=Path, help="keep the recordings of every row in this folder")
     p.add_argument("--list", action="store_true", help="list the rows and exit")
     p.set_defaults(func=run)
@@ -34,13 +40,16 @@ def run(args: argparse.Namespace) -> int:
         known = {c.name for c in cases}
         unknown = [n for n in args.only if n not in known]
         if unknown:
-            raise ConfigError(f"unknown fault row(s) {', '.join(unknown)}; known: "
-                              f"{', '.join(sorted(known))}")
+            raise ConfigError(
+                f"unknown fault row(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
+            )
         cases = tuple(c for c in cases if c.name in args.only)
     if args.list:
         for c in cases:
-            print(f"{c.name:<22} {c.backend:<8} expect {c.reaction:<10} within "
-                  f"{c.detect_within_s * 1e3:6.1f} ms: {c.what}")
+            print(
+                f"{c.name:<22} {c.backend:<8} expect {c.reaction:<10} within "
+                f"{c.detect_within_s * 1e3:6.1f} ms: {c.what}"
+            )
         return 0
     rows = []
     for case in cases:

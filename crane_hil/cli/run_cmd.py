@@ -32,54 +32,93 @@ def _positive(kind: str):
         if not (value > 0 and np.isfinite(value)):
             raise argparse.ArgumentTypeError(f"{kind} must be > 0, got {text!r}")
         return value
+
     return parse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "run", help="run the clamping experiment (simulated or on the arm)",
+        "run",
+        help="run the clamping experiment (simulated or on the arm)",
         description="Run the article's clamping experiment through the fixed-rate loop, record "
-                    "every tick to MCAP, print a summary.")
+        "every tick to MCAP, print a summary.",
+    )
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--sim", action="store_true", help="MuJoCo plant behind the simulated bus")
     where.add_argument("--port", help="U2D2 serial port of the arm (or an emulator's pty)")
-    p.add_argument("--pattern", choices=("I", "II", "III"),
-                   help="I: controller only, II: + observer, III: + reshaping (default III)")
+    p.add_argument(
+        "--pattern",
+        choices=("I", "II", "III"),
+        help="I: controller only, II: + observer, III: + reshaping (default III)",
+    )
     p.add_argument("--duration", type=_positive("--duration"), help="seconds (default 8)")
     p.add_argument("--period", type=_positive("--period"), help="loop period, s (default 0.002)")
-    p.add_argument("--l-index", type=_positive("--l-index"), dest="l_index",
-                   help="momentum limit on all six axes, N*s (default 10)")
-    p.add_argument("--dummy-stiffness", type=_positive("--dummy-stiffness"),
-                   dest="dummy_stiffness", help="sim only: dummy stiffness, N/mm (default 0.7; "
-                                                "ISO/TS 15066 hand: 75)")
-    p.add_argument("--force-cap", type=_positive("--force-cap"), dest="force_cap",
-                   help="retreat when the measured contact force exceeds this, N "
-                        "(ISO/TS 15066 quasi-static hand limit: 140)")
-    p.add_argument("--config", type=Path, help="TOML file (precedence: command line > "
-                                                "environment CRANE_HIL_* > file > defaults)")
-    p.add_argument("--log", type=Path, help="MCAP recording (default runs/<time>-<backend>-<pattern>"
-                                             ".mcap)")
-    p.add_argument("--summary", type=Path, help="write the summary as JSON here (default: beside "
-                                                 "the log)")
-    p.add_argument("--realtime", action="store_true",
-                   help="sim only: run against the wall clock instead of simulated time")
+    p.add_argument(
+        "--l-index",
+        type=_positive("--l-index"),
+        dest="l_index",
+        help="momentum limit on all six axes, N*s (default 10)",
+    )
+    p.add_argument(
+        "--dummy-stiffness",
+        type=_positive("--dummy-stiffness"),
+        dest="dummy_stiffness",
+        help="sim only: dummy stiffness, N/mm (default 0.7; ISO/TS 15066 hand: 75)",
+    )
+    p.add_argument(
+        "--force-cap",
+        type=_positive("--force-cap"),
+        dest="force_cap",
+        help="retreat when the measured contact force exceeds this, N "
+        "(ISO/TS 15066 quasi-static hand limit: 140)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="TOML file (precedence: command line > environment CRANE_HIL_* > file > defaults)",
+    )
+    p.add_argument(
+        "--log", type=Path, help="MCAP recording (default runs/<time>-<backend>-<pattern>.mcap)"
+    )
+    p.add_argument(
+        "--summary", type=Path, help="write the summary as JSON here (default: beside the log)"
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="sim only: run against the wall clock instead of simulated time",
+    )
     p.add_argument("--baud", type=int, default=3_000_000, help="arm bus baud rate (default 3 Mbps)")
-    p.add_argument("--watchdog-ms", type=int, default=100, dest="watchdog_ms",
-                   help="Dynamixel Bus Watchdog, ms (20 ms steps; default 100)")
+    p.add_argument(
+        "--watchdog-ms",
+        type=int,
+        default=100,
+        dest="watchdog_ms",
+        help="Dynamixel Bus Watchdog, ms (20 ms steps; default 100)",
+    )
     sensor = p.add_mutually_exclusive_group()
     sensor.add_argument("--ft-port", dest="ft_port", help="DynPick serial port")
     sensor.add_argument("--ft-can", dest="ft_can", help="DynPick on CAN, INTERFACE:CHANNEL")
-    p.add_argument("--start-tolerance-deg", type=_positive("--start-tolerance-deg"), default=5.0,
-                   dest="start_tolerance_deg",
-                   help="largest joint distance from the start posture to start from (default 5)")
+    p.add_argument(
+        "--start-tolerance-deg",
+        type=_positive("--start-tolerance-deg"),
+        default=5.0,
+        dest="start_tolerance_deg",
+        help="largest joint distance from the start posture to start from (default 5)",
+    )
     p.set_defaults(func=run)
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for attr, key in (("pattern", "control.pattern"), ("duration", "experiment.duration"),
-                      ("period", "loop.period"), ("l_index", "control.l_index"),
-                      ("dummy_stiffness", "plant.dummy_stiffness"), ("force_cap", "safety.force_cap")):
+    for attr, key in (
+        ("pattern", "control.pattern"),
+        ("duration", "experiment.duration"),
+        ("period", "loop.period"),
+        ("l_index", "control.l_index"),
+        ("dummy_stiffness", "plant.dummy_stiffness"),
+        ("force_cap", "safety.force_cap"),
+    ):
         value = getattr(args, attr)
         if value is not None:
             out[key] = value
@@ -100,18 +139,28 @@ def _build_session(args: argparse.Namespace, cfg: Config) -> tuple[Session, str]
     if args.sim:
         return sim_session(cfg, realtime=args.realtime), "sim"
     if args.realtime or args.dummy_stiffness is not None:
-        raise ConfigError("--realtime and --dummy-stiffness apply to --sim only (a real arm runs "
-                          "in real time and touches a real dummy)")
-    return bus_session(cfg, args.port, baud=args.baud, watchdog_ms=args.watchdog_ms,
-                       ft_port=args.ft_port, ft_can=args.ft_can,
-                       start_tolerance_deg=args.start_tolerance_deg), "dynamixel"
+        raise ConfigError(
+            "--realtime and --dummy-stiffness apply to --sim only (a real arm runs "
+            "in real time and touches a real dummy)"
+        )
+    return bus_session(
+        cfg,
+        args.port,
+        baud=args.baud,
+        watchdog_ms=args.watchdog_ms,
+        ft_port=args.ft_port,
+        ft_can=args.ft_can,
+        start_tolerance_deg=args.start_tolerance_deg,
+    ), "dynamixel"
 
 
 def _motor_state(experiment: ClampExperiment | None) -> str:
     if experiment is not None and getattr(experiment, "stopped_cleanly", False):
         return "motors at zero current, torque off"
-    return ("the bus did not confirm the stop: the Bus Watchdog stops the motors within its "
-            "time; check the arm")
+    return (
+        "the bus did not confirm the stop: the Bus Watchdog stops the motors within its "
+        "time; check the arm"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -122,10 +171,15 @@ def run(args: argparse.Namespace) -> int:
     session, backend = _build_session(args, cfg)
     log_path = args.log or _default_log(backend, cfg.control.pattern)
     summary_path = args.summary or log_path.with_suffix(".summary.json")
-    meta = {"crane_hil_version": __version__, "backend": backend, "pattern": cfg.control.pattern,
-            "period": cfg.loop.period, "config": cfg.to_dict(),
-            "started_at": _dt.datetime.now(_dt.timezone.utc).isoformat(),
-            "command_line": sys.argv}
+    meta = {
+        "crane_hil_version": __version__,
+        "backend": backend,
+        "pattern": cfg.control.pattern,
+        "period": cfg.loop.period,
+        "config": cfg.to_dict(),
+        "started_at": _dt.datetime.now(_dt.UTC).isoformat(),
+        "command_line": sys.argv,
+    }
     previous = signal.getsignal(signal.SIGTERM)
 
     def on_sigterm(signum, frame):  # noqa: ARG001 - signal API
@@ -145,12 +199,18 @@ def run(args: argparse.Namespace) -> int:
                 print(f"crane-hil run: safety stop: {fault}", file=sys.stderr)
                 exit_code = 3
     except KeyboardInterrupt:
-        print(f"crane-hil run: interrupted (Ctrl-C): {_motor_state(experiment)}; recording "
-              f"closed: {log_path}", file=sys.stderr)
+        print(
+            f"crane-hil run: interrupted (Ctrl-C): {_motor_state(experiment)}; recording "
+            f"closed: {log_path}",
+            file=sys.stderr,
+        )
         exit_code = 130
     except Terminated:
-        print(f"crane-hil run: terminated (SIGTERM): {_motor_state(experiment)}; recording "
-              f"closed: {log_path}", file=sys.stderr)
+        print(
+            f"crane-hil run: terminated (SIGTERM): {_motor_state(experiment)}; recording "
+            f"closed: {log_path}",
+            file=sys.stderr,
+        )
         exit_code = 143
     finally:
         signal.signal(signal.SIGTERM, previous)

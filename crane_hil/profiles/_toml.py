@@ -35,8 +35,13 @@ def load_toml(path: Path) -> dict[str, Any]:
         raise ProfileError(f"{path}: cannot read: {exc.strerror}") from None
 
 
-def take(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str,
-         default: Any = _MISSING) -> Any:
+def take(
+    table: dict[str, Any],
+    key: str,
+    kind: type | tuple[type, ...],
+    where: str,
+    default: Any = _MISSING,
+) -> Any:
     """Return ``table[key]`` checked against ``kind``; ``where`` is "file: section" for messages.
 
     Integers are accepted where floats are asked for; booleans never count as numbers.
@@ -49,10 +54,7 @@ def take(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: 
     kinds = kind if isinstance(kind, tuple) else (kind,)
     if float in kinds and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
-    if isinstance(value, bool) and bool not in kinds:
-        ok = False
-    else:
-        ok = isinstance(value, kinds)
+    ok = False if isinstance(value, bool) and bool not in kinds else isinstance(value, kinds)
     if not ok:
         names = " or ".join(k.__name__ for k in kinds)
         raise ProfileError(f"{where}: key {key!r} = {value!r} must be {names}")

@@ -89,9 +89,16 @@ class SimArmBus(ArmBus):
 
     name = "sim"
 
-    def __init__(self, plant: Plant, clock: Clock, profile: str | ArmProfile = "crane_x7",
-                 true_torque_scale: float | np.ndarray = 1.0, input_voltage: float = 12.0,
-                 temperature: float = 35.0, faults: SimFaults | None = None) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        clock: Clock,
+        profile: str | ArmProfile = "crane_x7",
+        true_torque_scale: float | np.ndarray = 1.0,
+        input_voltage: float = 12.0,
+        temperature: float = 35.0,
+        faults: SimFaults | None = None,
+    ) -> None:
         self.plant = plant
         self.clock = clock
         self.profile = load_arm_profile(profile) if isinstance(profile, str) else profile
@@ -143,8 +150,9 @@ class SimArmBus(ArmBus):
     def enable_torque(self) -> None:
         self._require_open()
         if any(self._hw_error):
-            raise TransportError("torque cannot come on: a motor reports a hardware error "
-                                 "(reboot it first)")
+            raise TransportError(
+                "torque cannot come on: a motor reports a hardware error (reboot it first)"
+            )
         self._torque_on = True
         self._apply()
 
@@ -163,8 +171,9 @@ class SimArmBus(ArmBus):
             raise BusTimeoutError("sim bus: no status packet (injected: bus dead)")
         if faults._drop(t) and faults._drop(t):  # the retry within the period is lost too
             self._last_read_failed = True
-            raise BusTimeoutError("sim bus: no status packet, also on the retry (injected: "
-                                  "dropped replies)")
+            raise BusTimeoutError(
+                "sim bus: no status packet, also on the retry (injected: dropped replies)"
+            )
         if faults.stall is not None and t >= faults.stall[0] and hasattr(self.clock, "advance"):
             self.clock.advance(faults.stall[1])
             t = self.clock.now()
@@ -192,7 +201,11 @@ class SimArmBus(ArmBus):
             voltage = faults.input_voltage[1]
         self._last_read_failed = False
         return ArmState(
-            t=t, q=q, dq=dq, current=current, hardware_error=tuple(self._hw_error),
+            t=t,
+            q=q,
+            dq=dq,
+            current=current,
+            hardware_error=tuple(self._hw_error),
             input_voltage=np.full(N_JOINTS, voltage),
             temperature=np.full(N_JOINTS, self._temperature),
         )
@@ -200,8 +213,10 @@ class SimArmBus(ArmBus):
     def write_currents(self, current: np.ndarray) -> None:
         self._require_open()
         if self._last_read_failed:
-            raise TransportError("sim bus: refusing to write goal currents after a failed read "
-                                 "(the command would be stale)")
+            raise TransportError(
+                "sim bus: refusing to write goal currents after a failed read "
+                "(the command would be stale)"
+            )
         if self.faults._on(self.faults.bus_dead_from, self.clock.now()):
             raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
         current = np.asarray(current, dtype=float)
@@ -230,11 +245,18 @@ class SimForceSensor(ForceSensor):
 
     name = "sim"
 
-    def __init__(self, plant: Plant, clock: Clock, profile: str | DynPickProfile = "dynpick_wef6a200",
-                 noise_counts: float = 1.0, seed: int | None = 0,
-                 offset_counts: np.ndarray | None = None,
-                 mounting_rotation: np.ndarray | None = None,
-                 faults: SimFaults | None = None, timeout: float = 0.004) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        clock: Clock,
+        profile: str | DynPickProfile = "dynpick_wef6a200",
+        noise_counts: float = 1.0,
+        seed: int | None = 0,
+        offset_counts: np.ndarray | None = None,
+        mounting_rotation: np.ndarray | None = None,
+        faults: SimFaults | None = None,
+        timeout: float = 0.004,
+    ) -> None:
         self.plant = plant
         self.clock = clock
         self.profile = load_dynpick_profile(profile) if isinstance(profile, str) else profile
@@ -266,8 +288,9 @@ class SimForceSensor(ForceSensor):
         with self.plant.lock:
             self.plant.advance_to(self.clock.now())
             wrench = self.plant.sensor_wrench()
-        counts = wrench_to_counts(wrench, self.profile, self._offset, rng=self._rng,
-                                  noise_counts=self.noise_counts)
+        counts = wrench_to_counts(
+            wrench, self.profile, self._offset, rng=self._rng, noise_counts=self.noise_counts
+        )
         saturate = self.faults.sensor_saturate
         if saturate is not None and self.clock.now() >= saturate[0]:
             counts[saturate[1]] = self.profile.max_count
@@ -283,8 +306,9 @@ class SimForceSensor(ForceSensor):
             raise PortError("sim force sensor is not open")
         t = self.clock.now()
         if self.faults._on(self.faults.sensor_silent_from, t):
-            raise SensorTimeoutError(f"sim force sensor: no record within {self.timeout * 1e3:.1f} ms "
-                                     "(injected: silent)")
+            raise SensorTimeoutError(
+                f"sim force sensor: no record within {self.timeout * 1e3:.1f} ms (injected: silent)"
+            )
         if self.faults._on(self.faults.sensor_frozen_from, t) and self._last is not None:
             # the newest record stays the old one: its timestamp stops advancing
             return self._last

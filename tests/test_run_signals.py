@@ -1,0 +1,39 @@
+"""Signals during `crane-hil run --sim --realtime`: the run stops the motors, closes the recording
+and exits 130 (SIGINT) or 143 (SIGTERM); the log is readable up to the signal."""
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from crane_hil.recording import read_log
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_stops_the_run_and_keeps_the_recording(sig, code, tmp_path):
+    log = tmp_path / "run.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "crane_hil", "run", "--sim", "--realtime",
+                             "--log", str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=tmp_path)
+    deadline = time.monotonic() + 60
+    while not (log.exists() and log.stat().st_size > 200_000):  # ~0.3 s of ticks recorded
+        assert proc.poll() is None, proc.communicate()[1]
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    sent = time.monotonic()
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == code, err
+    assert "motors at zero current, torque off" in err and "Traceback" not in err
+    recording = read_log(log)
+    assert not recording.truncated
+    ticks = recording.topics["/joint_state"]
+    kinds = [e["kind"] for e in recording.topics["/events"]]
+    assert kinds[-1] == "stop" and "interrupted by signal" in [e["message"] for e in
+                                                                recording.topics["/events"]]
+    # nothing recorded before the signal is lost: every tick up to the last one is there
+    assert ticks[-1]["t"] > 0.1
+    assert len(ticks) == ticks[-1]["tick"] + 1
+    assert time.monotonic() - sent < 30
