@@ -195,8 +195,7 @@ def _check(
         -1e-9 <= detected - case.at <= case.detect_within_s + 1e-9
     ):
         failures.append(
-            f"detected after {(detected - case.at) * 1e3:.1f} ms "
-            f"(bound {case.detect_within_s * 1e3:.1f} ms)"
+            f"detected after {(detected - case.at) * 1e3:.1f} ms (bound {case.detect_within_s * 1e3:.1f} ms)"
         )
     # NaN current (no ground truth) counts as energised
     if any(m["torque"] or abs(m["current_A"]) != 0.0 for m in motors):
@@ -204,6 +203,36 @@ def _check(
     if not intact:
         failures.append("recording not readable or without the fault")
     return failures
+
+
+def judge(
+    case: FaultCase,
+    at: float,
+    detected: float | None,
+    reaction: str | None,
+    motors: list[dict[str, Any]],
+    intact: bool,
+    message: str,
+    extra_failures: tuple[str, ...] = (),
+) -> BenchRow:
+    """The row of ``case``: what happened, checked against its expectation."""
+    failures = _check(case, detected, reaction, motors, intact) + list(extra_failures)
+    return BenchRow(
+        fault=case.name,
+        what=case.what,
+        backend=case.backend,
+        injected_at_s=at,
+        detected_at_s=detected,
+        detection_ms=None if detected is None else (detected - at) * 1e3,
+        bound_ms=case.detect_within_s * 1e3,
+        reaction=reaction,
+        expected_reaction=case.reaction,
+        motors=motors,
+        recording_intact=intact,
+        message=message,
+        passed=not failures,
+        failures=failures,
+    )
 
 
 def recording_intact(path: Path) -> bool:
@@ -221,9 +250,7 @@ def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
     """Run ``case`` on the simulated backend and judge it."""
     from crane_hil.session import sim_session
 
-    cfg = load_config(
-        None, env={}, overrides={"experiment.duration": case.duration, **case.overrides}
-    )
+    cfg = load_config(None, env={}, overrides={"experiment.duration": case.duration, **case.overrides})
     faults = SimFaults(**case.sim_faults)
     session = sim_session(cfg, faults=faults)
     path = folder / f"{case.name}.mcap"
@@ -255,28 +282,10 @@ def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
     at = case.at
     if case.name == "reshaping-runaway":
         at = detected if detected is not None else case.at  # judged on the bound, not a time
-    failures = _check(case, detected, supervisor.reaction, motors, intact)
-    return BenchRow(
-        fault=case.name,
-        what=case.what,
-        backend="sim",
-        injected_at_s=at,
-        detected_at_s=detected,
-        detection_ms=None if detected is None else (detected - at) * 1e3,
-        bound_ms=case.detect_within_s * 1e3,
-        reaction=supervisor.reaction,
-        expected_reaction=case.reaction,
-        motors=motors,
-        recording_intact=intact,
-        message=message,
-        passed=not failures,
-        failures=failures,
-    )
+    return judge(case, at, detected, supervisor.reaction, motors, intact, message)
 
 
-def run_matrix(
-    cases: tuple[FaultCase, ...] | None = None, folder: Path | None = None
-) -> list[BenchRow]:
+def run_matrix(cases: tuple[FaultCase, ...] | None = None, folder: Path | None = None) -> list[BenchRow]:
     """Run every case (simulated rows in-process, emulator rows through two processes)."""
     from crane_hil import bench_emulator
 

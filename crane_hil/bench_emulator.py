@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from crane_hil.bench import PERIOD, BenchRow, FaultCase, _check, recording_intact
+from crane_hil.bench import PERIOD, BenchRow, FaultCase, judge, recording_intact
 from crane_hil.errors import CraneHilError
 from crane_hil.recording import read_log
 
@@ -111,8 +111,7 @@ def _read_json_line(proc: subprocess.Popen, timeout: float) -> dict[str, str]:
     if not selector.select(timeout):
         proc.kill()
         raise CraneHilError(
-            f"crane-hil emulate printed nothing within {timeout:.0f} s: "
-            f"{proc.communicate()[1].strip()}"
+            f"crane-hil emulate printed nothing within {timeout:.0f} s: {proc.communicate()[1].strip()}"
         )
     return json.loads(proc.stdout.readline())
 
@@ -144,9 +143,7 @@ def run_emulator_case(case: FaultCase, folder: Path) -> BenchRow:
     args = ["emulate", "--log", str(truth)]
     for spec in case.emulator_faults:
         args += ["--fault", spec]
-    emulator = subprocess.Popen(
-        CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+    emulator = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     message = ""
     try:
         ports = _read_json_line(emulator, timeout=60.0)
@@ -194,22 +191,5 @@ def run_emulator_case(case: FaultCase, folder: Path) -> BenchRow:
             reaction = faults[0]["data"].get("reaction")
     motors = _final_motors(truth) if truth.exists() else []
     intact = driver_log.exists() and recording_intact(driver_log)
-    failures = _check(case, detected, reaction, motors, intact)
-    if not motors:
-        failures.append("no ground truth from the emulator")
-    return BenchRow(
-        fault=case.name,
-        what=case.what,
-        backend="emulator",
-        injected_at_s=case.at,
-        detected_at_s=detected,
-        detection_ms=None if detected is None else (detected - case.at) * 1e3,
-        bound_ms=case.detect_within_s * 1e3,
-        reaction=reaction,
-        expected_reaction=case.reaction,
-        motors=motors,
-        recording_intact=intact,
-        message=message,
-        passed=not failures,
-        failures=failures,
-    )
+    missing = () if motors else ("no ground truth from the emulator",)
+    return judge(case, case.at, detected, reaction, motors, intact, message, missing)

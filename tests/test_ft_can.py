@@ -8,44 +8,15 @@ import uuid
 import can
 import numpy as np
 import pytest
+from fakes import WrenchPlant
 
 from crane_hil.emulator.dynpick_can import DynPickCanEmulator
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
-from crane_hil.sim.interface import Plant
 from crane_hil.transport.dynpick_can import DynPickCanSensor, parse_channel_spec
 from crane_hil.transport.registry import create_force_sensor
 
 PERIOD = 0.02  # s; deadline = 2 periods
 SLACK = 0.02  # s of scheduling slack
-
-
-class WrenchPlant(Plant):
-    """A plant that only has a settable sensor wrench (F [N], M [N*m]), sensor frame."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.wrench = np.zeros(6)
-
-    time = property(lambda self: 0.0)
-    timestep = property(lambda self: 0.001)
-
-    def reset(self, q0) -> None: ...
-    def apply_joint_torques(self, tau) -> None: ...
-    def advance_to(self, t) -> None: ...
-    def joint_positions(self):
-        return np.zeros(7)
-
-    def joint_velocities(self):
-        return np.zeros(7)
-
-    def contact_force(self):
-        return self.wrench[:3].copy()
-
-    def contact_impulse(self):
-        return np.zeros(3)
-
-    def sensor_wrench(self):
-        return self.wrench.copy()
 
 
 @pytest.fixture

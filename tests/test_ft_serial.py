@@ -6,46 +6,17 @@ import time
 
 import numpy as np
 import pytest
+from fakes import WrenchPlant
 
 from crane_hil.emulator.dynpick_serial import DynPickSerialEmulator
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
 from crane_hil.profiles.dynpick import load_dynpick_profile
-from crane_hil.sim.interface import Plant
 from crane_hil.transport.dynpick_serial import DynPickSerialSensor
 from crane_hil.transport.registry import create_force_sensor
 
 PERIOD = 0.02  # s: the loop period these tests pretend to run at; deadline = 2 periods
 SLACK = 0.02  # s: scheduling slack on a shared 2-core machine
 EMULATED_SENSITIVITY = [30.0, 31.0, 32.0, 1600.0, 1610.0, 1620.0]  # differs from the profile
-
-
-class WrenchPlant(Plant):
-    """A plant that only has a settable sensor wrench (F [N], M [N*m]), sensor frame."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.wrench = np.zeros(6)
-
-    time = property(lambda self: 0.0)
-    timestep = property(lambda self: 0.001)
-
-    def reset(self, q0) -> None: ...
-    def apply_joint_torques(self, tau) -> None: ...
-    def advance_to(self, t) -> None: ...
-    def joint_positions(self):
-        return np.zeros(7)
-
-    def joint_velocities(self):
-        return np.zeros(7)
-
-    def contact_force(self):
-        return self.wrench[:3].copy()
-
-    def contact_impulse(self):
-        return np.zeros(3)
-
-    def sensor_wrench(self):
-        return self.wrench.copy()
 
 
 @pytest.fixture

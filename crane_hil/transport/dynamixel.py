@@ -274,6 +274,24 @@ class DynamixelArmBus(ArmBus):
         self.watchdog_values = (0,) * len(self._ids)
         self.stats = {"reads": 0, "read_retries": 0, "read_failures": 0, "writes": 0, "polls": 0,
                       "poll_failures": 0}
+        # per-tick constants: plain floats/ints, so the 7-element conversions below are scalar
+        # Python math (cheaper than numpy at this size) and bit-identical to ArmProfile's
+        # vectorised counts_to_* / current_to_counts (same IEEE operations in the same order)
+        arm, n = self.arm, len(self._ids)
+        self._shape = (n,)
+        self._ids_tuple = tuple(self._ids)
+        self._dir = tuple(arm._direction.tolist())
+        self._zero = tuple(arm._zero.tolist())
+        self._pos_unit = tuple(arm._pos_unit.tolist())
+        self._vel_unit = tuple(arm._vel_unit.tolist())
+        self._cur_unit = tuple(arm._cur_unit.tolist())
+        self._goal_consts = tuple(zip(self._ids, self._dir, self._cur_unit,
+                                      arm.current_limit_counts.tolist(), strict=True))
+        self._nan = np.full(n, np.nan)  # ArmState copies it: never handed out itself
+        self._nan.setflags(write=False)
+        # Fast Sync Read reply after its 8-byte header: per ID ERR ID DATA(10) CRC(2)
+        self._fast_state = struct.Struct("<" + "BBhiiH" * n)
+        self._fast_state_len = 8 + n * (STATE_LENGTH + 4)
 
     # -- properties --------------------------------------------------------------------------
     @property
