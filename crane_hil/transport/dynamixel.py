@@ -433,9 +433,29 @@ class DynamixelArmBus(ArmBus):
             raise StaleStateError(f"{self.port_name}: refusing to write currents: the last "
                                   f"read_state failed; a successful read must come first")
         amps = np.asarray(current, dtype=float)
-        if amps.shape != (len(self._ids),) or not np.all(np.isfinite(amps)):
+        if amps.shape != self._shape:
             raise ValueError(f"current must be {len(self._ids)} finite values in A, got {amps!r}")
-        self._sync_write_goal(self.arm.current_to_counts(amps))
+        # ArmProfile.current_to_counts in scalar form: rint (round half to even, as round()),
+        # clip at +-Current Limit counts; then the Sync Write parameters ID, LO, HI per motor
+        param: list[int] = []
+        try:
+            for (dxl_id, d, unit, limit), a in zip(self._goal_consts, amps.tolist(), strict=True):
+                c = round(d * a / unit)  # NaN: ValueError; inf (or a / unit overflows): Overflow
+                if c > limit:
+                    c = limit
+                elif c < -limit:
+                    c = -limit
+                c &= 0xFFFF
+                param += (dxl_id, c & 0xFF, c >> 8)
+        except (ValueError, OverflowError):
+            param = None
+        if param is None:  # not finite, or so large that a / unit overflows: the numpy path
+            if not np.all(np.isfinite(amps)):
+                raise ValueError(f"current must be {len(self._ids)} finite values in A, got "
+                                 f"{amps!r}")
+            self._sync_write_goal(self.arm.current_to_counts(amps))
+        else:
+            self._send_goal(param)
         self.stats["writes"] += 1
 
     def read_state(self) -> ArmState:
@@ -462,27 +482,33 @@ class DynamixelArmBus(ArmBus):
         t = self.clock()
         self._stale = False
         self.stats["reads"] += 1
-        counts, errors = result
-        for i, err in enumerate(errors):
-            if err & _ALERT and not self._hw_error[i]:
-                self._alert_pending = True
-        voltage = np.full(len(self._ids), np.nan)
-        temperature = np.full(len(self._ids), np.nan)
-        self._poll(voltage, temperature)
+        cur, vel, pos, errors = result
+        if max(errors) & _ALERT:  # error bytes are < 256: some has bit 7 iff the largest has
+            hw_error = self._hw_error
+            for i, err in enumerate(errors):
+                if err & _ALERT and not hw_error[i]:
+                    self._alert_pending = True
+        voltage = temperature = self._nan
+        now = time.monotonic()
+        if self._alert_pending or now >= self._next_poll:
+            polled = self._poll(now)
+            if polled is not None:
+                voltage, temperature = polled
+        # ArmProfile.counts_to_q / _dq / _current in scalar form
         return ArmState(
             t=t,
-            q=self.arm.counts_to_q(counts[:, 2]),
-            dq=self.arm.counts_to_dq(counts[:, 1]),
-            current=self.arm.counts_to_current(counts[:, 0]),
+            q=[d * (p - z) * u for d, z, u, p in zip(self._dir, self._zero, self._pos_unit, pos,
+                                                     strict=True)],
+            dq=[d * v * u for d, u, v in zip(self._dir, self._vel_unit, vel, strict=True)],
+            current=[d * c * u for d, u, c in zip(self._dir, self._cur_unit, cur, strict=True)],
             hardware_error=tuple(self._hw_error),
             input_voltage=voltage,
             temperature=temperature,
         )
 
-    def _poll(self, voltage: np.ndarray, temperature: np.ndarray) -> None:
-        now = time.monotonic()
-        if not self._alert_pending and now < self._next_poll:
-            return
+    def _poll(self, now: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The error-poll transaction due at ``now`` (time.monotonic()); returns (voltage,
+        temperature) when it read them, else None."""
         address, length = (64, 7) if self._alert_pending else _POLLS[self._poll_index]
         if not self._alert_pending:
             self._poll_index = (self._poll_index + 1) % len(_POLLS)
@@ -493,16 +519,19 @@ class DynamixelArmBus(ArmBus):
             # the tick's state read succeeded; a lost poll is retried on the next tick
             self.stats["poll_failures"] += 1
             self._next_poll = now
-            return
+            return None
         self._alert_pending = False
         if address == 64:
             self.torque_enabled = tuple(bool(r[0]) for r, _ in rows)
             self._hw_error = [r[6] for r, _ in rows]
         elif address == 144:
+            voltage = np.full(len(self._ids), np.nan)
+            temperature = np.full(len(self._ids), np.nan)
             for i, (r, _) in enumerate(rows):
                 joint = self.arm.joints[i]
                 voltage[i] = (r[0] | r[1] << 8) * joint.motor.input_voltage_unit_v
                 temperature[i] = r[2] * joint.motor.temperature_unit_c
+            return voltage, temperature
         else:
             self.watchdog_values = tuple(r[0] - 256 if r[0] > 127 else r[0] for r, _ in rows)
             tripped = [self._ids[i] for i, v in enumerate(self.watchdog_values) if v < 0]
@@ -512,14 +541,40 @@ class DynamixelArmBus(ArmBus):
                     f"silent longer than {self.watchdog_ms} ms; goal writes are ignored until "
                     f"close()/open()")
                 raise self._fatal
+        return None
 
     # -- transactions ------------------------------------------------------------------------
-    def _transact_state(self, fast: bool) -> tuple[int, tuple[np.ndarray, list[int]] | None]:
-        comm, rows = self._sync_read(STATE_ADDRESS, STATE_LENGTH, fast)
+    def _transact_state(self, fast: bool):
+        """The state group read; returns (comm, (current, velocity, position, errors) counts
+        per ID, or None)."""
+        if not fast:
+            comm, rows = self._sync_read(STATE_ADDRESS, STATE_LENGTH, False)
+            if comm != sdk.COMM_SUCCESS:
+                return comm, None
+            unpack = _STATE.unpack
+            values = [unpack(bytes(r)) for r, _ in rows]
+            return comm, ([v[0] for v in values], [v[1] for v in values],
+                          [v[2] for v in values], [e for _, e in rows])
+        # _sync_read(STATE_ADDRESS, STATE_LENGTH, True) with the reply decoded in one unpack
+        ph = self._ph
+        comm = self._guard(ph.syncReadTx, STATE_ADDRESS, STATE_LENGTH, self._ids, len(self._ids),
+                           True)
         if comm != sdk.COMM_SUCCESS:
             return comm, None
-        counts = np.array([_STATE.unpack(bytes(r)) for r, _ in rows], dtype=np.int64)
-        return comm, (counts, [e for _, e in rows])
+        packet, comm = self._guard(ph.rxPacket, True)
+        if comm != sdk.COMM_SUCCESS:
+            return comm, None
+        if packet[4] != sdk.BROADCAST_ID:
+            return sdk.COMM_RX_CORRUPT, None
+        raw = bytes(packet)
+        if _STUFFED in raw:  # the SDK does not un-stuff fast replies
+            raw = bytes(ph.removeStuffing(packet))
+        if len(raw) < self._fast_state_len:
+            return sdk.COMM_RX_CORRUPT, None
+        v = self._fast_state.unpack_from(raw, 8)  # per ID: ERR ID CUR VEL POS CRC
+        if v[1::6] != self._ids_tuple:
+            return sdk.COMM_RX_CORRUPT, None
+        return comm, (v[2::6], v[3::6], v[4::6], v[0::6])
 
     def _sync_read(self, address: int, length: int, fast: bool):
         """Sync Read (or Fast Sync Read) of all IDs; returns (comm, [(data, error) per ID])."""
@@ -558,6 +613,10 @@ class DynamixelArmBus(ArmBus):
         for dxl_id, c in zip(self._ids, counts, strict=True):
             raw = int(c) & 0xFFFF
             param += (dxl_id, raw & 0xFF, raw >> 8)
+        self._send_goal(param)
+
+    def _send_goal(self, param: list[int]) -> None:
+        """The Sync Write of Goal Current; ``param``: ID, LO, HI per motor."""
         comm = self._guard(self._ph.syncWriteTxOnly, GOAL_CURRENT_ADDRESS, 2, param, len(param))
         if comm != sdk.COMM_SUCCESS:
             raise _comm_error(self.port_name, "sync write of Goal Current", self._ph, comm)
