@@ -64,7 +64,8 @@ class SupervisorConfig:
     bus_error_streak: consecutive failed ticks (after the driver's own retry) that stop the run; 1
         means the first failed tick (the driver already retried once within the period).
     sensor_error_streak: consecutive sensor failures that stop the run.
-    sensor_stale_periods: a sample older than this many periods counts as a failure.
+    (Staleness: a sensor read waits at most its deadline, two periods, for a new record and
+    raises otherwise; a sample no newer than the previous tick's counts as a failure too.)
     sensor_frozen_ticks: this many identical raw records in a row mean a frozen sensor (a live
         DynPick never repeats all six counts for long: its noise is a few counts).
     joint_limit_margin_rad: distance to a joint limit that stops the run (servo limits are off in
@@ -82,7 +83,6 @@ class SupervisorConfig:
     max_tick_lateness_periods: float = 10.0
     bus_error_streak: int = 1
     sensor_error_streak: int = 1
-    sensor_stale_periods: float = 2.0
     sensor_frozen_ticks: int = 25
     joint_limit_margin_rad: float = math.radians(3.0)
     velocity_limit_scale: float = 0.9
@@ -145,6 +145,7 @@ class Supervisor:
         self._q_high = np.asarray(self.model.q_upper) - self.config.joint_limit_margin_rad
         self._dq_max = np.asarray(self.model.velocity_limit) * self.config.velocity_limit_scale
         self._frozen = _Counter()
+        self._last_sample_t: float | None = None
         self._box_low = np.asarray(self.config.workspace_min_m, dtype=float)
         self._box_high = np.asarray(self.config.workspace_max_m, dtype=float)
         self._last_raw: tuple[int, ...] | None = None
@@ -290,9 +291,11 @@ class Supervisor:
                     if s
                 ]
                 self._trip(snap.t, f"force sensor saturated on {', '.join(axes)}", RELEASE)
-            now = snap.state.t if snap.state is not None else None
-            if now is not None and now - sample.t > cfg.sensor_stale_periods * self.period:
+            # the drivers never return a record twice (a read waits, at most its deadline of
+            # two periods, for a newer one); a sample no newer than the last one is stale
+            if self._last_sample_t is not None and sample.t <= self._last_sample_t:
                 stale = True
+            self._last_sample_t = sample.t
             if sample.raw:
                 same = sample.raw == self._last_raw
                 self._last_raw = sample.raw
@@ -307,7 +310,7 @@ class Supervisor:
             why = (
                 snap.sensor_error
                 if failed
-                else f"sample older than {cfg.sensor_stale_periods:g} periods"
+                else "no new record since the previous tick"
             )
             self._trip(snap.t, f"force sensor stale or silent: {why}", RELEASE)
 

@@ -128,10 +128,12 @@ class DynPickCanSensor(ForceSensor):
         t, counts = self.read_counts()
         return self._converter.sample(t, counts)
 
-    def read_counts(self) -> tuple[float, tuple[int, ...]]:
-        """(host monotonic timestamp s, the six raw counts) of one requested sample, untared."""
+    def read_counts(self, timeout: float | None = None) -> tuple[float, tuple[int, ...]]:
+        """(host monotonic timestamp s, the six raw counts) of one requested sample, untared;
+        ``timeout`` (s) defaults to the constructor's."""
         bus = self._require_open()
-        deadline = time.monotonic() + self.timeout
+        timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
         while bus.recv(0.0) is not None:  # frames left from an earlier, timed-out request
             self.stale_frames += 1
         self._send(self.layout.request_data)
@@ -143,7 +145,7 @@ class DynPickCanSensor(ForceSensor):
                 self.timeouts += 1
                 raise SensorTimeoutError(
                     f"DynPick on CAN {self.channel_spec}: {len(parts)} of {len(ids)} response "
-                    f"frames within {self.timeout * 1e3:.1f} ms"
+                    f"frames within {timeout * 1e3:.1f} ms"
                 )
             try:
                 msg = bus.recv(remaining)
@@ -173,8 +175,9 @@ class DynPickCanSensor(ForceSensor):
         if samples < 1:
             raise ConfigError(f"tare needs at least 1 sample, got {samples}")
         total = np.zeros(6)
+        # at rest, before the loop: no deadline to keep, so a late sample is waited for
         for _ in range(samples):
-            total += self.read_counts()[1]
+            total += self.read_counts(max(self.timeout, 0.1))[1]
         self._converter.set_zero(total / samples)
 
     def hardware_zero(self) -> None:

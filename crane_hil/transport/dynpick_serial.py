@@ -38,6 +38,10 @@ _QUIET = 0.02  # s without a byte that ends a free-text reply (V)
 _READER_POLL = 0.05  # s: the reader thread's read timeout (bounds how long close() waits)
 
 
+
+#: per-record wait while taring at rest (not the loop's deadline), s
+TARE_TIMEOUT_S = 0.1
+
 class DynPickSerialSensor(ForceSensor):
     """DynPick six-axis sensor on a serial port.
 
@@ -213,8 +217,10 @@ class DynPickSerialSensor(ForceSensor):
         if samples < 1:
             raise ConfigError(f"tare needs at least 1 sample, got {samples}")
         total = np.zeros(6)
+        # at rest, before the loop: no deadline to keep, so a late record is waited for
+        timeout = max(self.timeout, TARE_TIMEOUT_S)
         for _ in range(samples):
-            total += self._next_record()[1]
+            total += self._next_record(timeout)[1]
         self._converter.set_zero(total / samples)
 
     def hardware_zero(self, settle: float = 0.01) -> None:
@@ -250,9 +256,10 @@ class DynPickSerialSensor(ForceSensor):
         return self._parser.records
 
     # --- internals ---
-    def _next_record(self) -> tuple[float, tuple[int, ...]]:
+    def _next_record(self, timeout: float | None = None) -> tuple[float, tuple[int, ...]]:
         self._require_open()
-        deadline = time.monotonic() + self.timeout
+        timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
         with self._cond:
             while True:
                 if self._error is not None:
@@ -273,7 +280,7 @@ class DynPickSerialSensor(ForceSensor):
                     self._request_lost = True
                     raise SensorTimeoutError(
                         f"DynPick on {self.port}: no complete record within "
-                        f"{self.timeout * 1e3:.1f} ms ({self.mode} mode)"
+                        f"{timeout * 1e3:.1f} ms ({self.mode} mode)"
                     )
                 self._cond.wait(remaining)
         if self.mode == "pipelined":
