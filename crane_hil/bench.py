@@ -69,6 +69,7 @@ class BenchRow:
     message: str
     passed: bool
     failures: list[str] = field(default_factory=list)
+    attempts: int = 1
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -137,8 +137,29 @@ def _final_motors(truth_path: Path) -> list[dict[str, Any]]:
     return motors
 
 
+#: how often a row pre-empted by another stop before its injection is run again
+PRE_EMPTED_RETRIES = 2
+
+
 def run_emulator_case(case: FaultCase, folder: Path) -> BenchRow:
-    """``case`` through two processes; judged like a simulated row."""
+    """``case`` through two processes; judged like a simulated row.
+
+    Two Python processes on a loaded 2-core machine can miss their 2 ms deadlines, and the
+    supervisor then (rightly) stops the run before the fault is injected. Such a row did not test
+    its fault: it is inconclusive and runs again, up to :data:`PRE_EMPTED_RETRIES` times; the row
+    says how many attempts it took. A stop at or after the injection is always judged as it is.
+    """
+    attempts = 0
+    while True:
+        attempts += 1
+        row = _run_once(case, folder)
+        pre_empted = row.detected_at_s is not None and row.detected_at_s < case.at - 1e-3
+        if not pre_empted or attempts > PRE_EMPTED_RETRIES:
+            row.attempts = attempts
+            return row
+
+
+def _run_once(case: FaultCase, folder: Path) -> BenchRow:
     truth, driver_log = folder / f"{case.name}-truth.mcap", folder / f"{case.name}.mcap"
     args = ["emulate", "--log", str(truth)]
     for spec in case.emulator_faults:

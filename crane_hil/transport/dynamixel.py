@@ -38,6 +38,7 @@ import math
 import os
 import select
 import struct
+import termios
 import time
 import warnings
 from collections.abc import Callable, Iterable
@@ -633,7 +634,9 @@ class DynamixelArmBus(ArmBus):
         except BaseException as exc:
             if self._port is not None:
                 self._port.is_using = False
-            if isinstance(exc, (serial.SerialException, OSError, TypeError, AttributeError)):
+            # termios.error (pyserial's tcflush/tcgetattr on a vanished pty) is no OSError
+            if isinstance(exc, (serial.SerialException, OSError, termios.error, TypeError,
+                                AttributeError)):
                 raise PortError(f"{self.port_name}: port failed: {_reason(exc)}") from None
             raise
 
@@ -711,7 +714,7 @@ def scan(port: str, baud: int = 3_000_000, ids: Iterable[int] | None = None,
         for dxl_id in (range(0, 253) if ids is None else ids):
             try:
                 model, comm, _ = ph.ping(handler, dxl_id)
-            except (serial.SerialException, OSError) as exc:
+            except (serial.SerialException, OSError, termios.error) as exc:
                 raise PortError(f"{port}: port failed: {_reason(exc)}") from None
             if comm != sdk.COMM_SUCCESS:
                 continue
