@@ -157,10 +157,10 @@ class Supervisor:
     ) -> None:
         """Checks that must run *before* the command is written (a bad command is never sent)."""
         self.state = State.RUNNING
-        if not np.all(np.isfinite(output.tau)) or not np.all(np.isfinite(current)):
+        if not (np.isfinite(output.tau).all() and np.isfinite(current).all()):
             self._trip(t, "non-finite command (NaN/inf in the model output or torque)", TORQUE_OFF)
         x_rsp = np.asarray(output.x_rsp)
-        if not np.all(np.isfinite(x_rsp)):
+        if not np.isfinite(x_rsp).all():
             self._trip(t, "non-finite reshaped command", TORQUE_OFF)
         retreat = float(np.linalg.norm(x_rsp - np.asarray(output.x_cmd)))
         if retreat > self.config.max_retreat_m:
@@ -233,33 +233,30 @@ class Supervisor:
         joint speed, supply voltage, temperature."""
         cfg = self.config
         self.state = State.RUNNING
-        if not (
-            np.all(np.isfinite(st.q))
-            and np.all(np.isfinite(st.dq))
-            and np.all(np.isfinite(st.current))
-        ):
+        if not (np.isfinite(st.q).all() and np.isfinite(st.dq).all()
+                and np.isfinite(st.current).all()):
             self._trip(t, "non-finite joint state (NaN/inf)", TORQUE_OFF)
-        errors = [(i, b) for i, b in enumerate(st.hardware_error) if b]
-        if errors:
+        if any(st.hardware_error):
+            errors = [(i, b) for i, b in enumerate(st.hardware_error) if b]
             text = ", ".join(f"J{i + 1}: 0x{b:02X}" for i, b in errors)
             self._trip(t, f"motor hardware error ({text})", TORQUE_OFF)
-        low = np.flatnonzero(st.q < self._q_low)
-        high = np.flatnonzero(st.q > self._q_high)
-        if low.size or high.size:
-            j = int((low.tolist() + high.tolist())[0])
+        outside = (st.q < self._q_low) | (st.q > self._q_high)
+        if outside.any():
+            j = int(np.flatnonzero(outside)[0])
             self._trip(
                 t,
                 f"J{j + 1} at {math.degrees(st.q[j]):.1f} deg is within "
                 f"{math.degrees(cfg.joint_limit_margin_rad):.1f} deg of its limit",
                 HOLD,
             )
-        fast = np.flatnonzero(np.abs(st.dq) > self._dq_max)
-        if fast.size:
-            j = int(fast[0])
+        too_fast = np.abs(st.dq) > self._dq_max
+        if too_fast.any():
+            j = int(np.flatnonzero(too_fast)[0])
             self._trip(
                 t, f"J{j + 1} at {st.dq[j]:.2f} rad/s exceeds {self._dq_max[j]:.2f} rad/s", HOLD
             )
-        v = st.input_voltage[np.isfinite(st.input_voltage)]
+        voltage, temperature = st.input_voltage, st.temperature
+        v = voltage[np.isfinite(voltage)] if not np.isnan(voltage).all() else voltage[:0]
         if v.size and (v.min() < cfg.voltage_range_v[0] or v.max() > cfg.voltage_range_v[1]):
             self._trip(
                 t,
@@ -267,7 +264,8 @@ class Supervisor:
                 f"{cfg.voltage_range_v[0]}..{cfg.voltage_range_v[1]} V",
                 TORQUE_OFF,
             )
-        temp = st.temperature[np.isfinite(st.temperature)]
+        temp = (temperature[np.isfinite(temperature)] if not np.isnan(temperature).all()
+                else temperature[:0])
         if temp.size and temp.max() > cfg.max_temperature_c:
             self._trip(
                 t,
