@@ -1,9 +1,9 @@
 """Every emulator row of the bench matrix is a test: the real drivers in one process,
-`crane-hil emulate --fault` in another, the expectation written once in crane_hil.bench_emulator."""
+`crane-hil emulate --fault` in another, the expectation written once in crane_hil.bench.emulator_rows."""
 
 import pytest
 
-from crane_hil.bench_emulator import EMULATOR_CASES, run_emulator_case
+from crane_hil.bench.emulator_rows import EMULATOR_CASES, run_emulator_case
 
 
 @pytest.mark.parametrize("case", EMULATOR_CASES, ids=[c.name for c in EMULATOR_CASES])

@@ -1,11 +1,11 @@
-"""Every simulated row of the bench matrix is a test with its expectation written in crane_hil.bench:
+"""Every simulated row of the bench matrix is a test with its expectation written in crane_hil.bench.sim_rows:
 detected within its bound, the stated reaction, every motor at zero current with torque off, and a
 recording that is readable and holds the fault with the ticks before it."""
 
 import pytest
 
-from crane_hil.bench import SIM_CASES, run_sim_case
-from crane_hil.recording import read_log
+from crane_hil.bench.sim_rows import SIM_CASES, run_sim_case
+from crane_hil.recording.log import read_log
 
 
 @pytest.mark.parametrize("case", SIM_CASES, ids=[c.name for c in SIM_CASES])

@@ -5,7 +5,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from crane_hil.config import Config, load_config, parse_assignment
+from crane_hil.config.schema import Config, load_config, parse_assignment
 from crane_hil.errors import ConfigError
 from crane_hil.resources import data_file
 

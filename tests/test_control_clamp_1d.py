@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from crane_hil.config import load_config
+from crane_hil.config.schema import load_config
 from crane_hil.control.pipeline import SafetyController
 from crane_hil.control.trajectory import ClampTrajectory
 from crane_hil.model.terms import RobotTerms

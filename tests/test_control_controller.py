@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from crane_hil.config import ControlConfig, load_config
+from crane_hil.config.schema import ControlConfig, load_config
 from crane_hil.control.controller import MomentumController
 from crane_hil.control.opspace import operational_space
 from crane_hil.control.pipeline import SafetyController

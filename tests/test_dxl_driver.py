@@ -14,7 +14,7 @@ from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
 from crane_hil.errors import MotorModelMismatchError, PortError
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.transport import create_arm_bus
-from crane_hil.transport.dynamixel import DynamixelArmBus, StaleStateError, WatchdogTrippedError
+from crane_hil.transport.dynamixel.bus import DynamixelArmBus, StaleStateError, WatchdogTrippedError
 
 ARM = load_arm_profile("crane_x7")
 # the emulator thread shares the GIL with the SDK's busy-wait; generous margins keep tests stable
@@ -226,7 +226,7 @@ def test_reads_wait_in_select_not_in_a_spin(emulator):
 
 
 def test_pty_ports_get_a_period_based_timeout_margin(emulator):
-    from crane_hil.transport.dynamixel import SERIAL_MARGIN_MS, is_pseudo_terminal, loop_margin_ms
+    from crane_hil.transport.dynamixel.bus import SERIAL_MARGIN_MS, is_pseudo_terminal, loop_margin_ms
 
     assert is_pseudo_terminal(emulator.path) and not is_pseudo_terminal("/dev/null")
     assert loop_margin_ms(emulator.path, 0.002) == pytest.approx(4.0)

@@ -20,7 +20,7 @@ import time
 import numpy as np
 import pytest
 
-from crane_hil.recording import read_log
+from crane_hil.recording.log import read_log
 
 CLI = [sys.executable, "-m", "crane_hil"]
 PERIOD = 0.002

@@ -14,8 +14,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from test_recording import PERIOD, TICKS, synthetic_signals, write_synthetic_run  # noqa: E402
 
-from crane_hil import export  # noqa: E402
-from crane_hil import recording as rec  # noqa: E402
+from crane_hil.recording import export  # noqa: E402
+from crane_hil.recording import log as rec  # noqa: E402
 
 LEADING = ["t", "x_x", "x_y", "x_z", "x_cmd_z", "x_rsp_z", "e_x", "e_y", "e_z", "L_hat_x",
            "L_hat_y", "L_hat_z", "F_meas_x", "F_meas_y", "F_meas_z", "L_meas_z"]

@@ -12,7 +12,7 @@ from fakes import WrenchPlant
 
 from crane_hil.emulator.dynpick_can import DynPickCanEmulator
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
-from crane_hil.transport.dynpick_can import DynPickCanSensor, parse_channel_spec
+from crane_hil.transport.dynpick.can import DynPickCanSensor, parse_channel_spec
 from crane_hil.transport.registry import create_force_sensor
 
 PERIOD = 0.02  # s; deadline = 2 periods

@@ -9,7 +9,7 @@ import pytest
 
 from crane_hil.errors import ConfigError, ProfileError
 from crane_hil.profiles.dynpick import load_dynpick_profile
-from crane_hil.transport.dynpick_protocol import (
+from crane_hil.transport.dynpick.protocol import (
     RecordParser,
     WrenchConverter,
     counts_to_wrench,

@@ -11,7 +11,7 @@ from fakes import WrenchPlant
 from crane_hil.emulator.dynpick_serial import DynPickSerialEmulator
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
 from crane_hil.profiles.dynpick import load_dynpick_profile
-from crane_hil.transport.dynpick_serial import DynPickSerialSensor
+from crane_hil.transport.dynpick.serial import DynPickSerialSensor
 from crane_hil.transport.registry import create_force_sensor
 
 PERIOD = 0.02  # s: the loop period these tests pretend to run at; deadline = 2 periods

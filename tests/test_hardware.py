@@ -37,7 +37,7 @@ def test_scan_finds_the_seven_arm_motors():
 
 @pytest.mark.skipif(not ARM_PORT, reason="no CRANE-X7 attached (set CRANE_HIL_HW_PORT)")
 def test_driver_reads_a_state_with_torque_off():
-    from crane_hil.transport.dynamixel import DynamixelArmBus
+    from crane_hil.transport.dynamixel.bus import DynamixelArmBus
 
     with DynamixelArmBus(ARM_PORT) as bus:
         state = bus.read_state()

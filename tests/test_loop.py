@@ -4,7 +4,8 @@ import itertools
 
 import pytest
 
-from crane_hil.loop import FixedRateLoop, SimulatedClock
+from crane_hil.clock import SimulatedClock
+from crane_hil.runtime.loop import FixedRateLoop
 
 
 class StepWall:

@@ -11,8 +11,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from test_recording import PERIOD, write_synthetic_run  # noqa: E402
 
-from crane_hil import plot  # noqa: E402
-from crane_hil import recording as rec  # noqa: E402
+from crane_hil.recording import log as rec  # noqa: E402
+from crane_hil.recording import plot  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 FIGURES = (plot.FIG6, plot.FIG7, plot.FIG8)

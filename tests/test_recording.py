@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from crane_hil import recording as rec
+from crane_hil.recording import log as rec
 
 PERIOD = 0.002  # s
 TICKS = 2000  # 4 s
@@ -209,7 +209,7 @@ def test_unreadable_files_raise_log_read_error(tmp_path):
 _KILLED_WRITER = """
 import os, sys, time
 import numpy as np
-from crane_hil.recording import Recorder
+from crane_hil.recording.log import Recorder
 recorder = Recorder(sys.argv[1], {"backend": "sim", "period": 0.002})
 start = time.monotonic()
 os.write(1, f"start {start!r}\\n".encode())

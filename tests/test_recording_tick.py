@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from crane_hil import recording as rec
+from crane_hil.recording import log as rec
 
 RNG = np.random.default_rng(1)
 MESSAGES = {

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from crane_hil.recording import read_log
+from crane_hil.recording.log import read_log
 
 
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from contract_arm_bus import ArmBusContract, BackendHandle
 
-from crane_hil.loop import SimulatedClock
+from crane_hil.clock import SimulatedClock
 from crane_hil.profiles.dynpick import load_dynpick_profile
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.sim.plant import MujocoClampPlant

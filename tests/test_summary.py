@@ -22,8 +22,11 @@ from test_recording import (  # noqa: E402
     write_synthetic_run,
 )
 
-from crane_hil import export, summary  # noqa: E402
-from crane_hil import recording as rec  # noqa: E402
+from crane_hil.recording import (
+    export,  # noqa: E402
+    summary,  # noqa: E402
+)
+from crane_hil.recording import log as rec  # noqa: E402
 
 T_END = (TICKS - 1) * PERIOD  # 3.998 s
 

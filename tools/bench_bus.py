@@ -18,7 +18,7 @@ import time
 import dynamixel_sdk as sdk
 import numpy as np
 
-from crane_hil.transport.dynamixel import DynamixelArmBus
+from crane_hil.transport.dynamixel.bus import DynamixelArmBus
 
 IDS = (2, 3, 4, 5, 6, 7, 8)
 BAUD = 3_000_000

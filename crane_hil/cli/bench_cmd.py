@@ -31,9 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from crane_hil import bench, bench_emulator
+    from crane_hil import bench
 
-    cases = bench.SIM_CASES + bench_emulator.EMULATOR_CASES
+    cases = bench.SIM_CASES + bench.EMULATOR_CASES
     if args.backend != "all":
         cases = tuple(c for c in cases if c.backend == args.backend)
     if args.only:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from crane_hil import export, summary
 from crane_hil.errors import ConfigError
-from crane_hil.recording import read_log
+from crane_hil.recording import export, summary
+from crane_hil.recording.log import read_log
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

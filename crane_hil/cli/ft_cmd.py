@@ -78,13 +78,13 @@ def _open_sensor(args: argparse.Namespace):
     if args.can is not None:
         if args.baud is not None:
             raise ConfigError("--baud applies to --port only (the CAN bit rate is in the profile)")
-        from crane_hil.transport.dynpick_can import DynPickCanSensor
+        from crane_hil.transport.dynpick.can import DynPickCanSensor
 
         sensor = DynPickCanSensor(
             args.can, profile=args.profile or DEFAULT_CAN_PROFILE, timeout=args.timeout
         )
     else:
-        from crane_hil.transport.dynpick_serial import DynPickSerialSensor
+        from crane_hil.transport.dynpick.serial import DynPickSerialSensor
 
         sensor = DynPickSerialSensor(
             args.port,

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from crane_hil import plot
-from crane_hil.recording import read_log
+from crane_hil.recording import plot
+from crane_hil.recording.log import read_log
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

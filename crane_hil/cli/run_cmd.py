@@ -13,10 +13,10 @@ from typing import Any
 import numpy as np
 
 from crane_hil import __version__
-from crane_hil.config import Config, load_config
+from crane_hil.config.schema import Config, load_config
 from crane_hil.errors import ConfigError, SafetyFault
-from crane_hil.experiment import ClampExperiment, Session
-from crane_hil.session import bus_session, sim_session
+from crane_hil.runtime.experiment import ClampExperiment, Session
+from crane_hil.runtime.session import bus_session, sim_session
 
 
 class Terminated(BaseException):
@@ -164,8 +164,8 @@ def _motor_state(experiment: ClampExperiment | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from crane_hil.recording import Recorder
-    from crane_hil.summary import format_summary, summarize_log, write_summary_json
+    from crane_hil.recording.log import Recorder
+    from crane_hil.recording.summary import format_summary, summarize_log, write_summary_json
 
     cfg = load_config(args.config, overrides=_overrides(args))
     session, backend = _build_session(args, cfg)

@@ -9,6 +9,6 @@
 - :mod:`~crane_hil.control.trajectory`: the clamping experiment's command trajectory
 - :mod:`~crane_hil.control.pipeline`: the blocks composed into patterns I, II, III
 
-``crane_hil.config`` imports the observer for validation, so this package does not import the
+``crane_hil.config.schema`` imports the observer for validation, so this package does not import the
 pipeline itself: use ``from crane_hil.control.pipeline import SafetyController``.
 """

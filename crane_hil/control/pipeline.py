@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from crane_hil.config import Config, ControlConfig, NullspaceConfig, ReshapingConfig, SafetyConfig
+from crane_hil.config.schema import Config, ControlConfig, NullspaceConfig, ReshapingConfig, SafetyConfig
 from crane_hil.control.controller import MomentumController
 from crane_hil.control.observer import MomentumObserver
 from crane_hil.control.opspace import operational_space
@@ -77,7 +77,7 @@ class ControlOutput:
 class SafetyController:
     """The composed controller at loop period ``dt`` (s). See the module docstring for one tick.
 
-    config: the [control] section, or a whole :class:`~crane_hil.config.Config` (then its
+    config: the [control] section, or a whole :class:`~crane_hil.config.schema.Config` (then its
     [reshaping] and [nullspace] sections are used unless ``reshaping`` / ``nullspace`` are given).
     """
 
@@ -117,7 +117,7 @@ class SafetyController:
 
     @classmethod
     def from_config(cls, config: Config) -> SafetyController:
-        """Build from a :class:`~crane_hil.config.Config` (period, control, reshaping, ...)."""
+        """Build from a :class:`~crane_hil.config.schema.Config` (period, control, reshaping, ...)."""
         return cls(config, config.loop.period)
 
     def reset(self, terms: RobotTerms, dq: np.ndarray, q: np.ndarray | None = None) -> None:

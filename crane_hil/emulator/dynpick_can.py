@@ -15,7 +15,7 @@ import can
 
 from crane_hil.emulator.dynpick_serial import DynPickSensingElement, WrenchSource
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
-from crane_hil.transport.dynpick_protocol import encode_can_payloads
+from crane_hil.transport.dynpick.protocol import encode_can_payloads
 
 
 class DynPickCanEmulator:

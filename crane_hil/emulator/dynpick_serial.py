@@ -6,7 +6,7 @@ closed) and in raw mode, and answers the single-character commands a WEF-6A200 u
 offset reset, ``p`` sensitivities, ``V`` version text, ``T`` temperature, ``nF`` filter points
 (``0F`` asks).
 Records carry ``plant.sensor_wrench()`` in counts with a realistic unloaded offset, Gaussian noise
-and quantisation (:func:`~crane_hil.transport.dynpick_protocol.wrench_to_counts`).
+and quantisation (:func:`~crane_hil.transport.dynpick.protocol.wrench_to_counts`).
 
 Assumptions where the sources are silent [inference]: the ``V`` text below is made up (no real
 reply is public); after ``nF`` the emulator sends a stray 3-byte echo (S1's changelog reports stray
@@ -29,7 +29,7 @@ import numpy as np
 
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.sim.interface import Plant
-from crane_hil.transport.dynpick_protocol import (
+from crane_hil.transport.dynpick.protocol import (
     encode_record,
     encode_sensitivity_reply,
     wrench_to_counts,

@@ -1,7 +1,7 @@
 """The emulator's ground truth, recorded in the run format (``crane-hil emulate --log PATH``).
 
 What the plant and the emulated motors really did, sampled every ``period`` of plant time, in the
-same MCAP format as a driver's recording (:mod:`crane_hil.recording`, ``docs/recording.md``), with
+same MCAP format as a driver's recording (:mod:`crane_hil.recording.log`, ``docs/recording.md``), with
 ``/meta`` backend ``"emulator-truth"``:
 
 * ``/joint_state``: ``q`` [7] rad, ``dq`` [7] rad/s, ``current`` [7] A (Present Current: the
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from crane_hil.recording import JOINT_STATE, SENSOR, Recorder
+from crane_hil.recording.log import JOINT_STATE, SENSOR, Recorder
 
 _STOP = object()
 

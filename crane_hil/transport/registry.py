@@ -14,13 +14,13 @@ from crane_hil.transport.base import ArmBus, ForceSensor
 
 ARM_BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("crane_hil.transport.sim", "SimArmBus"),
-    "dynamixel": ("crane_hil.transport.dynamixel", "DynamixelArmBus"),
+    "dynamixel": ("crane_hil.transport.dynamixel.bus", "DynamixelArmBus"),
 }
 
 FORCE_SENSOR_BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("crane_hil.transport.sim", "SimForceSensor"),
-    "dynpick-serial": ("crane_hil.transport.dynpick_serial", "DynPickSerialSensor"),
-    "dynpick-can": ("crane_hil.transport.dynpick_can", "DynPickCanSensor"),
+    "dynpick-serial": ("crane_hil.transport.dynpick.serial", "DynPickSerialSensor"),
+    "dynpick-can": ("crane_hil.transport.dynpick.can", "DynPickCanSensor"),
 }
 
 

@@ -22,13 +22,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from crane_hil.clock import Clock
 from crane_hil.errors import BusTimeoutError, PortError, SensorTimeoutError, TransportError
-from crane_hil.loop import Clock
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
 from crane_hil.transport.base import N_JOINTS, ArmBus, ArmState, ForceSensor, WrenchSample
-from crane_hil.transport.dynpick_protocol import WrenchConverter, wrench_to_counts
+from crane_hil.transport.dynpick.protocol import WrenchConverter, wrench_to_counts
 
 
 @dataclass

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from crane_hil.errors import SafetyFault, TransportError
-from crane_hil.loop import TickTiming
+from crane_hil.runtime.loop import TickTiming
 from crane_hil.transport.base import ArmState, WrenchSample
 
 

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from crane_hil import recording as rec
 from crane_hil.errors import CraneHilError
+from crane_hil.recording import log as rec
 
 
 class ExportError(CraneHilError):

@@ -99,7 +99,7 @@ class SafetyConfig:
 
     force_cap: N, 0 = off; an axis whose contact force exceeds it retreats like one over L_index.
     force_cap_source: "measured" (sensor), "estimated" (F̂) or "auto" (measured when a sensor is
-    read, else estimated). The remaining keys feed :class:`crane_hil.safety.SupervisorConfig`.
+    read, else estimated). The remaining keys feed :class:`crane_hil.runtime.supervisor.SupervisorConfig`.
     """
 
     force_cap: float = 140.0

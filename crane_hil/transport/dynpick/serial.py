@@ -27,7 +27,7 @@ import serial
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.transport.base import ForceSensor, WrenchSample
-from crane_hil.transport.dynpick_protocol import (
+from crane_hil.transport.dynpick.protocol import (
     RecordParser,
     WrenchConverter,
     parse_sensitivity_reply,
@@ -50,7 +50,7 @@ class DynPickSerialSensor(ForceSensor):
     (default 10 ms: two periods of a 200 Hz loop; pass 2 x your loop period). setup_timeout: s,
     deadline of the replies read at open (``V``, ``p``, ``0F``).
     mounting_rotation (3, 3) and mounting_offset (3,) m: sensor-to-base transform, see
-    :class:`~crane_hil.transport.dynpick_protocol.WrenchConverter`. use_sensor_sensitivities: read
+    :class:`~crane_hil.transport.dynpick.protocol.WrenchConverter`. use_sensor_sensitivities: read
     them with ``p`` (falls back to the profile's where the model has no ``p``). filter_points: set
     the built-in moving average (1, 2, 4, 8) at open; None leaves the sensor's setting.
     """

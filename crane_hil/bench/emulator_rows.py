@@ -20,9 +20,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from crane_hil.bench import PERIOD, BenchRow, FaultCase, judge, recording_intact
+from crane_hil.bench.sim_rows import PERIOD, BenchRow, FaultCase, judge, recording_intact
 from crane_hil.errors import CraneHilError
-from crane_hil.recording import read_log
+from crane_hil.recording.log import read_log
 
 CLI = [sys.executable, "-m", "crane_hil"]
 START_OFFSET_S = 0.002  # driver t = emulator run time - this

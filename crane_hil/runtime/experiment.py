@@ -8,7 +8,7 @@ simulated bus, on the Dynamixel driver against the emulator and on a real arm; o
 Safety in this module is structural: the bus is closed (goal current 0, torque off) in a ``finally``
 whatever ends the run, the recorder is closed after it, and torque comes on only after the first
 command (gravity compensation at the held pose) has been written. The supervisor
-(:mod:`crane_hil.safety`) decides *when* to stop; this module guarantees *how*.
+(:mod:`crane_hil.runtime.supervisor`) decides *when* to stop; this module guarantees *how*.
 """
 
 from __future__ import annotations
@@ -18,14 +18,15 @@ from typing import Any
 
 import numpy as np
 
-from crane_hil.config import Config
+from crane_hil.clock import Clock
+from crane_hil.config.schema import Config
 from crane_hil.control.pipeline import ControlOutput, SafetyController
 from crane_hil.control.trajectory import ClampTrajectory
 from crane_hil.errors import CraneHilError, SafetyFault, TransportError
-from crane_hil.loop import Clock, FixedRateLoop, TickTiming
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile
-from crane_hil.safety import Supervisor, SupervisorConfig, TickSnapshot, history_as_json
+from crane_hil.runtime.loop import FixedRateLoop, TickTiming
+from crane_hil.runtime.supervisor import Supervisor, SupervisorConfig, TickSnapshot, history_as_json
 from crane_hil.transport.base import ArmBus, ArmState, ForceSensor, WrenchSample
 
 
@@ -43,7 +44,7 @@ class Session:
     arm_profile: ArmProfile
     clock: Clock
     sensor: ForceSensor | None = None
-    recorder: Any | None = None  # crane_hil.recording.Recorder
+    recorder: Any | None = None  # crane_hil.recording.log.Recorder
     supervisor_config: SupervisorConfig = field(default_factory=SupervisorConfig)
     start_tolerance_rad: float = np.deg2rad(5.0)
     tare_samples: int = 100

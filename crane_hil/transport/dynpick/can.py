@@ -23,7 +23,7 @@ import numpy as np
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.transport.base import ForceSensor, WrenchSample
-from crane_hil.transport.dynpick_protocol import WrenchConverter, decode_can_payload
+from crane_hil.transport.dynpick.protocol import WrenchConverter, decode_can_payload
 
 SPEC_FORM = "INTERFACE:CHANNEL (e.g. socketcan:can0, pcan:PCAN_USBBUS1, virtual:crane-ft)"
 
@@ -44,7 +44,7 @@ class DynPickCanSensor(ForceSensor):
 
     channel_spec: ``INTERFACE:CHANNEL``. timeout: s, deadline of one ``read()`` (default 10 ms, two
     periods of a 200 Hz loop). mounting_rotation (3, 3), mounting_offset (3,) m: sensor-to-base
-    transform (see :class:`~crane_hil.transport.dynpick_protocol.WrenchConverter`). bus: an already
+    transform (see :class:`~crane_hil.transport.dynpick.protocol.WrenchConverter`). bus: an already
     created ``can.BusABC`` to use instead of creating one (it is shut down by ``close()``).
     """
 

@@ -1,7 +1,8 @@
 """The run summary: the handful of figures the article reports (Section IV), from a log or a table.
 
-:func:`summarize` takes a :class:`~crane_hil.recording.Log` (or the column table of
-:func:`crane_hil.export.log_to_table` / :func:`crane_hil.export.read_csv` plus the run's meta) and
+:func:`summarize` takes a :class:`~crane_hil.recording.log.Log` (or the column table of
+:func:`~crane_hil.recording.export.log_to_table` / :func:`~crane_hil.recording.export.read_csv`
+plus the run's meta) and
 returns a flat dict in SI units (None where the log lacks the data); :func:`format_summary` prints
 it as a table in display units; :func:`write_summary_json` writes it.
 
@@ -28,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from crane_hil import export
-from crane_hil import recording as rec
 from crane_hil.errors import CraneHilError
+from crane_hil.recording import export
+from crane_hil.recording import log as rec
 
 STEADY_WINDOW = 2.0  # s
 FINAL_WINDOW = 0.1  # s

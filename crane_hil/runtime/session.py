@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from crane_hil.config import Config
+from crane_hil.clock import Clock, MonotonicClock, SimulatedClock
+from crane_hil.config.schema import Config
 from crane_hil.errors import ConfigError
-from crane_hil.experiment import Session
-from crane_hil.loop import Clock, MonotonicClock, SimulatedClock
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import load_arm_profile
-from crane_hil.safety import SupervisorConfig
+from crane_hil.runtime.experiment import Session
+from crane_hil.runtime.supervisor import SupervisorConfig
 from crane_hil.transport.registry import create_arm_bus, create_force_sensor
 
 

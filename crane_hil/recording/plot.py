@@ -1,7 +1,7 @@
 """Figures like the article's Figs. 6, 7 and 8, drawn from a recording's table (matplotlib, Agg).
 
 Times in s, positions in mm, orientation errors in mrad, forces in N, momenta in N·s. Each function
-takes the column table of :func:`crane_hil.export.log_to_table` and writes one PNG.
+takes the column table of :func:`crane_hil.recording.export.log_to_table` and writes one PNG.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 import numpy as np  # noqa: E402
 
-from crane_hil import export  # noqa: E402
-from crane_hil import recording as rec  # noqa: E402
 from crane_hil.errors import CraneHilError  # noqa: E402
+from crane_hil.recording import export  # noqa: E402
+from crane_hil.recording import log as rec  # noqa: E402
 
 #: top surface of the dummy, base frame z (SPEC section 4: contact point at z = 70 mm)
 DUMMY_SURFACE_Z = 0.070  # m

@@ -1,0 +1,151 @@
+"""The bench matrix's vocabulary: a fault case, its row, and how a row is judged.
+
+Shared by the simulated rows (:mod:`crane_hil.bench.sim_rows`) and the emulator rows
+(:mod:`crane_hil.bench.emulator_rows`); an expectation is written once, in a case.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from crane_hil.errors import CraneHilError
+from crane_hil.recording.log import read_log
+
+PERIOD = 0.002
+FAULT_AT = 1.5  # s after the start: the arm holds its start pose, before the descent
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    """One row of the matrix.
+
+    name: short id; what: the fault in words; reaction: the expected supervisor reaction;
+    detect_within_s: largest delay from injection to detection; sim_faults: SimFaults fields
+    (backend "sim"); emulator_faults: ``crane-hil emulate --fault`` specs (backend "emulator");
+    overrides: config overrides (dotted keys); duration: run length, s; at: injection time, s.
+    """
+
+    name: str
+    what: str
+    reaction: str
+    detect_within_s: float
+    backend: str = "sim"
+    sim_faults: dict[str, Any] = field(default_factory=dict)
+    emulator_faults: tuple[str, ...] = ()
+    overrides: dict[str, Any] = field(default_factory=dict)
+    duration: float = 2.5
+    at: float = FAULT_AT
+
+
+@dataclass
+class BenchRow:
+    """What happened in one case, and whether it met its expectation."""
+
+    fault: str
+    what: str
+    backend: str
+    injected_at_s: float
+    detected_at_s: float | None
+    detection_ms: float | None
+    bound_ms: float
+    reaction: str | None
+    expected_reaction: str
+    motors: list[dict[str, Any]]
+    recording_intact: bool
+    message: str
+    passed: bool
+    failures: list[str] = field(default_factory=list)
+    attempts: int = 1
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _check(
+    case: FaultCase,
+    detected: float | None,
+    reaction: str | None,
+    motors: list[dict[str, Any]],
+    intact: bool,
+) -> list[str]:
+    failures = []
+    if reaction != case.reaction:
+        failures.append(f"reaction {reaction} (expected {case.reaction})")
+    if detected is None:
+        failures.append("not detected")
+    elif case.name != "reshaping-runaway" and not (
+        -1e-9 <= detected - case.at <= case.detect_within_s + 1e-9
+    ):
+        failures.append(
+            f"detected after {(detected - case.at) * 1e3:.1f} ms (bound {case.detect_within_s * 1e3:.1f} ms)"
+        )
+    # NaN current (no ground truth) counts as energised
+    if any(m["torque"] or abs(m["current_A"]) != 0.0 for m in motors):
+        failures.append("a motor is still energised")
+    if not intact:
+        failures.append("recording not readable or without the fault")
+    return failures
+
+
+def judge(
+    case: FaultCase,
+    at: float,
+    detected: float | None,
+    reaction: str | None,
+    motors: list[dict[str, Any]],
+    intact: bool,
+    message: str,
+    extra_failures: tuple[str, ...] = (),
+) -> BenchRow:
+    """The row of ``case``: what happened, checked against its expectation."""
+    failures = _check(case, detected, reaction, motors, intact) + list(extra_failures)
+    return BenchRow(
+        fault=case.name,
+        what=case.what,
+        backend=case.backend,
+        injected_at_s=at,
+        detected_at_s=detected,
+        detection_ms=None if detected is None else (detected - at) * 1e3,
+        bound_ms=case.detect_within_s * 1e3,
+        reaction=reaction,
+        expected_reaction=case.reaction,
+        motors=motors,
+        recording_intact=intact,
+        message=message,
+        passed=not failures,
+        failures=failures,
+    )
+
+
+def recording_intact(path: Path) -> bool:
+    """Readable, closed cleanly, with a fault event and the ticks before the fault."""
+    try:
+        log = read_log(path)
+    except CraneHilError:
+        return False
+    faults = [e for e in log.topics.get("/events", []) if e.get("kind") == "fault"]
+    history = log.topics.get("/fault_log", [])
+    return (not log.truncated) and bool(faults) and bool(history) and bool(history[0].get("ticks"))
+
+
+def format_rows(rows: list[BenchRow]) -> str:
+    """The matrix as a fixed-width table."""
+    header = (
+        f"{'fault':<22} {'backend':<8} {'at s':>5} {'detect ms':>9} {'bound':>6} "
+        f"{'reaction':<10} {'motors at end':<22} {'log':<5} result"
+    )
+    lines = [header, "-" * len(header)]
+    for r in rows:
+        torque_on = sum(m["torque"] for m in r.motors)
+        current = max((abs(m["current_A"]) for m in r.motors), default=0.0)
+        motors = f"{torque_on}/7 torque, {current:.2f} A"
+        detect = "-" if r.detection_ms is None else f"{r.detection_ms:.1f}"
+        result = "ok" if r.passed else "FAIL: " + "; ".join(r.failures)
+        lines.append(
+            f"{r.fault:<22} {r.backend:<8} {r.injected_at_s:>5.2f} {detect:>9} "
+            f"{r.bound_ms:>6.1f} {str(r.reaction):<10} {motors:<22} "
+            f"{'ok' if r.recording_intact else 'BAD':<5} {result}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,158 @@
+"""The simulated rows of the bench matrix: faults injected into the simulated bus in-process."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from crane_hil import __version__
+from crane_hil.bench.cases import FAULT_AT, PERIOD, BenchRow, FaultCase, judge, recording_intact
+from crane_hil.config.schema import load_config
+from crane_hil.errors import SafetyFault
+from crane_hil.recording.log import Recorder
+from crane_hil.runtime.experiment import ClampExperiment
+from crane_hil.transport.sim import SimFaults
+
+T = FAULT_AT
+SIM_CASES: tuple[FaultCase, ...] = (
+    FaultCase(
+        "bus-dead",
+        "arm bus stops answering (cable cut)",
+        "torque-off",
+        2 * PERIOD,
+        sim_faults={"bus_dead_from": T},
+    ),
+    FaultCase(
+        "bus-dropped-replies",
+        "two replies lost in a row (retry lost too)",
+        "torque-off",
+        2 * PERIOD,
+        sim_faults={"bus_drop_reads": (T, 2)},
+    ),
+    FaultCase(
+        "motor-hardware-error",
+        "J4 reports an overload error (0x20)",
+        "torque-off",
+        2 * PERIOD,
+        sim_faults={"hardware_error": (T, 3, 0x20)},
+    ),
+    FaultCase(
+        "input-voltage-drop",
+        "supply sags to 8.0 V",
+        "torque-off",
+        2 * PERIOD,
+        sim_faults={"input_voltage": (T, 8.0)},
+    ),
+    FaultCase(
+        "nan-state",
+        "joint state becomes NaN",
+        "torque-off",
+        PERIOD,
+        sim_faults={"nan_state_from": T},
+    ),
+    FaultCase(
+        "joint-near-limit",
+        "J4 reading jumps to 2.3 deg from its limit",
+        "hold",
+        PERIOD,
+        sim_faults={"encoder_offset": (T, 3, np.deg2rad(87.7))},
+    ),
+    FaultCase(
+        "joint-overspeed",
+        "J1 reports 6 rad/s",
+        "hold",
+        PERIOD,
+        sim_faults={"velocity_spike": (T, 0, 6.0)},
+    ),
+    FaultCase(
+        "loop-stall",
+        "one 30 ms stall of the host",
+        "hold",
+        2 * PERIOD,
+        sim_faults={"stall": (T, 0.030)},
+    ),
+    FaultCase(
+        "deadline-miss-streak",
+        "every tick 2.1 ms long (> 2 ms period)",
+        "hold",
+        21 * PERIOD,
+        sim_faults={"stall": (T, 0.0021)},
+    ),
+    FaultCase(
+        "current-saturation",
+        "motors deliver 5 % of the torque asked",
+        "release",
+        0.6,
+        sim_faults={"weak_motors": (T, 0.05)},
+    ),
+    FaultCase(
+        "sensor-silent",
+        "force sensor stops answering",
+        "release",
+        2 * PERIOD,
+        sim_faults={"sensor_silent_from": T},
+    ),
+    FaultCase(
+        "sensor-frozen",
+        "force sensor delivers no new record",
+        "release",
+        3 * PERIOD,
+        sim_faults={"sensor_frozen_from": T},
+    ),
+    FaultCase(
+        "sensor-saturated",
+        "force sensor Fz at full scale",
+        "release",
+        PERIOD,
+        sim_faults={"sensor_saturate": (T, 2)},
+    ),
+    FaultCase(
+        "reshaping-runaway",
+        "literal reshaping [17] with no stop condition",
+        "hold",
+        2 * PERIOD,
+        overrides={"reshaping.stop": "literal"},
+        duration=8.0,
+        at=3.9,
+    ),
+)
+
+
+def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
+    """Run ``case`` on the simulated backend and judge it."""
+    from crane_hil.runtime.session import sim_session
+
+    cfg = load_config(None, env={}, overrides={"experiment.duration": case.duration, **case.overrides})
+    faults = SimFaults(**case.sim_faults)
+    session = sim_session(cfg, faults=faults)
+    path = folder / f"{case.name}.mcap"
+    meta = {
+        "crane_hil_version": __version__,
+        "backend": "sim",
+        "pattern": cfg.control.pattern,
+        "period": cfg.loop.period,
+        "config": cfg.to_dict(),
+        "bench_case": case.name,
+    }
+    message = ""
+    with Recorder(path, meta=meta) as recorder:
+        session.recorder = recorder
+        experiment = ClampExperiment(session, cfg.experiment.duration)
+        try:
+            experiment.run()
+            message = "run completed without a fault"
+        except SafetyFault as fault:
+            message = str(fault)
+    supervisor = experiment.supervisor
+    bus = session.bus
+    motors = [
+        {"joint": f"J{i + 1}", "torque": bool(bus.torque_enabled), "current_A": float(c)}
+        for i, c in enumerate(bus.motor_currents)
+    ]
+    intact = recording_intact(path)
+    detected = supervisor.detected_at
+    at = case.at
+    if case.name == "reshaping-runaway":
+        at = detected if detected is not None else case.at  # judged on the bound, not a time
+    return judge(case, at, detected, supervisor.reaction, motors, intact, message)
