@@ -14,6 +14,7 @@ import numpy as np
 
 from crane_hil import __version__
 from crane_hil.config.schema import Config, load_config
+from crane_hil.control.strategies import STRATEGIES, resolve_strategy
 from crane_hil.errors import ConfigError, SafetyFault
 from crane_hil.runtime.experiment import ClampExperiment, Session
 from crane_hil.runtime.session import bus_session, sim_session
@@ -49,7 +50,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--pattern",
         choices=("I", "II", "III"),
-        help="I: controller only, II: + observer, III: + reshaping (default III)",
+        help="I: controller only, II: + observer, III: + reshaping (default III); the same as "
+        "--controller pattern-I, pattern-II, article+cap",
+    )
+    p.add_argument(
+        "--controller",
+        choices=("auto", *STRATEGIES),
+        help="contact-safety strategy (control.strategy; default: the pattern's own): the "
+        "article's patterns or a baseline; giving it with a --pattern it does not run is an error",
     )
     p.add_argument("--duration", type=_positive("--duration"), help="seconds (default 8)")
     p.add_argument("--period", type=_positive("--period"), help="loop period, s (default 0.002)")
@@ -113,6 +121,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for attr, key in (
         ("pattern", "control.pattern"),
+        ("controller", "control.strategy"),
         ("duration", "experiment.duration"),
         ("period", "loop.period"),
         ("l_index", "control.l_index"),
@@ -138,6 +147,10 @@ def _default_log(backend: str, pattern: str) -> Path:
 def _build_session(args: argparse.Namespace, cfg: Config) -> tuple[Session, str]:
     if args.sim:
         return sim_session(cfg, realtime=args.realtime), "sim"
+    if resolve_strategy(cfg.control.strategy, cfg.control.pattern).detector == "force" and not (
+        args.ft_port or args.ft_can
+    ):
+        raise ConfigError("--controller force-stop needs a force sensor: give --ft-port or --ft-can")
     if args.realtime or args.dummy_stiffness is not None:
         raise ConfigError(
             "--realtime and --dummy-stiffness apply to --sim only (a real arm runs "
@@ -175,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
         "crane_hil_version": __version__,
         "backend": backend,
         "pattern": cfg.control.pattern,
+        "controller": resolve_strategy(cfg.control.strategy, cfg.control.pattern).name,
         "period": cfg.loop.period,
         "config": cfg.to_dict(),
         "started_at": _dt.datetime.now(_dt.UTC).isoformat(),

@@ -35,6 +35,7 @@ import numpy as np
 
 from crane_hil.control.injury import BETA1_DEFAULT, BETA2_DEFAULT
 from crane_hil.control.observer import FORMS, discrete_poles
+from crane_hil.control.strategies import STRATEGIES, resolve_strategy
 from crane_hil.errors import ConfigError
 from crane_hil.resources import data_file
 
@@ -67,6 +68,8 @@ class ControlConfig:
     L_index (N*s) as (6,) arrays; μ of [21]; observer form "article" [14] | "earlier" [25];
     momentum_derivative_filter_hz: low-pass on d/dt(Jᵀ L_ref), Hz, 0 = off.
     external_momentum: "joint-impulse" | "literal": how L̂_ext enters Jᵀ L_ref (control/controller.py).
+    strategy: "auto" (the pattern's own) or a name of control/strategies.py; after loading, pattern
+    is the one the strategy runs.
     """
 
     pattern: str = "III"
@@ -79,6 +82,23 @@ class ControlConfig:
     observer: str = "article"
     momentum_derivative_filter_hz: float = 0.0
     external_momentum: str = "joint-impulse"
+    strategy: str = "auto"
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    """[baseline]: gains of the baseline strategies (control/strategies.py, not in the article).
+
+    residual_gain: K_O of the momentum residual, 1/s; residual_threshold: on any joint's |r|, N*m;
+    force_threshold: on the sensor's |F|, N; retreat_distance (m) and retreat_speed (m/s) of the
+    residual reflex.
+    """
+
+    residual_gain: float = 50.0
+    residual_threshold: float = 0.6
+    force_threshold: float = 5.0
+    retreat_distance: float = 0.03
+    retreat_speed: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -180,6 +200,7 @@ class Config:
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
     sources: Mapping[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
@@ -195,7 +216,7 @@ _SECTIONS: dict[str, type] = {
     "loop": LoopConfig, "control": ControlConfig, "reshaping": ReshapingConfig,
     "safety": SafetyConfig,
     "nullspace": NullspaceConfig, "injury": InjuryConfig, "experiment": ExperimentConfig,
-    "plant": PlantConfig, "model": ModelConfig,
+    "plant": PlantConfig, "model": ModelConfig, "baseline": BaselineConfig,
 }
 
 
@@ -300,6 +321,7 @@ _VALIDATORS: dict[str, dict[str, Callable[[Any], Any]]] = {
         "l_index": per_axis(0.0, True), "mu": number(0.0, True),
         "observer": choice(*FORMS), "momentum_derivative_filter_hz": number(0.0),
         "external_momentum": choice("joint-impulse", "literal"),
+        "strategy": choice("auto", *STRATEGIES),
     },
     "reshaping": {"stop": choice("force-gate", "literal"), "force_filter_hz": number(0.0, True),
                   "hysteresis_n": number(0.0), "max_speed": number(0.0, True),
@@ -318,6 +340,10 @@ _VALIDATORS: dict[str, dict[str, Callable[[Any], Any]]] = {
               "timestep": number(0.0, True, 0.001), "sensor_noise_counts": number(0.0),
               "seed": integer_at_least(0)},
     "model": {"mass_scale": number(0.0, True)},
+    # residual_gain < 2/period is checked with the period (_resolve_strategy)
+    "baseline": {"residual_gain": number(0.0, True), "residual_threshold": number(0.0, True),
+                 "force_threshold": number(0.0, True), "retreat_distance": number(0.0, True),
+                 "retreat_speed": number(0.0, True)},
 }
 
 _RANK = {"defaults": 0, "file": 1, "environment": 2, "command line": 3}
@@ -439,6 +465,42 @@ def _check_observer(layers: _Layers, config: Config) -> None:
             "inside the unit circle (needs k1 > 0 and k2 > 0)")
 
 
+def _resolve_strategy(layers: _Layers) -> None:
+    """control.pattern follows control.strategy (``--controller``), by precedence: a strategy from a
+    higher layer than the pattern sets the pattern, a pattern from a higher layer resets the strategy
+    to "auto" (its own), and both from the same layer must agree."""
+    control = layers.values["control"]
+    name = control.get("strategy", "auto")
+    given = control.get("pattern")
+    rank_s = _RANK[layers.sources.get("control.strategy", ("defaults", ""))[0]]
+    rank_p = _RANK[layers.sources.get("control.pattern", ("defaults", ""))[0]]
+    if name != "auto":
+        pattern = resolve_strategy(name, "III").pattern
+        if given is not None and given != pattern:
+            if rank_p == rank_s:
+                where_s = layers.sources["control.strategy"][1]
+                where_p = layers.sources["control.pattern"][1]
+                raise ConfigError(
+                    f'{where_s}: control.strategy = "{name}" runs control.pattern = "{pattern}", '
+                    f'but control.pattern = "{given}" ({where_p}): give one of them (pattern '
+                    f'"{given}" is strategy "{resolve_strategy("auto", given).name}")')
+            if rank_p > rank_s:
+                control["strategy"] = "auto"
+            else:
+                control["pattern"] = pattern
+        else:
+            control["pattern"] = pattern
+    if resolve_strategy(control.get("strategy", "auto"), control.get("pattern", "III")).detector != (
+            "residual"):
+        return
+    period = layers.values["loop"].get("period", LoopConfig.period)
+    gain = layers.values["baseline"].get("residual_gain", BaselineConfig.residual_gain)
+    if gain * period >= 2.0:
+        where = layers.sources.get("baseline.residual_gain", ("defaults", "defaults"))[1]
+        raise ConfigError(f"{where}: baseline.residual_gain = {gain!r}: must be < 2 / loop.period "
+                          f"= {2.0 / period:g} 1/s (the residual's discrete pole)")
+
+
 def load_config(path: str | Path | None = None, env: Mapping[str, str] | None = None,
                 overrides: Mapping[str, object] | None = None) -> Config:
     """Defaults < file (``config/default.toml`` when ``path`` is None) < ``env`` < ``overrides``.
@@ -449,6 +511,7 @@ def load_config(path: str | Path | None = None, env: Mapping[str, str] | None = 
     _read_file(layers, Path(path) if path is not None else data_file("config", "default.toml"))
     _read_environment(layers, os.environ if env is None else env)
     _read_overrides(layers, overrides or {})
+    _resolve_strategy(layers)
     sections = {name: cls(**layers.values[name]) for name, cls in _SECTIONS.items()}
     config = Config(**sections, sources={k: w for k, (_, w) in layers.sources.items()})
     _check_observer(layers, config)

@@ -8,6 +8,8 @@
 - :mod:`~crane_hil.control.injury`: the momentum injury criterion [1]
 - :mod:`~crane_hil.control.trajectory`: the clamping experiment's command trajectory
 - :mod:`~crane_hil.control.pipeline`: the blocks composed into patterns I, II, III
+- :mod:`~crane_hil.control.residual`: the generalized-momentum residual (a baseline detector)
+- :mod:`~crane_hil.control.strategies`: the strategies by name (patterns and baselines)
 
 ``crane_hil.config.schema`` imports the observer for validation, so this package does not import the
 pipeline itself: use ``from crane_hil.control.pipeline import SafetyController``.

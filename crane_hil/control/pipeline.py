@@ -1,6 +1,7 @@
 """The safety controller of Fig. 2: blocks A (controller), B (observer), C (reshaping) composed.
 
-Patterns (article Section III-B) are a configuration of the same blocks, not three code paths:
+Patterns (article Section III-B) are a configuration of the same blocks, not three code paths
+(``control.strategy`` names them, and the baselines, in :mod:`~crane_hil.control.strategies`):
 
     I    block A only: L_ref = ΣM̂·v_ref, x_rsp = x_cmd
     II   A + B: L̂_ext is fed into L_ref [18]
@@ -17,6 +18,12 @@ One tick (:meth:`SafetyController.step`): ΣM̂ [20], [21] -> L̃ [13] -> observ
 reshaping [16], [17] -> pose error [19] -> controller [18], [10]. No Pinocchio dynamics inside (the
 terms come in). A modelling error ([model] mass_scale, η in [23]) belongs to the model that produces
 the terms (``RobotModel.from_mjcf(mass_scale=...)``), not to this class.
+
+Baselines (``residual-stop``, ``residual-reflex``, ``force-stop``) run pattern II with a
+:class:`~crane_hil.control.strategies.ContactReaction` in front of block A: until it detects the
+contact the command passes through; after, it is the hold (or retreat) command. Its activity is
+reported as ``reshaping_active`` and its command change as ``offset`` (x_cmd − x_rsp), so the
+recording, the summary and the supervisor's retreat bound read it as they read the reshaping.
 """
 
 from __future__ import annotations
@@ -25,12 +32,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from crane_hil.config.schema import Config, ControlConfig, NullspaceConfig, ReshapingConfig, SafetyConfig
+from crane_hil.config.schema import (
+    BaselineConfig,
+    Config,
+    ControlConfig,
+    NullspaceConfig,
+    ReshapingConfig,
+    SafetyConfig,
+)
 from crane_hil.control.controller import MomentumController
 from crane_hil.control.observer import MomentumObserver
 from crane_hil.control.opspace import operational_space
 from crane_hil.control.pose import pose_error, rotate_by_vector
 from crane_hil.control.reshaping import MotionReshaper
+from crane_hil.control.strategies import ContactReaction, resolve_strategy
 from crane_hil.control.trajectory import TaskCommand
 from crane_hil.model.terms import RobotTerms
 
@@ -84,16 +99,23 @@ class SafetyController:
     def __init__(self, config: ControlConfig | Config, dt: float,
                  reshaping: ReshapingConfig | None = None,
                  nullspace: NullspaceConfig | None = None,
-                 safety: SafetyConfig | None = None) -> None:
+                 safety: SafetyConfig | None = None,
+                 baseline: BaselineConfig | None = None) -> None:
         if isinstance(config, Config):
             reshaping = reshaping or config.reshaping
             nullspace = nullspace or config.nullspace
             safety = safety or config.safety
+            baseline = baseline or config.baseline
             config = config.control
         if config.pattern not in PATTERNS:
             raise ValueError(f"unknown pattern {config.pattern!r}; known: {', '.join(PATTERNS)}")
+        self.strategy = resolve_strategy(config.strategy, config.pattern)
+        if self.strategy.pattern != config.pattern:
+            raise ValueError(f"strategy {self.strategy.name!r} runs pattern "
+                             f"{self.strategy.pattern!r}, not {config.pattern!r}")
         reshaping = reshaping or ReshapingConfig()
         nullspace = nullspace or NullspaceConfig()
+        baseline = baseline or BaselineConfig()
         self.pattern = config.pattern
         self.dt = float(dt)
         self.mu = float(config.mu)
@@ -107,13 +129,19 @@ class SafetyController:
                                        reshaping.force_filter_hz, reshaping.hysteresis_n,
                                        reshaping.max_speed, reshaping.max_angular_speed)
         # the force cap (not in the article) acts through the reshaping, so only in pattern III
-        self.force_cap = float(safety.force_cap) if safety is not None else 0.0
+        self.force_cap = (float(safety.force_cap) if safety is not None and self.strategy.force_cap
+                          else 0.0)
         self.force_cap_source = safety.force_cap_source if safety is not None else "auto"
         self._zeros6 = np.zeros(6)
         self._zeros6.setflags(write=False)
         self._closed = np.zeros(6, dtype=bool)
         self._closed.setflags(write=False)
         self._l_ref_prev = np.zeros(6)
+        self.reaction: ContactReaction | None = None
+        if self.strategy.detector is not None:
+            self.reaction = ContactReaction(
+                self.strategy, dt, baseline.residual_gain, baseline.residual_threshold,
+                baseline.force_threshold, baseline.retreat_distance, baseline.retreat_speed)
 
     @classmethod
     def from_config(cls, config: Config) -> SafetyController:
@@ -133,6 +161,8 @@ class SafetyController:
         self.controller.reset(dx, posture=q, joint_momentum=terms.jacobian.T @ self._l_ref_prev)
         self.observer.reset()
         self.reshaper.reset()
+        if self.reaction is not None:
+            self.reaction.reset(terms, dq)
 
     def step(self, terms: RobotTerms, dq: np.ndarray, command: TaskCommand,
              q: np.ndarray | None = None, f_measured: np.ndarray | None = None) -> ControlOutput:
@@ -164,6 +194,15 @@ class SafetyController:
                 rotation_rsp = rotate_by_vector(-offset[3:], command.rotation)
             velocity_rsp = command.velocity - rs.velocity
             accel_rsp = command.acceleration + rs.acceleration
+        elif self.reaction is not None:
+            target = self.reaction.step(terms, dq, command, f_measured)
+            if self.reaction.detected:
+                active = True
+                x_rsp, rotation_rsp = target.position, target.rotation
+                velocity_rsp, accel_rsp = target.velocity, target.acceleration
+                offset = np.zeros(6)
+                offset[:3] = command.position - x_rsp
+                offset.setflags(write=False)
 
         e = pose_error(x_rsp, rotation_rsp, terms.position, terms.rotation)
         e_dot = velocity_rsp - dx
@@ -171,6 +210,8 @@ class SafetyController:
                                     terms.gravity, dq,
                                     observed.l_hat if self._feed_observer else None, q)
         self._l_ref_prev = ctrl.l_ref
+        if self.reaction is not None:
+            self.reaction.held(ctrl.tau)
         return ControlOutput(
             tau=ctrl.tau, x=terms.position, rotation=terms.rotation, x_cmd=command.position,
             x_rsp=x_rsp, rotation_rsp=rotation_rsp, e=e, dx=dx, L_ref=ctrl.l_ref, L_tilde=l_tilde,
