@@ -5,7 +5,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from crane_hil.config.schema import Config, load_config, parse_assignment
+from crane_hil.config import Config, load_config, parse_assignment
 from crane_hil.errors import ConfigError
 from crane_hil.resources import data_file
 
@@ -22,7 +22,8 @@ def test_defaults_load_from_default_toml_and_match_the_dataclasses():
     with open(data_file("config", "default.toml"), "rb") as fh:
         listed = tomllib.load(fh)
     assert {s: set(t) for s, t in listed.items()} == {
-        s: set(t) for s, t in Config().to_dict().items()}  # default.toml lists every key
+        s: set(t) for s, t in Config().to_dict().items()
+    }  # default.toml lists every key
     assert config.control.pattern == "III" and config.loop.period == 0.002
     np.testing.assert_array_equal(config.control.kp, np.full(6, 2000.0))
     assert config.injury.beta1 == 22.7 and config.reshaping.stop == "force-gate"
@@ -37,20 +38,23 @@ def test_gains_are_read_only_arrays_and_accept_six_values(tmp_path):
     assert config.control.kp.shape == (6,)
 
 
-@pytest.mark.parametrize(("text", "key", "value"), [
-    ("[control]\nkpp = 5.0\n", "control.kpp", "5.0"),
-    ("[control]\nkp = -5.0\n", "control.kp", "-5.0"),
-    ("[control]\nkp = [1, 2, 3]\n", "control.kp", "[1, 2, 3]"),
-    ("[control]\nkd = \"high\"\n", "control.kd", '"high"'),
-    ("[control]\nmu = 0.0\n", "control.mu", "0.0"),
-    ("[control]\nmu = -1\n", "control.mu", "-1"),
-    ("[loop]\nperiod = 0.0\n", "loop.period", "0.0"),
-    ("[loop]\nperiod = -0.002\n", "loop.period", "-0.002"),
-    ("[control]\npattern = \"IV\"\n", "control.pattern", '"IV"'),
-    ("[nullspace]\nenabled = 1\n", "nullspace.enabled", "1"),
-    ("[plant]\nseed = 1.5\n", "plant.seed", "1.5"),
-    ("[control]\nk2 = 0.0\n", "control.k2", "0.0"),  # observer poles on the unit circle
-])
+@pytest.mark.parametrize(
+    ("text", "key", "value"),
+    [
+        ("[control]\nkpp = 5.0\n", "control.kpp", "5.0"),
+        ("[control]\nkp = -5.0\n", "control.kp", "-5.0"),
+        ("[control]\nkp = [1, 2, 3]\n", "control.kp", "[1, 2, 3]"),
+        ('[control]\nkd = "high"\n', "control.kd", '"high"'),
+        ("[control]\nmu = 0.0\n", "control.mu", "0.0"),
+        ("[control]\nmu = -1\n", "control.mu", "-1"),
+        ("[loop]\nperiod = 0.0\n", "loop.period", "0.0"),
+        ("[loop]\nperiod = -0.002\n", "loop.period", "-0.002"),
+        ('[control]\npattern = "IV"\n', "control.pattern", '"IV"'),
+        ("[nullspace]\nenabled = 1\n", "nullspace.enabled", "1"),
+        ("[plant]\nseed = 1.5\n", "plant.seed", "1.5"),
+        ("[control]\nk2 = 0.0\n", "control.k2", "0.0"),  # observer poles on the unit circle
+    ],
+)
 def test_bad_values_raise_one_line_naming_file_key_and_value(tmp_path, text, key, value):
     path = write(tmp_path, text)
     with pytest.raises(ConfigError) as info:
@@ -83,8 +87,7 @@ def test_exact_zoh_observer_is_stable_at_the_largest_period(tmp_path):
     assert config.loop.period == 0.1
     expected = r"slow2.toml: control.k2 = 0.0 \(axis x, control.k1 = 49.0\): the observer"
     with pytest.raises(ConfigError, match=expected):
-        load_config(write(tmp_path, "[loop]\nperiod = 0.1\n[control]\nk2 = 0\n", "slow2.toml"),
-                    env={})
+        load_config(write(tmp_path, "[loop]\nperiod = 0.1\n[control]\nk2 = 0\n", "slow2.toml"), env={})
 
 
 def test_precedence_command_line_over_environment_over_file_over_defaults(tmp_path):
@@ -103,9 +106,14 @@ def test_precedence_command_line_over_environment_over_file_over_defaults(tmp_pa
 
 
 def test_environment_values_parse_as_toml_with_bare_strings():
-    env = {"CRANE_HIL_CONTROL_PATTERN": "II", "CRANE_HIL_CONTROL_KD": "[1, 2, 3, 4, 5, 6]",
-           "CRANE_HIL_NULLSPACE_ENABLED": "true", "CRANE_HIL_RESHAPING_STOP": '"literal"',
-           "CRANE_HIL_DATA_DIR": "/somewhere", "CRANE_HIL_HW_PORT": "/dev/ttyUSB0"}
+    env = {
+        "CRANE_HIL_CONTROL_PATTERN": "II",
+        "CRANE_HIL_CONTROL_KD": "[1, 2, 3, 4, 5, 6]",
+        "CRANE_HIL_NULLSPACE_ENABLED": "true",
+        "CRANE_HIL_RESHAPING_STOP": '"literal"',
+        "CRANE_HIL_DATA_DIR": "/somewhere",
+        "CRANE_HIL_HW_PORT": "/dev/ttyUSB0",
+    }
     config = load_config(env=env)
     assert config.control.pattern == "II" and config.nullspace.enabled
     assert config.reshaping.stop == "literal"
@@ -115,8 +123,7 @@ def test_environment_values_parse_as_toml_with_bare_strings():
 def test_environment_and_command_line_errors_name_their_source():
     with pytest.raises(ConfigError) as info:
         load_config(env={"CRANE_HIL_LOOP_PERIOD": "-1"})
-    assert str(info.value).startswith(
-        "environment CRANE_HIL_LOOP_PERIOD: loop.period = -1: must be")
+    assert str(info.value).startswith("environment CRANE_HIL_LOOP_PERIOD: loop.period = -1: must be")
     with pytest.raises(ConfigError, match=r"^environment CRANE_HIL_CONTROL_KPP: control.kpp = 3"):
         load_config(env={"CRANE_HIL_CONTROL_KPP": "3"})
     with pytest.raises(ConfigError, match=r"^command line: control.mu = 0: must be a number > 0"):
@@ -137,3 +144,50 @@ def test_to_dict_round_trips_through_overrides():
     config = load_config(env={}, overrides={"control.kp": [1, 2, 3, 4, 5, 6], "plant.seed": 7})
     flat = {f"{s}.{k}": v for s, table in config.to_dict().items() for k, v in table.items()}
     assert load_config(env={}, overrides=flat).to_dict() == config.to_dict()
+
+
+def test_default_toml_is_the_schema_rendered():
+    """config/default.toml documents the schema; it is generated, so it cannot drift."""
+    from crane_hil.config import default_toml
+
+    assert data_file("config", "default.toml").read_text(encoding="utf-8") == default_toml.render(), (
+        "config/default.toml is stale: run python -m crane_hil.config.default_toml"
+    )
+
+
+def test_every_key_has_a_check_and_a_reason():
+    from dataclasses import fields
+
+    from crane_hil.config.schema import SECTIONS
+
+    for cls in SECTIONS.values():
+        for f in fields(cls):
+            assert f.metadata["doc"].strip() and f.metadata["check"].allowed
+
+
+def test_supervisor_thresholds_are_safety_keys(tmp_path):
+    config = load_config(
+        env={}, overrides={"safety.voltage_range_v": [10.0, 15.0], "safety.workspace_min_m": [0.0, -0.5, 0.0]}
+    )
+    assert config.safety.voltage_range_v == (10.0, 15.0)
+    assert config.safety.workspace_min_m == (0.0, -0.5, 0.0)
+    with pytest.raises(ConfigError, match=r"^command line: safety.voltage_range_v = \[16, 9\]: must be"):
+        load_config(env={}, overrides={"safety.voltage_range_v": [16, 9]})
+    with pytest.raises(ConfigError, match=r"must exceed safety.workspace_min_m"):
+        load_config(env={}, overrides={"safety.workspace_max_m": [0.6, 0.4, 0.0]})
+
+
+def test_observer_pole_radius_matches_the_discretised_observer():
+    from crane_hil.control.observer import discrete_poles
+    from crane_hil.control.params import observer_pole_radius
+
+    for k1, k2, dt in [
+        (49.0, 14.0, 0.002),
+        (49.0, 14.0, 0.1),
+        (100.0, 1.0, 0.004),
+        (49.0, 0.0, 0.002),
+        (0.0, 14.0, 0.002),
+        (1e4, 300.0, 0.002),
+    ]:
+        expected = float(np.max(np.abs(discrete_poles(k1, k2, dt))))
+        assert observer_pole_radius(k1, k2, dt) == pytest.approx(expected, rel=1e-9, abs=1e-12)

@@ -10,10 +10,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from crane_hil.config.schema import load_config
-from crane_hil.control.pipeline import SafetyController
+from crane_hil.config import load_config
 from crane_hil.control.trajectory import ClampTrajectory
 from crane_hil.model.terms import RobotTerms
+from crane_hil.runtime.experiment import safety_controller
 
 DT, SUBSTEPS, DURATION = 0.002, 2, 8.0
 STIFFNESS, SURFACE = 700.0, 0.070
@@ -31,7 +31,7 @@ def terms_at(q: np.ndarray) -> RobotTerms:
 def run(pattern: str, stop: str = "force-gate") -> dict[str, np.ndarray]:
     config = load_config(env={}, overrides={"control.pattern": pattern, "reshaping.stop": stop,
                                             "loop.period": DT})
-    controller = SafetyController.from_config(config)
+    controller = safety_controller(config)
     trajectory = ClampTrajectory(START, DOWN, 2.2, 0.25, 0.060, 5.0)
     q, dq = np.zeros(7), np.zeros(7)
     controller.reset(terms_at(q), dq)

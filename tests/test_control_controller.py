@@ -4,12 +4,14 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from crane_hil.config.schema import ControlConfig, load_config
+from crane_hil.config import load_config
+from crane_hil.config.schema import ControlConfig, NullspaceConfig, ReshapingConfig
 from crane_hil.control.controller import MomentumController
 from crane_hil.control.opspace import operational_space
 from crane_hil.control.pipeline import SafetyController
 from crane_hil.control.trajectory import TaskCommand
 from crane_hil.model.terms import RobotTerms
+from crane_hil.runtime.experiment import safety_controller
 
 DT = 0.002
 RNG = np.random.default_rng(3)
@@ -89,7 +91,7 @@ def test_pipeline_corrects_a_pose_error_in_every_pattern(pattern):
     """Free space, a 2 cm / 0.1 rad step in the command: the loop converges (sign conventions of
     the pose error and the Jacobian's angular rows agree); L̂ stays near zero without contact."""
     config = load_config(env={}, overrides={"control.pattern": pattern})
-    controller = SafetyController.from_config(config)
+    controller = safety_controller(config)
     q, dq = np.zeros(7), np.zeros(7)
     controller.reset(stand_in(q), dq)
     target_rotation = pin.exp3(np.array([0.1, 0.0, 0.0])) @ DOWN
@@ -109,7 +111,8 @@ def test_patterns_are_configurations_of_the_same_blocks():
     command = TaskCommand(np.array([0.3, 0.0, 0.16]), DOWN, np.zeros(6), np.zeros(6))
     outputs = {}
     for pattern in ("I", "II"):
-        controller = SafetyController(ControlConfig(pattern=pattern), DT)
+        controller = SafetyController(ControlConfig(pattern=pattern), DT, ReshapingConfig(),
+                                      NullspaceConfig())
         controller.reset(stand_in(q), dq)
         controller.observer._l_hat[:] = 1.0  # a pretend estimate; pattern I must ignore it
         outputs[pattern] = controller.step(stand_in(q), dq, command)
@@ -117,12 +120,12 @@ def test_patterns_are_configurations_of_the_same_blocks():
     np.testing.assert_allclose(outputs["I"].L_hat, outputs["II"].L_hat)
 
 
-def test_accepts_the_whole_config():
+def test_built_from_the_whole_config():
     config = load_config(env={}, overrides={"control.pattern": "III", "reshaping.stop": "literal",
-                                            "loop.period": 0.004})
-    controller = SafetyController(config, config.loop.period)
+                                            "loop.period": 0.004, "safety.force_cap": 90.0})
+    controller = safety_controller(config)
     assert controller.pattern == "III" and controller.reshaper.stop == "literal"
-    assert SafetyController.from_config(config).dt == 0.004
+    assert controller.dt == 0.004 and controller.force_cap == 90.0
 
 
 def test_reset_momentum_makes_the_first_tick_deliver_its_increment():

@@ -4,7 +4,7 @@ strategy names and how they meet --pattern, and each baseline's detection and re
 import numpy as np
 import pytest
 
-from crane_hil.config.schema import load_config
+from crane_hil.config import load_config
 from crane_hil.control.residual import MomentumResidual
 from crane_hil.control.strategies import STRATEGIES, resolve_strategy
 from crane_hil.errors import ConfigError

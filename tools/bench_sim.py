@@ -21,10 +21,11 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from crane_hil.config.schema import load_config
+from crane_hil.config import load_config
+from crane_hil.config.schema import start_posture_rad as start_posture
 from crane_hil.recording.log import Recorder
 from crane_hil.runtime.experiment import ClampExperiment
-from crane_hil.runtime.session import sim_session, start_posture
+from crane_hil.runtime.session import sim_session
 
 
 def run_once(duration: float, record: bool) -> tuple[float, dict]:

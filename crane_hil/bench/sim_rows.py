@@ -8,7 +8,7 @@ import numpy as np
 
 from crane_hil import __version__
 from crane_hil.bench.cases import FAULT_AT, PERIOD, BenchRow, FaultCase, judge, recording_intact
-from crane_hil.config.schema import load_config
+from crane_hil.config import load_config
 from crane_hil.errors import SafetyFault
 from crane_hil.recording.log import Recorder
 from crane_hil.runtime.experiment import ClampExperiment

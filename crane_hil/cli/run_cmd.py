@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from crane_hil import __version__
-from crane_hil.config.schema import Config, load_config
+from crane_hil.config import Config, load_config
 from crane_hil.control.strategies import STRATEGIES, resolve_strategy
 from crane_hil.errors import ConfigError, SafetyFault
 from crane_hil.runtime.experiment import ClampExperiment, Session

@@ -11,6 +11,9 @@
 - :mod:`~crane_hil.control.residual`: the generalized-momentum residual (a baseline detector)
 - :mod:`~crane_hil.control.strategies`: the strategies by name (patterns and baselines)
 
-``crane_hil.config.schema`` imports the observer for validation, so this package does not import the
-pipeline itself: use ``from crane_hil.control.pipeline import SafetyController``.
+- :mod:`~crane_hil.control.params`: the blocks' parameter types and the facts configuration checks
+
+Nothing here imports the configuration; :mod:`crane_hil.config` imports :mod:`.params` (one way).
+This package does not import the pipeline itself: use
+``from crane_hil.control.pipeline import SafetyController``.
 """

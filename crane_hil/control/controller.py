@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from crane_hil.control.opspace import OperationalSpace
+from crane_hil.control.params import EXTERNAL_MOMENTUM_FORMS
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,6 @@ class ControllerStep:
 
 
 #: how L̂_ext enters the joint momentum reference p_ref whose time derivative is the torque [10]
-EXTERNAL_MOMENTUM_FORMS = ("joint-impulse", "literal")
 
 
 class MomentumController:

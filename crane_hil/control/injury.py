@@ -14,10 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-#: β1, N*s: the momentum at p = 50 % (the article prints 67.7, a misprint: see the module docstring)
-BETA1_DEFAULT = 22.7
-#: β2, N*s: the spread of the logistic curve
-BETA2_DEFAULT = 3.7
+from crane_hil.control.params import INJURY_BETA1 as BETA1_DEFAULT
+from crane_hil.control.params import INJURY_BETA2 as BETA2_DEFAULT
 
 
 def injury_probability(momentum: np.ndarray | float, beta1: float = BETA1_DEFAULT,

@@ -22,7 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-FORMS = ("article", "earlier")
+from crane_hil.control.params import OBSERVER_FORMS
+
+FORMS = OBSERVER_FORMS
 
 
 def expm_small(matrix: np.ndarray) -> np.ndarray:

@@ -32,24 +32,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from crane_hil.config.schema import (
-    BaselineConfig,
-    Config,
-    ControlConfig,
-    NullspaceConfig,
-    ReshapingConfig,
-    SafetyConfig,
-)
 from crane_hil.control.controller import MomentumController
 from crane_hil.control.observer import MomentumObserver
 from crane_hil.control.opspace import operational_space
+from crane_hil.control.params import (
+    PATTERNS,
+    BaselineParams,
+    ControlParams,
+    ForceCapParams,
+    NullspaceParams,
+    ReshapingParams,
+)
 from crane_hil.control.pose import pose_error, rotate_by_vector
 from crane_hil.control.reshaping import MotionReshaper
 from crane_hil.control.strategies import ContactReaction, resolve_strategy
 from crane_hil.control.trajectory import TaskCommand
 from crane_hil.model.terms import RobotTerms
-
-PATTERNS = ("I", "II", "III")
 
 
 @dataclass(frozen=True)
@@ -92,30 +90,23 @@ class ControlOutput:
 class SafetyController:
     """The composed controller at loop period ``dt`` (s). See the module docstring for one tick.
 
-    config: the [control] section, or a whole :class:`~crane_hil.config.schema.Config` (then its
-    [reshaping] and [nullspace] sections are used unless ``reshaping`` / ``nullspace`` are given).
+    The parameters are the control room's own types (:mod:`crane_hil.control.params`); the run
+    configuration's [control], [reshaping], [nullspace], [safety] and [baseline] sections satisfy
+    them (``crane_hil.runtime.experiment.safety_controller`` builds one from a whole configuration).
+    ``safety`` None: no force cap; ``baseline`` is needed only by a baseline strategy.
     """
 
-    def __init__(self, config: ControlConfig | Config, dt: float,
-                 reshaping: ReshapingConfig | None = None,
-                 nullspace: NullspaceConfig | None = None,
-                 safety: SafetyConfig | None = None,
-                 baseline: BaselineConfig | None = None) -> None:
-        if isinstance(config, Config):
-            reshaping = reshaping or config.reshaping
-            nullspace = nullspace or config.nullspace
-            safety = safety or config.safety
-            baseline = baseline or config.baseline
-            config = config.control
+    def __init__(self, config: ControlParams, dt: float, reshaping: ReshapingParams,
+                 nullspace: NullspaceParams, safety: ForceCapParams | None = None,
+                 baseline: BaselineParams | None = None) -> None:
         if config.pattern not in PATTERNS:
             raise ValueError(f"unknown pattern {config.pattern!r}; known: {', '.join(PATTERNS)}")
         self.strategy = resolve_strategy(config.strategy, config.pattern)
         if self.strategy.pattern != config.pattern:
             raise ValueError(f"strategy {self.strategy.name!r} runs pattern "
                              f"{self.strategy.pattern!r}, not {config.pattern!r}")
-        reshaping = reshaping or ReshapingConfig()
-        nullspace = nullspace or NullspaceConfig()
-        baseline = baseline or BaselineConfig()
+        if self.strategy.detector is not None and baseline is None:
+            raise ValueError(f"strategy {self.strategy.name!r} needs its baseline parameters")
         self.pattern = config.pattern
         self.dt = float(dt)
         self.mu = float(config.mu)
@@ -138,15 +129,10 @@ class SafetyController:
         self._closed.setflags(write=False)
         self._l_ref_prev = np.zeros(6)
         self.reaction: ContactReaction | None = None
-        if self.strategy.detector is not None:
+        if self.strategy.detector is not None and baseline is not None:
             self.reaction = ContactReaction(
                 self.strategy, dt, baseline.residual_gain, baseline.residual_threshold,
                 baseline.force_threshold, baseline.retreat_distance, baseline.retreat_speed)
-
-    @classmethod
-    def from_config(cls, config: Config) -> SafetyController:
-        """Build from a :class:`~crane_hil.config.schema.Config` (period, control, reshaping, ...)."""
-        return cls(config, config.loop.period)
 
     def reset(self, terms: RobotTerms, dq: np.ndarray, q: np.ndarray | None = None) -> None:
         """Start a run at the state of ``terms`` with joint velocities dq (rad/s, (7,); at rest: 0).

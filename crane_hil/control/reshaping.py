@@ -59,7 +59,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-STOPS = ("force-gate", "literal")
+from crane_hil.control.params import RESHAPING_STOPS
+
+STOPS = RESHAPING_STOPS
 
 
 def _norm(vector: np.ndarray) -> float:

@@ -39,54 +39,17 @@ is the point of the comparison. Detection latches: once it has acted the strateg
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+__all__ = ["PATTERN_STRATEGY", "STRATEGIES", "ContactReaction", "Strategy", "resolve_strategy"]
+
 
 import numpy as np
 
+from crane_hil.control.params import PATTERN_STRATEGY, STRATEGIES, Strategy, resolve_strategy
 from crane_hil.control.residual import MomentumResidual
 from crane_hil.control.trajectory import TaskCommand
 from crane_hil.model.terms import RobotTerms
 
-
-@dataclass(frozen=True)
-class Strategy:
-    """One named strategy: the pattern its controller runs, whether the force cap applies, and the
-    baseline detector ("residual" | "force" | None) and reaction ("hold" | "retreat" | None)."""
-
-    name: str
-    pattern: str
-    force_cap: bool = False
-    detector: str | None = None
-    reaction: str | None = None
-
-
-STRATEGIES: dict[str, Strategy] = {
-    s.name: s
-    for s in (
-        Strategy("pattern-I", "I"),
-        Strategy("pattern-II", "II"),
-        Strategy("none", "II"),
-        Strategy("article", "III"),
-        Strategy("article+cap", "III", force_cap=True),
-        Strategy("residual-stop", "II", detector="residual", reaction="hold"),
-        Strategy("residual-reflex", "II", detector="residual", reaction="retreat"),
-        Strategy("force-stop", "II", detector="force", reaction="hold"),
-    )
-}
-
-#: the strategy ``"auto"`` stands for under each ``control.pattern``
-PATTERN_STRATEGY = {"I": "pattern-I", "II": "pattern-II", "III": "article+cap"}
-
-
-def resolve_strategy(name: str, pattern: str) -> Strategy:
-    """The :class:`Strategy` called ``name``; ``"auto"`` picks the one ``pattern`` names."""
-    if name == "auto":
-        if pattern not in PATTERN_STRATEGY:
-            raise ValueError(f"unknown pattern {pattern!r}; known: {', '.join(PATTERN_STRATEGY)}")
-        name = PATTERN_STRATEGY[pattern]
-    if name not in STRATEGIES:
-        raise ValueError(f"unknown strategy {name!r}; known: {', '.join(STRATEGIES)}")
-    return STRATEGIES[name]
+# the table lives in control.params (configuration checks names against it); re-exported here
 
 
 class ContactReaction:

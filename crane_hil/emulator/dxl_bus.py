@@ -53,6 +53,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from crane_hil.config.schema import START_POSTURE_DEG
 from crane_hil.emulator import protocol2 as p2
 from crane_hil.emulator.dxl_motor import DxlMotor
 from crane_hil.emulator.faults import (
@@ -67,8 +68,6 @@ from crane_hil.emulator.truth import TruthSample
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
 
-#: the article's start posture (SPEC sec. 4), degrees, J1..J7
-START_POSTURE_DEG = (0.0, -20.0, 0.0, -90.0, 0.0, -70.0, 0.0)
 GOAL_CURRENT_ADDRESS = 102
 #: a watchdog trips once the silence exceeds its timeout: checked this long after it, s
 WATCHDOG_MARGIN_S = 1e-4

@@ -42,6 +42,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from crane_hil import __version__
+from crane_hil.control.params import PATTERNS
 from crane_hil.errors import CraneHilError
 
 PROFILE = ""
@@ -50,7 +51,6 @@ SCHEMA_ENCODING = "jsonschema"
 LIBRARY = f"crane-hil {__version__}"
 
 BACKENDS = ("sim", "dynamixel", "emulator-truth")
-PATTERNS = ("I", "II", "III")
 
 META = "/meta"
 JOINT_STATE = "/joint_state"

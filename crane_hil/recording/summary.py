@@ -21,7 +21,6 @@ Definitions:
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from crane_hil.control.injury import injury_probability
 from crane_hil.errors import CraneHilError
 from crane_hil.recording import export
 from crane_hil.recording import log as rec
@@ -66,11 +66,6 @@ FIELDS: dict[str, tuple[str, str, float, str]] = {
     "overruns": ("overruns", "", 1.0, ""),
     "faults": ("faults", "", 1.0, ""),
 }
-
-
-def injury_probability(momentum: float, beta1: float, beta2: float) -> float:
-    """Probability of a slight injury at momentum ``momentum`` (N·s), logistic model [1]."""
-    return 1.0 / (1.0 + math.exp(-(momentum - beta1) / beta2))
 
 
 def _finite(values: np.ndarray) -> np.ndarray:
@@ -146,9 +141,9 @@ def summarize(
     summary["max_L_meas_norm"] = _max_abs(norm)
     injury = (meta.get("config") or {}).get("injury") or {}
     if summary["max_L_meas_norm"] is not None and "beta1" in injury and "beta2" in injury:
-        summary["injury_probability"] = injury_probability(
+        summary["injury_probability"] = float(injury_probability(
             summary["max_L_meas_norm"], float(injury["beta1"]), float(injury["beta2"])
-        )
+        ))
 
     force_z = column("F_meas_z")
     summary["peak_abs_F_meas_z"] = _max_abs(force_z)

@@ -19,14 +19,14 @@ from typing import Any
 import numpy as np
 
 from crane_hil.clock import Clock
-from crane_hil.config.schema import Config
+from crane_hil.config.schema import Config, SafetyConfig, start_posture_rad
 from crane_hil.control.pipeline import ControlOutput, SafetyController
 from crane_hil.control.trajectory import ClampTrajectory
 from crane_hil.errors import CraneHilError, SafetyFault, TransportError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile
 from crane_hil.runtime.loop import FixedRateLoop, TickTiming
-from crane_hil.runtime.supervisor import Supervisor, SupervisorConfig, TickSnapshot, history_as_json
+from crane_hil.runtime.supervisor import Supervisor, TickSnapshot, history_as_json
 from crane_hil.transport.base import ArmBus, ArmState, ForceSensor, WrenchSample
 
 
@@ -45,7 +45,7 @@ class Session:
     clock: Clock
     sensor: ForceSensor | None = None
     recorder: Any | None = None  # crane_hil.recording.log.Recorder
-    supervisor_config: SupervisorConfig = field(default_factory=SupervisorConfig)
+    supervisor_config: SafetyConfig = field(default_factory=SafetyConfig)
     start_tolerance_rad: float = np.deg2rad(5.0)
     tare_samples: int = 100
     plant: Any | None = None  # the simulated plant, for tests and ground truth (sim only)
@@ -63,6 +63,13 @@ class RunResult:
     interrupted: bool = False
 
 
+def safety_controller(config: Config) -> SafetyController:
+    """The controller of Fig. 2 at the configured period, from the [control], [reshaping],
+    [nullspace], [safety] (force cap) and [baseline] sections."""
+    return SafetyController(config.control, config.loop.period, config.reshaping,
+                            config.nullspace, config.safety, config.baseline)
+
+
 def _vec(a: np.ndarray) -> list[float]:
     return [float(v) for v in a]
 
@@ -75,7 +82,7 @@ class ClampExperiment:
         self.duration = float(duration)
         cfg = session.config
         self.period = cfg.loop.period
-        self.controller = SafetyController(cfg, self.period)
+        self.controller = safety_controller(cfg)
         self.supervisor = Supervisor(
             session.supervisor_config, session.arm_profile, self.period, session.model
         )
@@ -154,7 +161,7 @@ class ClampExperiment:
         s, cfg = self.s, self.s.config
         self._t0 = s.clock.now()
         state = s.bus.read_state()
-        q_start = np.deg2rad(np.asarray(cfg.experiment.start_posture_deg, dtype=float))
+        q_start = start_posture_rad(cfg)
         worst = int(np.argmax(np.abs(state.q - q_start)))
         if abs(state.q[worst] - q_start[worst]) > s.start_tolerance_rad:
             raise StartPostureError(

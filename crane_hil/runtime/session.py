@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from crane_hil.clock import Clock, MonotonicClock, SimulatedClock
-from crane_hil.config.schema import Config
+from crane_hil.config.schema import Config, SafetyConfig, start_posture_rad
 from crane_hil.errors import ConfigError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.runtime.experiment import Session
-from crane_hil.runtime.supervisor import SupervisorConfig
 from crane_hil.transport.registry import create_arm_bus, create_force_sensor
 
 
@@ -28,27 +27,8 @@ class ElapsedClock:
         self.base.sleep_until(deadline + self.start)
 
 
-def supervisor_config(cfg: Config) -> SupervisorConfig:
-    """The supervisor's thresholds from the [safety] section (the rest keep their defaults)."""
-    s = cfg.safety
-    return SupervisorConfig(
-        max_retreat_m=s.max_retreat_m,
-        overrun_streak=s.overrun_streak,
-        sensor_error_streak=s.sensor_error_streak,
-        saturation_streak=s.saturation_streak,
-        joint_limit_margin_rad=np.deg2rad(s.joint_limit_margin_deg),
-        reaction_hold_s=s.reaction_hold_s,
-        history_ticks=s.history_ticks,
-    )
-
-
-def start_posture(cfg: Config) -> np.ndarray:
-    """The experiment's start posture, rad (7,)."""
-    return np.deg2rad(np.asarray(cfg.experiment.start_posture_deg, dtype=float))
-
-
 def sim_session(
-    cfg: Config, realtime: bool = False, supervisor: SupervisorConfig | None = None, faults=None
+    cfg: Config, realtime: bool = False, supervisor: SafetyConfig | None = None, faults=None
 ) -> Session:
     """The MuJoCo plant behind the simulated bus and sensor; simulated time unless ``realtime``."""
     from crane_hil.sim.plant import MujocoClampPlant
@@ -60,7 +40,7 @@ def sim_session(
         dummy_damping=cfg.plant.dummy_damping,
         timestep=cfg.plant.timestep,
     )
-    plant.reset(start_posture(cfg))
+    plant.reset(start_posture_rad(cfg))
     clock: Clock = ElapsedClock() if realtime else SimulatedClock()
     bus = create_arm_bus("sim", plant=plant, clock=clock, profile=arm_profile, faults=faults)
     sensor = create_force_sensor(
@@ -79,7 +59,7 @@ def sim_session(
         arm_profile=arm_profile,
         clock=clock,
         sensor=sensor,
-        supervisor_config=supervisor or supervisor_config(cfg),
+        supervisor_config=supervisor or cfg.safety,
         plant=plant,
     )
 
@@ -91,7 +71,7 @@ def bus_session(
     watchdog_ms: int = 100,
     ft_port: str | None = None,
     ft_can: str | None = None,
-    supervisor: SupervisorConfig | None = None,
+    supervisor: SafetyConfig | None = None,
     start_tolerance_deg: float = 5.0,
 ) -> Session:
     """The Dynamixel driver on ``port`` (a U2D2 or an emulator's pty), optionally a DynPick."""
@@ -121,6 +101,6 @@ def bus_session(
         arm_profile=arm_profile,
         clock=MonotonicClock(),
         sensor=sensor,
-        supervisor_config=supervisor or supervisor_config(cfg),
+        supervisor_config=supervisor or cfg.safety,
         start_tolerance_rad=np.deg2rad(start_tolerance_deg),
     )

@@ -21,7 +21,9 @@ torque-off goal current 0, torque off (the Bus Watchdog is the    the bus or the
 ========== ===================================================== =====================================
 
 *hold* and *release* last ``reaction_hold_s`` and then the motors are switched off too (the run is
-over either way). The states follow ros2_control's lifecycle in spirit:
+over either way). Every threshold is a key of the [safety] section
+(:class:`~crane_hil.config.schema.SafetyConfig`: default, allowed values and reason). The states
+follow ros2_control's lifecycle in spirit:
 initialising -> ready -> running -> (stopping | faulted) -> stopped.
 
 Like libfranka's ControlException log, the last ``history_ticks`` ticks (state and command) are kept
@@ -38,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from crane_hil.config.schema import SafetyConfig
 from crane_hil.errors import SafetyFault, TransportError
 from crane_hil.runtime.loop import TickTiming
 from crane_hil.transport.base import ArmState, WrenchSample
@@ -53,47 +56,6 @@ class State(enum.Enum):
 
 
 HOLD, RELEASE, TORQUE_OFF = "hold", "release", "torque-off"
-
-
-@dataclass(frozen=True)
-class SupervisorConfig:
-    """Thresholds; every default is documented in the README's safety table.
-
-    overrun_streak: consecutive deadline misses that stop the run (libfranka: 20).
-    max_tick_lateness_periods: a single tick starting this many periods late stops the run.
-    bus_error_streak: consecutive failed ticks (after the driver's own retry) that stop the run; 1
-        means the first failed tick (the driver already retried once within the period).
-    sensor_error_streak: consecutive sensor failures that stop the run.
-    (Staleness: a sensor read waits at most its deadline, two periods, for a new record and
-    raises otherwise; a sample no newer than the previous tick's counts as a failure too.)
-    sensor_frozen_ticks: this many identical raw records in a row mean a frozen sensor (a live
-        DynPick never repeats all six counts for long: its noise is a few counts).
-    joint_limit_margin_rad: distance to a joint limit that stops the run (servo limits are off in
-        current mode).
-    velocity_limit_scale: fraction of the model's joint velocity limit that stops the run.
-    saturation_streak: ticks of goal current at a current limit in a row that stop the run.
-    voltage_range_v, max_temperature_c: motor supply and temperature bounds.
-    max_retreat_m: largest |x_rsp - x_cmd| (m) the reshaping may take the command away.
-    workspace_min_m / workspace_max_m: box the reshaped command must stay in (base frame).
-    reaction_hold_s: how long hold/release last before torque off.
-    history_ticks: ring-buffer length written with a fault.
-    """
-
-    overrun_streak: int = 20
-    max_tick_lateness_periods: float = 10.0
-    bus_error_streak: int = 1
-    sensor_error_streak: int = 1
-    sensor_frozen_ticks: int = 25
-    joint_limit_margin_rad: float = math.radians(3.0)
-    velocity_limit_scale: float = 0.9
-    saturation_streak: int = 50
-    voltage_range_v: tuple[float, float] = (9.5, 16.0)
-    max_temperature_c: float = 70.0
-    max_retreat_m: float = 0.15
-    workspace_min_m: tuple[float, float, float] = (0.05, -0.40, 0.02)
-    workspace_max_m: tuple[float, float, float] = (0.60, 0.40, 0.60)
-    reaction_hold_s: float = 0.5
-    history_ticks: int = 500
 
 
 @dataclass
@@ -125,7 +87,7 @@ class _Counter:
 class Supervisor:
     """Watches ticks; raises :class:`SafetyFault` with ``reaction`` set when a condition trips."""
 
-    config: SupervisorConfig
+    config: SafetyConfig
     arm_profile: Any
     period: float
     model: Any
@@ -141,8 +103,8 @@ class Supervisor:
         self._sensor = _Counter()
         self._saturation = _Counter()
         self._overruns = _Counter()
-        self._q_low = np.asarray(self.model.q_lower) + self.config.joint_limit_margin_rad
-        self._q_high = np.asarray(self.model.q_upper) - self.config.joint_limit_margin_rad
+        self._q_low = np.asarray(self.model.q_lower) + math.radians(self.config.joint_limit_margin_deg)
+        self._q_high = np.asarray(self.model.q_upper) - math.radians(self.config.joint_limit_margin_deg)
         self._dq_max = np.asarray(self.model.velocity_limit) * self.config.velocity_limit_scale
         self._frozen = _Counter()
         self._last_sample_t: float | None = None
@@ -246,7 +208,7 @@ class Supervisor:
             self._trip(
                 t,
                 f"J{j + 1} at {math.degrees(st.q[j]):.1f} deg is within "
-                f"{math.degrees(cfg.joint_limit_margin_rad):.1f} deg of its limit",
+                f"{cfg.joint_limit_margin_deg:.1f} deg of its limit",
                 HOLD,
             )
         too_fast = np.abs(st.dq) > self._dq_max

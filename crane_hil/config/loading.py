@@ -1,0 +1,225 @@
+"""Load the run configuration: TOML read with ``tomllib``, validated into the frozen dataclasses of
+:mod:`crane_hil.config.schema`.
+
+Precedence, highest first: command line > environment > file > defaults.
+
+- defaults: the schema (``config/default.toml`` is generated from it and holds the same values);
+- file: ``load_config(path)``; ``path=None`` reads ``config/default.toml``. A file may set any
+  subset;
+- environment: ``CRANE_HIL_<SECTION>_<KEY>``, e.g. ``CRANE_HIL_LOOP_PERIOD=0.004`` or
+  ``CRANE_HIL_RESHAPING_FORCE_FILTER_HZ=10``. The value is parsed as a TOML value (``2000``,
+  ``[1, 2, 3, 4, 5, 6]``, ``true``, ``"III"``); text that is not valid TOML is taken as a string, so
+  ``CRANE_HIL_CONTROL_PATTERN=II`` works. Variables whose <SECTION> is not a section here (such as
+  ``CRANE_HIL_DATA_DIR``) are ignored; an unknown key in a known section is an error;
+- command line: ``overrides={"control.pattern": "II", ...}`` with dotted keys and typed values
+  (:func:`parse_assignment` turns ``"control.kp=3000"`` into one such pair).
+
+Every invalid value raises :class:`~crane_hil.errors.ConfigError` with one line naming where it came
+from (the file, ``environment CRANE_HIL_...`` or ``command line``), the dotted key, the value and
+what is allowed, e.g. ``config/bad.toml: control.kp = -5.0: must be a number >= 0 or a list of 6
+such numbers``. Unknown sections and keys are refused with the allowed ones listed.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from crane_hil.config.checks import Invalid, show
+from crane_hil.config.schema import SECTIONS, BaselineConfig, Config, LoopConfig, checks
+from crane_hil.control.params import observer_pole_radius, resolve_strategy
+from crane_hil.errors import ConfigError
+from crane_hil.resources import data_file
+
+ENV_PREFIX = "CRANE_HIL_"
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+_CHECKS = {section: checks(section) for section in SECTIONS}
+_RANK = {"defaults": 0, "file": 1, "environment": 2, "command line": 3}
+
+
+def _unknown_key(where: str, section: str, key: str, value: Any) -> ConfigError:
+    allowed = ", ".join(sorted(_CHECKS[section]))
+    return ConfigError(
+        f"{where}: {section}.{key} = {show(value)}: unknown key; allowed keys in [{section}]: {allowed}"
+    )
+
+
+def _unknown_section(where: str, section: str) -> ConfigError:
+    return ConfigError(f"{where}: unknown section [{section}]; allowed sections: {', '.join(_CHECKS)}")
+
+
+class _Layers:
+    """Validated values with the source of each, applied in increasing precedence."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, dict[str, Any]] = {s: {} for s in _CHECKS}
+        self.sources: dict[str, tuple[str, str]] = {}
+
+    def set(self, section: str, key: str, value: Any, where: str, kind: str) -> None:
+        if section not in _CHECKS:
+            raise _unknown_section(where, section)
+        if key not in _CHECKS[section]:
+            raise _unknown_key(where, section, key, value)
+        try:
+            self.values[section][key] = _CHECKS[section][key](value)
+        except Invalid as exc:
+            raise ConfigError(f"{where}: {section}.{key} = {show(value)}: {exc}") from None
+        self.sources[f"{section}.{key}"] = (kind, where)
+
+    def where(self, dotted: str) -> str:
+        return self.sources.get(dotted, ("defaults", "defaults"))[1]
+
+
+def _read_file(layers: _Layers, path: Path) -> None:
+    where = str(path)
+    try:
+        with open(path, "rb") as fh:
+            table = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot read: {exc.strerror}") from None
+    for section, entries in table.items():
+        if section not in _CHECKS:
+            raise _unknown_section(where, section)
+        if not isinstance(entries, dict):
+            raise ConfigError(f"{where}: {section} = {show(entries)}: must be a table [{section}]")
+        for key, value in entries.items():
+            layers.set(section, key, value, where, "file")
+
+
+def _toml_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"value = {text}")["value"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _read_environment(layers: _Layers, env: Mapping[str, str]) -> None:
+    for name in sorted(env):
+        if not name.startswith(ENV_PREFIX):
+            continue
+        section, _, key = name[len(ENV_PREFIX) :].lower().partition("_")
+        if section not in _CHECKS:
+            continue  # another crane-hil variable (CRANE_HIL_DATA_DIR, CRANE_HIL_HW_PORT, ...)
+        layers.set(section, key, _toml_value(env[name]), f"environment {name}", "environment")
+
+
+def _read_overrides(layers: _Layers, overrides: Mapping[str, object]) -> None:
+    for dotted, value in overrides.items():
+        section, _, key = dotted.partition(".")
+        if section not in _CHECKS or not key:
+            raise ConfigError(
+                f"command line: {dotted} = {show(value)}: unknown key; keys look "
+                f"like section.key with section one of {', '.join(_CHECKS)}"
+            )
+        layers.set(section, key, value, "command line", "command line")
+
+
+def parse_assignment(text: str) -> tuple[str, object]:
+    """``"control.kp=3000"`` -> ``("control.kp", 3000)``; values parse as in the environment."""
+    key, sep, value = text.partition("=")
+    if not sep or "." not in key:
+        raise ConfigError(f"command line: {text!r}: expected section.key=value, e.g. control.pattern=II")
+    return key.strip(), _toml_value(value.strip())
+
+
+def _check_observer(layers: _Layers, config: Config) -> None:
+    control, period = config.control, config.loop.period
+    for axis in range(6):
+        k1, k2 = float(control.k1[axis]), float(control.k2[axis])
+        radius = observer_pole_radius(k1, k2, period)
+        if radius < 1.0 - 1e-12:
+            continue
+        key, value, other = (
+            ("k1", k1, f"control.k2 = {k2!r}") if k1 <= 0 else ("k2", k2, f"control.k1 = {k1!r}")
+        )
+        kind, where = layers.sources.get(f"control.{key}", ("defaults", "defaults"))
+        if kind == "defaults":
+            supplied = [
+                layers.sources[k] for k in ("control.k1", "control.k2", "loop.period") if k in layers.sources
+            ]
+            where = max(supplied, key=lambda s: _RANK[s[0]])[1] if supplied else "defaults"
+        raise ConfigError(
+            f"{where}: control.{key} = {value!r} (axis {AXES[axis]}, {other}): the observer's "
+            f"discrete poles have |z| = {radius:.4f} at loop.period = {period!r} s; they must lie "
+            "inside the unit circle (needs k1 > 0 and k2 > 0)"
+        )
+
+
+def _resolve_strategy(layers: _Layers) -> None:
+    """control.pattern follows control.strategy (``--controller``), by precedence: a strategy from a
+    higher layer than the pattern sets the pattern, a pattern from a higher layer resets the strategy
+    to "auto" (its own), and both from the same layer must agree."""
+    control = layers.values["control"]
+    name = control.get("strategy", "auto")
+    given = control.get("pattern")
+    rank_s = _RANK[layers.sources.get("control.strategy", ("defaults", ""))[0]]
+    rank_p = _RANK[layers.sources.get("control.pattern", ("defaults", ""))[0]]
+    if name != "auto":
+        pattern = resolve_strategy(name, "III").pattern
+        if given is not None and given != pattern:
+            if rank_p == rank_s:
+                where_s = layers.sources["control.strategy"][1]
+                where_p = layers.sources["control.pattern"][1]
+                raise ConfigError(
+                    f'{where_s}: control.strategy = "{name}" runs control.pattern = "{pattern}", '
+                    f'but control.pattern = "{given}" ({where_p}): give one of them (pattern '
+                    f'"{given}" is strategy "{resolve_strategy("auto", given).name}")'
+                )
+            if rank_p > rank_s:
+                control["strategy"] = "auto"
+            else:
+                control["pattern"] = pattern
+        else:
+            control["pattern"] = pattern
+    if resolve_strategy(control.get("strategy", "auto"), control.get("pattern", "III")).detector != (
+        "residual"
+    ):
+        return
+    period = layers.values["loop"].get("period", LoopConfig.period)
+    gain = layers.values["baseline"].get("residual_gain", BaselineConfig.residual_gain)
+    if gain * period >= 2.0:
+        where = layers.where("baseline.residual_gain")
+        raise ConfigError(
+            f"{where}: baseline.residual_gain = {gain!r}: must be < 2 / loop.period "
+            f"= {2.0 / period:g} 1/s (the residual's discrete pole)"
+        )
+
+
+def _check_across_keys(layers: _Layers, config: Config) -> None:
+    _check_observer(layers, config)
+    if config.plant.timestep > config.loop.period:
+        raise ConfigError(
+            f"{layers.where('plant.timestep')}: plant.timestep = "
+            f"{config.plant.timestep!r}: must be <= loop.period = {config.loop.period!r} s"
+        )
+    low, high = config.safety.workspace_min_m, config.safety.workspace_max_m
+    if not all(lo < hi for lo, hi in zip(low, high, strict=True)):
+        raise ConfigError(
+            f"{layers.where('safety.workspace_max_m')}: safety.workspace_max_m = "
+            f"{show(high)}: must exceed safety.workspace_min_m = {show(low)} on every axis"
+        )
+
+
+def load_config(
+    path: str | Path | None = None,
+    env: Mapping[str, str] | None = None,
+    overrides: Mapping[str, object] | None = None,
+) -> Config:
+    """Defaults < file (``config/default.toml`` when ``path`` is None) < ``env`` < ``overrides``.
+
+    ``env`` defaults to ``os.environ``; pass ``{}`` to ignore the environment.
+    """
+    layers = _Layers()
+    _read_file(layers, Path(path) if path is not None else data_file("config", "default.toml"))
+    _read_environment(layers, os.environ if env is None else env)
+    _read_overrides(layers, overrides or {})
+    _resolve_strategy(layers)
+    sections = {name: cls(**layers.values[name]) for name, cls in SECTIONS.items()}
+    config = Config(**sections, sources={k: w for k, (_, w) in layers.sources.items()})
+    _check_across_keys(layers, config)
+    return config
