@@ -10,7 +10,6 @@
 - :mod:`~crane_hil.control.pipeline`: the blocks composed into patterns I, II, III
 - :mod:`~crane_hil.control.residual`: the generalized-momentum residual (a baseline detector)
 - :mod:`~crane_hil.control.strategies`: the strategies by name (patterns and baselines)
-
 - :mod:`~crane_hil.control.params`: the blocks' parameter types and the facts configuration checks
 
 Nothing here imports the configuration; :mod:`crane_hil.config` imports :mod:`.params` (one way).
