@@ -168,7 +168,7 @@ def _build_session(args: argparse.Namespace, cfg: Config) -> tuple[Session, str]
 
 
 def _motor_state(experiment: ClampExperiment | None) -> str:
-    if experiment is not None and getattr(experiment, "stopped_cleanly", False):
+    if experiment is not None and experiment.stopped_cleanly:
         return "motors at zero current, torque off"
     return (
         "the bus did not confirm the stop: the Bus Watchdog stops the motors within its "
@@ -228,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
         exit_code = 143
     finally:
         signal.signal(signal.SIGTERM, previous)
-    if experiment is None or not log_path.exists():
+    if experiment is None or experiment.result is None or not log_path.exists():
         return exit_code or 1
     summary = summarize_log(log_path)
     summary["loop"] = experiment.result.loop_stats

@@ -26,7 +26,8 @@ from crane_hil.errors import CraneHilError, SafetyFault, TransportError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile
 from crane_hil.runtime.loop import FixedRateLoop, TickTiming
-from crane_hil.runtime.supervisor import Supervisor, TickSnapshot, history_as_json
+from crane_hil.runtime.reactions import Reaction, reaction_torque
+from crane_hil.runtime.supervisor import Supervisor, TickSnapshot
 from crane_hil.transport.base import ArmBus, ArmState, ForceSensor, WrenchSample
 
 
@@ -59,7 +60,7 @@ class RunResult:
     duration: float
     loop_stats: dict[str, float | int]
     fault: str | None = None
-    reaction: str | None = None
+    reaction: Reaction | None = None
     interrupted: bool = False
 
 
@@ -93,6 +94,11 @@ class ClampExperiment:
         self._reshaping_reported = False
         self._last_timing: TickTiming | None = None
         self._last_tick = -1
+        #: how the run ended; set when run() returns or raises
+        self.result: RunResult | None = None
+        #: whether closing the bus confirmed goal current 0 and torque off (else the Bus Watchdog
+        #: is what stops the motors); False until the run has shut down
+        self.stopped_cleanly = False
 
     # ---------------------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -100,7 +106,7 @@ class ClampExperiment:
         loop = FixedRateLoop(self.period, s.clock)
         n_ticks = int(round(self.duration / self.period)) + 1
         result_fault: str | None = None
-        reaction: str | None = None
+        reaction: Reaction | None = None
         interrupted = False
         try:
             s.bus.open()
@@ -117,12 +123,12 @@ class ClampExperiment:
             raise
         except CraneHilError as exc:
             result_fault = str(exc)
-            self._event("fault", str(exc), reaction="torque-off")
+            self._event("fault", str(exc), reaction=Reaction.TORQUE_OFF)
             raise
         except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's Terminated), or a bug
             if isinstance(exc, Exception):
                 result_fault = f"internal error: {exc!r}"
-                self._event("fault", result_fault, reaction="torque-off")
+                self._event("fault", result_fault, reaction=Reaction.TORQUE_OFF)
             else:
                 interrupted = True
                 self._event("stop", "interrupted by signal")
@@ -147,7 +153,7 @@ class ClampExperiment:
                         {
                             "t": self._t(),
                             "fault": result_fault or "",
-                            "ticks": history_as_json(self.supervisor.fault_log),
+                            "ticks": self.supervisor.fault_log.as_json(),
                         },
                     )
         return self.result
@@ -350,10 +356,10 @@ class ClampExperiment:
         if rec is not None:
             rec.event(self._t(), kind, message, **data)
 
-    def _react(self, reaction: str | None) -> None:
+    def _react(self, reaction: Reaction | None) -> None:
         """Carry out a hold or release reaction for ``reaction_hold_s`` (torque off follows in
         ``_shutdown``). Its ticks are recorded like any other; any failure ends it at once."""
-        if reaction in (None, "torque-off"):
+        if reaction in (None, Reaction.TORQUE_OFF):
             return
         s = self.s
         clock = s.clock
@@ -367,7 +373,7 @@ class ClampExperiment:
                 if sample is not None:
                     self.L_meas = self.L_meas + sample.force * self.period
                 terms = s.model.terms(state.q, state.dq)
-                tau = self.supervisor.reaction_torque(reaction, terms, state)
+                tau = reaction_torque(reaction, terms, state.dq)
                 amps, saturated = s.arm_profile.torque_to_current(tau)
                 if not (np.all(np.isfinite(amps)) and np.all(np.isfinite(state.q))):
                     raise SafetyFault(f"non-finite values during the {reaction} reaction")
@@ -382,7 +388,7 @@ class ClampExperiment:
                     sample,
                 )
         except CraneHilError as exc:
-            self._event("fault", f"reaction {reaction} aborted: {exc}", reaction="torque-off")
+            self._event("fault", f"reaction {reaction} aborted: {exc}", reaction=Reaction.TORQUE_OFF)
 
     def _record_reaction(
         self,

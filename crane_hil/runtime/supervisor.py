@@ -1,61 +1,46 @@
-"""The safety supervisor between the loop and the transports.
+"""The safety supervisor between the loop and the transports: detection only.
 
-It watches every tick and decides when the run must stop and how. Detection is per tick, so every
-bound below is a number of periods; the reaction is one of three, always followed by torque off:
-
-========== ===================================================== =====================================
-reaction   what the motors get                                    used when
-========== ===================================================== =====================================
-hold       gravity compensation + joint velocity damping          the bus works and the arm must stop
-                                                                  where it is: joint near a limit, joint
-                                                                  too fast, loop deadline misses, the
-                                                                  reshaped command out of its bounds
-release    gravity compensation only (the arm can be pushed)      the bus works but the contact cannot
-                                                                  be judged or is too hard: force
-                                                                  sensor stale/silent/saturated, goal
-                                                                  current saturated for a streak
-torque-off goal current 0, torque off (the Bus Watchdog is the    the bus or the model cannot be
-           last line if even that write is lost)                  trusted: bus read/write failures,
-                                                                  NaN/inf, motor hardware error, input
-                                                                  voltage or temperature out of range
-========== ===================================================== =====================================
-
-*hold* and *release* last ``reaction_hold_s`` and then the motors are switched off too (the run is
-over either way). Every threshold is a key of the [safety] section
-(:class:`~crane_hil.config.schema.SafetyConfig`: default, allowed values and reason). The states
-follow ros2_control's lifecycle in spirit:
-initialising -> ready -> running -> (stopping | faulted) -> stopped.
+It watches every tick and decides when the run must stop and with which reaction
+(:mod:`crane_hil.runtime.reactions`: what the motors get, always followed by torque off).
+Detection is per tick, so every bound is a number of periods. Every threshold is a key of the
+[safety] section (:class:`~crane_hil.config.schema.SafetyConfig`: default, allowed values and
+reason). The states follow ros2_control's lifecycle in spirit:
+initialising -> ready -> running -> faulted (a check tripped) -> stopped.
 
 Like libfranka's ControlException log, the last ``history_ticks`` ticks (state and command) are kept
-in a ring buffer and written into the recording with the fault.
+(:class:`~crane_hil.runtime.fault_log.FaultLog`) and written into the recording with the fault.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from crane_hil.config.schema import SafetyConfig
+from crane_hil.control.pipeline import ControlOutput
 from crane_hil.errors import SafetyFault, TransportError
+from crane_hil.profiles.motors import ArmProfile
+from crane_hil.runtime.fault_log import FaultLog
 from crane_hil.runtime.loop import TickTiming
+from crane_hil.runtime.reactions import Reaction
 from crane_hil.transport.base import ArmState, WrenchSample
+
+if TYPE_CHECKING:
+    from crane_hil.model.robot import RobotModel
+
+HOLD, RELEASE, TORQUE_OFF = Reaction.HOLD, Reaction.RELEASE, Reaction.TORQUE_OFF
 
 
 class State(enum.Enum):
     INITIALISING = "initialising"
     READY = "ready"
     RUNNING = "running"
-    STOPPING = "stopping"
     FAULTED = "faulted"
     STOPPED = "stopped"
-
-
-HOLD, RELEASE, TORQUE_OFF = "hold", "release", "torque-off"
 
 
 @dataclass
@@ -65,7 +50,7 @@ class TickSnapshot:
     t: float
     tick: int
     state: ArmState | None
-    output: Any | None  # crane_hil.control.pipeline.ControlOutput
+    output: ControlOutput | None
     current: np.ndarray | None
     saturated: np.ndarray | None
     sensor: WrenchSample | None
@@ -88,17 +73,17 @@ class Supervisor:
     """Watches ticks; raises :class:`SafetyFault` with ``reaction`` set when a condition trips."""
 
     config: SafetyConfig
-    arm_profile: Any
+    arm_profile: ArmProfile
     period: float
-    model: Any
+    model: RobotModel
     state: State = State.INITIALISING
-    reaction: str | None = None
+    reaction: Reaction | None = None
     detected_at: float | None = None
     fault_kind: str | None = None
-    fault_log: deque = field(init=False)
+    fault_log: FaultLog = field(init=False)
 
     def __post_init__(self) -> None:
-        self.fault_log = deque(maxlen=self.config.history_ticks)
+        self.fault_log = FaultLog(self.config.history_ticks)
         self._bus = _Counter()
         self._sensor = _Counter()
         self._saturation = _Counter()
@@ -115,7 +100,8 @@ class Supervisor:
 
     # -- what the experiment calls ---------------------------------------------------------------
     def check_command(
-        self, t: float, state: ArmState, output: Any, current: np.ndarray, saturated: np.ndarray
+        self, t: float, state: ArmState, output: ControlOutput, current: np.ndarray,
+        saturated: np.ndarray,
     ) -> None:
         """Checks that must run *before* the command is written (a bad command is never sent)."""
         self.state = State.RUNNING
@@ -144,7 +130,7 @@ class Supervisor:
     def observe(self, snap: TickSnapshot) -> None:
         """Called once per tick after it ran (also when it failed); raises SafetyFault."""
         cfg = self.config
-        self.fault_log.append(_history_entry(snap))
+        self.fault_log.append(snap)
         if snap.error is not None and not isinstance(snap.error, (TransportError, SafetyFault)):
             raise snap.error
         if isinstance(snap.error, SafetyFault):
@@ -177,14 +163,6 @@ class Supervisor:
                 f"(limit {cfg.max_tick_lateness_periods:g} periods)",
                 HOLD,
             )
-
-    def reaction_torque(self, reaction: str, terms: Any, state: ArmState) -> np.ndarray:
-        """Joint torque for a hold (gravity + damping) or release (gravity only) reaction."""
-        tau = np.array(terms.gravity, dtype=float)
-        if reaction == HOLD:
-            damping = np.diag(terms.mass) * 20.0  # ~20 rad/s velocity bandwidth per joint
-            tau -= damping * np.asarray(state.dq)
-        return tau
 
     def finish(self) -> None:
         self.state = State.STOPPED
@@ -274,7 +252,7 @@ class Supervisor:
             )
             self._trip(snap.t, f"force sensor stale or silent: {why}", RELEASE)
 
-    def _trip(self, t: float, message: str, reaction: str) -> None:
+    def _trip(self, t: float, message: str, reaction: Reaction) -> None:
         if self.state is State.FAULTED:
             return
         self.state = State.FAULTED
@@ -282,42 +260,3 @@ class Supervisor:
         self.detected_at = t
         self.fault_kind = message
         raise SafetyFault(f"{message} at t = {t:.3f} s; reaction: {reaction}")
-
-
-def _history_entry(snap: TickSnapshot) -> dict[str, Any]:
-    """One tick for the ring buffer. It keeps references (the arrays are read-only or fresh each
-    tick); :func:`history_as_json` converts them only when a fault is written."""
-    return {
-        "t": snap.t,
-        "tick": snap.tick,
-        "state": snap.state,
-        "output": snap.output,
-        "goal_current": snap.current,
-        "sensor": snap.sensor,
-        "error": None if snap.error is None else str(snap.error),
-    }
-
-
-def history_as_json(entries) -> list[dict[str, Any]]:
-    """The ring buffer as plain JSON-ready dicts (t, tick, q, dq, current, tau, x, F, error)."""
-    out = []
-    for e in entries:
-        item: dict[str, Any] = {"t": e["t"], "tick": e["tick"]}
-        if e["state"] is not None:
-            item.update(
-                q=e["state"].q.tolist(),
-                dq=e["state"].dq.tolist(),
-                current=e["state"].current.tolist(),
-            )
-        if e["output"] is not None:
-            item.update(
-                tau=np.asarray(e["output"].tau).tolist(), x=np.asarray(e["output"].x).tolist()
-            )
-        if e["goal_current"] is not None:
-            item["goal_current"] = np.asarray(e["goal_current"]).tolist()
-        if e["sensor"] is not None:
-            item["F"] = e["sensor"].force.tolist()
-        if e["error"] is not None:
-            item["error"] = e["error"]
-        out.append(item)
-    return out

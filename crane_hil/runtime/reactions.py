@@ -1,0 +1,51 @@
+"""What the motors get after the supervisor stops a run: the reactions and the hold's damping law.
+
+========== ===================================================== =====================================
+reaction   what the motors get                                    used when
+========== ===================================================== =====================================
+hold       gravity compensation + joint velocity damping          the bus works and the arm must stop
+                                                                  where it is: joint near a limit, joint
+                                                                  too fast, loop deadline misses, the
+                                                                  reshaped command out of its bounds
+release    gravity compensation only (the arm can be pushed)      the bus works but the contact cannot
+                                                                  be judged or is too hard: force
+                                                                  sensor stale/silent/saturated, goal
+                                                                  current saturated for a streak
+torque-off goal current 0, torque off (the Bus Watchdog is the    the bus or the model cannot be
+           last line if even that write is lost)                  trusted: bus read/write failures,
+                                                                  NaN/inf, motor hardware error, input
+                                                                  voltage or temperature out of range
+========== ===================================================== =====================================
+
+*hold* and *release* last ``safety.reaction_hold_s`` and then the motors are switched off too (the
+run is over either way). The recorded names are the enum's values ("hold", "release", "torque-off").
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+from crane_hil.model.terms import RobotTerms
+
+#: the hold's joint damping per unit of joint inertia, 1/s: each joint's velocity decays with a
+#: ~20 rad/s bandwidth (M_ii · 20 N*m*s/rad), fast against the arm's motion, slow against the loop
+HOLD_DAMPING_BANDWIDTH = 20.0
+
+
+class Reaction(enum.StrEnum):
+    """How a stopped run leaves the motors; a ``str`` whose value is the recorded name."""
+
+    HOLD = "hold"
+    RELEASE = "release"
+    TORQUE_OFF = "torque-off"
+
+
+def reaction_torque(reaction: Reaction, terms: RobotTerms, dq: np.ndarray) -> np.ndarray:
+    """Joint torque (7,), N*m, for a hold (gravity + damping) or a release (gravity only) at the
+    state the terms were computed at; dq (7,) rad/s."""
+    tau = np.array(terms.gravity, dtype=float)
+    if reaction is Reaction.HOLD:
+        tau -= np.diag(terms.mass) * HOLD_DAMPING_BANDWIDTH * np.asarray(dq)
+    return tau

@@ -1,0 +1,54 @@
+"""Reactions: recorded names, the hold's damping law against its closed form, the fault log's JSON."""
+
+import json
+
+import numpy as np
+
+from crane_hil.model.terms import RobotTerms
+from crane_hil.runtime.fault_log import FaultLog
+from crane_hil.runtime.reactions import HOLD_DAMPING_BANDWIDTH, Reaction, reaction_torque
+from crane_hil.runtime.supervisor import TickSnapshot
+
+
+def terms(mass_diag: np.ndarray, gravity: np.ndarray) -> RobotTerms:
+    return RobotTerms(np.zeros(3), np.eye(3), np.zeros((6, 7)), np.diag(mass_diag), np.zeros((7, 7)), gravity)
+
+
+def test_reaction_values_are_the_recorded_names():
+    assert [r.value for r in Reaction] == ["hold", "release", "torque-off"]
+    assert Reaction("hold") is Reaction.HOLD and f"{Reaction.TORQUE_OFF}" == "torque-off"
+    assert json.dumps({"reaction": Reaction.RELEASE}) == '{"reaction": "release"}'
+
+
+def test_hold_damps_each_joint_by_its_inertia_and_release_only_compensates_gravity():
+    mass = np.array([0.5, 0.4, 0.3, 0.2, 0.1, 0.05, 0.02])
+    gravity = np.arange(7.0)
+    dq = np.array([1.0, -1.0, 0.5, 0.0, 2.0, -0.1, 0.3])
+    t = terms(mass, gravity)
+    np.testing.assert_allclose(
+        reaction_torque(Reaction.HOLD, t, dq), gravity - HOLD_DAMPING_BANDWIDTH * mass * dq
+    )
+    np.testing.assert_array_equal(reaction_torque(Reaction.RELEASE, t, dq), gravity)
+
+
+def test_fault_log_keeps_the_last_ticks_and_converts_them_on_demand():
+    log = FaultLog(3)
+    for tick in range(5):
+        log.append(
+            TickSnapshot(
+                t=tick * 0.002,
+                tick=tick,
+                state=None,
+                output=None,
+                current=np.full(7, 0.1 * tick),
+                saturated=None,
+                sensor=None,
+                timing=None,
+                error=RuntimeError("boom") if tick == 4 else None,
+            )
+        )
+    rows = log.as_json()
+    assert [r["tick"] for r in rows] == [2, 3, 4] and len(log) == 3
+    assert rows[0]["goal_current"] == [0.2] * 7 and rows[-1]["error"] == "boom"
+    assert "error" not in rows[0] and "q" not in rows[0]
+    json.dumps(rows)
