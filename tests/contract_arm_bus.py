@@ -72,8 +72,10 @@ class ArmBusContract:
             bus.write_currents(amps)
             bus.read_state()
             assert backend.goal_currents() == pytest.approx(amps, abs=0.00269)
+            assert bus.torque_enabled == (True,) * 7  # one type on every backend
             bus.disable_torque()
             assert not any(backend.torque_on())
+            assert bus.torque_enabled == (False,) * 7
 
     def test_write_is_clamped_at_the_current_limit(self, backend: BackendHandle):
         bus = backend.bus

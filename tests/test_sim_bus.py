@@ -33,7 +33,7 @@ class TestSimArmBus(ArmBusContract):
             bus=bus,
             period=0.002,
             drop_next_reads=faults.drop_next_reads,
-            torque_on=lambda: [bus.torque_enabled] * 7,
+            torque_on=lambda: list(bus.torque_enabled),
             goal_currents=lambda: bus.goal_currents,
             q_true=plant.joint_positions,
         )

@@ -147,8 +147,8 @@ def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
     supervisor = experiment.supervisor
     bus = session.bus
     motors = [
-        {"joint": f"J{i + 1}", "torque": bool(bus.torque_enabled), "current_A": float(c)}
-        for i, c in enumerate(bus.motor_currents)
+        {"joint": f"J{i + 1}", "torque": torque, "current_A": float(c)}
+        for i, (torque, c) in enumerate(zip(bus.torque_enabled, bus.motor_currents, strict=True))
     ]
     intact = recording_intact(path)
     detected = supervisor.detected_at

@@ -42,7 +42,7 @@ def parse_ids(text: str) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from crane_hil.transport.dynamixel.bus import scan
+    from crane_hil.transport.dynamixel.scan import scan
 
     motors = scan(args.port, args.baud, parse_ids(args.ids))
     if not motors:

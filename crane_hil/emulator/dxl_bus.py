@@ -68,7 +68,6 @@ from crane_hil.emulator.truth import TruthSample
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
 
-GOAL_CURRENT_ADDRESS = 102
 #: a watchdog trips once the silence exceeds its timeout: checked this long after it, s
 WATCHDOG_MARGIN_S = 1e-4
 __all__ = ["FAULT_FORMS", "FAULT_KINDS", "DynamixelBusEmulator", "Fault", "parse_fault"]
@@ -599,7 +598,7 @@ class DynamixelBusEmulator:
             motor = self.motors.get(items[k])
             if motor is not None:
                 self._write_motor(motor, address, items[k + 1:k + step], now)
-        if address <= GOAL_CURRENT_ADDRESS < address + length:
+        if address <= self.arm.registers.goal_current.address < address + length:
             self.ticks += 1
             if self.lockstep:
                 self._update_torques()

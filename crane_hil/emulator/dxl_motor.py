@@ -23,7 +23,8 @@ from __future__ import annotations
 import struct
 
 from crane_hil.emulator import protocol2 as p2
-from crane_hil.profiles.motors import MotorProfile, Register
+from crane_hil.profiles.motors import MotorProfile
+from crane_hil.profiles.registers import Register
 
 TABLE_SIZE = 662  # X-series control table: 0..661 (Indirect Data 56 ends at 661)
 GOAL_REGISTERS = ("goal_pwm", "goal_current", "goal_velocity", "goal_position")

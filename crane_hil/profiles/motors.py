@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,6 +25,7 @@ import numpy as np
 
 from crane_hil.errors import ProfileError
 from crane_hil.profiles._toml import load_toml, profile_path, reject_unknown, take
+from crane_hil.profiles.registers import ArmRegisters, Register, RegisterTable
 
 #: registers the driver and the emulator rely on; a motor profile without one of them is refused
 REQUIRED_REGISTERS = (
@@ -36,82 +37,6 @@ REQUIRED_REGISTERS = (
 
 #: the X-series EEPROM area ends below Torque Enable (64)
 _EEPROM_END = 64
-
-
-@dataclass(frozen=True)
-class Register:
-    """One control-table item.
-
-    name: snake_case name ("goal_current"); address: byte address; size: 1, 2 or 4 bytes;
-    signed: two's complement; access: "R" or "RW"; eeprom: True for the EEPROM area (writable only
-    with torque off); unit/scale: SI unit and SI value per count ("" / nan where unitless);
-    minimum/maximum: raw range of a writable value (None where the table gives none).
-    """
-
-    name: str
-    address: int
-    size: int
-    signed: bool
-    access: str
-    eeprom: bool
-    unit: str = ""
-    scale: float = math.nan
-    minimum: int | None = None
-    maximum: int | None = None
-    note: str = ""
-
-    @property
-    def writable(self) -> bool:
-        return self.access == "RW"
-
-    @property
-    def end(self) -> int:
-        """First address after this register."""
-        return self.address + self.size
-
-    def to_signed(self, raw: int) -> int:
-        """Interpret an unsigned value as read by dynamixel-sdk (``getData`` etc.)."""
-        if self.signed and raw >= 1 << (8 * self.size - 1):
-            return raw - (1 << (8 * self.size))
-        return raw
-
-    def to_unsigned(self, value: int) -> int:
-        """The unsigned bit pattern dynamixel-sdk expects for ``value``."""
-        return value & ((1 << (8 * self.size)) - 1)
-
-
-class RegisterTable(Mapping):
-    """Read-only ``name -> Register``; an unknown name raises ProfileError listing known ones."""
-
-    def __init__(self, model: str, registers: dict[str, Register]) -> None:
-        self._model = model
-        self._registers = dict(registers)
-
-    def __getitem__(self, name: str) -> Register:
-        try:
-            return self._registers[name]
-        except KeyError:
-            known = ", ".join(sorted(self._registers))
-            raise ProfileError(f"{self._model} has no register {name!r}; known: {known}") from None
-
-    def __contains__(self, name: object) -> bool:
-        return name in self._registers
-
-    def get(self, name: str, default: Any = None) -> Any:
-        return self._registers.get(name, default)
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._registers)
-
-    def __len__(self) -> int:
-        return len(self._registers)
-
-    def at(self, address: int) -> Register | None:
-        """The register that starts at ``address``, if any."""
-        for reg in self._registers.values():
-            if reg.address == address:
-                return reg
-        return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,26 +112,35 @@ class ArmProfile:
             "current_limits": _readonly([x.motor.current_limit_a for x in j]),
             "current_limit_counts": np.array([x.motor.current_limit_counts for x in j],
                                              dtype=np.int64),
-            "_direction": _readonly([x.direction for x in j]),
-            "_zero": _readonly([x.zero_count for x in j]),
-            "_pos_unit": _readonly([x.motor.position_unit_rad for x in j]),
-            "_vel_unit": _readonly([x.motor.velocity_unit_rad_s for x in j]),
-            "_cur_unit": _readonly([x.motor.current_unit_a for x in j]),
+            "directions": _readonly([x.direction for x in j]),
+            "zero_counts": _readonly([x.zero_count for x in j]),
+            "position_units": _readonly([x.motor.position_unit_rad for x in j]),
+            "velocity_units": _readonly([x.motor.velocity_unit_rad_s for x in j]),
+            "current_units": _readonly([x.motor.current_unit_a for x in j]),
+            "input_voltage_units": _readonly([x.motor.input_voltage_unit_v for x in j]),
+            "temperature_units": _readonly([x.motor.temperature_unit_c for x in j]),
+            "registers": ArmRegisters.resolve([x.motor.registers for x in j]),
         }
         sets["current_limit_counts"].setflags(write=False)
         for key, value in sets.items():
             object.__setattr__(self, key, value)
 
-    # declared for type checkers; set in __post_init__
+    # declared for type checkers; set in __post_init__. Per joint, (7,): direction (+1/-1), raw
+    # count at q = 0, rad per position count, rad/s per velocity count, A per current count, V per
+    # input-voltage count, degC per temperature count
     ids: tuple[int, ...] = field(init=False)
     torque_constants: np.ndarray = field(init=False)
     current_limits: np.ndarray = field(init=False)
     current_limit_counts: np.ndarray = field(init=False)
-    _direction: np.ndarray = field(init=False, repr=False)
-    _zero: np.ndarray = field(init=False, repr=False)
-    _pos_unit: np.ndarray = field(init=False, repr=False)
-    _vel_unit: np.ndarray = field(init=False, repr=False)
-    _cur_unit: np.ndarray = field(init=False, repr=False)
+    directions: np.ndarray = field(init=False, repr=False)
+    zero_counts: np.ndarray = field(init=False, repr=False)
+    position_units: np.ndarray = field(init=False, repr=False)
+    velocity_units: np.ndarray = field(init=False, repr=False)
+    current_units: np.ndarray = field(init=False, repr=False)
+    input_voltage_units: np.ndarray = field(init=False, repr=False)
+    temperature_units: np.ndarray = field(init=False, repr=False)
+    #: the registers the driver uses, the same on every joint's motor
+    registers: ArmRegisters = field(init=False, repr=False)
 
     @property
     def n_joints(self) -> int:
@@ -239,29 +173,29 @@ class ArmProfile:
     def counts_to_q(self, pos_counts) -> np.ndarray:
         """Present Position counts -> q, rad."""
         c = np.asarray(pos_counts, dtype=float)
-        return self._direction * (c - self._zero) * self._pos_unit
+        return self.directions * (c - self.zero_counts) * self.position_units
 
     def q_to_counts(self, q) -> np.ndarray:
         """q, rad -> position counts (rounded to the nearest count)."""
-        c = self._direction * np.asarray(q, dtype=float) / self._pos_unit + self._zero
+        c = self.directions * np.asarray(q, dtype=float) / self.position_units + self.zero_counts
         return np.rint(c).astype(np.int64)
 
     def counts_to_dq(self, vel_counts) -> np.ndarray:
         """Present Velocity counts (0.229 rpm) -> dq, rad/s."""
-        return self._direction * np.asarray(vel_counts, dtype=float) * self._vel_unit
+        return self.directions * np.asarray(vel_counts, dtype=float) * self.velocity_units
 
     def dq_to_counts(self, dq) -> np.ndarray:
         """dq, rad/s -> velocity counts (rounded)."""
-        c = self._direction * np.asarray(dq, dtype=float) / self._vel_unit
+        c = self.directions * np.asarray(dq, dtype=float) / self.velocity_units
         return np.rint(c).astype(np.int64)
 
     def counts_to_current(self, counts) -> np.ndarray:
         """Goal/Present Current counts (2.69 mA) -> A, in the joint's sense."""
-        return self._direction * np.asarray(counts, dtype=float) * self._cur_unit
+        return self.directions * np.asarray(counts, dtype=float) * self.current_units
 
     def current_to_counts(self, amps) -> np.ndarray:
         """A -> Goal Current counts (rounded, clamped at +-Current Limit counts)."""
-        c = np.rint(self._direction * np.asarray(amps, dtype=float) / self._cur_unit)
+        c = np.rint(self.directions * np.asarray(amps, dtype=float) / self.current_units)
         c = np.clip(c, -self.current_limit_counts, self.current_limit_counts)
         return c.astype(np.int64)
 

@@ -125,6 +125,11 @@ class ArmBus(abc.ABC):
     def is_open(self) -> bool:
         """True between a successful ``open()`` and ``close()``."""
 
+    @property
+    @abc.abstractmethod
+    def torque_enabled(self) -> tuple[bool, ...]:
+        """Torque Enable per joint, J1..J7, as last written or read back."""
+
     def __enter__(self) -> ArmBus:
         self.open()
         return self

@@ -118,8 +118,8 @@ class SimArmBus(ArmBus):
         return self._open
 
     @property
-    def torque_enabled(self) -> bool:
-        return self._torque_on
+    def torque_enabled(self) -> tuple[bool, ...]:
+        return (self._torque_on,) * N_JOINTS
 
     @property
     def goal_currents(self) -> np.ndarray:

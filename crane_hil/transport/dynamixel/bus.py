@@ -34,15 +34,13 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import os
 import select
 import struct
 import termios
 import time
 import warnings
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 
 import dynamixel_sdk as sdk
@@ -59,18 +57,17 @@ from crane_hil.errors import (
     TransportError,
 )
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile, motor_by_model_number
+from crane_hil.profiles.registers import Register
 from crane_hil.transport.base import ArmBus, ArmState
 
 log = logging.getLogger(__name__)
 
-STATE_ADDRESS = 126  # Present Current (2) + Present Velocity (4) + Present Position (4)
-STATE_LENGTH = 10
-GOAL_CURRENT_ADDRESS = 102
-_STATE = struct.Struct("<hii")
+#: what a failing port raises through dynamixel-sdk (which has no exception classes of its own):
+#: pyserial's errors, OS errors, and termios.error (pyserial's tcflush/tcgetattr on a vanished pty),
+#: which is no OSError
+TRANSPORT_FAILURES = (serial.SerialException, OSError, termios.error)
 _ALERT = 0x80
 _STUFFED = b"\xff\xff\xfd\xfd"
-#: error-poll transactions, round robin: (address, length)
-_POLLS = ((64, 7), (144, 3), (64, 7), (98, 1))
 SDK_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
              1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
@@ -271,7 +268,7 @@ class DynamixelArmBus(ArmBus):
         self._poll_index = 0
         self._next_poll = 0.0
         self._poll_failures = 0
-        self.torque_enabled = (False,) * len(self._ids)
+        self._torque_enabled = (False,) * len(self._ids)
         self.watchdog_values = (0,) * len(self._ids)
         self.stats = {"reads": 0, "read_retries": 0, "read_failures": 0, "writes": 0, "polls": 0,
                       "poll_failures": 0}
@@ -281,18 +278,28 @@ class DynamixelArmBus(ArmBus):
         arm, n = self.arm, len(self._ids)
         self._shape = (n,)
         self._ids_tuple = tuple(self._ids)
-        self._dir = tuple(arm._direction.tolist())
-        self._zero = tuple(arm._zero.tolist())
-        self._pos_unit = tuple(arm._pos_unit.tolist())
-        self._vel_unit = tuple(arm._vel_unit.tolist())
-        self._cur_unit = tuple(arm._cur_unit.tolist())
+        self._dir = tuple(arm.directions.tolist())
+        self._zero = tuple(arm.zero_counts.tolist())
+        self._pos_unit = tuple(arm.position_units.tolist())
+        self._vel_unit = tuple(arm.velocity_units.tolist())
+        self._cur_unit = tuple(arm.current_units.tolist())
+        # the registers, resolved once from the profiles: the per-tick state read (current,
+        # velocity, position), the goal, and the error polls in round-robin order
+        regs = arm.registers
+        self._regs = regs
+        self._state = regs.state
+        self._goal = regs.goal_current
+        if self._goal.size != 2:  # write_currents packs two bytes per motor
+            raise ConfigError(f"{self.arm.name}: goal_current is {self._goal.size} bytes, the driver "
+                              "writes 2")
+        self._polls = (regs.status, regs.supply, regs.status, regs.watchdog)
         self._goal_consts = tuple(zip(self._ids, self._dir, self._cur_unit,
                                       arm.current_limit_counts.tolist(), strict=True))
         self._nan = np.full(n, np.nan)  # ArmState copies it: never handed out itself
         self._nan.setflags(write=False)
-        # Fast Sync Read reply after its 8-byte header: per ID ERR ID DATA(10) CRC(2)
-        self._fast_state = struct.Struct("<" + "BBhiiH" * n)
-        self._fast_state_len = 8 + n * (STATE_LENGTH + 4)
+        # Fast Sync Read reply after its 8-byte header: per ID ERR ID DATA CRC(2)
+        self._fast_state = struct.Struct("<" + ("BB" + self._state.format + "H") * n)
+        self._fast_state_len = 8 + n * (self._state.length + 4)
 
     # -- properties --------------------------------------------------------------------------
     @property
@@ -303,6 +310,11 @@ class DynamixelArmBus(ArmBus):
     def firmware_versions(self) -> dict[int, int]:
         """Firmware Version (6) per Dynamixel ID, read at open."""
         return dict(self._firmware)
+
+    @property
+    def torque_enabled(self) -> tuple[bool, ...]:
+        """Torque Enable per joint as last written, or read back by the error poll."""
+        return self._torque_enabled
 
     @property
     def uses_fast_sync_read(self) -> bool:
@@ -342,28 +354,29 @@ class DynamixelArmBus(ArmBus):
                     f"{self.port_name}: ID {joint.dxl_id} ({joint.name}): expected model "
                     f"{joint.motor.model_number} ({joint.motor.name}), found {model} "
                     f"({found.name if found else 'unknown model'})")
-            self._firmware[joint.dxl_id] = self._read(joint.dxl_id, "firmware_version")
+            self._firmware[joint.dxl_id] = self._read(joint.dxl_id, self._regs.firmware_version)
 
     def _safe_start(self) -> None:
         """Torque off, watchdog cleared, RDT, mode 0 (current), goal current 0 *after* the mode
         change (which resets it to Current Limit), watchdog armed. Torque stays off."""
-        self._write_all("torque_enable", 0)
-        self._write_all("bus_watchdog", 0)
+        self._write_all(self._regs.torque_enable, 0)
+        self._write_all(self._regs.bus_watchdog, 0)
         for joint in self.arm.joints:
-            if self._read(joint.dxl_id, "return_delay_time") != self.arm.return_delay_time:
+            if self._read(joint.dxl_id, self._regs.return_delay_time) != self.arm.return_delay_time:
                 try:
-                    self._write(joint.dxl_id, "return_delay_time", self.arm.return_delay_time)
+                    self._write(joint.dxl_id, self._regs.return_delay_time,
+                                self.arm.return_delay_time)
                 except TransportError as exc:
                     warnings.warn(f"{self.port_name}: cannot set Return Delay Time of ID "
                                   f"{joint.dxl_id}: {exc}", stacklevel=3)
-        self._write_all("operating_mode", 0)
-        self._write_all("goal_current", 0)
+        self._write_all(self._regs.operating_mode, 0)
+        self._write_all(self._regs.goal_current, 0)
         if self.watchdog_ms:
             from crane_hil.profiles.motors import watchdog_counts
 
-            self._write_all("bus_watchdog", watchdog_counts(self.watchdog_ms))
+            self._write_all(self._regs.bus_watchdog, watchdog_counts(self.watchdog_ms))
         for i, joint in enumerate(self.arm.joints):
-            self._hw_error[i] = self._read(joint.dxl_id, "hardware_error_status")
+            self._hw_error[i] = self._read(joint.dxl_id, self._regs.hardware_error_status)
             if self._hw_error[i]:
                 warnings.warn(f"{self.port_name}: ID {joint.dxl_id} ({joint.name}) reports "
                               f"hardware error 0x{self._hw_error[i]:02X}; torque cannot come on "
@@ -391,8 +404,8 @@ class DynamixelArmBus(ArmBus):
             with self._port.margin(self.config_timeout_ms):
                 steps = (
                     lambda: self._sync_write_goal(np.zeros(len(self._ids), dtype=np.int64)),
-                    lambda: self._write_all("torque_enable", 0, strict=False),
-                    lambda: self._write_all("bus_watchdog", 0, strict=False),
+                    lambda: self._write_all(self._regs.torque_enable, 0, strict=False),
+                    lambda: self._write_all(self._regs.bus_watchdog, 0, strict=False),
                 )
                 for step in steps:
                     try:
@@ -415,14 +428,14 @@ class DynamixelArmBus(ArmBus):
         if self._fatal is not None:
             raise self._fatal
         with self._port.margin(self.config_timeout_ms):
-            self._write_all("torque_enable", 1)
-        self.torque_enabled = (True,) * len(self._ids)
+            self._write_all(self._regs.torque_enable, 1)
+        self._torque_enabled = (True,) * len(self._ids)
 
     def disable_torque(self) -> None:
         self._require_open()
         with self._port.margin(self.config_timeout_ms):
-            self._write_all("torque_enable", 0)
-        self.torque_enabled = (False,) * len(self._ids)
+            self._write_all(self._regs.torque_enable, 0)
+        self._torque_enabled = (False,) * len(self._ids)
 
     # -- per tick ----------------------------------------------------------------------------
     def write_currents(self, current: np.ndarray) -> None:
@@ -472,7 +485,7 @@ class DynamixelArmBus(ArmBus):
             if comm == sdk.COMM_SUCCESS:
                 break
             elapsed_ms = (time.perf_counter() - t_start) * 1000.0
-            retry_ms = self._port.timeout_ms((11 + STATE_LENGTH) * len(self._ids))
+            retry_ms = self._port.timeout_ms((11 + self._state.length) * len(self._ids))
             if attempts >= 2 or elapsed_ms + retry_ms > self.period * 1000.0:
                 self._stale = True
                 self.stats["read_failures"] += 1
@@ -510,10 +523,11 @@ class DynamixelArmBus(ArmBus):
     def _poll(self, now: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The error-poll transaction due at ``now`` (time.monotonic()); returns (voltage,
         temperature) when it read them, else None."""
-        address, length = (64, 7) if self._alert_pending else _POLLS[self._poll_index]
+        regs = self._regs
+        block = regs.status if self._alert_pending else self._polls[self._poll_index]
         if not self._alert_pending:
-            self._poll_index = (self._poll_index + 1) % len(_POLLS)
-        comm, rows = self._sync_read(address, length, fast=self._fast)
+            self._poll_index = (self._poll_index + 1) % len(self._polls)
+        comm, rows = self._sync_read(block.address, block.length, fast=self._fast)
         self._next_poll = now + self.error_poll_period
         self.stats["polls"] += 1
         if comm != sdk.COMM_SUCCESS:
@@ -522,19 +536,16 @@ class DynamixelArmBus(ArmBus):
             self._next_poll = now
             return None
         self._alert_pending = False
-        if address == 64:
-            self.torque_enabled = tuple(bool(r[0]) for r, _ in rows)
-            self._hw_error = [r[6] for r, _ in rows]
-        elif address == 144:
-            voltage = np.full(len(self._ids), np.nan)
-            temperature = np.full(len(self._ids), np.nan)
-            for i, (r, _) in enumerate(rows):
-                joint = self.arm.joints[i]
-                voltage[i] = (r[0] | r[1] << 8) * joint.motor.input_voltage_unit_v
-                temperature[i] = r[2] * joint.motor.temperature_unit_c
+        values = [block.decode(r) for r, _ in rows]
+        if block is regs.status:  # (torque enable, hardware error status) per motor
+            self._torque_enabled = tuple(bool(v[0]) for v in values)
+            self._hw_error = [v[1] for v in values]
+        elif block is regs.supply:  # (input voltage, temperature) counts per motor
+            voltage = np.array([v[0] for v in values], dtype=float) * self.arm.input_voltage_units
+            temperature = np.array([v[1] for v in values], dtype=float) * self.arm.temperature_units
             return voltage, temperature
-        else:
-            self.watchdog_values = tuple(r[0] - 256 if r[0] > 127 else r[0] for r, _ in rows)
+        else:  # Bus Watchdog, signed: -1 once tripped
+            self.watchdog_values = tuple(v[0] for v in values)
             tripped = [self._ids[i] for i, v in enumerate(self.watchdog_values) if v < 0]
             if tripped:
                 self._fatal = WatchdogTrippedError(
@@ -548,17 +559,18 @@ class DynamixelArmBus(ArmBus):
     def _transact_state(self, fast: bool):
         """The state group read; returns (comm, (current, velocity, position, errors) counts
         per ID, or None)."""
+        block = self._state
         if not fast:
-            comm, rows = self._sync_read(STATE_ADDRESS, STATE_LENGTH, False)
+            comm, rows = self._sync_read(block.address, block.length, False)
             if comm != sdk.COMM_SUCCESS:
                 return comm, None
-            unpack = _STATE.unpack
-            values = [unpack(bytes(r)) for r, _ in rows]
+            decode = block.decode
+            values = [decode(r) for r, _ in rows]
             return comm, ([v[0] for v in values], [v[1] for v in values],
                           [v[2] for v in values], [e for _, e in rows])
-        # _sync_read(STATE_ADDRESS, STATE_LENGTH, True) with the reply decoded in one unpack
+        # _sync_read(block.address, block.length, True) with the reply decoded in one unpack
         ph = self._ph
-        comm = self._guard(ph.syncReadTx, STATE_ADDRESS, STATE_LENGTH, self._ids, len(self._ids),
+        comm = self._guard(ph.syncReadTx, block.address, block.length, self._ids, len(self._ids),
                            True)
         if comm != sdk.COMM_SUCCESS:
             return comm, None
@@ -618,12 +630,14 @@ class DynamixelArmBus(ArmBus):
 
     def _send_goal(self, param: list[int]) -> None:
         """The Sync Write of Goal Current; ``param``: ID, LO, HI per motor."""
-        comm = self._guard(self._ph.syncWriteTxOnly, GOAL_CURRENT_ADDRESS, 2, param, len(param))
+        goal = self._goal
+        comm = self._guard(self._ph.syncWriteTxOnly, goal.address, goal.size, param, len(param))
         if comm != sdk.COMM_SUCCESS:
             raise _comm_error(self.port_name, "sync write of Goal Current", self._ph, comm)
 
     def _guard(self, fn, *args):
-        """Call an SDK function on the port; a vanished device becomes PortError.
+        """Call an SDK function on the port; a transport failure (:data:`TRANSPORT_FAILURES`: a
+        vanished device, a closed port) becomes PortError with the original as its cause.
 
         Whatever escapes the SDK (also Ctrl-C in the middle of a transaction) leaves its
         ``is_using`` flag set, and the SDK then refuses every later transaction with
@@ -634,34 +648,33 @@ class DynamixelArmBus(ArmBus):
         except BaseException as exc:
             if self._port is not None:
                 self._port.is_using = False
-            # termios.error (pyserial's tcflush/tcgetattr on a vanished pty) is no OSError
-            if isinstance(exc, (serial.SerialException, OSError, termios.error, TypeError,
-                                AttributeError)):
-                raise PortError(f"{self.port_name}: port failed: {_reason(exc)}") from None
-            raise
+            if isinstance(exc, TRANSPORT_FAILURES):
+                raise PortError(f"{self.port_name}: port failed: {_reason(exc)}") from exc
+            raise  # anything else (TypeError, AttributeError, ...) is a bug: not a port problem
 
-    def _read(self, dxl_id: int, name: str) -> int:
-        reg = self.arm.joint_by_id(dxl_id).motor.registers[name]
+    def _read(self, dxl_id: int, reg: Register) -> int:
+        name = reg.name
         data, comm, error = self._guard(self._ph.readTxRx, dxl_id, reg.address, reg.size)
         if comm != sdk.COMM_SUCCESS:
             raise _comm_error(self.port_name, f"read {name} of ID {dxl_id}", self._ph, comm)
         self._check_error(dxl_id, f"read {name}", error)
         return reg.to_signed(int.from_bytes(bytes(data), "little"))
 
-    def _write(self, dxl_id: int, name: str, value: int) -> None:
-        reg = self.arm.joint_by_id(dxl_id).motor.registers[name]
+    def _write(self, dxl_id: int, reg: Register, value: int) -> None:
+        name = reg.name
         data = list(reg.to_unsigned(int(value)).to_bytes(reg.size, "little"))
         comm, error = self._guard(self._ph.writeTxRx, dxl_id, reg.address, reg.size, data)
         if comm != sdk.COMM_SUCCESS:
             raise _comm_error(self.port_name, f"write {name}={value} to ID {dxl_id}", self._ph,
                               comm)
-        self._check_error(dxl_id, f"write {name}={value}", error, alert_ok=name != "torque_enable")
+        self._check_error(dxl_id, f"write {name}={value}", error,
+                          alert_ok=reg is not self._regs.torque_enable)
 
-    def _write_all(self, name: str, value: int, strict: bool = True) -> None:
+    def _write_all(self, reg: Register, value: int, strict: bool = True) -> None:
         failures = []
         for dxl_id in self._ids:
             try:
-                self._write(dxl_id, name, value)
+                self._write(dxl_id, reg, value)
             except TransportError as exc:
                 if strict:
                     raise
@@ -681,57 +694,3 @@ class DynamixelArmBus(ArmBus):
     def _require_open(self) -> None:
         if not self._open or self._port is None:
             raise PortError(f"{self.port_name}: the arm bus is not open")
-
-
-# -- scan --------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class MotorInfo:
-    """One motor found by :func:`scan` (SI units)."""
-
-    dxl_id: int
-    model_number: int
-    model_name: str
-    firmware: int
-    operating_mode: int
-    torque_enabled: bool
-    temperature_c: float
-    input_voltage_v: float
-    hardware_error: int
-
-
-def scan(port: str, baud: int = 3_000_000, ids: Iterable[int] | None = None,
-         margin_ms: float = 5.0) -> list[MotorInfo]:
-    """Ping ``ids`` (default 0..252) on ``port`` and read each motor that answers.
-
-    A motor is read in one transaction (addresses 0..146). Raises PortError if the port cannot
-    be opened.
-    """
-    handler = open_port(port, baud, None, margin_ms)
-    ph = sdk.PacketHandler(2.0)
-    found: list[MotorInfo] = []
-    try:
-        for dxl_id in (range(0, 253) if ids is None else ids):
-            try:
-                model, comm, _ = ph.ping(handler, dxl_id)
-            except (serial.SerialException, OSError, termios.error) as exc:
-                raise PortError(f"{port}: port failed: {_reason(exc)}") from None
-            if comm != sdk.COMM_SUCCESS:
-                continue
-            profile = motor_by_model_number(model)
-            name = profile.name if profile else "unknown"
-            with handler.margin(max(margin_ms, 20.0)):
-                data, comm, _ = ph.readTxRx(handler, dxl_id, 0, 147)
-            if comm != sdk.COMM_SUCCESS or len(data) < 147:
-                found.append(MotorInfo(dxl_id, model, name, -1, -1, False, math.nan, math.nan, -1))
-                continue
-            found.append(MotorInfo(
-                dxl_id=dxl_id, model_number=model, model_name=name, firmware=data[6],
-                operating_mode=data[11], torque_enabled=bool(data[64]),
-                temperature_c=float(data[146]), input_voltage_v=(data[144] | data[145] << 8) * 0.1,
-                hardware_error=data[70],
-            ))
-    finally:
-        with contextlib.suppress(Exception):
-            handler.closePort()
-    return found
