@@ -36,6 +36,7 @@ from crane_hil.recording import log as rec
 STEADY_WINDOW = 2.0  # s
 FINAL_WINDOW = 0.1  # s
 COMMAND_SETTLED = 1e-6  # m
+RELEASE_FORCE = 0.2  # N: below this the hand counts as released
 _TIME_EPS = 1e-9  # s: window edges include a sample that rounding puts a hair outside
 
 #: key -> (label, SI unit, display factor, display unit); the order of the printed table
@@ -52,6 +53,8 @@ FIELDS: dict[str, tuple[str, str, float, str]] = {
     "peak_abs_F_meas_z": ("peak |F_meas_z|", "N", 1.0, "N"),
     "final_abs_F_meas_z": ("final |F_meas_z| (last 0.1 s)", "N", 1.0, "N"),
     "reshaping_first_active_t": ("reshaping first active at", "s", 1.0, "s"),
+    "release_t": ("released (|F_meas_z| < 0.2 N from) at", "s", 1.0, "s"),
+    "retreat_z": ("retreat: final x_rsp_z - x_cmd_z", "m", 1e3, "mm"),
     "hold_start_t": ("hold starts (descent ends) at", "s", 1.0, "s"),
     "steady_window_start_t": ("steady-state window from", "s", 1.0, "s"),
     "steady_window_end_t": ("steady-state window to", "s", 1.0, "s"),
@@ -95,6 +98,18 @@ def _hold_start(t: np.ndarray, x_cmd_z: np.ndarray) -> float | None:
     t, x_cmd_z = t[valid], x_cmd_z[valid]
     away = np.flatnonzero(np.abs(x_cmd_z - x_cmd_z[-1]) > COMMAND_SETTLED)
     return float(t[away[-1] + 1]) if away.size else float(t[0])
+
+
+def _release_time(t: np.ndarray, force_z: np.ndarray) -> float | None:
+    """First time after the force peak from which |F| stays below RELEASE_FORCE (see module)."""
+    valid = np.isfinite(force_z)
+    t, force = t[valid], np.abs(force_z[valid])
+    if not force.size or force.max() < RELEASE_FORCE:
+        return None
+    peak = int(np.argmax(force))
+    above = np.flatnonzero(force[peak:] >= RELEASE_FORCE)
+    last = peak + int(above[-1])
+    return float(t[last + 1]) if last + 1 < t.size else None
 
 
 def summarize(
@@ -149,6 +164,7 @@ def summarize(
     summary["peak_abs_F_meas_z"] = _max_abs(force_z)
     summary["final_abs_F_meas_z"] = _mean(np.abs(force_z[t >= t_end - FINAL_WINDOW - _TIME_EPS]))
     summary["reshaping_first_active_t"] = _first_time(t, column("reshaping_active"))
+    summary["release_t"] = _release_time(t, force_z)
 
     hold_start = _hold_start(t, column("x_cmd_z"))
     summary["hold_start_t"] = hold_start
@@ -166,6 +182,9 @@ def summarize(
         summary["final_x_rsp_z"] = float(last[-1])
         recent = _finite(x_rsp_z[t >= t_end - STEADY_WINDOW - _TIME_EPS])
         summary["x_rsp_z_movement_last_2s"] = float(recent[-1] - recent[0])
+        x_cmd_z = _finite(column("x_cmd_z"))
+        if x_cmd_z.size:
+            summary["retreat_z"] = float(last[-1] - x_cmd_z[-1])
 
     compute = _finite(column("compute_s"))
     if compute.size:
