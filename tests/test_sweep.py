@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -19,7 +20,13 @@ from crane_hil.sweep.grid import Cell, build_cells, parse_controllers, parse_gri
 COLUMNS = ["controller", "plant.dummy_stiffness", "seed", "outcome", *FIGURES, "wall_s", "cell"]
 
 
+HOST_CONFIG = "[safety]\noverrun_streak = 1000000000\n"
+
+
 def sweep(*args, cwd, env=None, timeout=300):
+    # host.toml: until the loop judges simulated overruns on the simulated clock (issue #9), a loaded
+    # host must not stop a cell by the deadline-miss rule
+    (Path(cwd) / "host.toml").write_text(HOST_CONFIG)
     return subprocess.run(
         [sys.executable, "-m", "crane_hil", "sweep", *args],
         capture_output=True,
@@ -144,6 +151,8 @@ TINY = [
     "1",
     "--workers",
     "2",
+    "--config",
+    "host.toml",
 ]
 
 
@@ -209,7 +218,10 @@ def test_ctrl_c_keeps_every_finished_row(tmp_path):
         "1",
         "--out",
         str(out),
+        "--config",
+        "host.toml",
     ]
+    (tmp_path / "host.toml").write_text(HOST_CONFIG)
     proc = subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.csv"
     deadline = time.monotonic() + 240

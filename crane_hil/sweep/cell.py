@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from crane_hil import __version__
-from crane_hil.config.schema import load_config
+from crane_hil.config import load_config
 from crane_hil.control.strategies import resolve_strategy
 from crane_hil.errors import SafetyFault
 from crane_hil.sweep.grid import overrides_of

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from crane_hil.config.schema import load_config, parse_assignment
+from crane_hil.config import load_config, parse_assignment
 from crane_hil.control.strategies import STRATEGIES
 from crane_hil.errors import ConfigError
 
