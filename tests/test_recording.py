@@ -140,8 +140,11 @@ def test_file_is_standard_mcap_with_one_schema_per_topic(synthetic):
         assert counts[topics[rec.TASK].id] == TICKS
         task = reader.iter_messages(topics=["/task"])
         stamps = [(m.log_time, m.publish_time) for _, _, m in task]
-    assert stamps[0] == (0, 0)
-    assert stamps[123] == (int(123 * PERIOD * 1e9),) * 2
+    # log_time: ns since the Unix epoch = the run's start on the host clock + the run time t
+    zero = rec.read_log(path).meta["log_time_zero_ns"]
+    assert abs(zero - time.time_ns()) < 3600e9
+    assert stamps[0] == (zero, zero)
+    assert stamps[123] == (zero + int(123 * PERIOD * 1e9),) * 2
 
 
 def test_nan_becomes_null_and_reads_back_as_none(tmp_path):

@@ -178,7 +178,7 @@ def _motor_state(experiment: ClampExperiment | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from crane_hil.recording.log import Recorder
-    from crane_hil.recording.summary import format_summary, summarize_log, write_summary_json
+    from crane_hil.recording.summary import format_summary, summarize_recorder, write_summary_json
 
     cfg = load_config(args.config, overrides=_overrides(args))
     session, backend = _build_session(args, cfg)
@@ -202,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_sigterm)
     exit_code = 0
     experiment = None
+    recorder = None
     try:
         with Recorder(log_path, meta=meta) as recorder:
             session.recorder = recorder
@@ -228,9 +229,9 @@ def run(args: argparse.Namespace) -> int:
         exit_code = 143
     finally:
         signal.signal(signal.SIGTERM, previous)
-    if experiment is None or experiment.result is None or not log_path.exists():
+    if experiment is None or experiment.result is None or recorder is None or not log_path.exists():
         return exit_code or 1
-    summary = summarize_log(log_path)
+    summary = summarize_recorder(recorder)
     summary["loop"] = experiment.result.loop_stats
     summary["fault"] = experiment.result.fault
     write_summary_json(summary, summary_path)

@@ -12,6 +12,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
+try:
+    # the LAPACK gufuncs that np.linalg.solve/inv/det call (numpy 1.26 and 2.x): the same numbers
+    # without the wrappers' checks and error-state set-up, a third of the cost on 6x6 and 7x7
+    from numpy.linalg import _umath_linalg as _lapack
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _lapack.solve(a, b, signature="dd->d")
+
+    def _inv(a: np.ndarray) -> np.ndarray:
+        return _lapack.inv(a, signature="d->d")
+
+    def _det(a: np.ndarray) -> float:
+        return float(_lapack.det(a, signature="d->d"))
+
+except ImportError:  # pragma: no cover - another numpy layout: the public wrappers
+    _solve, _inv = np.linalg.solve, np.linalg.inv
+
+    def _det(a: np.ndarray) -> float:
+        return float(np.linalg.det(a))
+
+
 _IDENTITY6 = np.eye(6)
 _IDENTITY6.setflags(write=False)
 
@@ -37,7 +58,7 @@ class OperationalSpace:
 def inverse_operational_mass(jacobian: np.ndarray,
                              mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6), and M̂⁻¹Jᵀ, (7, 6); M̂⁻¹ is applied by a solve."""
-    mass_inv_jt = np.linalg.solve(mass, jacobian.T)
+    mass_inv_jt = _solve(mass, jacobian.T)
     inverse = jacobian @ mass_inv_jt
     inverse += inverse.T  # numpy buffers the overlapping operands: the symmetric sum, in place
     inverse *= 0.5
@@ -49,10 +70,10 @@ def regularised_operational_mass(inverse: np.ndarray, mu: float) -> tuple[np.nda
 
     Continuous in value: at det = μ both branches coincide. Returns (ΣM̂ (6, 6), det, regularised).
     """
-    det = float(np.linalg.det(inverse))
+    det = _det(inverse)
     regularised = det < mu
     matrix = inverse + (mu - det) * _IDENTITY6 if regularised else inverse
-    operational = np.linalg.inv(matrix)  # the same LAPACK solve against I, less wrapping
+    operational = _inv(matrix)
     operational += operational.T
     operational *= 0.5
     return operational, det, regularised

@@ -121,6 +121,7 @@ class ArmProfile:
             "temperature_units": _readonly([x.motor.temperature_unit_c for x in j]),
             "registers": ArmRegisters.resolve([x.motor.registers for x in j]),
         }
+        sets["_negative_current_limits"] = _readonly(-sets["current_limits"])
         sets["current_limit_counts"].setflags(write=False)
         for key, value in sets.items():
             object.__setattr__(self, key, value)
@@ -141,6 +142,7 @@ class ArmProfile:
     temperature_units: np.ndarray = field(init=False, repr=False)
     #: the registers the driver uses, the same on every joint's motor
     registers: ArmRegisters = field(init=False, repr=False)
+    _negative_current_limits: np.ndarray = field(init=False, repr=False)
 
     @property
     def n_joints(self) -> int:
@@ -162,8 +164,10 @@ class ArmProfile:
         """Joint torque (N*m, (7,)) -> goal current (A, (7,)) = tau / Kt, clamped at each motor's
         Current Limit; returns (amps, saturated), saturated[i] True where joint i was clamped."""
         amps = np.asarray(tau, dtype=float) / self.torque_constants
-        saturated = np.abs(amps) > self.current_limits
-        return np.clip(amps, -self.current_limits, self.current_limits), saturated
+        limits = self.current_limits
+        saturated = np.abs(amps) > limits
+        # np.minimum(np.maximum()) is np.clip without its wrapper's cost
+        return np.minimum(np.maximum(amps, self._negative_current_limits), limits), saturated
 
     def current_to_torque(self, amps) -> np.ndarray:
         """Current (A, (7,)) -> joint torque (N*m, (7,)) = Kt * I."""
@@ -179,6 +183,16 @@ class ArmProfile:
         """q, rad -> position counts (rounded to the nearest count)."""
         c = self.directions * np.asarray(q, dtype=float) / self.position_units + self.zero_counts
         return np.rint(c).astype(np.int64)
+
+    def quantise_q(self, q: np.ndarray) -> np.ndarray:
+        """q (rad, float array) as the encoder reports it: counts_to_q(q_to_counts(q)), the same
+        operations without the integer round trip (exact: the counts are whole floats)."""
+        counts = np.rint(self.directions * q / self.position_units + self.zero_counts)
+        return self.directions * (counts - self.zero_counts) * self.position_units
+
+    def quantise_dq(self, dq: np.ndarray) -> np.ndarray:
+        """dq (rad/s, float array) as reported: counts_to_dq(dq_to_counts(dq)), exactly."""
+        return self.directions * np.rint(self.directions * dq / self.velocity_units) * self.velocity_units
 
     def counts_to_dq(self, vel_counts) -> np.ndarray:
         """Present Velocity counts (0.229 rpm) -> dq, rad/s."""
@@ -198,6 +212,7 @@ class ArmProfile:
         c = np.rint(self.directions * np.asarray(amps, dtype=float) / self.current_units)
         c = np.clip(c, -self.current_limit_counts, self.current_limit_counts)
         return c.astype(np.int64)
+    _negative_current_limits: np.ndarray = field(init=False, repr=False)
 
 
 def watchdog_counts(ms: float) -> int:

@@ -1,206 +1,96 @@
 """Run recordings: one MCAP file per run, JSON messages, one channel per topic.
 
-The loop calls :class:`Recorder` once per topic per tick; :func:`read_log` reads a file back, also
-one whose writer was killed before it wrote the footer. The schema (topics, fields, units) is
-:data:`TOPICS`, documented for users in ``docs/recording.md``.
+The loop never encodes: each tick it fills one fixed-layout row of :attr:`Recorder.rows` (see
+:mod:`crane_hil.recording.rows`) and calls :meth:`Recorder.commit`. The rows are encoded and
+written beside the loop:
 
-File layout: MCAP profile ``""`` (no ROS), message encoding ``"json"``, one ``"jsonschema"`` schema
-per topic, log_time = publish_time = ``int(t * 1e9)`` ns with ``t`` the loop's time in s (simulated,
-or monotonic from the run start). Messages are written unchunked (no compression, no per-tick
-chunk finalisation, so no periodic latency spike in the loop); the file is flushed to the operating
-system at least every ``flush_interval`` s of wall time, on every event and on close, so a killed
-run loses at most its last ``flush_interval`` of data. ``close`` writes the summary section
-(schemas, channels, statistics) and the footer.
+* in simulated time (no writer thread) in batches, whenever :data:`BATCH_ROWS` rows are waiting
+  or ``flush_interval`` of wall time has passed;
+* on hardware (:meth:`Recorder.start_writer`) by a writer thread that drains the rows while the
+  loop sleeps: the loop says until when it is idle (``commit(idle_until=...)``, the next deadline
+  minus a guard) and the writer stops before that, so it never holds the interpreter when the
+  loop wakes. If the loop leaves no idle time for half a flush interval, the writer drains anyway:
+  durability comes first.
 
-Number precision. :meth:`Recorder.write` writes every float at full precision (shortest repr, as
-``json`` does). :meth:`Recorder.write_tick`, the loop's path for the per-tick topics, writes them
-with 9 significant digits (``t`` exact): one bytes ``%``-format per message instead of ``json`` and
-``repr``, about twice as fast, and finer than any sensor or model in the loop (9 digits of a
-0.3 m position are 1 nm); numbers keep their decimal point, so they read back as floats.
+Either way the file is flushed to the operating system at least every ``flush_interval`` s of wall
+time (0.1 s), on every event and on close, so Ctrl-C or a fault loses nothing (``close`` drains
+every row) and SIGKILL loses at most the last ``flush_interval``. :func:`read_log` reads a file
+back, also one whose writer was killed before it wrote the footer. The schemas are
+:data:`~crane_hil.recording.topics.TOPICS`, documented for users in ``docs/recording.md``.
+
+File layout: MCAP profile ``""`` (no ROS), message encoding ``"json"`` (orjson: numbers at full
+precision, NaN and infinities as ``null``), one ``"jsonschema"`` schema per topic, messages
+unchunked and uncompressed, written by foxglove-sdk's MCAP writer. ``log_time`` =
+``publish_time`` = ns since the Unix epoch: the host's wall clock at the run start (``/meta``
+``log_time_zero_ns``) plus the run time ``t``, which every message also carries (s, from 0).
+
+Sinks. Every message goes to each :class:`RecordSink` of the recorder, on the writer side (never
+from the loop's tick): the MCAP file is one (:class:`McapFileSink`); a live view is another::
+
+    class RecordSink(Protocol):
+        def add_channel(self, topic: str, schema_name: str, schema_json: bytes) -> None: ...
+        def publish(self, topic: str, log_time_ns: int, data: bytes) -> None: ...
+        def close(self) -> None: ...
+
+``add_channel`` comes once per topic before its first ``publish``; ``data`` is the message's JSON;
+a sink that raises is dropped with a warning on stderr (the recording goes on).
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import io
-import json
-import math
 import os
 import struct
 import sys
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
+import foxglove
 import numpy as np
+import orjson
+from foxglove.mcap import MCAPWriteOptions
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
 from mcap.records import Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from crane_hil import __version__
-from crane_hil.control.params import PATTERNS
 from crane_hil.errors import CraneHilError
+from crane_hil.recording.rows import LAYOUT, TickRows, encode_rows
+from crane_hil.recording.topics import (  # noqa: F401 - re-exported: the recording's names
+    BACKENDS,
+    COMMAND,
+    EVENTS,
+    FAULT_LOG,
+    JOINT_STATE,
+    LIBRARY,
+    LOOP,
+    MESSAGE_ENCODING,
+    META,
+    OBSERVER,
+    PATTERNS,
+    PROFILE,
+    RESHAPING,
+    SCHEMA_ENCODING,
+    SENSOR,
+    TASK,
+    TOPICS,
+)
 
-PROFILE = ""
-MESSAGE_ENCODING = "json"
-SCHEMA_ENCODING = "jsonschema"
-LIBRARY = f"crane-hil {__version__}"
-
-BACKENDS = ("sim", "dynamixel", "emulator-truth")
-
-META = "/meta"
-JOINT_STATE = "/joint_state"
-COMMAND = "/command"
-TASK = "/task"
-OBSERVER = "/observer"
-RESHAPING = "/reshaping"
-SENSOR = "/sensor"
-LOOP = "/loop"
-EVENTS = "/events"
-FAULT_LOG = "/fault_log"
+#: rows encoded per batch in simulated time
+BATCH_ROWS = 256
+#: rows the writer thread encodes per hold of the lock
+_THREAD_BATCH = 4
 
 #: MCAP file magic (8 bytes) at both ends of a finished file
 _MAGIC = b"\x89MCAP0\r\n"
 _RECORD_PREFIX = struct.Struct("<BQ")  # opcode, record length
-
-
-def _number() -> dict:
-    return {"type": "number"}
-
-
-def _vector(n: int, item: str = "number") -> dict:
-    return {"type": "array", "items": {"type": item}, "minItems": n, "maxItems": n}
-
-
-def _per_tick(title: str, fields: dict[str, dict]) -> dict:
-    properties = {
-        "t": {"type": "number", "description": "loop time, s"},
-        "tick": {"type": "integer", "description": "tick index k (deadline t0 + k*period)"},
-    }
-    properties.update(fields)
-    return {
-        "title": title,
-        "type": "object",
-        "properties": properties,
-        "required": list(properties),
-    }
-
-
-#: topic -> JSON schema of its messages (numbers in SI units; arrays in the order given)
-TOPICS: dict[str, dict] = {
-    META: {
-        "title": "crane_hil.Meta",
-        "description": "Written once, first: what ran, with which configuration.",
-        "type": "object",
-        "properties": {
-            "crane_hil_version": {"type": "string"},
-            "backend": {"type": "string", "enum": list(BACKENDS)},
-            "pattern": {"type": ["string", "null"], "enum": [*PATTERNS, None]},
-            "period": {"type": "number", "description": "control period, s"},
-            "config": {"type": "object", "description": "the full configuration of the run"},
-            "started_at": {"type": "string", "description": "ISO-8601 wall time of the start"},
-            "command_line": {"type": "array", "items": {"type": "string"}},
-        },
-        "required": ["crane_hil_version", "backend", "period", "started_at"],
-    },
-    JOINT_STATE: _per_tick(
-        "crane_hil.JointState",
-        {
-            "q": _vector(7) | {"description": "joint angles, rad"},
-            "dq": _vector(7) | {"description": "joint velocities, rad/s"},
-            "current": _vector(7) | {"description": "measured motor currents, A"},
-            "hardware_error": _vector(7, "integer")
-            | {"description": "Hardware Error Status register per motor (0: none)"},
-        },
-    ),
-    COMMAND: _per_tick(
-        "crane_hil.Command",
-        {
-            "tau": _vector(7) | {"description": "commanded joint torques, N*m"},
-            "current": _vector(7) | {"description": "commanded motor currents, A"},
-            "saturated": _vector(7, "boolean")
-            | {"description": "current command clipped at its limit"},
-        },
-    ),
-    TASK: _per_tick(
-        "crane_hil.Task",
-        {
-            "x": _vector(3) | {"description": "TCP position, base frame, m"},
-            "rotation": _vector(9) | {"description": "TCP rotation matrix, row-major"},
-            "x_cmd": _vector(3) | {"description": "commanded TCP position, m"},
-            "x_rsp": _vector(3) | {"description": "reshaped command [17], m"},
-            "e": _vector(6)
-            | {
-                "description": "e = x_rsp - x: position (m), then orientation as a rotation "
-                "vector in the base frame (rad)"
-            },
-        },
-    ),
-    OBSERVER: _per_tick(
-        "crane_hil.Observer",
-        {
-            "L_ref": _vector(6) | {"description": "momentum reference [10], N*s (N*m*s)"},
-            "L_hat": _vector(6) | {"description": "estimated external momentum [15], N*s"},
-            "F_hat": _vector(6) | {"description": "estimated external wrench [14], N (N*m)"},
-        },
-    ),
-    RESHAPING: _per_tick(
-        "crane_hil.Reshaping",
-        {
-            "L_adj": _vector(6) | {"description": "momentum excess over L_index [16], N*s"},
-            "active": {"type": "boolean", "description": "any axis of L_adj is non-zero"},
-            "gate": _vector(6, "boolean") | {"description": "per-axis stop-condition gate"},
-        },
-    ),
-    SENSOR: _per_tick(
-        "crane_hil.Sensor",
-        {
-            "F": _vector(3)
-            | {
-                "description": "tared force the robot exerts on the environment, base frame, N "
-                "(pressing down is negative z)"
-            },
-            "M": _vector(3) | {"description": "tared moment, base frame, N*m"},
-            "L": _vector(3) | {"description": "running time integral of F from t = 0, N*s"},
-            "saturated": _vector(6, "boolean") | {"description": "channel at its range limit"},
-        },
-    ),
-    LOOP: _per_tick(
-        "crane_hil.Loop",
-        {
-            "compute_s": _number() | {"description": "wall seconds the tick's compute took"},
-            "lateness_s": _number()
-            | {"description": "how late the tick started against its absolute deadline, s"},
-            "overrun": {"type": "boolean"},
-        },
-    ),
-    EVENTS: {
-        "title": "crane_hil.Event",
-        "type": "object",
-        "properties": {
-            "t": {"type": "number"},
-            "kind": {"type": "string", "description": "start, stop, fault, reshaping-started, ..."},
-            "message": {"type": "string"},
-            "data": {"type": "object"},
-        },
-        "required": ["t", "kind", "message", "data"],
-    },
-    FAULT_LOG: {
-        "title": "crane_hil.FaultLog",
-        "type": "object",
-        "description": "the last ticks before a fault, as the safety supervisor kept them",
-        "properties": {
-            "t": {"type": "number"},
-            "fault": {"type": "string"},
-            "ticks": {"type": "array", "items": {"type": "object"}},
-        },
-        "required": ["t", "fault", "ticks"],
-    },
-}
 
 
 class RecordingError(CraneHilError):
@@ -212,135 +102,109 @@ class LogReadError(CraneHilError):
 
 
 def _json_default(value: Any) -> Any:
-    """Turn the numpy values a loop naturally hands over into JSON types."""
+    """The values orjson does not take natively (non-contiguous arrays, sets, paths)."""
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
-    if isinstance(value, (tuple, set, frozenset)):
+    if isinstance(value, (set, frozenset)):
         return list(value)
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"cannot record a value of type {type(value).__name__}: {value!r}")
 
 
-def _finite_or_none(value: Any) -> Any:
-    """Replace NaN and infinities (not JSON) with ``None``, recursively."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, np.ndarray):
-        return _finite_or_none(value.tolist())
-    if isinstance(value, np.generic):
-        return _finite_or_none(value.item())
-    if isinstance(value, Mapping):
-        return {key: _finite_or_none(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite_or_none(item) for item in value]
-    return value
-
-
-_encoder = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default)
+_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
 def encode_message(message: Mapping[str, Any]) -> bytes:
     """JSON bytes of one message; numpy arrays/scalars become lists/numbers, NaN/inf become null."""
     try:
-        return _encoder.encode(message).encode()
-    except ValueError:  # a NaN or infinity somewhere: strict JSON has no token for it
-        return _encoder.encode(_finite_or_none(message)).encode()
+        return orjson.dumps(message, default=_json_default, option=_OPTIONS)
+    except orjson.JSONEncodeError as exc:
+        raise TypeError(str(exc)) from exc
 
 
-_JSON_BOOL = {True: b"true", False: b"false"}
-#: 9 significant digits; ``#`` keeps the decimal point, so a number reads back as a float
-_NUMBER_FORMAT, _INTEGER_FORMAT, _BOOLEAN_FORMAT = b"%#.9g", b"%d", b"%s"
+def unix_time_ns() -> int:
+    """The host's wall clock, ns since the Unix epoch."""
+    return time.time_ns()
 
 
-class _TickTemplate:
-    """The JSON text of one per-tick topic's messages by a single bytes ``%``-format.
+def time_ns(t: float, zero_ns: int = 0) -> int:
+    """MCAP timestamp of run time ``t`` (s): ``zero_ns + int(t * 1e9)`` ns."""
+    if not t >= 0.0 or t == float("inf"):
+        raise ValueError(f"run time must be finite and >= 0 s, got {t!r}")
+    return zero_ns + int(t * 1e9)
 
-    Built from the topic's schema in :data:`TOPICS`: the fields in schema order, vectors with their
-    fixed length. ``t`` is written with ``repr`` (exact, it equals log_time), other numbers with
-    9 significant digits, integers as integers, booleans as ``true``/``false``. :meth:`encode`
-    returns None when a message does not fit the template (a missing or extra field, a vector of
-    another length, a non-finite number): the caller then takes the general path.
+
+class RecordSink(Protocol):
+    """Where recorded messages go, called from the writer side (see the module docstring)."""
+
+    def add_channel(self, topic: str, schema_name: str, schema_json: bytes) -> None: ...
+
+    def publish(self, topic: str, log_time_ns: int, data: bytes) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class McapFileSink:
+    """The MCAP file: foxglove-sdk's writer (Rust) on a private context, unchunked, uncompressed.
+
+    ``flush`` pushes everything written to the operating system.
     """
 
-    def __init__(self, schema: Mapping[str, Any]) -> None:
-        pieces: list[bytes] = []
-        fields: list[tuple[str, str, int]] = []  # (name, item type, length; 0 = scalar)
-        for name, prop in schema["properties"].items():
-            kind = prop["type"]
-            length = 0
-            if kind == "array":
-                kind, length = prop["items"]["type"], prop["minItems"]
-                if prop["maxItems"] != length:
-                    raise ValueError(f"{schema['title']}.{name}: a template needs a fixed length")
-            if name == "t":
-                item = b"%r"
-            else:
-                item = {"number": _NUMBER_FORMAT, "integer": _INTEGER_FORMAT,
-                        "boolean": _BOOLEAN_FORMAT}[kind]
-            text = item if length == 0 else b"[" + b",".join([item] * length) + b"]"
-            pieces.append(json.dumps(name).encode() + b":" + text)
-            fields.append((name, kind, length))
-        self.format = b"{" + b",".join(pieces) + b"}"
-        static = self.format.replace(b"%r", b"").replace(_NUMBER_FORMAT, b"")
-        # a non-finite number prints as nan/inf: the check in encode needs the rest free of both
-        if b"nan" in static or b"inf" in static:
-            raise ValueError(f"{schema['title']}: field names must not contain 'nan' or 'inf'")
-        self.fields = tuple(fields)
-
-    def encode(self, t: float, message: Mapping[str, Any]) -> bytes | None:
-        if len(message) != len(self.fields) - ("t" not in message):
-            return None
-        values: list[Any] = []
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._context = foxglove.Context()
+        options = MCAPWriteOptions(compression=None, use_chunks=False, profile=PROFILE)
         try:
-            for name, kind, length in self.fields:
-                value = t if name == "t" else message[name]
-                if length:
-                    if type(value) is np.ndarray:
-                        value = value.tolist()
-                    if len(value) != length:
-                        return None
-                    values += map(_JSON_BOOL.__getitem__, value) if kind == "boolean" else value
-                elif kind == "boolean":
-                    values.append(_JSON_BOOL[value])
-                else:
-                    values.append(float(value) if name == "t" else value)
-            data = self.format % tuple(values)
-        except (KeyError, TypeError, ValueError):
-            return None
-        if b"nan" in data or b"inf" in data:
-            return None
-        return data
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = foxglove.open_mcap(
+                path, allow_overwrite=True, context=self._context, writer_options=options
+            )
+        except OSError as exc:
+            reason = exc.strerror or str(exc)
+            raise RecordingError(f"cannot create recording {path}: {reason}") from exc
+        self._log: dict[str, Callable[[bytes, int], None]] = {}
 
+    def add_channel(self, topic: str, schema_name: str, schema_json: bytes) -> None:
+        schema = foxglove.Schema(name=schema_name, encoding=SCHEMA_ENCODING, data=schema_json)
+        channel = foxglove.Channel(
+            topic, schema=schema, message_encoding=MESSAGE_ENCODING, context=self._context
+        )
+        self._log[topic] = channel.base.log
 
-#: per-tick topic -> its template for :meth:`Recorder.write_tick`
-_TICK_TEMPLATES = {
-    topic: _TickTemplate(schema) for topic, schema in TOPICS.items()
-    if "tick" in schema.get("properties", {})
-}
+    def publish(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        self._log[topic](data, log_time_ns)
 
+    def flush(self) -> None:
+        self._writer.flush()
 
-def time_ns(t: float) -> int:
-    """MCAP timestamp of loop time ``t`` (s): ``int(t * 1e9)`` ns."""
-    if not t >= 0.0 or math.isinf(t):
-        raise ValueError(f"loop time must be finite and >= 0 s, got {t!r}")
-    return int(t * 1e9)
+    def close(self) -> None:
+        self._writer.close()
 
 
 class Recorder:
-    """Writes one run to an MCAP file.
+    """Writes one run to an MCAP file (and to any extra ``sinks``).
 
     ``meta`` becomes the first message (topic ``/meta``, ``t = 0``); ``crane_hil_version``,
-    ``started_at`` (UTC, ISO-8601) and ``command_line`` (``sys.argv``) are filled in when missing.
-    ``backend`` is required (one of :data:`BACKENDS`), and so is ``period`` (s).
+    ``started_at`` (UTC, ISO-8601), ``log_time_zero_ns`` and ``command_line`` (``sys.argv``) are
+    filled in when missing. ``backend`` is required (one of :data:`BACKENDS`), and so is
+    ``period`` (s). ``reserve_ticks`` preallocates rows for a run of known length.
 
-    Not thread-safe: call it from the loop's thread only.
+    The loop's thread fills :attr:`rows` and calls :meth:`commit`; :meth:`write` and
+    :meth:`event` (any thread) record other messages at once. :attr:`faults` lists the fault
+    names of the ``/fault_log`` messages recorded, :attr:`fault_events` the fault events'
+    messages (the summary's ``faults``).
     """
 
     def __init__(
-        self, path: str | os.PathLike, meta: Mapping[str, Any], flush_interval: float = 0.1
+        self,
+        path: str | os.PathLike,
+        meta: Mapping[str, Any],
+        flush_interval: float = 0.1,
+        sinks: Iterable[RecordSink] = (),
+        reserve_ticks: int = 0,
     ) -> None:
         if not flush_interval > 0:
             raise ValueError(f"flush_interval must be > 0 s, got {flush_interval!r}")
@@ -357,23 +221,30 @@ class Recorder:
         meta.setdefault("pattern", None)
         meta.setdefault("config", {})
         meta.setdefault("started_at", datetime.datetime.now(datetime.UTC).isoformat())
+        meta.setdefault("log_time_zero_ns", unix_time_ns())
         meta.setdefault("command_line", list(sys.argv))
+        self.meta = meta
+        self.zero_ns = int(meta["log_time_zero_ns"])
 
         self.path = Path(path)
         self.flush_interval = float(flush_interval)
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            # a large buffer: the operating system sees the data at each flush, not every 8 kB
-            self._file = open(self.path, "wb", buffering=1 << 20)  # noqa: SIM115 - see close()
-        except OSError as exc:
-            raise RecordingError(f"cannot create recording {self.path}: {exc.strerror}") from exc
-        self._writer = Writer(self._file, use_chunking=False, compression=CompressionType.NONE)
-        self._writer.start(profile=PROFILE, library=LIBRARY)
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
+        self._file = McapFileSink(self.path)
+        self._sinks: list[RecordSink] = [self._file, *sinks]
+        self._channels: set[str] = set()
+        self._lock = threading.RLock()
         self._closed = False
         self._last_flush = time.monotonic()
-        self._write(META, 0.0, meta)
+        self.rows = TickRows(LAYOUT, reserve=reserve_ticks)
+        self._encoded = 0  # rows written to the sinks
+        self.faults: list[str] = []
+        self.fault_events: list[str] = []
+        self._thread: threading.Thread | None = None
+        self._wake = threading.Event()
+        self._idle_until = float("inf")
+        self._now: Callable[[], float] = time.monotonic
+        self._stop_writer = False
+        self._writer_error: BaseException | None = None
+        self._add(META, 0.0, encode_message(meta))
         self.flush()
 
     # lifecycle ---------------------------------------------------------------------------------
@@ -389,98 +260,182 @@ class Recorder:
         return self._closed
 
     def close(self) -> None:
-        """Finish the file (summary section, indexes, footer) and close it. Idempotent."""
+        """Write every row, finish the file (summary section, footer) and close it. Idempotent."""
         if self._closed:
             return
-        self._closed = True
+        self._stop_thread()
         try:
-            self._writer.finish()
-        except OSError as exc:
-            raise RecordingError(f"cannot finish recording {self.path}: {exc.strerror}") from exc
+            with self._lock:
+                self._drain(self.rows.count)
         finally:
-            self._file.close()
+            self._closed = True
+            for sink in self._sinks:
+                try:
+                    sink.close()
+                except OSError as exc:
+                    if sink is self._file:
+                        raise RecordingError(f"cannot finish recording {self.path}: {exc.strerror}") from exc
+                except Exception as exc:  # another sink's trouble does not lose the file
+                    print(f"crane-hil: recording sink {sink!r} failed on close: {exc}", file=sys.stderr)
+
+    # the loop's side ---------------------------------------------------------------------------
+
+    def commit(self, idle_until: float | None = None) -> None:
+        """Every row handed out so far is complete. ``idle_until`` (on the writer's clock, see
+        :meth:`start_writer`): the loop sleeps until then, so the writer thread may work."""
+        rows = self.rows
+        rows.committed = rows.count
+        if self._thread is not None:
+            if idle_until is not None:
+                self._idle_until = idle_until
+            self._wake.set()
+        elif (
+            rows.committed - self._encoded >= BATCH_ROWS
+            or time.monotonic() - self._last_flush >= self.flush_interval
+        ):
+            with self._lock:
+                self._drain(rows.committed)
+                self._flush_if_due()
+
+    def start_writer(self, now: Callable[[], float], guard_s: float = 5e-4) -> None:
+        """Encode and write the rows on a writer thread from now on (hardware runs).
+
+        now: the clock of the ``idle_until`` values :meth:`commit` gets (the loop's clock).
+        guard_s: the writer stops this long before ``idle_until``.
+        """
+        if self._thread is not None:
+            return
+        self._now = now
+        self._guard = float(guard_s)
+        self._stop_writer = False
+        self._thread = threading.Thread(target=self._writer_loop, name="crane-hil-recorder", daemon=True)
+        self._thread.start()
+
+    def _writer_loop(self) -> None:
+        rows, wake = self.rows, self._wake
+        patience = self.flush_interval / 2
+        try:
+            while True:
+                wake.wait(self.flush_interval / 4)
+                wake.clear()
+                if self._stop_writer:
+                    return
+                while self._encoded < rows.committed:
+                    idle = self._now() < self._idle_until - self._guard
+                    overdue = time.monotonic() - self._last_flush >= patience
+                    if not (idle or overdue):
+                        break
+                    with self._lock:
+                        self._drain(min(rows.committed, self._encoded + _THREAD_BATCH))
+                        self._flush_if_due()
+                with self._lock:
+                    if self._encoded >= rows.committed:
+                        self._flush_if_due()
+        except BaseException as exc:  # surfaced by close(); the loop itself goes on
+            self._writer_error = exc
+
+    def _stop_thread(self) -> None:
+        thread = self._thread
+        if thread is None:
+            return
+        self._stop_writer = True
+        self._wake.set()
+        thread.join()
+        self._thread = None
+        if self._writer_error is not None:
+            error, self._writer_error = self._writer_error, None
+            raise RecordingError(f"recording {self.path}: the writer failed: {error}") from error
 
     # writing -----------------------------------------------------------------------------------
 
     def write(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
-        """Record ``message`` on ``topic`` at loop time ``t`` (s); its field ``"t"`` is set to t.
+        """Record ``message`` on ``topic`` at run time ``t`` (s); its field ``"t"`` is set to t.
 
         ``topic`` is one of :data:`TOPICS` except ``/meta``; anything else raises ``ValueError``.
         """
         if topic not in TOPICS or topic == META:
             known = ", ".join(name for name in TOPICS if name != META)
             raise ValueError(f"unknown recording topic {topic!r}; topics are: {known}")
-        message = {
-            key: value.tolist() if type(value) is np.ndarray else value
-            for key, value in message.items()
-        }
+        message = dict(message)
         message["t"] = t
-        self._write(topic, t, message)
-        if time.monotonic() - self._last_flush >= self.flush_interval:
-            self.flush()
-
-    def write_tick(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
-        """:meth:`write` for the per-tick topics (those with a ``tick`` field), about 3x faster.
-
-        Numbers are written with 9 significant digits (``t`` exactly); everything else is as in
-        :meth:`write`. A message that does not match its schema's fields and vector lengths, or
-        holds NaN or infinity, goes through :meth:`write` unchanged (NaN/inf become null).
-        """
-        template = _TICK_TEMPLATES.get(topic)
-        data = template.encode(t, message) if template is not None else None
-        if data is None:
-            self.write(topic, t, message)
-            return
-        self._add(topic, t, data)
-        if time.monotonic() - self._last_flush >= self.flush_interval:
-            self.flush()
+        if topic == FAULT_LOG:
+            self.faults.append(str(message.get("fault", "")))
+        with self._lock:
+            self._add(topic, t, encode_message(message))
+            self._flush_if_due()
 
     def event(self, t: float, kind: str, message: str, **data: Any) -> None:
-        """Record an event (start, stop, fault, reshaping-started, ...) and flush at once."""
-        self._write(EVENTS, t, {"t": t, "kind": str(kind), "message": str(message), "data": data})
-        self.flush()
+        """Record an event (start, stop, fault, reshaping-started, ...) and flush at once.
+
+        The rows committed before it are written first."""
+        if kind == "fault":
+            self.fault_events.append(str(message))
+        payload = {"t": t, "kind": str(kind), "message": str(message), "data": data}
+        with self._lock:
+            self._drain(self.rows.committed)
+            self._add(EVENTS, t, encode_message(payload))
+            self.flush()
 
     def flush(self) -> None:
-        """Close the open chunk and push everything written so far to the operating system."""
+        """Push everything written so far to the operating system."""
         if self._closed:
             return
-        try:
-            self._writer.flush()
-        except OSError as exc:
-            raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
-        self._last_flush = time.monotonic()
+        with self._lock:
+            try:
+                self._file.flush()
+            except OSError as exc:
+                raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
+            self._last_flush = time.monotonic()
 
-    def _write(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
-        self._add(topic, t, encode_message(message))
+    def _flush_if_due(self) -> None:
+        if time.monotonic() - self._last_flush >= self.flush_interval:
+            self.flush()
+
+    def _drain(self, stop: int) -> None:
+        """Encode and write rows up to ``stop`` (the caller holds the lock)."""
+        start = self._encoded
+        if stop <= start:
+            return
+        add = self._add
+        for topic, t, data in encode_rows(self.rows.batch(start, stop)):
+            add(topic, t, data)
+        self._encoded = stop
 
     def _add(self, topic: str, t: float, data: bytes) -> None:
         if self._closed:
             raise RecordingError(f"recording {self.path} is closed; cannot write {topic}")
-        channel = self._channels.get(topic)
-        if channel is None:
-            channel = self._register(topic)
-        stamp = time_ns(t)
-        sequence = self._sequence[topic] = self._sequence[topic] + 1
-        try:
-            self._writer.add_message(
-                channel, log_time=stamp, data=data, publish_time=stamp,
-                sequence=sequence,
-            )
-        except OSError as exc:
-            raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
+        if topic not in self._channels:
+            self._register(topic)
+        stamp = time_ns(t, self.zero_ns)
+        for sink in self._sinks:
+            try:
+                sink.publish(topic, stamp, data)
+            except OSError as exc:
+                if sink is self._file:
+                    raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
+                self._drop(sink, exc)
+            except Exception as exc:
+                if sink is self._file:
+                    raise
+                self._drop(sink, exc)
 
-    def _register(self, topic: str) -> int:
-        schema = self._writer.register_schema(
-            name=TOPICS[topic]["title"],
-            encoding=SCHEMA_ENCODING,
-            data=json.dumps(TOPICS[topic], separators=(",", ":")).encode(),
-        )
-        channel = self._writer.register_channel(
-            topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=schema
-        )
-        self._channels[topic] = channel
-        self._sequence[topic] = 0
-        return channel
+    def _register(self, topic: str) -> None:
+        schema = TOPICS[topic]
+        data = orjson.dumps(schema)
+        for sink in list(self._sinks):
+            try:
+                sink.add_channel(topic, schema["title"], data)
+            except Exception as exc:
+                if sink is self._file:
+                    raise
+                self._drop(sink, exc)
+        self._channels.add(topic)
+
+    def _drop(self, sink: RecordSink, exc: BaseException) -> None:
+        print(f"crane-hil: recording sink {sink!r} failed and is dropped: {exc}", file=sys.stderr)
+        self._sinks.remove(sink)
+        with contextlib.suppress(Exception):  # it failed already; the recording goes on
+            sink.close()
 
 
 # reading ---------------------------------------------------------------------------------------
@@ -564,7 +519,7 @@ def read_log(path: str | os.PathLike) -> Log:
                         f"{path}: message on channel {record.channel_id} before its channel record"
                     )
                 try:
-                    message = json.loads(record.data)
+                    message = orjson.loads(record.data)
                 except ValueError as exc:
                     raise LogReadError(f"{path}: a {topic} message is not JSON: {exc}") from exc
                 topics.setdefault(topic, []).append((record.log_time, message))
@@ -590,4 +545,3 @@ def read_log(path: str | os.PathLike) -> Log:
     meta_messages = ordered.pop(META, [])
     meta = meta_messages[0] if meta_messages else {}
     return Log(path=path, meta=meta, topics=ordered, truncated=truncated)
-

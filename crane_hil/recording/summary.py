@@ -32,6 +32,7 @@ from crane_hil.control.injury import injury_probability
 from crane_hil.errors import CraneHilError
 from crane_hil.recording import export
 from crane_hil.recording import log as rec
+from crane_hil.recording.rows import rows_to_table
 
 STEADY_WINDOW = 2.0  # s
 FINAL_WINDOW = 0.1  # s
@@ -229,6 +230,14 @@ def summary_json(summary: Mapping[str, Any]) -> str:
     """JSON text of the summary, SI units, with a ``units`` map (key -> unit)."""
     units = {key: FIELDS[key][1] for key in summary if key in FIELDS and FIELDS[key][1]}
     return json.dumps({**summary, "units": units}, indent=2) + "\n"
+
+
+def summarize_recorder(recorder: rec.Recorder) -> dict[str, Any]:
+    """:func:`summarize` of the rows a recorder holds in memory (no read-back of its file)."""
+    names = {column.name: (column.topic, column.field, column.index) for column in export.COLUMNS}
+    table = rows_to_table(recorder.rows.array(), names)
+    return summarize(table, meta=recorder.meta, faults=recorder.faults or recorder.fault_events,
+                     truncated=False)
 
 
 def summarize_log(path: str | os.PathLike) -> dict[str, Any]:

@@ -18,13 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from crane_hil.clock import Clock
+from crane_hil.clock import Clock, SimulatedClock
 from crane_hil.config.schema import Config, SafetyConfig, start_posture_rad
 from crane_hil.control.pipeline import ControlOutput, SafetyController
 from crane_hil.control.trajectory import ClampTrajectory
 from crane_hil.errors import CraneHilError, SafetyFault, TransportError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile
+from crane_hil.recording import rows
 from crane_hil.runtime.loop import FixedRateLoop, TickTiming
 from crane_hil.runtime.reactions import Reaction, reaction_torque
 from crane_hil.runtime.supervisor import Supervisor, TickSnapshot
@@ -112,6 +113,10 @@ class ClampExperiment:
             s.bus.open()
             if s.sensor is not None:
                 s.sensor.open()
+            if s.recorder is not None:
+                s.recorder.rows.reserve(n_ticks + self._reaction_ticks())
+                if not isinstance(s.clock, SimulatedClock):
+                    s.recorder.start_writer(s.clock.now)  # encodes while the loop sleeps
             self._start()
             loop.run(self._tick, max_ticks=n_ticks, on_timing=self._on_timing)
         except SafetyFault as fault:
@@ -145,6 +150,7 @@ class ClampExperiment:
                 interrupted=interrupted,
             )
             if s.recorder is not None:
+                s.recorder.commit()
                 self._event("stop", "run ended", **self.result.loop_stats)
                 if self.supervisor.fault_log:
                     s.recorder.write(
@@ -249,7 +255,10 @@ class ClampExperiment:
             error=error,
             sensor_error=sensor_error,
         )
-        self._record(snapshot)
+        if state is not None and out is not None:
+            self._record_tick(t, tick, state, out.tau, amps, saturated, out, sample)
+        else:
+            self._record_tick(t, tick, state, None, None, None, None, sample)
         # raises SafetyFault when a condition trips; a failure below its streak bound (a single
         # late sensor record) is tolerated: the controller does not need the sensor, and a failed
         # bus read never reached the write, so no stale command went out
@@ -260,96 +269,34 @@ class ClampExperiment:
         self._last_timing = timing
         rec = self.s.recorder
         if rec is not None:
-            t = timing.deadline - self._t0
-            rec.write_tick(
-                "/loop",
-                t,
-                {
-                    "tick": timing.tick,
-                    "compute_s": timing.compute_s,
-                    "lateness_s": timing.lateness_s,
-                    "overrun": timing.overrun,
-                },
-            )
+            rows.put_timing(rec.rows, timing)
+            rec.commit(idle_until=timing.deadline + self.period)
         self.supervisor.observe_timing(timing, timing.deadline - self._t0)
 
     # ---------------------------------------------------------------------------------------------
-    def _record(self, snap: TickSnapshot) -> None:
+    def _reaction_ticks(self) -> int:
+        return int(round(self.s.supervisor_config.reaction_hold_s / self.period))
+
+    def _record_tick(
+        self,
+        t: float,
+        tick: int,
+        state: ArmState | None,
+        tau: np.ndarray | None,
+        amps: np.ndarray | None,
+        saturated: np.ndarray | None,
+        out: ControlOutput | None,
+        sample: WrenchSample | None,
+    ) -> None:
+        """The one recording path of a tick, normal or reaction: copy what the tick has into one
+        row of the recorder's preallocated store (no encoding here; see recording/rows.py)."""
         rec = self.s.recorder
         if rec is None:
             return
-        # arrays go in as they are: the recorder's per-tick path formats them in one go
-        t, tick = snap.t, snap.tick
-        if snap.state is not None:
-            st = snap.state
-            rec.write_tick(
-                "/joint_state",
-                t,
-                {
-                    "tick": tick,
-                    "q": st.q,
-                    "dq": st.dq,
-                    "current": st.current,
-                    "hardware_error": st.hardware_error,
-                },
-            )
-        out = snap.output
-        if out is not None:
-            rec.write_tick(
-                "/command",
-                t,
-                {
-                    "tick": tick,
-                    "tau": out.tau,
-                    "current": snap.current if snap.current is not None else (0.0,) * 7,
-                    "saturated": snap.saturated if snap.saturated is not None else (False,) * 7,
-                },
-            )
-            rec.write_tick(
-                "/task",
-                t,
-                {
-                    "tick": tick,
-                    "x": out.x,
-                    "rotation": out.rotation.ravel(),
-                    "x_cmd": out.x_cmd,
-                    "x_rsp": out.x_rsp,
-                    "e": out.e,
-                },
-            )
-            rec.write_tick(
-                "/observer",
-                t,
-                {"tick": tick, "L_ref": out.L_ref, "L_hat": out.L_hat, "F_hat": out.F_hat},
-            )
-            rec.write_tick(
-                "/reshaping",
-                t,
-                {
-                    "tick": tick,
-                    "L_adj": out.L_adj,
-                    "active": bool(out.reshaping_active),
-                    "gate": out.gate,
-                },
-            )
-            if out.reshaping_active and not self._reshaping_reported:
-                self._reshaping_reported = True
-                self._event(
-                    "reshaping-started", "the momentum limit was reached", L_hat=_vec(out.L_hat)
-                )
-        if snap.sensor is not None:
-            sm = snap.sensor
-            rec.write_tick(
-                "/sensor",
-                t,
-                {
-                    "tick": tick,
-                    "F": sm.force,
-                    "M": sm.torque,
-                    "L": self.L_meas,
-                    "saturated": sm.saturated,
-                },
-            )
+        rows.put_tick(rec.rows.next_row(t, tick), state, tau, amps, saturated, out, sample, self.L_meas)
+        if out is not None and out.reshaping_active and not self._reshaping_reported:
+            self._reshaping_reported = True
+            self._event("reshaping-started", "the momentum limit was reached", L_hat=_vec(out.L_hat))
 
     def _event(self, kind: str, message: str, **data: Any) -> None:
         rec = self.s.recorder
@@ -363,7 +310,7 @@ class ClampExperiment:
             return
         s = self.s
         clock = s.clock
-        ticks = int(round(s.supervisor_config.reaction_hold_s / self.period))
+        ticks = self._reaction_ticks()
         start = clock.now()
         try:
             for k in range(ticks):
@@ -378,67 +325,20 @@ class ClampExperiment:
                 if not (np.all(np.isfinite(amps)) and np.all(np.isfinite(state.q))):
                     raise SafetyFault(f"non-finite values during the {reaction} reaction")
                 s.bus.write_currents(amps)
-                self._record_reaction(
+                self._record_tick(
                     clock.now() - self._t0,
                     self._last_tick + 1 + k,
                     state,
                     tau,
                     amps,
                     saturated,
+                    None,
                     sample,
                 )
+                if s.recorder is not None:
+                    s.recorder.commit()
         except CraneHilError as exc:
             self._event("fault", f"reaction {reaction} aborted: {exc}", reaction=Reaction.TORQUE_OFF)
-
-    def _record_reaction(
-        self,
-        t: float,
-        tick: int,
-        state: ArmState,
-        tau: np.ndarray,
-        amps: np.ndarray,
-        saturated: np.ndarray,
-        sample: WrenchSample | None,
-    ) -> None:
-        rec = self.s.recorder
-        if rec is None:
-            return
-        rec.write(
-            "/joint_state",
-            t,
-            {
-                "t": t,
-                "tick": tick,
-                "q": _vec(state.q),
-                "dq": _vec(state.dq),
-                "current": _vec(state.current),
-                "hardware_error": list(state.hardware_error),
-            },
-        )
-        rec.write(
-            "/command",
-            t,
-            {
-                "t": t,
-                "tick": tick,
-                "tau": _vec(tau),
-                "current": _vec(amps),
-                "saturated": [bool(b) for b in saturated],
-            },
-        )
-        if sample is not None:
-            rec.write(
-                "/sensor",
-                t,
-                {
-                    "t": t,
-                    "tick": tick,
-                    "F": _vec(sample.force),
-                    "M": _vec(sample.torque),
-                    "L": _vec(self.L_meas),
-                    "saturated": [bool(b) for b in sample.saturated],
-                },
-            )
 
     def _shutdown(self) -> None:
         """Close the bus (goal current 0, torque off) and the sensor; ``self.stopped_cleanly``

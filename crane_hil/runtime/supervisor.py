@@ -110,7 +110,8 @@ class Supervisor:
         x_rsp = np.asarray(output.x_rsp)
         if not np.isfinite(x_rsp).all():
             self._trip(t, "non-finite reshaped command", TORQUE_OFF)
-        retreat = float(np.linalg.norm(x_rsp - np.asarray(output.x_cmd)))
+        away = x_rsp - np.asarray(output.x_cmd)
+        retreat = math.sqrt(away @ away)  # np.linalg.norm's sqrt(x.x), without its wrapper
         if retreat > self.config.max_retreat_m:
             self._trip(
                 t,
@@ -141,7 +142,7 @@ class Supervisor:
             self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
         if (
             snap.saturated is not None
-            and self._saturation.step(bool(np.any(snap.saturated))) >= cfg.saturation_streak
+            and self._saturation.step(bool(snap.saturated.any())) >= cfg.saturation_streak
         ):
             joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
             self._trip(
@@ -196,7 +197,7 @@ class Supervisor:
                 t, f"J{j + 1} at {st.dq[j]:.2f} rad/s exceeds {self._dq_max[j]:.2f} rad/s", HOLD
             )
         voltage, temperature = st.input_voltage, st.temperature
-        v = voltage[np.isfinite(voltage)] if not np.isnan(voltage).all() else voltage[:0]
+        v = _finite_readings(voltage)
         if v.size and (v.min() < cfg.voltage_range_v[0] or v.max() > cfg.voltage_range_v[1]):
             self._trip(
                 t,
@@ -204,8 +205,7 @@ class Supervisor:
                 f"{cfg.voltage_range_v[0]}..{cfg.voltage_range_v[1]} V",
                 TORQUE_OFF,
             )
-        temp = (temperature[np.isfinite(temperature)] if not np.isnan(temperature).all()
-                else temperature[:0])
+        temp = _finite_readings(temperature)
         if temp.size and temp.max() > cfg.max_temperature_c:
             self._trip(
                 t,
@@ -218,7 +218,7 @@ class Supervisor:
         sample = snap.sensor
         stale = False
         if sample is not None:
-            if not (np.all(np.isfinite(sample.force)) and np.all(np.isfinite(sample.torque))):
+            if not (np.isfinite(sample.force).all() and np.isfinite(sample.torque).all()):
                 self._trip(snap.t, "non-finite force sensor sample", RELEASE)
             if any(sample.saturated):
                 axes = [
@@ -260,3 +260,11 @@ class Supervisor:
         self.detected_at = t
         self.fault_kind = message
         raise SafetyFault(f"{message} at t = {t:.3f} s; reaction: {reaction}")
+
+
+def _finite_readings(values: np.ndarray) -> np.ndarray:
+    """The finite entries of a per-joint reading (NaN where a joint was not read this tick); the
+    whole array, without indexing, in the common case that every entry is finite."""
+    if math.isfinite(values.min()) and math.isfinite(values.max()):
+        return values
+    return values[np.isfinite(values)] if not np.isnan(values).all() else values[:0]

@@ -169,7 +169,10 @@ class MujocoClampPlant(Plant):
     def apply_joint_torques(self, tau: np.ndarray) -> None:
         """Motor torques, N*m, (7,), clamped to each motor's range (Kt x current limit), held."""
         tau = _joint_vector(tau, "tau")
-        self.data.ctrl[self._arm_actuators] = np.clip(tau, self._ctrl_low, self._ctrl_high)
+        # np.minimum(np.maximum()) is np.clip without its wrapper's cost
+        self.data.ctrl[self._arm_actuators] = np.minimum(
+            np.maximum(tau, self._ctrl_low), self._ctrl_high
+        )
 
     def advance_to(self, t: float) -> None:
         """Step until ``time >= t - 1e-12``; the impulse is updated every step."""
@@ -269,6 +272,6 @@ def _joint_vector(value: np.ndarray, name: str) -> np.ndarray:
     vector = np.asarray(value, dtype=float)
     if vector.shape != (7,):
         raise ValueError(f"{name} must have shape (7,), got {vector.shape}")
-    if not np.all(np.isfinite(vector)):
+    if not np.isfinite(vector).all():
         raise ValueError(f"{name} must be finite, got {vector}")
     return vector

@@ -59,6 +59,31 @@ class ArmState:
             raise ValueError(f"hardware_error must have {N_JOINTS} entries")
         object.__setattr__(self, "hardware_error", tuple(int(b) for b in self.hardware_error))
 
+    @classmethod
+    def trusted(
+        cls,
+        t: float,
+        q: np.ndarray,
+        dq: np.ndarray,
+        current: np.ndarray,
+        hardware_error: tuple[int, ...],
+        input_voltage: np.ndarray,
+        temperature: np.ndarray,
+    ) -> ArmState:
+        """A state from a backend that already holds its values in the checked form: float64
+        arrays of shape (7,) that nobody writes to afterwards (fresh each read, or read-only
+        constants), and a tuple of 7 ints. No copy and no check (the backend is the boundary
+        that validated its units once); the arrays are made read-only."""
+        state = object.__new__(cls)
+        for name, value in (("q", q), ("dq", dq), ("current", current),
+                            ("input_voltage", input_voltage), ("temperature", temperature)):
+            if value.flags.writeable:
+                value.flags.writeable = False
+            object.__setattr__(state, name, value)
+        object.__setattr__(state, "t", t)
+        object.__setattr__(state, "hardware_error", hardware_error)
+        return state
+
 
 @dataclass(frozen=True)
 class WrenchSample:
@@ -83,6 +108,27 @@ class WrenchSample:
         object.__setattr__(self, "torque", _frozen(self.torque, (3,), "torque"))
         if len(self.saturated) != 6:
             raise ValueError("saturated must have 6 entries")
+
+    @classmethod
+    def trusted(
+        cls,
+        t: float,
+        force: np.ndarray,
+        torque: np.ndarray,
+        saturated: tuple[bool, ...],
+        raw: tuple[int, ...],
+    ) -> WrenchSample:
+        """A sample from converter code that already made fresh float64 (3,) arrays and a tuple of
+        6 bools: no copy, no check; the arrays are made read-only."""
+        sample = object.__new__(cls)
+        force.flags.writeable = False
+        torque.flags.writeable = False
+        object.__setattr__(sample, "t", t)
+        object.__setattr__(sample, "force", force)
+        object.__setattr__(sample, "torque", torque)
+        object.__setattr__(sample, "saturated", saturated)
+        object.__setattr__(sample, "raw", raw)
+        return sample
 
 
 class ArmBus(abc.ABC):

@@ -111,6 +111,9 @@ class SimArmBus(ArmBus):
         self._goal_counts = np.zeros(N_JOINTS, dtype=np.int64)
         self._hw_error = [0] * N_JOINTS
         self._last_read_failed = False
+        self._motor_currents = np.zeros(N_JOINTS)  # kept by _apply, the one place it changes
+        self._voltage_reading = _constant(self._voltage)
+        self._temperature_reading = _constant(self._temperature)
 
     # -- lifecycle -------------------------------------------------------------------------------
     @property
@@ -129,6 +132,9 @@ class SimArmBus(ArmBus):
     @property
     def motor_currents(self) -> np.ndarray:
         """Current the motors drive now, A (7,): the goal while torque is on and no error, else 0."""
+        return self._motor_currents.copy()
+
+    def _currents_now(self) -> np.ndarray:
         if not self._torque_on:
             return np.zeros(N_JOINTS)
         return self.goal_currents * (np.asarray(self._hw_error) == 0)
@@ -177,10 +183,11 @@ class SimArmBus(ArmBus):
         if faults.stall is not None and t >= faults.stall[0] and hasattr(self.clock, "advance"):
             self.clock.advance(faults.stall[1])
             t = self.clock.now()
-        with self.plant.lock:
-            self.plant.advance_to(t)
-            q = self.plant.joint_positions()
-            dq = self.plant.joint_velocities()
+        plant = self.plant
+        with plant.lock:
+            plant.advance_to(t)
+            q = plant.joint_positions()
+            dq = plant.joint_velocities()
         if faults.encoder_offset is not None and t >= faults.encoder_offset[0]:
             q[faults.encoder_offset[1]] += faults.encoder_offset[2]
         if faults.velocity_spike is not None and t >= faults.velocity_spike[0]:
@@ -191,23 +198,19 @@ class SimArmBus(ArmBus):
                 self._hw_error[joint] = int(bits)
                 self._apply()  # a shutdown error cuts that motor's torque
         profile = self.profile
-        q = profile.counts_to_q(profile.q_to_counts(q))
-        dq = profile.counts_to_dq(profile.dq_to_counts(dq))
+        q = profile.quantise_q(q)
+        dq = profile.quantise_dq(dq)
         if faults._on(faults.nan_state_from, t):
             q = np.full(N_JOINTS, np.nan)
-        current = self.motor_currents
-        voltage = self._voltage
+        voltage = self._voltage_reading
         if faults.input_voltage is not None and t >= faults.input_voltage[0]:
-            voltage = faults.input_voltage[1]
+            voltage = _constant(faults.input_voltage[1])
         self._last_read_failed = False
-        return ArmState(
-            t=t,
-            q=q,
-            dq=dq,
-            current=current,
-            hardware_error=tuple(self._hw_error),
-            input_voltage=np.full(N_JOINTS, voltage),
-            temperature=np.full(N_JOINTS, self._temperature),
+        # the backend is the boundary: its arrays are fresh float64 (7,) (currents and readings
+        # read-only and replaced, never written), so the state takes them without a copy
+        return ArmState.trusted(
+            float(t), q, dq, self._motor_currents, tuple(self._hw_error), voltage,
+            self._temperature_reading,
         )
 
     def write_currents(self, current: np.ndarray) -> None:
@@ -220,7 +223,7 @@ class SimArmBus(ArmBus):
         if self.faults._on(self.faults.bus_dead_from, self.clock.now()):
             raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
         current = np.asarray(current, dtype=float)
-        if current.shape != (N_JOINTS,) or not np.all(np.isfinite(current)):
+        if current.shape != (N_JOINTS,) or not np.isfinite(current).all():
             raise ValueError(f"goal currents must be 7 finite values in A, got {current!r}")
         self._goal_counts = self.profile.current_to_counts(current)
         self._apply()
@@ -228,7 +231,10 @@ class SimArmBus(ArmBus):
     # -- internals -------------------------------------------------------------------------------
     def _apply(self) -> None:
         """Motor torque = goal current (quantised, clamped) x true torque constant, if torque on."""
-        torque = self.motor_currents * self._kt_true
+        currents = self._currents_now()
+        currents.flags.writeable = False
+        self._motor_currents = currents
+        torque = currents * self._kt_true
         weak = self.faults.weak_motors
         if weak is not None and self.clock.now() >= weak[0]:
             torque = torque * weak[1]
@@ -238,6 +244,13 @@ class SimArmBus(ArmBus):
     def _require_open(self) -> None:
         if not self._open:
             raise PortError("sim bus is not open")
+
+
+def _constant(value: float) -> np.ndarray:
+    """A read-only reading of ``value`` on every joint (shared by the states that report it)."""
+    reading = np.full(N_JOINTS, float(value))
+    reading.flags.writeable = False
+    return reading
 
 
 class SimForceSensor(ForceSensor):

@@ -128,7 +128,8 @@ def wrench_to_counts(
         if rng is None:
             raise ValueError("noise_counts > 0 needs an rng (np.random.default_rng(seed))")
         raw = raw + rng.normal(0.0, noise_counts, 6)
-    return np.clip(np.rint(raw), 0, profile.max_count).astype(np.int64)
+    # np.minimum(np.maximum()) is np.clip without its wrapper's cost
+    return np.minimum(np.maximum(np.rint(raw), 0.0), profile.max_count).astype(np.int64)
 
 
 def counts_to_wrench(counts, zero, profile: DynPickProfile, sensitivity=None) -> np.ndarray:
@@ -214,17 +215,17 @@ class WrenchConverter:
         return tuple(flags.tolist())
 
     def sample(self, t: float, counts) -> WrenchSample:
-        wrench = counts_to_wrench(counts, self.zero, self.profile, self.sensitivity)
+        """The sample of one record's six raw counts (a sequence or an int array)."""
+        counts = np.asarray(counts)
+        if counts.dtype.kind != "i":  # whole numbers in another type: raw stays ints
+            counts = counts.astype(np.int64)
+        wrench = (counts - self.zero) / self.sensitivity  # counts_to_wrench, inlined
         force = self.rotation @ wrench[:3]
         torque = self.rotation @ wrench[3:]
         if self._has_offset:
             torque = torque + cross3(self.offset, force)
-        return WrenchSample(
-            t=t,
-            force=force,
-            torque=torque,
-            saturated=self.saturated(counts),
-            raw=tuple(int(c) for c in counts),
+        return WrenchSample.trusted(
+            float(t), force, torque, self.saturated(counts), tuple(counts.tolist())
         )
 
 
