@@ -9,8 +9,9 @@ written beside the loop:
 * on hardware (:meth:`Recorder.start_writer`) by a writer thread that drains the rows while the
   loop sleeps: the loop says until when it is idle (``commit(idle_until=...)``, the next deadline
   minus a guard) and the writer stops before that, so it never holds the interpreter when the
-  loop wakes. If the loop leaves no idle time for half a flush interval, the writer drains anyway:
-  durability comes first.
+  loop wakes (and the interpreter's switch interval is 0.2 ms meanwhile, so it would let go
+  within that). If the rows wait more than half a flush interval for idle time, the writer
+  drains anyway: durability comes first.
 
 Either way the file is flushed to the operating system at least every ``flush_interval`` s of wall
 time (0.1 s), on every event and on close, so Ctrl-C or a fault loses nothing (``close`` drains
@@ -86,7 +87,9 @@ from crane_hil.recording.topics import (  # noqa: F401 - re-exported: the record
 #: rows encoded per batch in simulated time
 BATCH_ROWS = 256
 #: rows the writer thread encodes per hold of the lock
-_THREAD_BATCH = 4
+_THREAD_BATCH = 2
+#: the interpreter's thread switch interval while a writer thread runs, s
+_SWITCH_INTERVAL_S = 2e-4
 
 #: MCAP file magic (8 bytes) at both ends of a finished file
 _MAGIC = b"\x89MCAP0\r\n"
@@ -308,6 +311,11 @@ class Recorder:
         self._now = now
         self._guard = float(guard_s)
         self._stop_writer = False
+        self._caught_up = time.monotonic()
+        # the writer must let go of the interpreter within a fraction of a period when the loop
+        # wakes (the default 5 ms switch interval is 2.5 periods); restored by close()
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, _SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._writer_loop, name="crane-hil-recorder", daemon=True)
         self._thread.start()
 
@@ -322,14 +330,17 @@ class Recorder:
                     return
                 while self._encoded < rows.committed:
                     idle = self._now() < self._idle_until - self._guard
-                    overdue = time.monotonic() - self._last_flush >= patience
+                    overdue = time.monotonic() - self._caught_up >= patience
                     if not (idle or overdue):
                         break
                     with self._lock:
                         self._drain(min(rows.committed, self._encoded + _THREAD_BATCH))
+                        if self._encoded >= rows.committed:
+                            self._caught_up = time.monotonic()
                         self._flush_if_due()
                 with self._lock:
                     if self._encoded >= rows.committed:
+                        self._caught_up = time.monotonic()
                         self._flush_if_due()
         except BaseException as exc:  # surfaced by close(); the loop itself goes on
             self._writer_error = exc
@@ -342,6 +353,7 @@ class Recorder:
         self._wake.set()
         thread.join()
         self._thread = None
+        sys.setswitchinterval(self._switch_interval)
         if self._writer_error is not None:
             error, self._writer_error = self._writer_error, None
             raise RecordingError(f"recording {self.path}: the writer failed: {error}") from error
