@@ -210,8 +210,8 @@ class ArmProfile:
     def current_to_counts(self, amps) -> np.ndarray:
         """A -> Goal Current counts (rounded, clamped at +-Current Limit counts)."""
         c = np.rint(self.directions * np.asarray(amps, dtype=float) / self.current_units)
-        c = np.clip(c, -self.current_limit_counts, self.current_limit_counts)
-        return c.astype(np.int64)
+        limit = self.current_limit_counts
+        return np.minimum(np.maximum(c, -limit), limit).astype(np.int64)
     _negative_current_limits: np.ndarray = field(init=False, repr=False)
 
 
