@@ -45,6 +45,10 @@ class MotorHardwareError(TransportError):
     """A motor reports a hardware error (Alert bit / Hardware Error Status register)."""
 
 
+class StaleStateError(TransportError):
+    """write_currents was called after a failed read_state (the command would be stale)."""
+
+
 class SensorTimeoutError(TransportError):
     """The force sensor did not deliver a complete record within its deadline."""
 

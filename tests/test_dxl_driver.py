@@ -11,10 +11,10 @@ from contract_arm_bus import ArmBusContract, BackendHandle
 from test_dxl_plant import DecoupledPlant
 
 from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
-from crane_hil.errors import MotorModelMismatchError, PortError
+from crane_hil.errors import MotorModelMismatchError, PortError, StaleStateError
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.transport import create_arm_bus
-from crane_hil.transport.dynamixel.bus import DynamixelArmBus, StaleStateError, WatchdogTrippedError
+from crane_hil.transport.dynamixel.bus import DynamixelArmBus, WatchdogTrippedError
 
 ARM = load_arm_profile("crane_x7")
 # the emulator thread shares the GIL with the SDK's busy-wait; generous margins keep tests stable

@@ -40,14 +40,11 @@ start, and events (start, faults, watchdog trips, stop) are reported with their 
 from __future__ import annotations
 
 import collections
-import contextlib
 import errno
 import os
 import select
-import termios
 import threading
 import time
-import tty
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -64,6 +61,7 @@ from crane_hil.emulator.faults import (
     Fault,
     parse_fault,
 )
+from crane_hil.emulator.server import PtyServer
 from crane_hil.emulator.truth import TruthSample
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
@@ -81,7 +79,7 @@ class TruthSink(Protocol):
     def on_event(self, t: float, kind: str, message: str, data: dict[str, Any]) -> None: ...
 
 
-class DynamixelBusEmulator:
+class DynamixelBusEmulator(PtyServer):
     """Seven emulated motors on a pty. ``start()`` returns the slave path for the client.
 
     plant: the physics (a :class:`~crane_hil.sim.interface.Plant`); it is reset to ``q0`` (rad,
@@ -94,6 +92,9 @@ class DynamixelBusEmulator:
     ``events`` keeps every reported event as (t, kind, message, data), t on the run clock.
     """
 
+    thread_name = "dxl-bus-emulator"
+    raw_master = True
+
     def __init__(self, plant: Plant, profile: str | ArmProfile = "crane_x7",
                  stuff_replies: bool = True, wire_time: bool = False, baud: int = 3_000_000,
                  lockstep: bool = False, period: float = 0.002, faults: tuple[Fault, ...] = (),
@@ -101,6 +102,7 @@ class DynamixelBusEmulator:
                  hold_until_torque: bool = True, truth: TruthSink | None = None,
                  truth_period: float | None = None,
                  sensor_faults: Callable[[Fault], None] | None = None) -> None:
+        super().__init__()
         self.plant = plant
         self.arm = load_arm_profile(profile) if isinstance(profile, str) else profile
         self.stuff_replies = stuff_replies
@@ -128,11 +130,6 @@ class DynamixelBusEmulator:
         self.events: collections.deque[tuple[float, str, str, dict]] = collections.deque(
             maxlen=1000)
         self.stats = collections.Counter()
-        self._master: int | None = None
-        self._slave: int | None = None
-        self._path: str | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._t0 = 0.0
         self._plant_t0 = 0.0
         self._run_origin: float | None = None   # emulator clock at the first torque enable
@@ -146,25 +143,15 @@ class DynamixelBusEmulator:
         self._torques = np.zeros(self.arm.n_joints)
         self.error: BaseException | None = None
 
-    # -- lifecycle ---------------------------------------------------------------------------
-    @property
-    def path(self) -> str | None:
-        return self._path
+    # -- lifecycle (start/stop: PtyServer) -------------------------------------------------
 
     @property
     def disconnected(self) -> bool:
         """True once a ``disconnect`` fault closed the pty."""
         return self._disconnected
 
-    def start(self) -> str:
-        """Open the pty, reset the plant, start serving; returns the slave path ("/dev/pts/N")."""
-        if self._thread is not None:
-            return self._path  # type: ignore[return-value]
-        master, slave = os.openpty()
-        tty.setraw(slave, termios.TCSANOW)
-        tty.setraw(master, termios.TCSANOW)
-        self._master, self._slave = master, slave
-        self._path = os.ttyname(slave)
+    def _before_serving(self) -> None:
+        """Reset the plant and the motors' clocks (``start()`` then serves on the pty)."""
         with self.plant.lock:
             if self.reset_plant:
                 self.plant.reset(self.q0)
@@ -177,33 +164,9 @@ class DynamixelBusEmulator:
             motor.last_instruction_at = now
             motor.tick_origin = now
         self._refresh_present(now)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name="dxl-bus-emulator", daemon=True)
-        self._thread.start()
-        return self._path
 
-    def stop(self) -> None:
-        """Stop serving and close the pty (a ``stop`` event goes to the truth sink). Idempotent."""
-        if self._thread is not None:
-            self._stop.set()
-            self._thread.join(timeout=2.0)
-            self._thread = None
-            self._emit("stop", "emulator stopped", ticks=self.ticks)
-        self._close_pty()
-
-    def _close_pty(self) -> None:
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-        self._master = self._slave = None
-
-    def __enter__(self) -> DynamixelBusEmulator:
-        self.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
+    def _after_serving(self) -> None:
+        self._emit("stop", "emulator stopped", ticks=self.ticks)  # to the truth sink
 
     # -- clocks and physics ------------------------------------------------------------------
     def now(self) -> float:
@@ -387,7 +350,7 @@ class DynamixelBusEmulator:
                     motor.set_input_voltage(fault.volts)
         elif fault.kind == "disconnect":
             self._disconnected = True
-            self._close_pty()
+            self._close_endpoint()
         elif fault.kind in SENSOR_KINDS and self.sensor_faults is not None:
             self.sensor_faults(fault)
         self._emit("fault", f"fault injected: {fault.describe()}", fault=fault.describe())

@@ -9,16 +9,16 @@ element as the serial emulator (offset, noise, quantisation, faults).
 from __future__ import annotations
 
 import contextlib
-import threading
 
 import can
 
 from crane_hil.emulator.dynpick_serial import DynPickSensingElement, WrenchSource
+from crane_hil.emulator.server import EmulatorServer
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.transport.dynpick.protocol import encode_can_payloads
 
 
-class DynPickCanEmulator:
+class DynPickCanEmulator(EmulatorServer):
     """DynPick CAN device. ``start()`` opens its own bus and returns the ``INTERFACE:CHANNEL`` spec
     a driver connects to; ``stop()`` ends it. Give each test its own channel name: python-can's
     virtual channels are global to the process.
@@ -27,6 +27,8 @@ class DynPickCanEmulator:
     seed, sensitivity: see :class:`DynPickSensingElement`. ``requests`` / ``zero_requests`` count
     what the emulator was asked.
     """
+
+    thread_name = "dynpick-can-emulator"
 
     def __init__(
         self,
@@ -39,6 +41,7 @@ class DynPickCanEmulator:
         seed: int = 0,
         sensitivity=None,
     ) -> None:
+        super().__init__()
         self.profile = (
             profile if isinstance(profile, DynPickProfile) else load_dynpick_profile(profile)
         )
@@ -54,53 +57,37 @@ class DynPickCanEmulator:
         self.zero_requests = 0
         self._last_frames: list[can.Message] | None = None
         self._bus: can.BusABC | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     @property
     def channel_spec(self) -> str:
         return f"{self.interface}:{self.channel}"
 
-    def start(self) -> str:
-        if self._thread is None:
-            mask = 0x1FFFFFFF if self.layout.is_extended_id else 0x7FF
-            self._bus = can.Bus(
-                interface=self.interface,
-                channel=self.channel,
-                ignore_config=True,
-                receive_own_messages=False,
-                can_filters=[
-                    {
-                        "can_id": self.layout.request_id,
-                        "can_mask": mask,
-                        "extended": self.layout.is_extended_id,
-                    }
-                ],
-            )
-            self._stop.clear()
-            self._thread = threading.Thread(
-                target=self._serve, name="dynpick-can-emulator", daemon=True
-            )
-            self._thread.start()
+    @property
+    def endpoint(self) -> str:
         return self.channel_spec
 
-    def stop(self) -> None:
-        """Stop answering and shut the bus down (after the thread: no recv on a closed bus)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+    def _open_endpoint(self) -> None:
+        mask = 0x1FFFFFFF if self.layout.is_extended_id else 0x7FF
+        self._bus = can.Bus(
+            interface=self.interface,
+            channel=self.channel,
+            ignore_config=True,
+            receive_own_messages=False,
+            can_filters=[
+                {
+                    "can_id": self.layout.request_id,
+                    "can_mask": mask,
+                    "extended": self.layout.is_extended_id,
+                }
+            ],
+        )
+
+    def _close_endpoint(self) -> None:
+        """Shut the bus down (the base stops the thread first: no recv on a closed bus)."""
         if self._bus is not None:
             with contextlib.suppress(Exception):
                 self._bus.shutdown()
             self._bus = None
-
-    def __enter__(self) -> DynPickCanEmulator:
-        self.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def inject(self, kind: str, **options) -> None:
         """Fault hook: "silent", "freeze", "saturate" (axis, level), "garble" (count): a garbled

@@ -16,17 +16,16 @@ bytes after configuration commands, without their content); ``S`` streams at ``s
 from __future__ import annotations
 
 import collections
-import contextlib
 import errno
 import os
 import select
 import threading
 import time
-import tty
 from collections.abc import Callable
 
 import numpy as np
 
+from crane_hil.emulator.server import PtyServer
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.sim.interface import Plant
 from crane_hil.transport.dynpick.protocol import (
@@ -164,7 +163,7 @@ class DynPickSensingElement:
         return frame[:12] + b"\r\n"
 
 
-class DynPickSerialEmulator:
+class DynPickSerialEmulator(PtyServer):
     """A WEF-6A200 on a pty. ``start()`` returns the slave path a driver opens; ``stop()`` ends it.
 
     plant: a :class:`Plant` or a callable giving the sensor-frame wrench (6,). noise_counts,
@@ -173,6 +172,9 @@ class DynPickSerialEmulator:
     (some models do not). temperature: degC for ``T``. stream_rate_hz: records/s after ``S``.
     ``received`` counts the commands seen (e.g. ``"O"``).
     """
+
+    thread_name = "dynpick-serial-emulator"
+    blocking_master = False
 
     def __init__(
         self,
@@ -187,6 +189,7 @@ class DynPickSerialEmulator:
         temperature: float = 25.0,
         stream_rate_hz: float = 1000.0,
     ) -> None:
+        super().__init__()
         self.profile = (
             profile if isinstance(profile, DynPickProfile) else load_dynpick_profile(profile)
         )
@@ -203,49 +206,6 @@ class DynPickSerialEmulator:
         self._record_number = 0
         self._last_frame: bytes | None = None
         self._pending_digit: str | None = None
-        self._master: int | None = None
-        self._slave: int | None = None
-        self._path: str | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    @property
-    def path(self) -> str | None:
-        return self._path
-
-    def start(self) -> str:
-        """Open the pty and start answering; returns the device path (e.g. ``/dev/pts/3``)."""
-        if self._thread is not None:
-            return self._path  # type: ignore[return-value]
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        os.set_blocking(master, False)
-        self._master, self._slave, self._path = master, slave, os.ttyname(slave)
-        self._stop.clear()
-        self._thread = threading.Thread(
-            target=self._serve, name="dynpick-serial-emulator", daemon=True
-        )
-        self._thread.start()
-        return self._path
-
-    def stop(self) -> None:
-        """Stop answering and close the pty. Idempotent."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-        self._master = self._slave = None
-
-    def __enter__(self) -> DynPickSerialEmulator:
-        self.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def inject(self, kind: str, **options) -> None:
         """Fault hook: see :meth:`DynPickSensingElement.inject` ("silent", "freeze", "saturate",

@@ -10,6 +10,11 @@ Lifecycle (all backends):
 * ``close()`` leaves it safe again (arm: goal current 0, torque off, watchdog cleared) and releases
   the port; it is idempotent and never raises for a device that is already gone;
 * both are context managers (``with bus:`` opens and closes).
+
+The shared logic lives here, as python-can's ``BusABC`` keeps it: ``open()``/``close()`` are
+idempotent and call the backend's ``_connect()``/``_disconnect()``; ``_require_open()``, the
+refusal to write after a failed read (``_require_fresh_state()``, with the backend setting
+``_stale``) and the tare's argument check are written once.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ import abc
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from crane_hil.errors import ConfigError, PortError, StaleStateError
 
 N_JOINTS = 7
 
@@ -136,14 +143,41 @@ class ArmBus(abc.ABC):
 
     #: backend name in the registry, e.g. "sim" or "dynamixel"
     name: str = "abstract"
+    #: True from a failed read_state until a read succeeds; write_currents refuses meanwhile
+    _stale: bool = False
 
-    @abc.abstractmethod
     def open(self) -> None:
-        """Connect, check the motors and leave them torque-off with goal current 0."""
+        """Connect, check the motors and leave them torque-off with goal current 0. Idempotent."""
+        if not self.is_open:
+            self._connect()
 
-    @abc.abstractmethod
     def close(self) -> None:
         """Goal current 0, torque off, release the port. Idempotent; never raises for a gone device."""
+        if self.is_open:
+            self._disconnect()
+
+    @abc.abstractmethod
+    def _connect(self) -> None:
+        """The backend's open (called only while not open)."""
+
+    @abc.abstractmethod
+    def _disconnect(self) -> None:
+        """The backend's close (called only while open); must not raise for a gone device."""
+
+    @property
+    def where(self) -> str:
+        """How messages name this bus (the port, for a real one)."""
+        return f"{self.name} bus"
+
+    def _require_open(self) -> None:
+        if not self.is_open:
+            raise PortError(f"{self.where}: the arm bus is not open")
+
+    def _require_fresh_state(self) -> None:
+        """No command after a failed read: it would be computed from a stale state."""
+        if self._stale:
+            raise StaleStateError(f"{self.where}: refusing to write currents: the last read_state "
+                                  "failed; a successful read must come first")
 
     @abc.abstractmethod
     def read_state(self) -> ArmState:
@@ -189,13 +223,32 @@ class ForceSensor(abc.ABC):
 
     name: str = "abstract"
 
-    @abc.abstractmethod
     def open(self) -> None:
-        """Connect and start delivering samples."""
+        """Connect and start delivering samples. Idempotent."""
+        if not self.is_open:
+            self._connect()
+
+    def close(self) -> None:
+        """Stop streaming and release the port. Idempotent; never raises for a gone device."""
+        if self.is_open:
+            self._disconnect()
 
     @abc.abstractmethod
-    def close(self) -> None:
-        """Stop streaming and release the port. Idempotent."""
+    def _connect(self) -> None:
+        """The backend's open (called only while not open)."""
+
+    @abc.abstractmethod
+    def _disconnect(self) -> None:
+        """The backend's close (called only while open)."""
+
+    @property
+    def where(self) -> str:
+        """How messages name this sensor (its port, for a real one)."""
+        return f"{self.name} force sensor"
+
+    def _require_open(self) -> None:
+        if not self.is_open:
+            raise PortError(f"{self.where} is not open")
 
     @abc.abstractmethod
     def read(self) -> WrenchSample:
@@ -204,9 +257,15 @@ class ForceSensor(abc.ABC):
         Raises :class:`~crane_hil.errors.SensorTimeoutError` if none arrives within the deadline.
         """
 
-    @abc.abstractmethod
     def tare(self, samples: int = 100) -> None:
         """Average ``samples`` readings at rest and subtract them from then on."""
+        if samples < 1:
+            raise ConfigError(f"tare needs at least 1 sample, got {samples}")
+        self._tare(samples)
+
+    @abc.abstractmethod
+    def _tare(self, samples: int) -> None:
+        """The backend's tare over ``samples`` (>= 1) readings."""
 
     @property
     @abc.abstractmethod

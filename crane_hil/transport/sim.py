@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from crane_hil.clock import Clock
-from crane_hil.errors import BusTimeoutError, PortError, SensorTimeoutError, TransportError
+from crane_hil.errors import BusTimeoutError, SensorTimeoutError, TransportError
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
@@ -106,11 +106,11 @@ class SimArmBus(ArmBus):
         self._voltage = float(input_voltage)
         self._temperature = float(temperature)
         self.faults = faults or SimFaults()
-        self._open = False
+        self._opened = False
         self._torque_on = False
         self._goal_counts = np.zeros(N_JOINTS, dtype=np.int64)
         self._hw_error = [0] * N_JOINTS
-        self._last_read_failed = False
+        self._stale = False
         self._motor_currents = np.zeros(N_JOINTS)  # kept by _apply, the one place it changes
         self._voltage_reading = _constant(self._voltage)
         self._temperature_reading = _constant(self._temperature)
@@ -118,7 +118,7 @@ class SimArmBus(ArmBus):
     # -- lifecycle -------------------------------------------------------------------------------
     @property
     def is_open(self) -> bool:
-        return self._open
+        return self._opened
 
     @property
     def torque_enabled(self) -> tuple[bool, ...]:
@@ -139,19 +139,17 @@ class SimArmBus(ArmBus):
             return np.zeros(N_JOINTS)
         return self.goal_currents * (np.asarray(self._hw_error) == 0)
 
-    def open(self) -> None:
+    def _connect(self) -> None:
         self._goal_counts[:] = 0
         self._torque_on = False
         self._apply()
-        self._open = True
+        self._opened = True
 
-    def close(self) -> None:
-        if not self._open:
-            return
+    def _disconnect(self) -> None:
         self._goal_counts[:] = 0
         self._torque_on = False
         self._apply()
-        self._open = False
+        self._opened = False
 
     def enable_torque(self) -> None:
         self._require_open()
@@ -173,10 +171,10 @@ class SimArmBus(ArmBus):
         t = self.clock.now()
         faults = self.faults
         if faults._on(faults.bus_dead_from, t):
-            self._last_read_failed = True
+            self._stale = True
             raise BusTimeoutError("sim bus: no status packet (injected: bus dead)")
         if faults._drop(t) and faults._drop(t):  # the retry within the period is lost too
-            self._last_read_failed = True
+            self._stale = True
             raise BusTimeoutError(
                 "sim bus: no status packet, also on the retry (injected: dropped replies)"
             )
@@ -205,7 +203,7 @@ class SimArmBus(ArmBus):
         voltage = self._voltage_reading
         if faults.input_voltage is not None and t >= faults.input_voltage[0]:
             voltage = _constant(faults.input_voltage[1])
-        self._last_read_failed = False
+        self._stale = False
         # the backend is the boundary: its arrays are fresh float64 (7,) (currents and readings
         # read-only and replaced, never written), so the state takes them without a copy
         return ArmState.trusted(
@@ -215,11 +213,7 @@ class SimArmBus(ArmBus):
 
     def write_currents(self, current: np.ndarray) -> None:
         self._require_open()
-        if self._last_read_failed:
-            raise TransportError(
-                "sim bus: refusing to write goal currents after a failed read "
-                "(the command would be stale)"
-            )
+        self._require_fresh_state()
         if self.faults._on(self.faults.bus_dead_from, self.clock.now()):
             raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
         current = np.asarray(current, dtype=float)
@@ -240,10 +234,6 @@ class SimArmBus(ArmBus):
             torque = torque * weak[1]
         with self.plant.lock:
             self.plant.apply_joint_torques(torque)
-
-    def _require_open(self) -> None:
-        if not self._open:
-            raise PortError("sim bus is not open")
 
 
 def _constant(value: float) -> np.ndarray:
@@ -283,18 +273,18 @@ class SimForceSensor(ForceSensor):
         self._converter = WrenchConverter(self.profile, rotation=mounting_rotation)
         self.faults = faults or SimFaults()
         self.timeout = float(timeout)
-        self._open = False
+        self._opened = False
         self._last: WrenchSample | None = None
 
     @property
     def is_open(self) -> bool:
-        return self._open
+        return self._opened
 
-    def open(self) -> None:
-        self._open = True
+    def _connect(self) -> None:
+        self._opened = True
 
-    def close(self) -> None:
-        self._open = False
+    def _disconnect(self) -> None:
+        self._opened = False
 
     def raw_counts(self) -> np.ndarray:
         """One raw record's counts (6,) as the sensor would send them now."""
@@ -309,14 +299,11 @@ class SimForceSensor(ForceSensor):
             counts[saturate[1]] = self.profile.max_count
         return counts
 
-    def tare(self, samples: int = 100) -> None:
-        if samples < 1:
-            raise ValueError("tare needs at least one sample")
+    def _tare(self, samples: int) -> None:
         self._converter.set_zero(np.mean([self.raw_counts() for _ in range(samples)], axis=0))
 
     def read(self) -> WrenchSample:
-        if not self._open:
-            raise PortError("sim force sensor is not open")
+        self._require_open()
         t = self.clock.now()
         if self.faults._on(self.faults.sensor_silent_from, t):
             raise SensorTimeoutError(

@@ -72,10 +72,6 @@ SDK_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 
              1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
 
-class StaleStateError(TransportError):
-    """write_currents was called after a failed read_state (the command would be stale)."""
-
-
 class WatchdogTrippedError(TransportError):
     """A motor's Bus Watchdog tripped: it ignores goal writes until the watchdog is cleared."""
 
@@ -258,7 +254,7 @@ class DynamixelArmBus(ArmBus):
         self._ids = list(self.arm.ids)
         self._port: BoundedPortHandler | None = None
         self._ph = sdk.PacketHandler(2.0)
-        self._open = False
+        self._opened = False
         self._stale = False
         self._fatal: TransportError | None = None
         self._fast = False
@@ -304,7 +300,11 @@ class DynamixelArmBus(ArmBus):
     # -- properties --------------------------------------------------------------------------
     @property
     def is_open(self) -> bool:
-        return self._open
+        return self._opened
+
+    @property
+    def where(self) -> str:
+        return self.port_name
 
     @property
     def firmware_versions(self) -> dict[int, int]:
@@ -321,10 +321,8 @@ class DynamixelArmBus(ArmBus):
         return self._fast
 
     # -- lifecycle ---------------------------------------------------------------------------
-    def open(self) -> None:
+    def _connect(self) -> None:
         """Connect, check models, safe start (see module docstring). Torque stays off."""
-        if self._open:
-            return
         margin = self.timeout_margin_ms
         if margin is None:
             margin = loop_margin_ms(self.port_name, self.period)
@@ -337,7 +335,7 @@ class DynamixelArmBus(ArmBus):
         except BaseException:
             self._release()
             raise
-        self._open = True
+        self._opened = True
         self._stale = False
         self._fatal = None
         self._next_poll = 0.0
@@ -394,10 +392,10 @@ class DynamixelArmBus(ArmBus):
                  self._ph.getTxRxResult(comm))
         return False
 
-    def close(self) -> None:
-        """Goal current 0, torque off, watchdog cleared, port released. Idempotent, never raises."""
+    def _disconnect(self) -> None:
+        """Goal current 0, torque off, watchdog cleared, port released. Never raises."""
         if self._port is None:
-            self._open = False
+            self._opened = False
             return
         self._port.is_using = False  # a transaction cut short (Ctrl-C) must not block these
         try:
@@ -417,7 +415,7 @@ class DynamixelArmBus(ArmBus):
 
     def _release(self) -> None:
         port, self._port = self._port, None
-        self._open = False
+        self._opened = False
         if port is not None and port.is_open:
             with contextlib.suppress(Exception):
                 port.closePort()
@@ -443,9 +441,7 @@ class DynamixelArmBus(ArmBus):
         self._require_open()
         if self._fatal is not None:
             raise self._fatal
-        if self._stale:
-            raise StaleStateError(f"{self.port_name}: refusing to write currents: the last "
-                                  f"read_state failed; a successful read must come first")
+        self._require_fresh_state()
         amps = np.asarray(current, dtype=float)
         if amps.shape != self._shape:
             raise ValueError(f"current must be {len(self._ids)} finite values in A, got {amps!r}")
@@ -690,7 +686,3 @@ class DynamixelArmBus(ArmBus):
             text = self._ph.getRxPacketError(error & 0x7F)
             raise TransportError(f"{self.port_name}: ID {dxl_id}: {what}: {text} "
                                  f"(0x{error & 0x7F:02X})")
-
-    def _require_open(self) -> None:
-        if not self._open or self._port is None:
-            raise PortError(f"{self.port_name}: the arm bus is not open")

@@ -18,12 +18,11 @@ import contextlib
 import time
 
 import can
-import numpy as np
 
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
-from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
-from crane_hil.transport.base import ForceSensor, WrenchSample
-from crane_hil.transport.dynpick.protocol import WrenchConverter, decode_can_payload
+from crane_hil.profiles.dynpick import DynPickProfile
+from crane_hil.transport.dynpick.base import DynPickSensor, load_profile
+from crane_hil.transport.dynpick.protocol import decode_can_payload
 
 SPEC_FORM = "INTERFACE:CHANNEL (e.g. socketcan:can0, pcan:PCAN_USBBUS1, virtual:crane-ft)"
 
@@ -39,7 +38,7 @@ def parse_channel_spec(spec: str) -> tuple[str, str]:
     return interface, channel
 
 
-class DynPickCanSensor(ForceSensor):
+class DynPickCanSensor(DynPickSensor):
     """DynPick six-axis sensor on a CAN bus (layout from the profile; hypothetical, see module doc).
 
     channel_spec: ``INTERFACE:CHANNEL``. timeout: s, deadline of one ``read()`` (default 10 ms, two
@@ -59,29 +58,20 @@ class DynPickCanSensor(ForceSensor):
         mounting_offset=(0.0, 0.0, 0.0),
         bus: can.BusABC | None = None,
     ) -> None:
-        self.profile = (
-            profile if isinstance(profile, DynPickProfile) else load_dynpick_profile(profile)
-        )
-        if self.profile.can is None:
+        profile = load_profile(profile)
+        if profile.can is None:
             raise ConfigError(
-                f"profile {self.profile.name!r} has no [can] layout; "
+                f"profile {profile.name!r} has no [can] layout; "
                 "the CAN driver needs a CAN profile (e.g. dynpick_can)"
             )
-        if not timeout > 0:
-            raise ConfigError(f"timeout must be > 0 s, got {timeout}")
+        super().__init__(profile, timeout, mounting_rotation, mounting_offset)
         self.interface, self.channel = parse_channel_spec(channel_spec)
         self.channel_spec = channel_spec
-        self.layout = self.profile.can
-        self.timeout = float(timeout)
-        self._converter = WrenchConverter(
-            self.profile, rotation=mounting_rotation, offset=mounting_offset
-        )
+        self.layout = profile.can
         self._given_bus = bus
         self._bus: can.BusABC | None = None
-        self.sensitivity_source = "profile"
         self.malformed_frames = 0
         self.stale_frames = 0
-        self.timeouts = 0
 
     @property
     def is_open(self) -> bool:
@@ -96,9 +86,11 @@ class DynPickCanSensor(ForceSensor):
             for i in self.layout.response_ids
         ]
 
-    def open(self) -> None:
-        if self._bus is not None:
-            return
+    @property
+    def where(self) -> str:
+        return f"CAN {self.channel_spec}"
+
+    def _connect(self) -> None:
         if self._given_bus is not None:
             self._bus = self._given_bus
             self._bus.set_filters(self.can_filters)
@@ -115,24 +107,17 @@ class DynPickCanSensor(ForceSensor):
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise PortError(f"cannot open CAN {self.channel_spec}: {exc}") from None
 
-    def close(self) -> None:
-        """Shut the bus down. Idempotent; never raises."""
+    def _disconnect(self) -> None:
+        """Shut the bus down; never raises."""
         bus, self._bus = self._bus, None
         if bus is not None:
             with contextlib.suppress(Exception):
                 bus.shutdown()
 
-    def read(self) -> WrenchSample:
-        """Request one sample and return it tared, in the base frame (SensorTimeoutError if the
-        response frames are not all in within ``timeout``)."""
-        t, counts = self.read_counts()
-        return self._converter.sample(t, counts)
-
-    def read_counts(self, timeout: float | None = None) -> tuple[float, tuple[int, ...]]:
-        """(host monotonic timestamp s, the six raw counts) of one requested sample, untared;
-        ``timeout`` (s) defaults to the constructor's."""
-        bus = self._require_open()
-        timeout = self.timeout if timeout is None else timeout
+    def _next_counts(self, timeout: float) -> tuple[float, tuple[int, ...]]:
+        """One requested sample: the request frame, then the response frames that make it up
+        (SensorTimeoutError if they are not all in within ``timeout``)."""
+        bus = self._can_bus()
         deadline = time.monotonic() + timeout
         while bus.recv(0.0) is not None:  # frames left from an earlier, timed-out request
             self.stale_frames += 1
@@ -170,32 +155,8 @@ class DynPickCanSensor(ForceSensor):
         counts = tuple(c for part in parts for c in part)
         return time.monotonic(), counts
 
-    def tare(self, samples: int = 100) -> None:
-        """Average ``samples`` readings at rest: those counts read as zero from now on."""
-        if samples < 1:
-            raise ConfigError(f"tare needs at least 1 sample, got {samples}")
-        total = np.zeros(6)
-        # at rest, before the loop: no deadline to keep, so a late sample is waited for
-        for _ in range(samples):
-            total += self.read_counts(max(self.timeout, 0.1))[1]
-        self._converter.set_zero(total / samples)
-
-    def hardware_zero(self) -> None:
-        """Send the profile's offset-reset frame ``hardware_zero_repeats`` times, 1 ms apart."""
-        self._require_open()
-        for i in range(self.profile.hardware_zero_repeats):
-            if i:
-                time.sleep(self.profile.hardware_zero_pause)
-            self._send(self.layout.zero_data)
-        self._converter.set_zero(np.full(6, float(self.profile.zero_count)))
-
-    @property
-    def sensitivity(self) -> np.ndarray:
-        return self._converter.sensitivity
-
-    @property
-    def zero_counts(self) -> np.ndarray:
-        return self._converter.zero
+    def _send_hardware_zero(self) -> None:
+        self._send(self.layout.zero_data)
 
     def _send(self, data: bytes) -> None:
         msg = can.Message(
@@ -205,11 +166,12 @@ class DynPickCanSensor(ForceSensor):
             check=True,
         )
         try:
-            self._require_open().send(msg, timeout=self.timeout)
+            self._can_bus().send(msg, timeout=self.timeout)
         except can.CanError as exc:
             raise PortError(f"CAN {self.channel_spec}: send failed: {exc}") from None
 
-    def _require_open(self) -> can.BusABC:
-        if self._bus is None:
-            raise PortError(f"CAN {self.channel_spec} is not open")
-        return self._bus
+    def _can_bus(self) -> can.BusABC:
+        bus = self._bus
+        if bus is None:
+            raise PortError(f"{self.where} is not open")
+        return bus

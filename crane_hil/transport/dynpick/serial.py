@@ -21,28 +21,19 @@ import contextlib
 import threading
 import time
 
-import numpy as np
 import serial
 
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
-from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
-from crane_hil.transport.base import ForceSensor, WrenchSample
-from crane_hil.transport.dynpick.protocol import (
-    RecordParser,
-    WrenchConverter,
-    parse_sensitivity_reply,
-)
+from crane_hil.profiles.dynpick import DynPickProfile
+from crane_hil.transport.dynpick.base import DynPickSensor, load_profile
+from crane_hil.transport.dynpick.protocol import RecordParser, parse_sensitivity_reply
 
 MODES = ("pipelined", "stream")
 _QUIET = 0.02  # s without a byte that ends a free-text reply (V)
 _READER_POLL = 0.05  # s: the reader thread's read timeout (bounds how long close() waits)
 
 
-
-#: per-record wait while taring at rest (not the loop's deadline), s
-TARE_TIMEOUT_S = 0.1
-
-class DynPickSerialSensor(ForceSensor):
+class DynPickSerialSensor(DynPickSensor):
     """DynPick six-axis sensor on a serial port.
 
     port: device path or pyserial URL. baud: None for the profile's (921600); otherwise one of the
@@ -56,6 +47,7 @@ class DynPickSerialSensor(ForceSensor):
     """
 
     name = "dynpick-serial"
+    hardware_zero_settle_s = 0.01
 
     def __init__(
         self,
@@ -70,14 +62,13 @@ class DynPickSerialSensor(ForceSensor):
         filter_points: int | None = None,
         setup_timeout: float = 0.2,
     ) -> None:
-        self.profile = (
-            profile if isinstance(profile, DynPickProfile) else load_dynpick_profile(profile)
-        )
-        if self.profile.transport != "serial":
+        profile = load_profile(profile)
+        if profile.transport != "serial":
             raise ConfigError(
-                f"profile {self.profile.name!r} is a {self.profile.transport} profile; "
+                f"profile {profile.name!r} is a {profile.transport} profile; "
                 "the serial driver needs a serial one (e.g. dynpick_wef6a200)"
             )
+        self.profile = profile
         if mode not in MODES:
             raise ConfigError(f"DynPick mode {mode!r}; allowed: {', '.join(MODES)}")
         self.baud = self.profile.baud if baud is None else int(baud)
@@ -91,17 +82,12 @@ class DynPickSerialSensor(ForceSensor):
         if filter_points is not None and filter_points not in self.profile.filter_points:
             allowed = ", ".join(map(str, self.profile.filter_points))
             raise ConfigError(f"DynPick filter_points {filter_points}; allowed: {allowed}")
+        super().__init__(profile, timeout, mounting_rotation, mounting_offset)
         self.port = port
         self.mode = mode
-        self.timeout = float(timeout)
         self.setup_timeout = float(setup_timeout)
         self.use_sensor_sensitivities = use_sensor_sensitivities
         self.requested_filter_points = filter_points
-        self._rotation = np.eye(3) if mounting_rotation is None else mounting_rotation
-        self._offset = mounting_offset
-        self._converter = WrenchConverter(
-            self.profile, rotation=self._rotation, offset=self._offset
-        )
         self._serial: serial.SerialBase | None = None
         self._parser = RecordParser(max_count=self.profile.max_count)
         self._cond = threading.Condition()
@@ -114,9 +100,7 @@ class DynPickSerialSensor(ForceSensor):
         self._request_lost = False
         self._error: BaseException | None = None
         self.version = ""
-        self.sensitivity_source = "profile"
         self.filter_points: int | None = None
-        self.timeouts = 0
         self.skipped_records = 0
 
     # --- lifecycle ---
@@ -124,10 +108,12 @@ class DynPickSerialSensor(ForceSensor):
     def is_open(self) -> bool:
         return self._serial is not None
 
-    def open(self) -> None:
+    @property
+    def where(self) -> str:
+        return f"DynPick port {self.port}"
+
+    def _connect(self) -> None:
         """Open the port, stop a stream left running, read ``V`` and ``p``, start sampling."""
-        if self._serial is not None:
-            return
         try:
             self._serial = serial.serial_for_url(
                 self.port,
@@ -160,10 +146,7 @@ class DynPickSerialSensor(ForceSensor):
             sensitivity = parse_sensitivity_reply(port.read_until(b"\n"))
             self._flush_stray()
             if sensitivity is not None:
-                self._converter = WrenchConverter(
-                    self.profile, sensitivity, self._rotation, self._offset
-                )
-                self.sensitivity_source = "sensor"
+                self._use_sensitivity(sensitivity)
         if self.requested_filter_points is not None:
             self._write(f"{self.requested_filter_points}F".encode("ascii"))
             self._flush_stray()
@@ -180,12 +163,10 @@ class DynPickSerialSensor(ForceSensor):
         self._thread.start()
         self._write(b"S" if self.mode == "stream" else b"R")
 
-    def close(self) -> None:
-        """Stop the reader, send ``E`` in stream mode, release the port. Idempotent; never raises
-        for a port that is gone."""
+    def _disconnect(self) -> None:
+        """Stop the reader, send ``E`` in stream mode, release the port. Never raises for a port
+        that is gone."""
         port, self._serial = self._serial, None
-        if port is None:
-            return
         self._stop.set()
         with contextlib.suppress(Exception):
             port.cancel_read()
@@ -199,53 +180,15 @@ class DynPickSerialSensor(ForceSensor):
         with contextlib.suppress(Exception):
             port.close()
 
-    # --- samples ---
-    def read(self) -> WrenchSample:
-        """The newest record that arrived since the previous read, tared, in the base frame.
+    # --- samples (read, read_counts, tare, sensitivity: DynPickSensor) ---
+    def _send_hardware_zero(self) -> None:
+        self._write(b"O")
 
-        Raises SensorTimeoutError (no new complete record within ``timeout``) or PortError.
-        """
-        t, counts = self._next_record()
-        return self._converter.sample(t, counts)
-
-    def read_counts(self) -> tuple[float, tuple[int, ...]]:
-        """(host monotonic timestamp s, the six raw counts) of the next record, untared."""
-        return self._next_record()
-
-    def tare(self, samples: int = 100) -> None:
-        """Average ``samples`` records at rest: those counts read as zero from now on."""
-        if samples < 1:
-            raise ConfigError(f"tare needs at least 1 sample, got {samples}")
-        total = np.zeros(6)
-        # at rest, before the loop: no deadline to keep, so a late record is waited for
-        timeout = max(self.timeout, TARE_TIMEOUT_S)
-        for _ in range(samples):
-            total += self._next_record(timeout)[1]
-        self._converter.set_zero(total / samples)
-
-    def hardware_zero(self, settle: float = 0.01) -> None:
-        """The sensor's own offset reset: ``O`` sent ``hardware_zero_repeats`` (3) times with 1 ms
-        pauses, as the WEF-6A specification quoted by S7 asks. Records that arrive within ``settle``
-        s after it are discarded; the software zero returns to the nominal ``zero_count``."""
-        self._require_open()
-        for i in range(self.profile.hardware_zero_repeats):
-            if i:
-                time.sleep(self.profile.hardware_zero_pause)
-            self._write(b"O")
-        time.sleep(settle)
+    def _after_hardware_zero(self) -> None:
+        """Records that arrive within ``hardware_zero_settle_s`` after the reset are discarded."""
+        time.sleep(self.hardware_zero_settle_s)
         with self._cond:
             self._discard_before = time.monotonic()
-        self._converter.set_zero(np.full(6, float(self.profile.zero_count)))
-
-    @property
-    def sensitivity(self) -> np.ndarray:
-        """(6,) LSB/N x3, LSB/(N*m) x3 in use; ``sensitivity_source`` says "sensor" or "profile"."""
-        return self._converter.sensitivity
-
-    @property
-    def zero_counts(self) -> np.ndarray:
-        """(6,) raw counts that read as zero (the tare), nominally the profile's zero_count."""
-        return self._converter.zero
 
     @property
     def malformed_records(self) -> int:
@@ -256,9 +199,8 @@ class DynPickSerialSensor(ForceSensor):
         return self._parser.records
 
     # --- internals ---
-    def _next_record(self, timeout: float | None = None) -> tuple[float, tuple[int, ...]]:
+    def _next_counts(self, timeout: float) -> tuple[float, tuple[int, ...]]:
         self._require_open()
-        timeout = self.timeout if timeout is None else timeout
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
@@ -338,7 +280,3 @@ class DynPickSerialSensor(ForceSensor):
         time.sleep(0.002)
         self._read_until_quiet(_QUIET)
         self._serial.reset_input_buffer()
-
-    def _require_open(self) -> None:
-        if self._serial is None:
-            raise PortError(f"DynPick port {self.port} is not open")
