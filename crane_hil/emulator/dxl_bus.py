@@ -515,14 +515,7 @@ class DynamixelBusEmulator(PtyServer):
         address, length = _word(params, 0), _word(params, 2)
         ids = list(params[4:])
         self._refresh_if_present(address, length, now)
-        blocks = []
-        for i in ids:
-            motor = self.motors.get(i)
-            if motor is None or motor.status_return_level < 1:
-                blocks.append(None)
-                continue
-            error, data = motor.read(address, length)
-            blocks.append((i, error, data if data else bytes(length)))
+        blocks = [self._block(i, address, length) for i in ids]
         self._send_blocks(inst == p2.FAST_SYNC_READ, blocks, now)
 
     def _bulk_read(self, inst, dxl_id, params, broadcast, now) -> None:
@@ -532,13 +525,16 @@ class DynamixelBusEmulator(PtyServer):
         for k in range(0, len(params), 5):
             i, address, length = params[k], _word(params, k + 1), _word(params, k + 3)
             self._refresh_if_present(address, length, now)
-            motor = self.motors.get(i)
-            if motor is None or motor.status_return_level < 1:
-                blocks.append(None)
-                continue
-            error, data = motor.read(address, length)
-            blocks.append((i, error, data if data else bytes(length)))
+            blocks.append(self._block(i, address, length))
         self._send_blocks(inst == p2.FAST_BULK_READ, blocks, now)
+
+    def _block(self, dxl_id: int, address: int, length: int) -> tuple[int, int, bytes] | None:
+        """One motor's part of a group read: (id, error, data), or None if it does not answer."""
+        motor = self.motors.get(dxl_id)
+        if motor is None or motor.status_return_level < 1:
+            return None
+        error, data = motor.read(address, length)
+        return dxl_id, error, data if data else bytes(length)
 
     def _send_blocks(self, fast: bool, blocks: list, now: float) -> None:
         if fast:

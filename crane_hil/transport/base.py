@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
+from typing import Self
 
 import numpy as np
 
@@ -138,21 +139,20 @@ class WrenchSample:
         return sample
 
 
-class ArmBus(abc.ABC):
-    """The arm: seven current-controlled joints read and written once per tick in one batch."""
+class Device(abc.ABC):
+    """The lifecycle both contracts share: idempotent ``open()``/``close()`` around the backend's
+    ``_connect()``/``_disconnect()``, ``is_open``, ``_require_open()``, a context manager."""
 
-    #: backend name in the registry, e.g. "sim" or "dynamixel"
+    #: backend name in the registry, e.g. "sim", "dynamixel", "dynpick-serial"
     name: str = "abstract"
-    #: True from a failed read_state until a read succeeds; write_currents refuses meanwhile
-    _stale: bool = False
 
     def open(self) -> None:
-        """Connect, check the motors and leave them torque-off with goal current 0. Idempotent."""
+        """Connect and leave the device safe (an arm: torque off, goal current 0). Idempotent."""
         if not self.is_open:
             self._connect()
 
     def close(self) -> None:
-        """Goal current 0, torque off, release the port. Idempotent; never raises for a gone device."""
+        """Leave the device safe and release its port. Idempotent; never raises for a gone device."""
         if self.is_open:
             self._disconnect()
 
@@ -165,13 +165,37 @@ class ArmBus(abc.ABC):
         """The backend's close (called only while open); must not raise for a gone device."""
 
     @property
+    @abc.abstractmethod
+    def is_open(self) -> bool:
+        """True between a successful ``open()`` and ``close()``."""
+
+    @property
+    @abc.abstractmethod
     def where(self) -> str:
-        """How messages name this bus (the port, for a real one)."""
-        return f"{self.name} bus"
+        """How messages name the device (its port, for a real one)."""
 
     def _require_open(self) -> None:
         if not self.is_open:
-            raise PortError(f"{self.where}: the arm bus is not open")
+            raise PortError(f"{self.where} is not open")
+
+    def __enter__(self) -> Self:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ArmBus(Device):
+    """The arm: seven current-controlled joints read and written once per tick in one batch."""
+
+    #: True from a failed read_state until a read succeeds; write_currents refuses meanwhile
+    _stale: bool = False
+
+    @property
+    def where(self) -> str:
+        """How messages name this bus (the port, for a real one)."""
+        return f"{self.name} bus"
 
     def _require_fresh_state(self) -> None:
         """No command after a failed read: it would be computed from a stale state."""
@@ -202,53 +226,17 @@ class ArmBus(abc.ABC):
 
     @property
     @abc.abstractmethod
-    def is_open(self) -> bool:
-        """True between a successful ``open()`` and ``close()``."""
-
-    @property
-    @abc.abstractmethod
     def torque_enabled(self) -> tuple[bool, ...]:
         """Torque Enable per joint, J1..J7, as last written or read back."""
 
-    def __enter__(self) -> ArmBus:
-        self.open()
-        return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-class ForceSensor(abc.ABC):
+class ForceSensor(Device):
     """A six-axis force/torque sensor."""
-
-    name: str = "abstract"
-
-    def open(self) -> None:
-        """Connect and start delivering samples. Idempotent."""
-        if not self.is_open:
-            self._connect()
-
-    def close(self) -> None:
-        """Stop streaming and release the port. Idempotent; never raises for a gone device."""
-        if self.is_open:
-            self._disconnect()
-
-    @abc.abstractmethod
-    def _connect(self) -> None:
-        """The backend's open (called only while not open)."""
-
-    @abc.abstractmethod
-    def _disconnect(self) -> None:
-        """The backend's close (called only while open)."""
 
     @property
     def where(self) -> str:
         """How messages name this sensor (its port, for a real one)."""
         return f"{self.name} force sensor"
-
-    def _require_open(self) -> None:
-        if not self.is_open:
-            raise PortError(f"{self.where} is not open")
 
     @abc.abstractmethod
     def read(self) -> WrenchSample:
@@ -267,14 +255,3 @@ class ForceSensor(abc.ABC):
     def _tare(self, samples: int) -> None:
         """The backend's tare over ``samples`` (>= 1) readings."""
 
-    @property
-    @abc.abstractmethod
-    def is_open(self) -> bool:
-        """True between a successful ``open()`` and ``close()``."""
-
-    def __enter__(self) -> ForceSensor:
-        self.open()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -304,7 +304,7 @@ class DynamixelArmBus(ArmBus):
 
     @property
     def where(self) -> str:
-        return self.port_name
+        return f"arm bus on {self.port_name}"
 
     @property
     def firmware_versions(self) -> dict[int, int]:
