@@ -1,8 +1,8 @@
 """One cell of a sweep: a simulated run the way ``crane-hil run --sim`` does it, into one row.
 
 The run is built and measured by the same functions as ``run --sim``: :func:`sim_session`, the
-:class:`ClampExperiment` with a :class:`Recorder`, and :func:`summarize_log` for the figures. The
-recording goes to a temporary file that is removed after the summary has read it. The row's
+:class:`ClampExperiment` with a :class:`Recorder`, and :func:`summarize_recorder` for the figures
+(from the recorder's rows in memory). The recording goes to a temporary file, removed at the end. The row's
 figures are the summary's, renamed (:data:`FIGURES`); ``retreat_mm`` is in mm, everything else in
 SI units. Any exception inside the cell becomes its outcome (``crashed: ...``), so one bad cell
 never ends a sweep.
@@ -50,7 +50,7 @@ def run_cell(config: dict[str, dict[str, Any]]) -> dict[str, Any]:
 
 def _simulate(config: dict[str, dict[str, Any]]) -> tuple[str, dict[str, Any]]:
     from crane_hil.recording.log import Recorder
-    from crane_hil.recording.summary import summarize_log
+    from crane_hil.recording.summary import summarize_recorder
     from crane_hil.runtime.experiment import ClampExperiment
     from crane_hil.runtime.session import sim_session
 
@@ -73,5 +73,5 @@ def _simulate(config: dict[str, dict[str, Any]]) -> tuple[str, dict[str, Any]]:
                 ClampExperiment(session, cfg.experiment.duration).run()
             except SafetyFault as fault:
                 outcome = f"safety-stop: {fault}"
-        summary = summarize_log(log_path)
+        summary = summarize_recorder(recorder)
     return outcome, summary
