@@ -57,10 +57,7 @@ from crane_hil.control.params import (
     RESHAPING_STOPS,
     STRATEGIES,
 )
-
-#: the experiment's start posture, deg, joints 1..7 (SPEC section 4): the one definition; the
-#: emulator, the simulated plant and the model take it from here
-START_POSTURE_DEG = (0.0, -20.0, 0.0, -90.0, 0.0, -70.0, 0.0)
+from crane_hil.model.postures import START_POSTURE_DEG
 
 
 def setting(default: Any, check: Check, doc: str) -> Any:
@@ -374,7 +371,6 @@ def plain(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
-def start_posture_rad(config: Config | None = None) -> np.ndarray:
-    """The experiment's start posture, rad (7,): the configured one, or the default."""
-    degrees = config.experiment.start_posture_deg if config is not None else START_POSTURE_DEG
-    return np.deg2rad(np.asarray(degrees, dtype=float))
+def start_posture_rad(config: Config) -> np.ndarray:
+    """The configured start posture of the experiment, rad (7,)."""
+    return np.deg2rad(np.asarray(config.experiment.start_posture_deg, dtype=float))

@@ -50,7 +50,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from crane_hil.config.schema import START_POSTURE_DEG
 from crane_hil.emulator import protocol2 as p2
 from crane_hil.emulator.dxl_motor import DxlMotor
 from crane_hil.emulator.faults import (
@@ -63,6 +62,7 @@ from crane_hil.emulator.faults import (
 )
 from crane_hil.emulator.server import PtyServer
 from crane_hil.emulator.truth import TruthSample
+from crane_hil.model.postures import START_POSTURE_DEG
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
 

@@ -18,17 +18,16 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from crane_hil.config.schema import start_posture_rad
 from crane_hil.errors import ConfigError
+from crane_hil.model.postures import start_posture_rad
 from crane_hil.model.terms import RobotTerms
 from crane_hil.resources import data_file
 
 N_JOINTS = 7
 JOINT_NAMES = tuple(f"joint{i}" for i in range(1, N_JOINTS + 1))
 TCP_SITE = "tcp"
-#: the article's start posture (SPEC §4), rad: the configuration's default, defined there
+#: the article's start posture (SPEC §4), rad (defined in model/postures.py)
 START_POSTURE = start_posture_rad()
-START_POSTURE.setflags(write=False)
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 from crane_hil.errors import ConfigError
 from crane_hil.resources import data_file
 from crane_hil.sim.interface import Plant
-from crane_hil.transport.dynpick.protocol import cross3
+from crane_hil.vectors import cross3
 
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 #: damping ratio of the dummy's damper with the dummy's own moving mass, when no damping is given:

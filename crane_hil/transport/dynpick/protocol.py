@@ -21,6 +21,7 @@ import numpy as np
 from crane_hil.errors import ConfigError
 from crane_hil.profiles.dynpick import CanLayout, DynPickProfile
 from crane_hil.transport.base import WrenchSample
+from crane_hil.vectors import cross3
 
 RECORD_LENGTH = 27
 _TERMINATOR = b"\r\n"
@@ -227,13 +228,6 @@ class WrenchConverter:
         return WrenchSample.trusted(
             float(t), force, torque, self.saturated(counts), tuple(counts.tolist())
         )
-
-
-def cross3(a, b) -> np.ndarray:
-    """a x b for two 3-vectors (np.cross costs ~20 us a call; this ~2 us)."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
 
 
 def _readonly(values, shape: tuple[int, ...], name: str = "value") -> np.ndarray:
