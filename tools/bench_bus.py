@@ -1,8 +1,16 @@
-"""Bus-cycle benchmark on the emulator: the driver against bare dynamixel-sdk, and the loop rate
-reached with wire-time emulation against the rate the wire allows.
+"""Bus-cycle benchmark on the emulator: the driver against bare dynamixel-sdk, the loop rate
+reached with wire-time emulation against the rate the wire allows, and a 1 kHz run.
 
 Runs ``crane-hil emulate`` in a subprocess (so the emulator does not share the GIL with the SDK's
-busy-wait) and prints one line per figure. Usage: ``python tools/bench_bus.py [--cycles N]``.
+busy-wait) and prints one line per figure:
+
+* the driver's bus cycle (Sync Write + Fast Sync Read, and + Sync Read) against the bare
+  dynamixel-sdk doing the same packets in the same run, interleaved in blocks (target <= 1.15x);
+* the loop rate with the emulator's wire-time emulation at 3 Mbps against what the wire allows;
+* ``crane-hil run --port ... --period 0.001`` (pattern III, 8 s, with the emulated DynPick):
+  whether it completed, its missed deadlines (overruns) and lateness, and the tick compute.
+
+Usage: ``python tools/bench_bus.py [--cycles N] [--no-khz]``.
 """
 
 from __future__ import annotations
@@ -13,7 +21,9 @@ import json
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import dynamixel_sdk as sdk
 import numpy as np
@@ -25,14 +35,56 @@ BAUD = 3_000_000
 
 
 @contextlib.contextmanager
-def emulator(*options: str):
-    proc = subprocess.Popen([sys.executable, "-m", "crane_hil", "emulate", "--no-ft", *options],
-                            stdout=subprocess.PIPE, text=True)
+def emulator(*options: str, ft: bool = False):
+    args = [sys.executable, "-m", "crane_hil", "emulate", *([] if ft else ["--no-ft"]), *options]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
     try:
-        yield json.loads(proc.stdout.readline())["arm"]
+        paths = json.loads(proc.stdout.readline())
+        yield paths if ft else paths["arm"]
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)
+
+
+def khz_run() -> str:
+    """One pattern-III run at 1 kHz against the emulator (arm and DynPick): a one-line verdict."""
+    with emulator(ft=True) as paths, tempfile.TemporaryDirectory() as tmp:
+        log, summary_path = Path(tmp) / "khz.mcap", Path(tmp) / "khz.json"
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "crane_hil",
+                "run",
+                "--port",
+                paths["arm"],
+                "--ft-port",
+                paths["ft"],
+                "--period",
+                "0.001",
+                "--log",
+                str(log),
+                "--summary",
+                str(summary_path),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        if not summary_path.exists():
+            return f"did not run (exit {proc.returncode}): {proc.stderr.strip()[-300:]}"
+        summary = json.loads(summary_path.read_text())
+    loop = summary["loop"]
+    ended = "completed" if proc.returncode == 0 else f"stopped (exit {proc.returncode}): {summary['fault']}"
+    released = summary.get("final_abs_F_meas_z")
+    return (
+        f"{ended}; {loop['ticks']} ticks, missed deadlines {loop['overruns']} "
+        f"({100.0 * loop['overruns'] / max(loop['ticks'], 1):.2f} %), longest streak "
+        f"{loop['longest_overrun_streak']}, lateness p99 {loop['lateness_p99_ms']:.3f} ms, "
+        f"tick compute median {loop['compute_median_ms']:.3f} ms p99 {loop['compute_p99_ms']:.3f} ms; "
+        f"max |L_meas_z| {summary.get('max_abs_L_meas_z') or float('nan'):.2f} N*s, final |F_z| "
+        f"{released if released is not None else float('nan'):.2f} N"
+    )
 
 
 def driver_cycles(path: str, n: int, fast: bool) -> np.ndarray:
@@ -81,9 +133,10 @@ def wire_cycle_s(fast: bool) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=2000)
+    parser.add_argument("--no-khz", action="store_true", help="skip the 1 kHz run")
     args = parser.parse_args()
     n = args.cycles
-    with emulator("--no-stuff") as path:   # the bare SDK's Fast Sync Read needs unstuffed replies
+    with emulator("--no-stuff") as path:  # the bare SDK's Fast Sync Read needs unstuffed replies
         for fast in (True, False):
             label = "fast sync read" if fast else "sync read"
             # interleave blocks so machine-load drift hits both sides alike
@@ -93,15 +146,22 @@ def main() -> int:
                 drv_t.append(driver_cycles(path, block, fast))
                 bare_t.append(sdk_cycles(path, block, fast))
             drv, bare = np.median(np.concatenate(drv_t)), np.median(np.concatenate(bare_t))
-            print(f"cycle ({label}): driver {drv * 1e6:.0f} us, bare dynamixel-sdk "
-                  f"{bare * 1e6:.0f} us, ratio {drv / bare:.2f}")
+            target = "   target <= 1.15" if fast else ""
+            print(
+                f"cycle ({label}): driver {drv * 1e6:.0f} us, bare dynamixel-sdk "
+                f"{bare * 1e6:.0f} us, ratio {drv / bare:.2f}{target}"
+            )
     with emulator("--wire-time", "--baud", str(BAUD)) as path:
         for fast in (True, False):
             label = "fast sync read" if fast else "sync read"
             cycle = np.median(driver_cycles(path, n, fast))
             allowed = 1.0 / wire_cycle_s(fast)
-            print(f"wire time at {BAUD} bps ({label}): loop {1 / cycle:.0f} Hz, wire allows "
-                  f"{allowed:.0f} Hz, ratio {(1 / cycle) / allowed:.2f}")
+            print(
+                f"wire time at {BAUD} bps ({label}): loop {1 / cycle:.0f} Hz, wire allows "
+                f"{allowed:.0f} Hz, ratio {(1 / cycle) / allowed:.2f}"
+            )
+    if not args.no_khz:
+        print(f"1 kHz pattern III on the emulator: {khz_run()}")
     return 0
 
 
