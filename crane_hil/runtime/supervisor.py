@@ -96,6 +96,10 @@ class Supervisor:
         self._box_low = np.asarray(self.config.workspace_min_m, dtype=float)
         self._box_high = np.asarray(self.config.workspace_max_m, dtype=float)
         self._last_raw: tuple[int, ...] | None = None
+        # a read-only reading that passed is not checked again (a backend that reports the same
+        # constant reading every tick, like the simulated bus, hands over the same array)
+        self._checked_voltage: np.ndarray | None = None
+        self._checked_temperature: np.ndarray | None = None
         self.state = State.READY
 
     # -- what the experiment calls ---------------------------------------------------------------
@@ -197,21 +201,25 @@ class Supervisor:
                 t, f"J{j + 1} at {st.dq[j]:.2f} rad/s exceeds {self._dq_max[j]:.2f} rad/s", HOLD
             )
         voltage, temperature = st.input_voltage, st.temperature
-        v = _finite_readings(voltage)
-        if v.size and (v.min() < cfg.voltage_range_v[0] or v.max() > cfg.voltage_range_v[1]):
-            self._trip(
-                t,
-                f"input voltage {v.min():.1f}..{v.max():.1f} V outside "
-                f"{cfg.voltage_range_v[0]}..{cfg.voltage_range_v[1]} V",
-                TORQUE_OFF,
-            )
-        temp = _finite_readings(temperature)
-        if temp.size and temp.max() > cfg.max_temperature_c:
-            self._trip(
-                t,
-                f"motor temperature {temp.max():.0f} degC above {cfg.max_temperature_c:.0f} degC",
-                TORQUE_OFF,
-            )
+        if voltage is not self._checked_voltage:
+            v = _finite_readings(voltage)
+            if v.size and (v.min() < cfg.voltage_range_v[0] or v.max() > cfg.voltage_range_v[1]):
+                self._trip(
+                    t,
+                    f"input voltage {v.min():.1f}..{v.max():.1f} V outside "
+                    f"{cfg.voltage_range_v[0]}..{cfg.voltage_range_v[1]} V",
+                    TORQUE_OFF,
+                )
+            self._checked_voltage = _if_read_only(voltage)
+        if temperature is not self._checked_temperature:
+            temp = _finite_readings(temperature)
+            if temp.size and temp.max() > cfg.max_temperature_c:
+                self._trip(
+                    t,
+                    f"motor temperature {temp.max():.0f} degC above {cfg.max_temperature_c:.0f} degC",
+                    TORQUE_OFF,
+                )
+            self._checked_temperature = _if_read_only(temperature)
 
     def _check_sensor(self, snap: TickSnapshot, failed: bool) -> None:
         cfg = self.config
@@ -260,6 +268,10 @@ class Supervisor:
         self.detected_at = t
         self.fault_kind = message
         raise SafetyFault(f"{message} at t = {t:.3f} s; reaction: {reaction}")
+
+
+def _if_read_only(values: np.ndarray) -> np.ndarray | None:
+    return None if values.flags.writeable else values
 
 
 def _finite_readings(values: np.ndarray) -> np.ndarray:

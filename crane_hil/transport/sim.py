@@ -137,6 +137,8 @@ class SimArmBus(ArmBus):
     def _currents_now(self) -> np.ndarray:
         if not self._torque_on:
             return np.zeros(N_JOINTS)
+        if not any(self._hw_error):
+            return self.goal_currents
         return self.goal_currents * (np.asarray(self._hw_error) == 0)
 
     def _connect(self) -> None:
