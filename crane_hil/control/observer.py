@@ -118,7 +118,7 @@ class MomentumObserver:
         """Take L̃[k] (6,), return L̂[k] and F̂[k], then advance the state to k + 1 (L̃ held)."""
         w, l_hat = self._w, self._l_hat
         f_hat = self.k1 * w - self.k2 * l_hat + self._feedthrough * l_tilde
-        out = ObserverStep(l_hat.copy(), f_hat)
+        out = ObserverStep(l_hat, f_hat)  # no copy: the state arrays are replaced, never written
         self._w = self._p00 * w + self._p01 * l_hat + self._g0 * l_tilde
         self._l_hat = self._p10 * w + self._p11 * l_hat + self._g1 * l_tilde
         return out

@@ -63,6 +63,10 @@ from crane_hil.control.params import RESHAPING_STOPS
 
 STOPS = RESHAPING_STOPS
 
+#: logical "all"/"any" of a small array: the ufunc reductions that ndarray.all/any reach through a
+#: Python-level wrapper, called directly (a third of the cost)
+_any = np.logical_or.reduce
+
 
 def _norm(vector: np.ndarray) -> float:
     """Euclidean norm of a small vector: np.linalg.norm's sqrt(x·x), without its overhead."""
@@ -139,7 +143,7 @@ class MotionReshaper:
         over = self._no_cap if force_over_cap is None else np.asarray(force_over_cap, dtype=bool)
         self._capped |= over
         self._f_filtered += self._alpha * (f_hat - self._f_filtered)
-        l_index = np.where(self._capped, 0.0, self.l_index) if self._capped.any() else self.l_index
+        l_index = np.where(self._capped, 0.0, self.l_index) if _any(self._capped) else self.l_index
         excess = excess_momentum(l_hat, l_index)
         if self.stop == "force-gate":
             pushing = np.sign(l_hat) * self._f_filtered
@@ -147,7 +151,7 @@ class MotionReshaper:
                           & ((pushing > 0.0) | over))
             self._capped &= self._gate
         active = self._gate & (excess != 0.0)
-        if not active.any():  # the common tick: nothing to reshape, the offset holds
+        if not _any(active):  # the common tick: nothing to reshape, the offset holds
             return ReshapingStep(np.zeros(6), self._offset.copy(), np.zeros(6), np.zeros(6),
                                  self._gate.copy(), active, self._f_filtered.copy())
         l_adj = np.where(active, excess, 0.0)

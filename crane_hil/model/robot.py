@@ -148,18 +148,20 @@ class RobotModel:
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
         pin.computeAllTerms(model, data, q, dq)
-        jacobian = pin.getFrameJacobian(
-            model, data, self.tcp_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        )
+        # getFrameJacobian and computeCoriolisMatrix return fresh arrays: made read-only, not
+        # copied; the placement and g are views into ``data``, so those are copied
+        jacobian = pin.getFrameJacobian(model, data, self.tcp_frame_id, _LOCAL_WORLD_ALIGNED)
+        jacobian.flags.writeable = False
         tcp = data.oMf[self.tcp_frame_id]
         mass = _symmetric_from_upper(data.M)
         coriolis = pin.computeCoriolisMatrix(model, data, q, dq)
+        coriolis.flags.writeable = False
         return RobotTerms(
             position=_readonly(tcp.translation),
             rotation=_readonly(tcp.rotation),
-            jacobian=_readonly(jacobian),
+            jacobian=jacobian,
             mass=mass,
-            coriolis=_readonly(coriolis),
+            coriolis=coriolis,
             gravity=_readonly(data.g),
         )
 
@@ -206,6 +208,7 @@ class RobotModel:
         return float(sum(self._body_masses[name] for name in self._moving_bodies))
 
 
+_LOCAL_WORLD_ALIGNED = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _UPPER = np.triu(np.ones((N_JOINTS, N_JOINTS), dtype=bool))
 
 

@@ -34,6 +34,10 @@ if TYPE_CHECKING:
 
 HOLD, RELEASE, TORQUE_OFF = Reaction.HOLD, Reaction.RELEASE, Reaction.TORQUE_OFF
 
+#: logical "all"/"any" of a small array: the ufunc reductions that ndarray.all/any reach through a
+#: Python-level wrapper, called directly (a third of the cost; the per-tick checks make ~20)
+_all, _any = np.logical_and.reduce, np.logical_or.reduce
+
 
 class State(enum.Enum):
     INITIALISING = "initialising"
@@ -109,10 +113,10 @@ class Supervisor:
     ) -> None:
         """Checks that must run *before* the command is written (a bad command is never sent)."""
         self.state = State.RUNNING
-        if not (np.isfinite(output.tau).all() and np.isfinite(current).all()):
+        if not (_all(np.isfinite(output.tau)) and _all(np.isfinite(current))):
             self._trip(t, "non-finite command (NaN/inf in the model output or torque)", TORQUE_OFF)
         x_rsp = np.asarray(output.x_rsp)
-        if not np.isfinite(x_rsp).all():
+        if not _all(np.isfinite(x_rsp)):
             self._trip(t, "non-finite reshaped command", TORQUE_OFF)
         away = x_rsp - np.asarray(output.x_cmd)
         retreat = math.sqrt(away @ away)  # np.linalg.norm's sqrt(x.x), without its wrapper
@@ -124,7 +128,7 @@ class Supervisor:
                 HOLD,
             )
         low, high = self._box_low, self._box_high
-        if (x_rsp < low).any() or (x_rsp > high).any():
+        if _any(x_rsp < low) or _any(x_rsp > high):
             self._trip(
                 t,
                 f"reshaped command {np.round(x_rsp * 1e3, 1).tolist()} mm outside the "
@@ -146,7 +150,7 @@ class Supervisor:
             self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
         if (
             snap.saturated is not None
-            and self._saturation.step(bool(snap.saturated.any())) >= cfg.saturation_streak
+            and self._saturation.step(bool(_any(snap.saturated))) >= cfg.saturation_streak
         ):
             joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
             self._trip(
@@ -178,15 +182,14 @@ class Supervisor:
         joint speed, supply voltage, temperature."""
         cfg = self.config
         self.state = State.RUNNING
-        if not (np.isfinite(st.q).all() and np.isfinite(st.dq).all()
-                and np.isfinite(st.current).all()):
+        if not (_all(np.isfinite(st.q)) and _all(np.isfinite(st.dq)) and _all(np.isfinite(st.current))):
             self._trip(t, "non-finite joint state (NaN/inf)", TORQUE_OFF)
         if any(st.hardware_error):
             errors = [(i, b) for i, b in enumerate(st.hardware_error) if b]
             text = ", ".join(f"J{i + 1}: 0x{b:02X}" for i, b in errors)
             self._trip(t, f"motor hardware error ({text})", TORQUE_OFF)
         outside = (st.q < self._q_low) | (st.q > self._q_high)
-        if outside.any():
+        if _any(outside):
             j = int(np.flatnonzero(outside)[0])
             self._trip(
                 t,
@@ -195,7 +198,7 @@ class Supervisor:
                 HOLD,
             )
         too_fast = np.abs(st.dq) > self._dq_max
-        if too_fast.any():
+        if _any(too_fast):
             j = int(np.flatnonzero(too_fast)[0])
             self._trip(
                 t, f"J{j + 1} at {st.dq[j]:.2f} rad/s exceeds {self._dq_max[j]:.2f} rad/s", HOLD
@@ -226,7 +229,7 @@ class Supervisor:
         sample = snap.sensor
         stale = False
         if sample is not None:
-            if not (np.isfinite(sample.force).all() and np.isfinite(sample.torque).all()):
+            if not (_all(np.isfinite(sample.force)) and _all(np.isfinite(sample.torque))):
                 self._trip(snap.t, "non-finite force sensor sample", RELEASE)
             if any(sample.saturated):
                 axes = [
