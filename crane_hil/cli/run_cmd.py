@@ -16,8 +16,8 @@ from crane_hil import __version__
 from crane_hil.config import Config, load_config
 from crane_hil.control.strategies import STRATEGIES, resolve_strategy
 from crane_hil.errors import ConfigError, SafetyFault
-from crane_hil.runtime.experiment import ClampExperiment, Session
-from crane_hil.runtime.session import bus_session, sim_session
+from crane_hil.runtime.experiment import ClampExperiment
+from crane_hil.runtime.session import Session, bus_session, sim_session
 
 
 class Terminated(BaseException):

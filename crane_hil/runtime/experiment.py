@@ -13,44 +13,26 @@ command (gravity compensation at the held pose) has been written. The supervisor
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from crane_hil.clock import Clock, SimulatedClock
-from crane_hil.config.schema import Config, SafetyConfig, start_posture_rad
+from crane_hil.clock import SimulatedClock
+from crane_hil.config.schema import Config, start_posture_rad
 from crane_hil.control.pipeline import ControlOutput, SafetyController
 from crane_hil.control.trajectory import ClampTrajectory
 from crane_hil.errors import CraneHilError, SafetyFault, TransportError
-from crane_hil.model.robot import RobotModel
-from crane_hil.profiles.motors import ArmProfile
 from crane_hil.recording import rows
 from crane_hil.runtime.loop import FixedRateLoop, TickTiming
 from crane_hil.runtime.reactions import Reaction, reaction_torque
+from crane_hil.runtime.session import Session
 from crane_hil.runtime.supervisor import Supervisor, TickSnapshot
-from crane_hil.transport.base import ArmBus, ArmState, ForceSensor, WrenchSample
+from crane_hil.transport.base import ArmState, WrenchSample
 
 
 class StartPostureError(CraneHilError):
     """The arm is too far from the experiment's start posture to start safely."""
-
-
-@dataclass
-class Session:
-    """Everything one run needs; built by the CLI for ``--sim`` or ``--port``."""
-
-    config: Config
-    bus: ArmBus
-    model: RobotModel
-    arm_profile: ArmProfile
-    clock: Clock
-    sensor: ForceSensor | None = None
-    recorder: Any | None = None  # crane_hil.recording.log.Recorder
-    supervisor_config: SafetyConfig = field(default_factory=SafetyConfig)
-    start_tolerance_rad: float = np.deg2rad(5.0)
-    tare_samples: int = 100
-    plant: Any | None = None  # the simulated plant, for tests and ground truth (sim only)
 
 
 @dataclass

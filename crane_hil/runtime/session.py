@@ -1,6 +1,9 @@
-"""Build the devices, model and clock of one run: simulated (``--sim``) or on a bus (``--port``)."""
+"""One run's parts (:class:`Session`) and the builders that assemble them: simulated (``--sim``) or
+on a bus (``--port``)."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -8,9 +11,28 @@ from crane_hil.clock import Clock, MonotonicClock, SimulatedClock
 from crane_hil.config.schema import Config, SafetyConfig, start_posture_rad
 from crane_hil.errors import ConfigError
 from crane_hil.model.robot import RobotModel
-from crane_hil.profiles.motors import load_arm_profile
-from crane_hil.runtime.experiment import Session
+from crane_hil.profiles.motors import ArmProfile, load_arm_profile
+from crane_hil.recording.log import Recorder
+from crane_hil.sim.interface import Plant
+from crane_hil.transport.base import ArmBus, ForceSensor
 from crane_hil.transport.registry import create_arm_bus, create_force_sensor
+
+
+@dataclass
+class Session:
+    """Everything one run needs; built by :func:`sim_session` or :func:`bus_session`."""
+
+    config: Config
+    bus: ArmBus
+    model: RobotModel
+    arm_profile: ArmProfile
+    clock: Clock
+    sensor: ForceSensor | None = None
+    recorder: Recorder | None = None
+    supervisor_config: SafetyConfig = field(default_factory=SafetyConfig)
+    start_tolerance_rad: float = np.deg2rad(5.0)
+    tare_samples: int = 100
+    plant: Plant | None = None  # the simulated plant, for tests and ground truth (sim only)
 
 
 class ElapsedClock:
