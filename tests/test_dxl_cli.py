@@ -10,7 +10,7 @@ import sys
 CLI = [sys.executable, "-m", "crane_hil"]
 
 
-def test_scan_lists_the_emulated_arm_and_emulate_exits_cleanly():
+def test_scan_lists_the_emulated_arm_and_emulate_exits_130_on_ctrl_c():
     emu = subprocess.Popen(CLI + ["emulate"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            text=True)
     try:
@@ -28,7 +28,7 @@ def test_scan_lists_the_emulated_arm_and_emulate_exits_cleanly():
     finally:
         emu.send_signal(signal.SIGINT)
         out, err = emu.communicate(timeout=20)
-    assert emu.returncode == 0, err
+    assert emu.returncode == 130, err               # Ctrl-C, as the README lists it
     assert out == ""                                # exactly one JSON line was printed
 
 

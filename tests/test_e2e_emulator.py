@@ -36,11 +36,11 @@ class Emulator:
         self.paths = json.loads(_readline(self.proc, timeout=60.0))
 
     def stop(self) -> str:
-        """SIGINT; returns stderr; the emulator must exit 0 with nothing more on stdout."""
+        """SIGINT; returns stderr; the emulator must exit 130 with nothing more on stdout."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         out, err = self.proc.communicate(timeout=30)
-        assert self.proc.returncode == 0, err
+        assert self.proc.returncode == 130, err
         assert out == ""
         return err
 

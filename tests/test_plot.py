@@ -83,3 +83,40 @@ def test_cli_bad_paths_give_one_line_and_no_traceback(case, log_path, tmp_path):
     assert "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "error" in lines[0], result.stderr
+
+
+def _short_run(path: Path, pattern: str, strategy: str | None = None) -> Path:
+    control = {"l_index": 10.0, **({"strategy": strategy} if strategy else {})}
+    with rec.Recorder(path, {"backend": "sim", "pattern": pattern, "period": PERIOD,
+                             "config": {"control": control}}) as recorder:
+        for k in range(200):
+            t = k * PERIOD
+            recorder.write(rec.TASK, t, {"tick": k, "x": [0.32, 0.0, 0.1 - 0.1 * t],
+                                         "rotation": [1, 0, 0, 0, 1, 0, 0, 0, 1],
+                                         "x_cmd": [0.32, 0.0, 0.1], "x_rsp": [0.32, 0.0, 0.1],
+                                         "e": [0.0, 0.0, 1e-3 * t, 0.0, 0.0, 0.0]})
+            recorder.write(rec.OBSERVER, t, {"tick": k, "L_ref": [0.0] * 6, "L_hat": [0.0] * 6,
+                                             "F_hat": [0.0] * 6})
+            recorder.write(rec.SENSOR, t, {"tick": k, "F": [0.0, 0.0, -t], "M": [0.0] * 3,
+                                           "L": [0.0, 0.0, -t * t / 2],
+                                           "saturated": [False] * 6})
+    return path
+
+
+def test_run_labels_name_the_controller_or_the_pattern(tmp_path):
+    a = rec.read_log(_short_run(tmp_path / "a.mcap", "II"))
+    b = rec.read_log(_short_run(tmp_path / "b.mcap", "III", strategy="residual-stop"))
+    c = rec.read_log(_short_run(tmp_path / "c.mcap", "II"))
+    assert plot.run_label(a) == "pattern II" and plot.run_label(b) == "residual-stop"
+    assert plot._unique_labels([a, b, c]) == ["pattern II (a)", "residual-stop", "pattern II (c)"]
+
+
+def test_cli_overlays_several_runs_in_one_set_of_figures(log_path, tmp_path):
+    other = _short_run(tmp_path / "clamp_II.mcap", "II")
+    result = cli("plot", str(log_path), str(other))
+    assert result.returncode == 0, result.stderr
+    out_dir = log_path.with_name("clamp_III+clamp_II")
+    assert result.stdout.split() == [str(out_dir / name) for name in FIGURES]
+    for name in FIGURES:
+        width, height = _png_size(out_dir / name)
+        assert width >= 800 and height >= 600

@@ -94,7 +94,7 @@ def test_summary_from_exported_rows_matches_the_log(log, result, tmp_path):
     out = export.write_csv(export.log_to_table(log), tmp_path / "run.csv")
     from_rows = summary.summarize(export.read_csv(out), meta=log.meta)
     for key, value in result.items():
-        if key in ("truncated", "faults"):
+        if key in ("truncated", "faults", "ended", "ended_at_t"):  # the events are not rows
             assert from_rows[key] is None
         else:
             assert from_rows[key] == value, key

@@ -13,6 +13,7 @@ import importlib
 import sys
 
 from crane_hil import __version__
+from crane_hil.cli.help import Formatter, exit_codes
 from crane_hil.errors import CraneHilError
 
 #: command modules, in the order ``--help`` lists them; a module that is not there yet is skipped
@@ -53,7 +54,20 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         module.register(subparsers)
+    _finish_help(parser)
     return parser
+
+
+def _finish_help(parser: argparse.ArgumentParser) -> None:
+    """Every help page shows its defaults and ends with the exit codes: a command that does not
+    set its own formatter or epilog gets the shared ones (:mod:`crane_hil.cli.help`)."""
+    parser.formatter_class = Formatter
+    if parser.epilog is None:
+        parser.epilog = exit_codes()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):  # aliases share a parser
+                _finish_help(child)
 
 
 def main(argv: list[str] | None = None) -> int:

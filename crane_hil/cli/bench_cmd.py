@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from crane_hil.cli.help import exit_codes
 from crane_hil.errors import ConfigError
 
 
@@ -15,17 +16,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "bench",
         help="run the safety fault matrix against the simulated bus and the emulator",
         description="Inject each fault of the matrix, check detection time, reaction, final motor "
-        "state and the recording; exit 0 only if every row meets its expectation.",
+        "state and the recording; exit 0 only if every row meets its expectation. Simulated "
+        "rows run in-process; emulator rows start crane-hil emulate --fault and crane-hil run "
+        "--port as two processes.",
+        epilog=exit_codes("1    at least one row did not meet its expectation"),
     )
-    p.add_argument("--json", type=Path, dest="json_path", help="also write the rows as a JSON list")
-    p.add_argument("--only", nargs="+", metavar="FAULT", help="run only these rows")
+    p.add_argument("--json", type=Path, dest="json_path", metavar="PATH",
+                   help="also write the rows as a JSON list (default: not written)")
+    p.add_argument("--only", nargs="+", metavar="FAULT",
+                   help="run only these rows (default: every row; --list names them)")
     p.add_argument(
         "--backend",
         choices=("all", "sim", "emulator"),
         default="all",
         help="which rows to run (default all)",
     )
-    p.add_argument("--keep", type=Path, help="keep the recordings of every row in this folder")
+    p.add_argument("--keep", type=Path, metavar="DIR",
+                   help="keep the recordings of every row in this folder (default: deleted)")
     p.add_argument("--list", action="store_true", help="list the rows and exit")
     p.set_defaults(func=run)
 

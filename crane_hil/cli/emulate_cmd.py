@@ -1,7 +1,8 @@
 """``crane-hil emulate``: the CRANE-X7's seven Dynamixel motors (and the DynPick) on ptys.
 
 One process owns the MuJoCo plant (arm + impactor + dummy). It prints exactly one JSON line on
-stdout, ``{"arm": "/dev/pts/N", "ft": "/dev/pts/M"}``, then serves until SIGINT or SIGTERM (exit 0).
+stdout, ``{"arm": "/dev/pts/N", "ft": "/dev/pts/M"}``, then serves until SIGINT (exit 130) or
+SIGTERM (exit 143), as ``crane-hil run`` does.
 The arm rests at the start posture until the first torque enable; that moment is t = 0 of the run
 clock, which ``--fault ... at=T`` and the ground-truth log (``--log PATH``) use.
 Faults: ``--fault SPEC`` (repeatable), forms: drop:id=3,at=2.5,count=5 | corrupt:id=4,at=1.0 |
@@ -19,6 +20,7 @@ import signal
 import sys
 import threading
 
+from crane_hil.cli.help import Formatter, exit_codes
 from crane_hil.errors import ConfigError
 
 #: GIL switch interval of the emulator process, s: a thread woken by a request gets the
@@ -26,10 +28,36 @@ from crane_hil.errors import ConfigError
 #: more than a 2 ms control period)
 SWITCH_INTERVAL = 2e-4
 
+DESCRIPTION = """\
+Emulate the CRANE-X7's seven Dynamixel motors (Protocol 2.0) and its DynPick force sensor on
+pseudo-terminals, backed by one MuJoCo plant of the arm, the impactor and the dummy.
+
+Once both are listening it prints exactly one JSON line on stdout and nothing else:
+
+  {"arm": "/dev/pts/N", "ft": "/dev/pts/M"}
+
+(no "ft" with --no-ft). Give those paths to the driver: crane-hil run --port /dev/pts/N --ft-port
+/dev/pts/M. It then serves until you stop it: Ctrl-C (exit 130) or SIGTERM (exit 143).
+
+The arm rests at the start posture until the first torque enable; that moment is t = 0 of the
+run clock that --fault at=T and the ground-truth log (--log) use.
+
+Fault forms for --fault (at = s since the first torque enable, tick = N Goal Current Sync
+Writes):
+
+  drop:id=3,at=2.5,count=5     corrupt:id=4,at=1.0        delay:ms=10,at=3
+  hwerror:id=5,bits=0x20,at=4  voltage:v=9.0,at=T         disconnect:at=T
+  ft-silent:at=T               ft-freeze:at=T             ft-saturate:axis=2,at=T
+  ft-garble:at=T,count=N"""
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("emulate", help="emulate the arm bus (and force sensor) on ptys",
-                                   description=__doc__.splitlines()[0])
+    parser = subparsers.add_parser(
+        "emulate", help="emulate the arm bus (and force sensor) on ptys", description=DESCRIPTION,
+        formatter_class=Formatter, epilog=exit_codes(
+            "1    the bus emulator stopped on an error, or the ground-truth log failed",
+            "143  terminated (SIGTERM)",
+        ))
     parser.add_argument("--baud", type=int, default=3_000_000,
                         help="bps used for --wire-time (default 3000000)")
     parser.add_argument("--lockstep", action="store_true",
@@ -45,10 +73,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="dummy stiffness, N/mm (default 0.7; 75 = ISO/TS 15066 hand)")
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
                         help="inject a fault (repeatable), e.g. drop:id=3,at=2.5,count=5; "
-                             "at = s since the first torque enable")
+                             "at = s since the first torque enable (default: none)")
     parser.add_argument("--no-ft", action="store_true", help="do not start the force sensor")
     parser.add_argument("--log", metavar="PATH",
-                        help="record the ground truth (plant and motors) to this MCAP file")
+                        help="record the ground truth (plant and motors) to this MCAP file "
+                             "(default: not recorded)")
     parser.set_defaults(func=run)
 
 
@@ -82,8 +111,9 @@ def run(args: argparse.Namespace) -> int:
                                faults=faults, truth=truth,
                                sensor_faults=lambda fault: _sensor_fault(ft, fault))
     stop = threading.Event()
+    stopped_by: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, lambda signum, _frame: (stopped_by.append(signum), stop.set()))
     paths = {"arm": arm.start()}
     try:
         if not args.no_ft:
@@ -111,7 +141,10 @@ def run(args: argparse.Namespace) -> int:
             if truth.error is not None:
                 print(f"crane-hil emulate: error: ground-truth log {args.log}: {truth.error}",
                       file=sys.stderr)
-    return 0
+    if truth is not None and truth.error is not None:
+        return 1
+    # stopped by a signal, as the shell reports it: 128 + the signal's number
+    return 128 + stopped_by[0] if stopped_by else 0
 
 
 def _sensor_fault(ft, fault) -> None:

@@ -4,30 +4,44 @@ from __future__ import annotations
 
 import argparse
 
+from crane_hil.cli.help import EXIT_CODES_RECORDING, Formatter
 from crane_hil.errors import ConfigError
 from crane_hil.recording import export, summary
-from crane_hil.recording.log import read_log
+from crane_hil.recording.log import read_whole_log
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "export",
         help="write a recording as CSV (one row per tick) and/or its run summary as JSON",
-        description="Write a recording (.mcap) as one CSV table, one row per tick, SI units, "
-        "and/or its run summary as JSON (the summary table is also printed).",
+        description="Write a recording (.mcap) as one CSV table, one row per tick, SI units "
+        "(--csv), and/or its run summary as JSON (--summary, which also prints the summary "
+        "table). At least one of the two is needed. The columns are listed in docs/recording.md.",
+        epilog=EXIT_CODES_RECORDING,
+        formatter_class=Formatter,
     )
     parser.add_argument("log", metavar="LOG", help="recording (.mcap) written by crane-hil run")
-    parser.add_argument("--csv", metavar="OUT", help="CSV file to write")
-    parser.add_argument("--summary", metavar="OUT.json", help="summary JSON file to write")
+    parser.add_argument("--csv", metavar="OUT", help="CSV file to write (default: none)")
+    parser.add_argument(
+        "--summary",
+        metavar="OUT.json",
+        help="summary JSON file to write; the summary table is printed too (default: none)",
+    )
+    parser.add_argument(
+        "--salvage",
+        action="store_true",
+        help="export what precedes the cut of a truncated recording (its writer "
+        "was killed) instead of refusing it",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if not args.csv and not args.summary:
         raise ConfigError("nothing to do: give --csv OUT and/or --summary OUT.json")
-    log = read_log(args.log)
+    log = read_whole_log(args.log, salvage=args.salvage)
     if log.truncated:
-        print(f"note: {args.log} has no footer (its writer was stopped); read up to its last flush")
+        print(f"note: salvaged: {log.describe_cut()}")
     if args.csv:
         table = export.log_to_table(log)
         path = export.write_csv(table, args.csv)

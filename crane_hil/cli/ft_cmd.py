@@ -19,10 +19,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ft = subparsers.add_parser(
         "ft",
         help="read a DynPick force sensor (serial or CAN)",
-        description=__doc__.splitlines()[0],
+        description="Talk to a WACOH DynPick force sensor directly, on a serial port (--port) "
+        "or CAN (--can). 'ft read' prints tared samples, one line each: t (s) since the first "
+        "sample, Fx Fy Fz (N), Mx My Mz (N*m) and the saturated axes ('-' if none). 'ft info' "
+        "prints the version text, the sensitivities and where they came from, the filter setting "
+        "and the raw zero (mean raw counts at rest).",
     )
     commands = ft.add_subparsers(dest="ft_command", metavar="{read,info}", parser_class=type(ft))
-    read = commands.add_parser("read", help="print tared samples in N and N*m")
+    read = commands.add_parser(
+        "read", help="print tared samples in N and N*m",
+        description="Print tared samples of a DynPick, one line each: t (s) since the first "
+        "sample, Fx Fy Fz (N), Mx My Mz (N*m), and the saturated axes ('-' if none).")
     _sensor_arguments(read)
     read.add_argument("--n", type=int, default=10, help="samples to print (default 10)")
     read.add_argument(
@@ -33,7 +40,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="average N samples at rest first (default 100; 0: nominal zero only)",
     )
     read.set_defaults(func=_read)
-    info = commands.add_parser("info", help="version, sensitivities and raw zero")
+    info = commands.add_parser(
+        "info", help="version, sensitivities and raw zero",
+        description="Print a DynPick's version text, its sensitivities and where they came from "
+        "(the sensor's own, or the profile's placeholders), the filter setting and the raw zero "
+        "(mean raw counts at rest) against the nominal one.")
     _sensor_arguments(info)
     info.add_argument(
         "--samples", type=int, default=100, help="samples averaged for the raw zero (default 100)"
@@ -44,9 +55,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _sensor_arguments(parser: argparse.ArgumentParser) -> None:
     where = parser.add_mutually_exclusive_group(required=True)
-    where.add_argument("--port", help="serial device or pyserial URL (e.g. /dev/ttyUSB0)")
+    where.add_argument("--port", help="serial device or pyserial URL (e.g. /dev/ttyUSB0); "
+                       "one of --port and --can is needed")
     where.add_argument(
-        "--can", metavar="INTERFACE:CHANNEL", help="CAN bus, e.g. socketcan:can0, pcan:PCAN_USBBUS1"
+        "--can", metavar="INTERFACE:CHANNEL",
+        help="CAN bus, e.g. socketcan:can0, pcan:PCAN_USBBUS1; one of --port and --can is needed"
     )
     parser.add_argument(
         "--baud", type=int, help="serial baud rate (default: the profile's, 921600)"

@@ -17,11 +17,21 @@ from crane_hil.errors import ConfigError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("model", help="forward kinematics and masses of the arm model")
+    parser = subparsers.add_parser(
+        "model",
+        help="forward kinematics and masses of the arm model",
+        description="Forward kinematics and mass figures of the arm model the controller uses "
+        "(Pinocchio, built from sim/crane_x7.xml, the same file the MuJoCo plant loads).",
+    )
     commands = parser.add_subparsers(dest="model_command", metavar="SUBCOMMAND")
     parser.set_defaults(func=_missing_subcommand, parser=parser)
 
-    fk = commands.add_parser("fk", help="TCP (impactor tip) pose for seven joint angles")
+    fk = commands.add_parser(
+        "fk",
+        help="TCP (impactor tip) pose for seven joint angles",
+        description="Print the TCP (impactor tip) position (mm) and rotation in the base frame "
+        "for seven joint angles in degrees, e.g. the start posture: --deg 0 -20 0 -90 0 -70 0.",
+    )
     fk.add_argument(
         "--deg",
         nargs="*",
@@ -32,7 +42,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     fk.add_argument("--json", action="store_true", help="print one JSON object only")
     fk.set_defaults(func=_fk)
 
-    info = commands.add_parser("info", help="link masses and the TCP's operational mass along z")
+    info = commands.add_parser(
+        "info",
+        help="link masses and the TCP's operational mass along z",
+        description="Print every link's mass, the mass the arm moves, and the TCP's "
+        "operational-space mass along z at the start posture.",
+    )
     info.add_argument("--json", action="store_true", help="print one JSON object only")
     info.set_defaults(func=_info)
 

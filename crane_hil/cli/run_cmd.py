@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from crane_hil import __version__
+from crane_hil.cli.help import Formatter, exit_codes
 from crane_hil.config import Config, load_config
 from crane_hil.control.strategies import STRATEGIES, resolve_strategy
 from crane_hil.errors import ConfigError, SafetyFault
@@ -37,12 +38,34 @@ def _positive(kind: str):
     return parse
 
 
+#: the arm-bus options' defaults (hardware only; None on the command line means "not given")
+DEFAULT_BAUD = 3_000_000
+DEFAULT_WATCHDOG_MS = 100
+DEFAULT_START_TOLERANCE_DEG = 5.0
+DEFAULT_LIVE_PORT = 8765
+DEFAULT_LIVE_HOST = "127.0.0.1"
+#: options that need a real bus (``--port``), and those that need the simulation (``--sim``)
+HARDWARE_ONLY = ("baud", "watchdog_ms", "ft_port", "ft_can", "start_tolerance_deg")
+SIM_ONLY = ("realtime", "dummy_stiffness")
+
+EPILOG = exit_codes(
+    "3    a safety stop (the supervisor stopped the run; the summary says which condition)",
+    "143  terminated (SIGTERM)",
+) + """
+
+On every exit the motors get zero current and torque off, and the recording is closed.
+Options given no value here take theirs from the configuration (config/default.toml)."""
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "run",
         help="run the clamping experiment (simulated or on the arm)",
         description="Run the article's clamping experiment through the fixed-rate loop, record "
-        "every tick to MCAP, print a summary.",
+        "every tick to MCAP, print a summary. --sim runs it on the MuJoCo plant; --port on a "
+        "CRANE-X7 behind a U2D2 (or on crane-hil emulate's pty).",
+        epilog=EPILOG,
+        formatter_class=Formatter,
     )
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--sim", action="store_true", help="MuJoCo plant behind the simulated bus")
@@ -59,62 +82,125 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="contact-safety strategy (control.strategy; default: the pattern's own): the "
         "article's patterns or a baseline; giving it with a --pattern it does not run is an error",
     )
-    p.add_argument("--duration", type=_positive("--duration"), help="seconds (default 8)")
-    p.add_argument("--period", type=_positive("--period"), help="loop period, s (default 0.002)")
+    p.add_argument("--duration", type=_positive("--duration"), metavar="S", help="seconds (default 8)")
+    p.add_argument("--period", type=_positive("--period"), metavar="S", help="loop period, s (default 0.002)")
     p.add_argument(
         "--l-index",
         type=_positive("--l-index"),
         dest="l_index",
+        metavar="N*s",
         help="momentum limit on all six axes, N*s (default 10)",
     )
     p.add_argument(
         "--dummy-stiffness",
         type=_positive("--dummy-stiffness"),
         dest="dummy_stiffness",
+        metavar="N/mm",
         help="sim only: dummy stiffness, N/mm (default 0.7; ISO/TS 15066 hand: 75)",
     )
     p.add_argument(
         "--force-cap",
         type=_positive("--force-cap"),
         dest="force_cap",
-        help="retreat when the measured contact force exceeds this, N "
-        "(ISO/TS 15066 quasi-static hand limit: 140)",
+        metavar="N",
+        help="retreat when the measured contact force exceeds this, N (default 140, the "
+        "ISO/TS 15066 quasi-static hand limit; 0 in the configuration switches it off)",
     )
     p.add_argument(
         "--config",
         type=Path,
+        metavar="FILE",
         help="TOML file (precedence: command line > environment CRANE_HIL_* > file > defaults)",
     )
     p.add_argument(
-        "--log", type=Path, help="MCAP recording (default runs/<time>-<backend>-<pattern>.mcap)"
+        "--log", type=Path, metavar="PATH",
+        help="MCAP recording (default runs/<time>-<backend>-<pattern>.mcap)",
     )
     p.add_argument(
-        "--summary", type=Path, help="write the summary as JSON here (default: beside the log)"
+        "--summary", type=Path, metavar="PATH",
+        help="write the summary as JSON here (default: beside the log, <log>.summary.json)",
     )
     p.add_argument(
         "--realtime",
         action="store_true",
-        help="sim only: run against the wall clock instead of simulated time",
+        help="sim only: run against the wall clock instead of simulated time (default: "
+        "simulated time, as fast as the machine allows)",
     )
-    p.add_argument("--baud", type=int, default=3_000_000, help="arm bus baud rate (default 3 Mbps)")
+    p.add_argument("--baud", type=int, metavar="BPS",
+                   help=f"arm only: bus baud rate (default {DEFAULT_BAUD})")
     p.add_argument(
         "--watchdog-ms",
         type=int,
-        default=100,
         dest="watchdog_ms",
-        help="Dynamixel Bus Watchdog, ms (20 ms steps; default 100)",
+        metavar="MS",
+        help=f"arm only: Dynamixel Bus Watchdog, ms (20 ms steps; default {DEFAULT_WATCHDOG_MS})",
     )
     sensor = p.add_mutually_exclusive_group()
-    sensor.add_argument("--ft-port", dest="ft_port", help="DynPick serial port")
-    sensor.add_argument("--ft-can", dest="ft_can", help="DynPick on CAN, INTERFACE:CHANNEL")
+    sensor.add_argument("--ft-port", dest="ft_port", metavar="PORT",
+                        help="arm only: DynPick serial port (default: no sensor)")
+    sensor.add_argument("--ft-can", dest="ft_can", metavar="INTERFACE:CHANNEL",
+                        help="arm only: DynPick on CAN, INTERFACE:CHANNEL (default: no sensor)")
     p.add_argument(
         "--start-tolerance-deg",
         type=_positive("--start-tolerance-deg"),
-        default=5.0,
         dest="start_tolerance_deg",
-        help="largest joint distance from the start posture to start from (default 5)",
+        metavar="DEG",
+        help="arm only: largest joint distance from the start posture to start from, degrees "
+        f"(default {DEFAULT_START_TOLERANCE_DEG:g})",
     )
+    live = p.add_argument_group(
+        "live view", "Serve the run while it happens over the Foxglove WebSocket protocol: open "
+        "Foxglove, 'Open connection', Foxglove WebSocket, ws://HOST:PORT (docs/recording.md)."
+    )
+    live.add_argument("--live", action="store_true",
+                      help="serve the run live (default: off)")
+    live.add_argument("--live-port", type=_port, dest="live_port", metavar="N",
+                      help=f"TCP port of the live view, 0 = any free one (default "
+                      f"{DEFAULT_LIVE_PORT})")
+    live.add_argument("--live-host", dest="live_host", metavar="HOST",
+                      help=f"address to listen on (default {DEFAULT_LIVE_HOST}, this machine "
+                      "only; 0.0.0.0 serves every network the machine is on)")
     p.set_defaults(func=run)
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--live-port must be an integer, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"--live-port must be in 0..65535, got {value}")
+    return value
+
+
+def _flag(attr: str) -> str:
+    return "--" + attr.replace("_", "-")
+
+
+def _listed(flags: list[str]) -> str:
+    return f"{flags[0]} applies" if len(flags) == 1 else f"{', '.join(flags)} apply"
+
+
+def check_options(args: argparse.Namespace) -> None:
+    """Options for the other backend, or live options without --live: one-line ConfigError."""
+    if args.sim:
+        given = [_flag(a) for a in HARDWARE_ONLY if getattr(args, a) is not None]
+        if given:
+            raise ConfigError(
+                f"{_listed(given)} to --port only (a real arm or an emulator); --sim "
+                "has no serial bus, watchdog or sensor port"
+            )
+    else:
+        given = [_flag(a) for a in SIM_ONLY if getattr(args, a) not in (None, False)]
+        if given:
+            raise ConfigError(
+                f"{_listed(given)} to --sim only (a real arm runs in real time and "
+                "touches a real dummy)"
+            )
+    if not args.live:
+        given = [_flag(a) for a in ("live_port", "live_host") if getattr(args, a) is not None]
+        if given:
+            raise ConfigError(f"{', '.join(given)} {'needs' if len(given) == 1 else 'need'} --live")
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -151,20 +237,31 @@ def _build_session(args: argparse.Namespace, cfg: Config) -> tuple[Session, str]
         args.ft_port or args.ft_can
     ):
         raise ConfigError("--controller force-stop needs a force sensor: give --ft-port or --ft-can")
-    if args.realtime or args.dummy_stiffness is not None:
-        raise ConfigError(
-            "--realtime and --dummy-stiffness apply to --sim only (a real arm runs "
-            "in real time and touches a real dummy)"
-        )
+    tolerance = args.start_tolerance_deg
     return bus_session(
         cfg,
         args.port,
-        baud=args.baud,
-        watchdog_ms=args.watchdog_ms,
+        baud=args.baud if args.baud is not None else DEFAULT_BAUD,
+        watchdog_ms=args.watchdog_ms if args.watchdog_ms is not None else DEFAULT_WATCHDOG_MS,
         ft_port=args.ft_port,
         ft_can=args.ft_can,
-        start_tolerance_deg=args.start_tolerance_deg,
+        start_tolerance_deg=tolerance if tolerance is not None else DEFAULT_START_TOLERANCE_DEG,
     ), "dynamixel"
+
+
+def _live_view(args: argparse.Namespace):
+    """The live view's sink, serving already (None without --live)."""
+    if not args.live:
+        return None
+    from crane_hil.recording.live import LiveView
+
+    view = LiveView(
+        host=args.live_host or DEFAULT_LIVE_HOST,
+        port=args.live_port if args.live_port is not None else DEFAULT_LIVE_PORT,
+    )
+    print(f"live view: {view.url} (Foxglove: Open connection > Foxglove WebSocket)",
+          file=sys.stderr, flush=True)
+    return view
 
 
 def _motor_state(experiment: ClampExperiment | None) -> str:
@@ -180,6 +277,7 @@ def run(args: argparse.Namespace) -> int:
     from crane_hil.recording.log import Recorder
     from crane_hil.recording.summary import format_summary, summarize_recorder, write_summary_json
 
+    check_options(args)
     cfg = load_config(args.config, overrides=_overrides(args))
     session, backend = _build_session(args, cfg)
     log_path = args.log or _default_log(backend, cfg.control.pattern)
@@ -203,8 +301,9 @@ def run(args: argparse.Namespace) -> int:
     exit_code = 0
     experiment = None
     recorder = None
+    live = _live_view(args)
     try:
-        with Recorder(log_path, meta=meta) as recorder:
+        with Recorder(log_path, meta=meta, sinks=(live,) if live else ()) as recorder:
             session.recorder = recorder
             experiment = ClampExperiment(session, cfg.experiment.duration)
             try:
@@ -229,11 +328,18 @@ def run(args: argparse.Namespace) -> int:
         exit_code = 143
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if live is not None:  # the recorder closed it already, unless it never started
+            live.close()
+            print(f"live view: sent {live.sent} messages, dropped {live.dropped} (queue full)",
+                  file=sys.stderr)
     if experiment is None or experiment.result is None or recorder is None or not log_path.exists():
         return exit_code or 1
     summary = summarize_recorder(recorder)
-    summary["loop"] = experiment.result.loop_stats
-    summary["fault"] = experiment.result.fault
+    # the loop's own figures, less those the summary already gives (one tick count, one p99)
+    summary["loop"] = {
+        key: value for key, value in experiment.result.loop_stats.items()
+        if key not in ("ticks", "overruns", "compute_median_ms", "compute_p99_ms")
+    }
     write_summary_json(summary, summary_path)
     print(format_summary(summary))
     print(f"log: {log_path}\nsummary: {summary_path}")

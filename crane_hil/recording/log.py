@@ -241,6 +241,7 @@ class Recorder:
         self._encoded = 0  # rows written to the sinks
         self.faults: list[str] = []
         self.fault_events: list[str] = []
+        self.events: list[dict[str, Any]] = []  # every event recorded (the summary's "ended")
         self._thread: threading.Thread | None = None
         self._wake = threading.Event()
         self._idle_until = float("inf")
@@ -383,6 +384,7 @@ class Recorder:
         if kind == "fault":
             self.fault_events.append(str(message))
         payload = {"t": t, "kind": str(kind), "message": str(message), "data": data}
+        self.events.append(payload)
         with self._lock:
             self._drain(self.rows.committed)
             self._add(EVENTS, t, encode_message(payload))
@@ -458,13 +460,17 @@ class Log:
     """A recording read back.
 
     meta: the ``/meta`` message ({} if absent); topics: topic -> messages (dicts) in log-time order;
-    truncated: the file ended before its footer (writer killed) or in the middle of a record.
+    truncated: the file ended before its footer (writer killed) or in the middle of a record;
+    size: the file's length in bytes; readable: the length of its prefix of whole records (equal to
+    ``size`` for a finished file).
     """
 
     path: Path
     meta: dict
     topics: dict[str, list[dict]] = field(default_factory=dict)
     truncated: bool = False
+    size: int = 0
+    readable: int = 0
 
     def messages(self, topic: str) -> list[dict]:
         """Messages of ``topic`` ([] if the log has none)."""
@@ -473,6 +479,18 @@ class Log:
     @property
     def config(self) -> dict:
         return self.meta.get("config") or {}
+
+    @property
+    def last_t(self) -> float | None:
+        """The latest loop time (s) of any message after ``/meta``; None if there is none."""
+        times = [m["t"] for messages in self.topics.values() for m in messages[-1:] if "t" in m]
+        return float(max(times)) if times else None
+
+    def describe_cut(self) -> str:
+        """Where a truncated file was cut, in words (byte offset, last time)."""
+        after = f", after t = {self.last_t:.3f} s" if self.last_t is not None else ", before any tick"
+        return (f"{self.path} is cut at byte {self.readable} of {self.size}{after} (no footer: its "
+                f"writer was stopped)")
 
 
 def _complete_length(data: bytes) -> tuple[int, bool]:
@@ -510,6 +528,8 @@ def read_log(path: str | os.PathLike) -> Log:
         raise LogReadError(f"{path} is a directory, not a recording") from exc
     except OSError as exc:
         raise LogReadError(f"cannot read recording {path}: {exc.strerror}") from exc
+    if not data:
+        raise LogReadError(f"{path} is empty (0 bytes): not a recording")
     if not data.startswith(_MAGIC):
         raise LogReadError(f"{path} is not an MCAP recording (no MCAP magic at its start)")
 
@@ -556,4 +576,22 @@ def read_log(path: str | os.PathLike) -> Log:
     }
     meta_messages = ordered.pop(META, [])
     meta = meta_messages[0] if meta_messages else {}
-    return Log(path=path, meta=meta, topics=ordered, truncated=truncated)
+    return Log(path=path, meta=meta, topics=ordered, truncated=truncated, size=len(data),
+               readable=usable)
+
+
+def read_whole_log(path: str | os.PathLike, salvage: bool = False) -> Log:
+    """:func:`read_log` for the commands that use a recording (export, plot).
+
+    A truncated file raises :class:`LogReadError` saying where it was cut, unless ``salvage``: then
+    what precedes the cut is returned (the caller says where it was cut, ``Log.describe_cut``).
+    A file without a single tick raises too, salvage or not: there is nothing to use.
+    """
+    log = read_log(path)
+    if log.truncated and not salvage:
+        raise LogReadError(f"{log.describe_cut()}; --salvage reads what precedes the cut")
+    if not any(log.messages(topic) for topic in TOPICS if "tick" in TOPICS[topic]["properties"]):
+        cut = f"; {log.describe_cut()}" if log.truncated else ""
+        raise LogReadError(f"{log.path} holds no ticks{cut}")
+    return log
+

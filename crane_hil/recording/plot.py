@@ -181,3 +181,114 @@ def plot_log(log: rec.Log, out_dir: str | os.PathLike) -> list[Path]:
                       l_index_note="" if from_config else " (default)", title=title),
         plot_z_position_force(table, out_dir / FIG8, title=title),
     ]
+
+
+# --- several runs in one figure (the article compares patterns I and II in Fig. 6, II and III in
+# Fig. 7) ----------------------------------------------------------------------------------------
+
+_RUN_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
+                "tab:pink", "tab:olive", "tab:cyan", "0.3")
+
+
+def run_label(log: rec.Log) -> str:
+    """How a run is named in an overlay: its controller when the config names one that is not
+    the article's, else its pattern (``pattern II``); the file name when neither is recorded."""
+    control = log.config.get("control") or {}
+    strategy = control.get("strategy")
+    if strategy and strategy != "article":
+        return str(strategy)
+    pattern = log.meta.get("pattern") or control.get("pattern")
+    return f"pattern {pattern}" if pattern else log.path.stem
+
+
+def _unique_labels(logs: Sequence[rec.Log]) -> list[str]:
+    labels = [run_label(log) for log in logs]
+    return [f"{label} ({log.path.stem})" if labels.count(label) > 1 else label
+            for label, log in zip(labels, logs, strict=True)]
+
+
+def default_overlay_dir(log_paths: Sequence[str | os.PathLike]) -> Path:
+    """Next to the first log, named after all of them: ``runs/p1.mcap runs/p2.mcap`` ->
+    ``runs/p1+p2``."""
+    first = Path(log_paths[0])
+    return first.with_name("+".join(Path(p).stem for p in log_paths))
+
+
+def _overlay_tracking_error(tables, labels, path: Path) -> Path:
+    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    for row, axis in enumerate("xyz"):
+        for colour, table, label in zip(_RUN_COLOURS, tables, labels, strict=False):
+            axes[row, 0].plot(table["t"], table[f"e_{axis}"] * 1e3, color=colour, label=label)
+            axes[row, 1].plot(table["t"], table[f"e_r{axis}"] * 1e3, color=colour, label=label)
+        axes[row, 0].set_ylabel(f"$e_{axis}$ (mm)")
+        axes[row, 1].set_ylabel(f"$e_{{\\theta {axis}}}$ (mrad)")
+    axes[0, 0].set_title("Position error $e = x_{rsp} - x$")
+    axes[0, 1].set_title("Orientation error (rotation vector, base frame)")
+    for ax in axes.flat:
+        ax.axhline(0.0, color="0.6", linewidth=0.8)
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize=9)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    return _finish(fig, path)
+
+
+def _overlay_momentum(tables, labels, l_index: float, path: Path) -> Path:
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for ax, axis in zip(axes, "xyz", strict=True):
+        for colour, table, label in zip(_RUN_COLOURS, tables, labels, strict=False):
+            ax.plot(table["t"], table[f"L_hat_{axis}"], color=colour,
+                    label=f"{label}: estimated $\\hat L_{axis}$")
+            ax.plot(table["t"], table[f"L_meas_{axis}"], color=colour, linestyle="--",
+                    label=f"{label}: measured $\\int F_{axis}\\,dt$")
+        if axis == "z":
+            for sign in (1.0, -1.0):
+                ax.axhline(sign * l_index, color="tab:red", linestyle=":", linewidth=1.2,
+                           label=f"$\\pm L_{{index}}$ = {l_index:g} N·s" if sign > 0 else None)
+        ax.set_ylabel(f"momentum {axis} (N·s)")
+        ax.grid(True, alpha=0.3)
+    axes[-1].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].set_title("External momentum: estimate (solid) vs. measurement (dashed)")
+    return _finish(fig, path)
+
+
+def _overlay_z_position_force(tables, labels, path: Path) -> Path:
+    fig, (upper, lower) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True,
+                                       gridspec_kw={"height_ratios": [3, 2]})
+    upper.plot(tables[0]["t"], tables[0]["x_cmd_z"] * 1e3, color="0.3", linestyle=":",
+               label=f"command $x_{{cmd,z}}$ ({labels[0]})")
+    for colour, table, label in zip(_RUN_COLOURS, tables, labels, strict=False):
+        upper.plot(table["t"], table["x_rsp_z"] * 1e3, color=colour, linestyle="--",
+                   label=f"{label}: reshaped $x_{{rsp,z}}$")
+        upper.plot(table["t"], table["x_z"] * 1e3, color=colour, label=f"{label}: TCP $x_z$")
+        lower.plot(table["t"], table["F_meas_z"], color=colour, label=label)
+    upper.axhline(DUMMY_SURFACE_Z * 1e3, color="tab:brown", linestyle=":", linewidth=1.5,
+                  label=f"dummy surface ({DUMMY_SURFACE_Z * 1e3:g} mm)")
+    upper.set_ylabel("z position (mm)")
+    upper.set_title("z position and contact force")
+    lower.axhline(0.0, color="0.6", linewidth=0.8)
+    lower.set_ylabel("contact force $F_z$ (N)\n(pressing down < 0)")
+    lower.set_xlabel("time (s)")
+    for ax in (upper, lower):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    return _finish(fig, path)
+
+
+def plot_overlay(logs: Sequence[rec.Log], out_dir: str | os.PathLike) -> list[Path]:
+    """Figs. 6, 7 and 8 with every run of ``logs`` in the same axes, one colour per run, each
+    labelled by :func:`run_label`; returns the PNG paths (in ``out_dir``, created)."""
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PlotError(f"cannot create {out_dir}: {exc.strerror}") from exc
+    tables = [export.log_to_table(log) for log in logs]
+    labels = _unique_labels(logs)
+    l_index, _ = l_index_from_config(logs[0].config)
+    return [
+        _overlay_tracking_error(tables, labels, out_dir / FIG6),
+        _overlay_momentum(tables, labels, l_index, out_dir / FIG7),
+        _overlay_z_position_force(tables, labels, out_dir / FIG8),
+    ]

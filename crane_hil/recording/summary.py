@@ -8,12 +8,18 @@ it as a table in display units; :func:`write_summary_json` writes it.
 
 Definitions:
 
+- *ticks* and *duration*: the control ticks the loop ran (rows with ``/loop`` timing) and the time of
+  the last one. Ticks of a hold or release reaction after a safety stop are recorded too, but are
+  not control ticks and do not count.
+- *ended*: ``completed``, ``safety stop`` (a fault event), ``interrupted`` (Ctrl-C, SIGTERM) or
+  ``log cut`` (no stop event: the writer was killed), with ``ended_at_t``.
 - *hold*: from the end of the descent (the first time after which ``x_cmd_z`` stays within 1 um of
-  its final value) to the end of the run. The steady-state errors are the means of ``e_x, e_y,
-  e_z`` over the last ``STEADY_WINDOW`` s of the hold (the whole hold if it is shorter); the window
-  is reported.
-- *final* force: the mean of ``|F_meas_z|`` over the last ``FINAL_WINDOW`` s.
-- ``x_rsp_z`` movement: ``x_rsp_z`` at the end minus its value ``STEADY_WINDOW`` s before.
+  its final value) to the last control tick. The steady-state errors are the means of ``e_x, e_y,
+  e_z`` over the last ``STEADY_WINDOW`` s of the hold, and the ``x_rsp_z`` movement is its change
+  over that window. They exist only for a completed run whose hold lasted at least
+  ``STEADY_WINDOW``; otherwise they are None and ``steady_state_note`` says why.
+- *final* force: the mean of ``|F_meas_z|`` over the last ``FINAL_WINDOW`` s of the recording
+  (after a release reaction: the force the hand is left with).
 - injury probability [1]: ``p(L) = 1 / (1 + exp(-(L - beta1) / beta2))`` at the largest magnitude
   of the measured momentum vector ``|L_meas|``, when ``config["injury"]`` has ``beta1``/``beta2``.
 """
@@ -45,7 +51,9 @@ FIELDS: dict[str, tuple[str, str, float, str]] = {
     "pattern": ("pattern", "", 1.0, ""),
     "backend": ("backend", "", 1.0, ""),
     "duration": ("duration", "s", 1.0, "s"),
-    "ticks": ("ticks", "", 1.0, ""),
+    "ticks": ("control ticks", "", 1.0, ""),
+    "ended": ("ended", "", 1.0, ""),
+    "ended_at_t": ("ended at", "s", 1.0, "s"),
     "truncated": ("log truncated (writer killed)", "", 1.0, ""),
     "max_abs_L_hat_z": ("max |L_hat_z|", "N*s", 1.0, "N·s"),
     "max_abs_L_meas_z": ("max |L_meas_z|", "N*s", 1.0, "N·s"),
@@ -57,6 +65,7 @@ FIELDS: dict[str, tuple[str, str, float, str]] = {
     "release_t": ("released (|F_meas_z| < 0.2 N from) at", "s", 1.0, "s"),
     "retreat_z": ("retreat: final x_rsp_z - x_cmd_z", "m", 1e3, "mm"),
     "hold_start_t": ("hold starts (descent ends) at", "s", 1.0, "s"),
+    "steady_state_note": ("steady state", "", 1.0, ""),
     "steady_window_start_t": ("steady-state window from", "s", 1.0, "s"),
     "steady_window_end_t": ("steady-state window to", "s", 1.0, "s"),
     "e_ss_x": ("steady-state e_x", "m", 1e3, "mm"),
@@ -70,6 +79,8 @@ FIELDS: dict[str, tuple[str, str, float, str]] = {
     "overruns": ("overruns", "", 1.0, ""),
     "faults": ("faults", "", 1.0, ""),
 }
+
+COMPLETED, SAFETY_STOP, INTERRUPTED, LOG_CUT = "completed", "safety stop", "interrupted", "log cut"
 
 
 def _finite(values: np.ndarray) -> np.ndarray:
@@ -113,19 +124,52 @@ def _release_time(t: np.ndarray, force_z: np.ndarray) -> float | None:
     return float(t[last + 1]) if last + 1 < t.size else None
 
 
+def _ending(events: list[Mapping[str, Any]], truncated: bool) -> tuple[str, float | None]:
+    """How the recorded run ended, and when (s), from its events."""
+    for event in events:
+        if event.get("kind") == "fault":
+            detected = (event.get("data") or {}).get("detected_at")
+            return SAFETY_STOP, float(detected if detected is not None else event["t"])
+    for event in events:
+        if event.get("kind") == "stop":
+            interrupted = "interrupted" in str(event.get("message", ""))
+            return (INTERRUPTED if interrupted else COMPLETED), float(event["t"])
+    return (LOG_CUT if truncated else COMPLETED), None
+
+
+def _steady_state_note(ended: str | None, ended_at: float | None, hold_start: float | None,
+                       t_end: float) -> str | None:
+    """Why a run has no steady-state figures (None: it has them)."""
+    window = f"the window is the last {STEADY_WINDOW:g} s of a hold that lasts at least that long"
+    if hold_start is None:
+        return "none: no commanded position in this log"
+    if ended not in (COMPLETED, None):
+        when = f" at {ended_at:.3f} s" if ended_at is not None else ""
+        into = (f"{max(ended_at - hold_start, 0.0):.3f} s into the hold"
+                if ended_at is not None and ended_at >= hold_start else "before the hold began")
+        return f"none: the run ended in a {ended}{when}, {into}; {window}"
+    if t_end - hold_start < STEADY_WINDOW - _TIME_EPS:
+        return f"none: the hold lasted {t_end - hold_start:.3f} s; {window}"
+    return None
+
+
 def summarize(
     source: rec.Log | Mapping[str, np.ndarray], meta: Mapping[str, Any] | None = None,
     faults: list[str] | None = None, truncated: bool | None = None,
+    ended: tuple[str, float | None] | None = None,
 ) -> dict[str, Any]:
     """Summary of one run (SI units; None where the data is missing), see the module docstring.
 
-    ``source`` is a Log, or a column table (then ``meta`` gives the pattern, backend and config).
+    ``source`` is a Log, or a column table (then ``meta`` gives the pattern, backend and config,
+    and ``ended`` how the run ended: (one of the ``ended`` values, time s or None); without it a
+    table's run counts as completed).
     """
     if isinstance(source, rec.Log):
         log = source
         table = export.log_to_table(log)
         meta = log.meta
         truncated = log.truncated
+        ended = _ending(log.messages(rec.EVENTS), log.truncated)
         # the supervisor's fault names; the fault events' messages for a log without /fault_log
         faults = [str(m.get("fault", "")) for m in log.messages(rec.FAULT_LOG)] or [
             str(m.get("message", "")) for m in log.messages(rec.EVENTS) if m.get("kind") == "fault"
@@ -134,21 +178,25 @@ def summarize(
         table = {name: np.asarray(values, dtype=float) for name, values in source.items()}
     meta = dict(meta or {})
 
-    n = len(table.get("t", ()))
+    rows = len(table.get("t", ()))
 
     def column(name: str) -> np.ndarray:
-        return np.asarray(table.get(name, np.full(n, np.nan)), dtype=float)
+        return np.asarray(table.get(name, np.full(rows, np.nan)), dtype=float)
 
     t = column("t")
+    timed = np.isfinite(column("compute_s"))  # rows of control ticks (a reaction has no timing)
+    control = timed if timed.any() else np.ones(rows, dtype=bool)
     summary: dict[str, Any] = {key: None for key in FIELDS}
     summary["pattern"] = meta.get("pattern")
     summary["backend"] = meta.get("backend")
-    summary["ticks"] = n
+    summary["ticks"] = int(np.count_nonzero(control))
+    summary["ended"], summary["ended_at_t"] = ended if ended is not None else (None, None)
     summary["truncated"] = truncated
-    summary["faults"] = sorted(set(faults)) if faults is not None else None
-    if n == 0:
+    summary["faults"] = sorted({f for f in faults if f}) if faults is not None else None
+    if rows == 0:
+        summary["steady_state_note"] = "none: the log has no ticks"
         return summary
-    t_end = float(t[-1])
+    t_end = float(t[control][-1])
     summary["duration"] = t_end - float(t[0])
 
     summary["max_abs_L_hat_z"] = _max_abs(column("L_hat_z"))
@@ -162,30 +210,34 @@ def summarize(
         ))
 
     force_z = column("F_meas_z")
+    t_last = float(t[-1])
     summary["peak_abs_F_meas_z"] = _max_abs(force_z)
-    summary["final_abs_F_meas_z"] = _mean(np.abs(force_z[t >= t_end - FINAL_WINDOW - _TIME_EPS]))
+    summary["final_abs_F_meas_z"] = _mean(np.abs(force_z[t >= t_last - FINAL_WINDOW - _TIME_EPS]))
     summary["reshaping_first_active_t"] = _first_time(t, column("reshaping_active"))
     summary["release_t"] = _release_time(t, force_z)
 
-    hold_start = _hold_start(t, column("x_cmd_z"))
+    x_cmd_z = np.where(control, column("x_cmd_z"), np.nan)
+    hold_start = _hold_start(t, x_cmd_z)
     summary["hold_start_t"] = hold_start
-    if hold_start is not None:
-        window = t >= max(hold_start, t_end - STEADY_WINDOW - _TIME_EPS)
+    note = _steady_state_note(summary["ended"], summary["ended_at_t"], hold_start, t_end)
+    summary["steady_state_note"] = note
+    x_rsp_z = column("x_rsp_z")
+    if note is None:
+        window = control & (t >= t_end - STEADY_WINDOW - _TIME_EPS) & (t <= t_end)
         summary["steady_window_start_t"] = float(t[window][0])
         summary["steady_window_end_t"] = t_end
         for axis in "xyz":
             summary[f"e_ss_{axis}"] = _mean(column(f"e_{axis}")[window])
+        recent = _finite(x_rsp_z[window])
+        if recent.size:
+            summary["x_rsp_z_movement_last_2s"] = float(recent[-1] - recent[0])
 
-    x_rsp_z = column("x_rsp_z")
     if np.isfinite(x_rsp_z).any():
         summary["max_x_rsp_z"] = float(np.nanmax(x_rsp_z))
-        last = _finite(x_rsp_z)
-        summary["final_x_rsp_z"] = float(last[-1])
-        recent = _finite(x_rsp_z[t >= t_end - STEADY_WINDOW - _TIME_EPS])
-        summary["x_rsp_z_movement_last_2s"] = float(recent[-1] - recent[0])
-        x_cmd_z = _finite(column("x_cmd_z"))
-        if x_cmd_z.size:
-            summary["retreat_z"] = float(last[-1] - x_cmd_z[-1])
+        summary["final_x_rsp_z"] = float(_finite(x_rsp_z)[-1])
+        x_cmd_final = _finite(column("x_cmd_z"))
+        if x_cmd_final.size:
+            summary["retreat_z"] = float(_finite(x_rsp_z)[-1] - x_cmd_final[-1])
 
     compute = _finite(column("compute_s"))
     if compute.size:
@@ -221,6 +273,8 @@ def _display(key: str, value: Any) -> str:
 def format_summary(summary: Mapping[str, Any]) -> str:
     """The summary as a two-column text table (display units: mm, ms, N, N·s, s)."""
     keys = [key for key in FIELDS if key in summary] + [key for key in summary if key not in FIELDS]
+    if summary.get("steady_state_note") is None:  # the window's own lines say it all
+        keys = [key for key in keys if key != "steady_state_note"]
     labels = {key: FIELDS[key][0] if key in FIELDS else key for key in keys}
     width = max(len(label) for label in labels.values())
     return "\n".join(f"{labels[key]:<{width}}  {_display(key, summary[key])}" for key in keys)
@@ -237,7 +291,7 @@ def summarize_recorder(recorder: rec.Recorder) -> dict[str, Any]:
     names = {column.name: (column.topic, column.field, column.index) for column in export.COLUMNS}
     table = rows_to_table(recorder.rows.array(), names)
     return summarize(table, meta=recorder.meta, faults=recorder.faults or recorder.fault_events,
-                     truncated=False)
+                     truncated=False, ended=_ending(recorder.events, False))
 
 
 def summarize_log(path: str | os.PathLike) -> dict[str, Any]:

@@ -134,13 +134,13 @@ class ClampExperiment:
             if s.recorder is not None:
                 s.recorder.commit()
                 self._event("stop", "run ended", **self.result.loop_stats)
-                if self.supervisor.fault_log:
+                if result_fault and self.supervisor.fault_log:  # a clean run has no fault
                     s.recorder.write(
                         "/fault_log",
                         self._t(),
                         {
                             "t": self._t(),
-                            "fault": result_fault or "",
+                            "fault": result_fault,
                             "ticks": self.supervisor.fault_log.as_json(),
                         },
                     )
@@ -162,7 +162,7 @@ class ClampExperiment:
                 f"joint J{worst + 1} is at {np.rad2deg(state.q[worst]):.1f} deg, the start posture "
                 f"wants {np.rad2deg(q_start[worst]):.1f} deg (tolerance "
                 f"{np.rad2deg(s.start_tolerance_rad):.1f} deg): move the arm to "
-                f"{list(cfg.experiment.start_posture_deg)} deg first"
+                f"({', '.join(f'{v:g}' for v in cfg.experiment.start_posture_deg)}) deg first"
             )
         if s.sensor is not None:
             s.sensor.tare(s.tare_samples)

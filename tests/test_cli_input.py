@@ -1,0 +1,106 @@
+"""Broken or odd input as a user meets it: damaged recordings, options for the other backend,
+messages without numpy reprs. Each CLI case runs in a subprocess and must end in one line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_recording import TICKS, write_synthetic_run  # noqa: E402
+
+from crane_hil.config import load_config  # noqa: E402
+from crane_hil.recording import log as rec  # noqa: E402
+from crane_hil.runtime.experiment import ClampExperiment, StartPostureError  # noqa: E402
+from crane_hil.runtime.session import sim_session  # noqa: E402
+
+
+def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "crane_hil", *args], capture_output=True, text=True, timeout=180, cwd=cwd
+    )
+
+
+def one_line(result: subprocess.CompletedProcess) -> str:
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("broken")
+    whole = root / "whole.mcap"
+    write_synthetic_run(whole)
+    data = whole.read_bytes()
+    paths = {"whole": whole}
+    for name, content in (("empty", b""), ("cut100", data[:100]), ("half", data[: len(data) // 2])):
+        paths[name] = root / f"{name}.mcap"
+        paths[name].write_bytes(content)
+    return paths
+
+
+@pytest.mark.parametrize("command", ["export", "plot"])
+@pytest.mark.parametrize("name", ["empty", "cut100", "half"])
+def test_a_damaged_recording_exits_1_with_one_line(command, name, logs, tmp_path):
+    extra = ["--csv", str(tmp_path / "out.csv")] if command == "export" else ["--out", str(tmp_path / "figs")]
+    result = cli(command, str(logs[name]), *extra)
+    assert result.returncode == 1
+    line = one_line(result)
+    assert {"empty": "is empty (0 bytes)", "cut100": "is cut at byte", "half": "is cut at byte"}[name] in line
+    if name == "half":
+        assert "--salvage" in line and "after t = " in line
+    assert not (tmp_path / "out.csv").exists() and not (tmp_path / "figs").exists()
+
+
+def test_salvage_keeps_what_precedes_the_cut_and_says_where(logs, tmp_path):
+    out = tmp_path / "half.csv"
+    result = cli("export", str(logs["half"]), "--csv", str(out), "--salvage")
+    assert result.returncode == 0, result.stderr
+    note = next(line for line in result.stdout.splitlines() if line.startswith("note: salvaged"))
+    cut = rec.read_log(logs["half"])
+    assert f"cut at byte {cut.readable} of {cut.size}" in note and f"{cut.last_t:.3f} s" in note
+    rows = len(out.read_text().splitlines()) - 1
+    assert 0 < rows < TICKS
+    figures = cli("plot", str(logs["half"]), "--salvage", "--out", str(tmp_path / "figs"))
+    assert figures.returncode == 0, figures.stderr
+    assert len(list((tmp_path / "figs").glob("*.png"))) == 3
+
+
+def test_salvage_of_a_file_without_ticks_still_fails(logs, tmp_path):
+    result = cli("export", str(logs["cut100"]), "--csv", str(tmp_path / "x.csv"), "--salvage")
+    assert result.returncode == 1 and "holds no ticks" in one_line(result)
+
+
+@pytest.mark.parametrize(
+    "args, named",
+    [
+        (["--sim", "--ft-port", "/dev/ttyUSB9"], "--ft-port applies to --port only"),
+        (["--sim", "--baud", "1000000"], "--baud applies to --port only"),
+        (["--sim", "--watchdog-ms", "200", "--ft-can", "socketcan:can0"], "--watchdog-ms, --ft-can"),
+        (["--sim", "--start-tolerance-deg", "3"], "--start-tolerance-deg"),
+        (["--port", "/dev/null", "--realtime"], "--realtime applies to --sim only"),
+        (["--port", "/dev/null", "--dummy-stiffness", "75"], "--dummy-stiffness applies to --sim"),
+    ],
+)
+def test_options_of_the_other_backend_exit_2(args, named, tmp_path):
+    result = cli("run", *args, "--log", str(tmp_path / "x.mcap"), cwd=tmp_path)
+    assert result.returncode == 2
+    assert named in one_line(result)
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_start_posture_error_prints_plain_numbers():
+    cfg = load_config(None)
+    session = sim_session(cfg)
+    session.plant.reset(np.deg2rad([0.0, -20.0, 0.0, -60.0, 0.0, -70.0, 0.0]))
+    with pytest.raises(StartPostureError) as caught:
+        ClampExperiment(session, 0.1).run()
+    message = str(caught.value)
+    assert "np." not in message and "float64" not in message
+    assert "J4" in message and "(0, -20, 0, -90, 0, -70, 0) deg" in message
