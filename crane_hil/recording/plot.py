@@ -191,11 +191,12 @@ _RUN_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", 
 
 
 def run_label(log: rec.Log) -> str:
-    """How a run is named in an overlay: its controller when the config names one that is not
-    the article's, else its pattern (``pattern II``); the file name when neither is recorded."""
+    """How a run is named in an overlay: its controller when the config names one
+    (``control.strategy``, e.g. ``residual-stop``), else its pattern (``pattern II``); the file
+    name when neither is recorded."""
     control = log.config.get("control") or {}
     strategy = control.get("strategy")
-    if strategy and strategy != "article":
+    if strategy and strategy != "auto":
         return str(strategy)
     pattern = log.meta.get("pattern") or control.get("pattern")
     return f"pattern {pattern}" if pattern else log.path.stem
