@@ -52,7 +52,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=[],
         metavar="KEY=V1,V2,...",
         help="a config key and its values, or start:stop:n (repeatable), "
-        "e.g. plant.dummy_stiffness=0.7,75 or experiment.speed=0.05:0.25:5",
+        "e.g. plant.dummy_stiffness=0.7,75 or experiment.speed=0.05:0.25:5 (default: none, "
+        "every key keeps its configured value)",
     )
     p.add_argument(
         "--controllers",
@@ -79,7 +80,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="Ray cluster address host:port or ray://host:port "
         "(default: RAY_ADDRESS; none: a local Ray of --workers CPUs)",
     )
-    p.add_argument("--config", type=Path, help="TOML file under the grid (as for run)")
+    p.add_argument("--config", type=Path, help="TOML file under the grid (as for run; default: none)")
     p.add_argument("--out", type=Path, required=True, help="folder for results.csv, maps, summary.md")
     p.set_defaults(func=sweep)
 
