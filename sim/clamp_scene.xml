@@ -1,5 +1,5 @@
 <!--
-  The article's clamping set-up (Section III, Fig. 5; SPEC §4): the CRANE-X7 with its impactor, and
+  The article's clamping set-up (Section III, Fig. 5; docs/method.md): the CRANE-X7 with its impactor, and
   on the workbench a six-axis force sensor (WEF-6A200-4-RCD-like) carrying a urethane dummy whose top
   surface is centred at the contact point (0.32043, 0, 0.070) m, on the sensor's axis.
 
@@ -31,7 +31,7 @@
       <!-- dummy: body frame = its bottom face, on the sensor's top plate at rest (slide q = 0) -->
       <body name="dummy" pos="0 0 0.040">
         <inertial pos="0 0 0.015" mass="0.09" diaginertia="2.55e-5 2.55e-5 3.75e-5"/>
-        <!-- stiffness 700 N/m = 0.7 N/mm (SPEC §4); damping for zeta = 0.5 with the 0.09 kg block,
+        <!-- stiffness 700 N/m = 0.7 N/mm (docs/method.md); damping for zeta = 0.5 with the 0.09 kg block,
              c = 2 * 0.5 * sqrt(700 * 0.09) = 7.94 N s/m; springref = m g / k; range: 25 mm of
              compression (of 30), 5 mm of rebound -->
         <joint name="dummy_slide" type="slide" axis="0 0 1" stiffness="700" damping="7.94"

@@ -59,7 +59,7 @@
            (dynamixel-x-series.md §1.2), i.e. 13 mA * 1.783 N m/A = 0.024 N m of breakaway torque; gear
            friction grows with load, so twice that is taken: 0.05 N m (XM430) and 0.08 N m for the
            larger XM540 gear train. Uncertainty: a factor of 2 either way. Kept modest on purpose:
-           the article's figures (SPEC §5) must stay reachable with its gains.
+           the article's figures (docs/method.md) must stay reachable with its gains.
          damping = viscous friction at the output, N m s/rad. Assumed: about 0.05 N m of speed-dependent
            loss at the XM430's 4.8 rad/s no-load speed -> 0.01; 0.02 for the XM540. Uncertainty: x3.
            (In current mode the servo's current loop cancels the motor's back-EMF damping, so none of

@@ -81,7 +81,7 @@ class LoopConfig:
 class ControlConfig:
     """Blocks A and B of Fig. 2 (Table 2). The article prints ΣKp as "diag(12000 2000 2000 2000
     2000 2000)" and ΣKd with 7 entries: PDF-converter artefacts. 2000 and 25 on all six axes is the
-    reading used (SPEC section 4). Per-axis values (x, y, z, rx, ry, rz) take one number for all six
+    reading used (docs/method.md). Per-axis values (x, y, z, rx, ry, rz) take one number for all six
     axes or a list of 6."""
 
     pattern: str = setting(
@@ -243,14 +243,14 @@ class InjuryConfig:
         INJURY_BETA1,
         number(),
         "N·s. The article prints 67.7, contradicting its own p(14.6 N·s) = 10 %; 22.7 = "
-        "14.6 + 3.7·ln 9 is the value consistent with it (SPEC section 3)",
+        "14.6 + 3.7·ln 9 is the value consistent with it (docs/method.md)",
     )
     beta2: float = setting(INJURY_BETA2, number(0.0, True), "N·s")
 
 
 @dataclass(frozen=True, eq=False)
 class ExperimentConfig:
-    """The clamping experiment (SPEC section 4)."""
+    """The clamping experiment (docs/method.md)."""
 
     start_posture_deg: np.ndarray = setting(START_POSTURE_DEG, posture_deg, "joints 1..7, degrees")
     hold_s: float = setting(2.2, number(0.0), "hold the start pose, s")

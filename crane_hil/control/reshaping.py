@@ -14,7 +14,7 @@ convention of
 first-order otherwise, which is enough for an offset of a few degrees.
 
 Stop condition. After the contact ends the true impulse cannot shrink, so if it ended above L_index
-the literal law keeps L_adj ≠ 0 and x_rsp runs away at ΣM̂_inv·L_adj forever (SPEC §2).
+the literal law keeps L_adj ≠ 0 and x_rsp runs away at ΣM̂_inv·L_adj forever (docs/method.md).
 ``stop="literal"`` keeps that behaviour for comparison. ``stop="force-gate"`` (default) reshapes an
 axis only while the low-pass-filtered F̂_ext on that axis (first order, ``force_filter_hz``, default
 5 Hz) still pushes into the contact, i.e. has the sign of the excess L̂ − sign(L̂)·L_index. The gate
@@ -26,12 +26,12 @@ Why that is safe: the offset can only grow in the direction away from the contac
 with L_adj of the contact's sign), and only while the contact still pushes: contact that pushes
 again re-opens the gate and the command retreats again; without contact force the offset never
 grows, and noise can only ever move the command further from the contact, never toward it. The raw
-F̂ is not used because its sign chatters at the sampling frequency once the contact has ended (SPEC
-§2).
+F̂ is not used because its sign chatters at the sampling frequency once the contact has ended
+(docs/method.md, deviation 2).
 
 Retreat speed cap (not in the article). The observer lags the contact (2.77 Hz): after the contact
 ends L̂ still rises to its overshoot and the gate stays open for a few hundred ms, so the uncapped
-retreat ΣM̂_inv·L_adj reaches ~0.8 m/s and takes the command ~125 mm up (1-D model of SPEC §2). The
+retreat ΣM̂_inv·L_adj reaches ~0.8 m/s and takes the command ~125 mm up (1-D model). The
 translational part of ΣM̂_inv·L_adj is therefore limited so that x_rsp moves away from x_cmd's own
 motion no faster than ``max_speed`` (default 0.25 m/s, the approach speed and ISO 10218's reduced
 speed; the offset may reach max_speed + |ẋ_cmd|, so a retreat during the approach reverses it), the

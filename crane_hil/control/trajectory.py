@@ -1,4 +1,4 @@
-"""The command trajectory of the clamping experiment (SPEC §4, article Section III-B).
+"""The command trajectory of the clamping experiment (docs/method.md, article Section III-B).
 
 Hold the start pose for ``hold_s``; move along z (downward when ``target_z`` is below the start) at
 ``speed`` with a trapezoidal velocity profile whose acceleration is bounded by ``max_accel``

@@ -1,4 +1,4 @@
-"""The article's forward kinematics: modified (Craig) Denavit-Hartenberg, Table 1 (SPEC §4).
+"""The article's forward kinematics: modified (Craig) Denavit-Hartenberg, Table 1 (docs/method.md).
 
 An independent reference for the MJCF/Pinocchio model (tests compare the two); the controller uses
 :mod:`crane_hil.model.robot`. Frame i follows frame i-1 by

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-#: the clamping experiment's start posture (SPEC section 4), deg, joints 1..7: the one definition;
+#: the clamping experiment's start posture (docs/method.md), deg, joints 1..7: the one definition;
 #: the configuration's default ([experiment] start_posture_deg), the model and the emulator use it
 START_POSTURE_DEG = (0.0, -20.0, 0.0, -90.0, 0.0, -70.0, 0.0)
 

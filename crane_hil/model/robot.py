@@ -26,7 +26,7 @@ from crane_hil.resources import data_file
 N_JOINTS = 7
 JOINT_NAMES = tuple(f"joint{i}" for i in range(1, N_JOINTS + 1))
 TCP_SITE = "tcp"
-#: the article's start posture (SPEC §4), rad (defined in model/postures.py)
+#: the article's start posture (docs/method.md), rad (defined in model/postures.py)
 START_POSTURE = start_posture_rad()
 
 

@@ -20,7 +20,7 @@ from crane_hil.errors import CraneHilError  # noqa: E402
 from crane_hil.recording import export  # noqa: E402
 from crane_hil.recording import log as rec  # noqa: E402
 
-#: top surface of the dummy, base frame z (SPEC section 4: contact point at z = 70 mm)
+#: top surface of the dummy, base frame z (docs/method.md: contact point at z = 70 mm)
 DUMMY_SURFACE_Z = 0.070  # m
 #: momentum injury-onset threshold per axis when the config does not give one (Table 2)
 DEFAULT_L_INDEX = 10.0  # N*s

@@ -1,4 +1,4 @@
-"""The clamping experiment of the article (SPEC section 4) through the loop, on any arm backend.
+"""The clamping experiment of the article (docs/method.md) through the loop, on any arm backend.
 
 One tick: read the arm -> model terms -> command sample -> controller -> torque to current (the
 profile, one place) -> one batched write -> read the force sensor -> record. The same code runs on the

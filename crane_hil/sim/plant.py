@@ -3,7 +3,7 @@
 The scene is ``sim/clamp_scene.xml`` (which includes ``sim/crane_x7.xml``). The dummy's tissue is
 a linear spring-damper on a slide joint along z; this module sets its stiffness, damping and
 pre-load on the compiled model (``jnt_stiffness``, ``dof_damping``, ``qpos_spring``), so one scene
-file serves 0.7 N/mm (the article's dummy, SPEC §4) and 75 N/mm (ISO/TS 15066 hand) alike.
+file serves 0.7 N/mm (the article's dummy, docs/method.md) and 75 N/mm (ISO/TS 15066 hand) alike.
 
 Forces refer to the last physics step: MuJoCo computes contact and sensor forces from the state at
 the start of a step, then integrates; ``contact_impulse`` sums exactly those forces times the step.
@@ -27,7 +27,7 @@ ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 #: after the impactor leaves it, at the cost of a damper force at impact (2 N at 250 mm/s for
 #: 0.7 N/mm)
 DEFAULT_DUMMY_DAMPING_RATIO = 0.5
-#: the dummy's top surface at rest (the contact point's z, SPEC §4), m
+#: the dummy's top surface at rest (the contact point's z, docs/method.md), m
 DUMMY_TOP_Z = 0.070
 #: dummy block height (sim/clamp_scene.xml), m
 DUMMY_HEIGHT = 0.030
@@ -38,7 +38,7 @@ STABILITY_LIMIT = 3.0
 class MujocoClampPlant(Plant):
     """The article's clamping set-up simulated by MuJoCo (implements :class:`Plant`).
 
-    dummy_stiffness: the dummy's spring, N/m (700 = 0.7 N/mm, SPEC §4; 75000 = ISO/TS 15066 hand).
+    dummy_stiffness: the dummy's spring, N/m (700 = 0.7 N/mm, docs/method.md; 75000 = ISO/TS 15066 hand).
     dummy_damping: its damper, N*s/m; None (or "auto", as config files write it) = damping ratio
         0.5 with the dummy's moving mass,
         c = 2 * 0.5 * sqrt(k * m) (7.94 N*s/m at 700 N/m, 82 N*s/m at 75000 N/m).
@@ -143,7 +143,7 @@ class MujocoClampPlant(Plant):
         if abs(self.dummy_top_z() - DUMMY_TOP_Z) > 1e-9:
             raise ConfigError(
                 f"{path}: the dummy's top rests at z = {self.dummy_top_z():.6f} m; the clamping"
-                f" experiment needs {DUMMY_TOP_Z} m (SPEC §4)"
+                f" experiment needs {DUMMY_TOP_Z} m (docs/method.md)"
             )
 
     # --- Plant interface ------------------------------------------------------------------------
