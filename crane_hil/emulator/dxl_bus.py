@@ -123,6 +123,9 @@ class DynamixelBusEmulator(PtyServer):
         self._joint_motors = [self.motors[j.dxl_id] for j in self.arm.joints]
         self._counts: list[int] = [0] * self.arm.n_joints
         self._faults: list[Fault] = list(faults)
+        # the RAM the motors refresh when read: Realtime Tick ... Present Temperature
+        table = self.arm.joints[0].motor.registers
+        self._present_area = (table["realtime_tick"].address, table["present_temperature"].end)
         self._faults_lock = threading.Lock()
         self.ticks = 0
         self.write_log: collections.deque[tuple[float, int, int, bytes]] = collections.deque(
@@ -452,7 +455,8 @@ class DynamixelBusEmulator(PtyServer):
         self._update_torques()
 
     def _refresh_if_present(self, address: int, length: int, now: float) -> None:
-        if address < 147 and address + length > 120:
+        low, high = self._present_area
+        if address < high and address + length > low:
             self._refresh_present(now)
 
     # instruction handlers: (inst, id, params, broadcast, now)
