@@ -144,3 +144,22 @@ def test_live_options_need_live_and_a_valid_port(tmp_path):
         )
         assert done.returncode == 2
         assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_frame_poses_put_the_tcp_where_forward_kinematics_does():
+    import numpy as np
+
+    from crane_hil.model.postures import START_POSTURE_DEG
+    from crane_hil.model.robot import RobotModel
+    from crane_hil.recording.live import TF_FRAMES
+
+    model = RobotModel.from_mjcf()
+    q = np.deg2rad(START_POSTURE_DEG)
+    poses = dict(zip(TF_FRAMES, model.frame_poses(q, TF_FRAMES), strict=True))
+    position, rotation = model.fk(q)
+    assert np.allclose(poses["tcp"][0], position, atol=1e-12)
+    assert np.allclose(poses["tcp"][0], [0.32043, 0.0, 0.15942], atol=5e-4)  # the article's TCP
+    for _, quaternion in poses.values():
+        assert abs(np.linalg.norm(quaternion) - 1.0) < 1e-12
+    x, y, z, w = poses["tcp"][1]  # tool z points down: R[2, 2] = 1 - 2(x^2 + y^2) = -1
+    assert 1.0 - 2.0 * (x * x + y * y) == pytest.approx(rotation[2, 2], abs=1e-12)

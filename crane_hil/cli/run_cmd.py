@@ -253,11 +253,14 @@ def _live_view(args: argparse.Namespace):
     """The live view's sink, serving already (None without --live)."""
     if not args.live:
         return None
+    from crane_hil.model.robot import RobotModel
     from crane_hil.recording.live import LiveView
 
     view = LiveView(
         host=args.live_host or DEFAULT_LIVE_HOST,
         port=args.live_port if args.live_port is not None else DEFAULT_LIVE_PORT,
+        # a model of its own: the live view's thread must not share the tick's Pinocchio data
+        frame_poses=RobotModel.from_mjcf().frame_poses,
     )
     print(f"live view: {view.url} (Foxglove: Open connection > Foxglove WebSocket)",
           file=sys.stderr, flush=True)

@@ -171,6 +171,21 @@ class RobotModel:
         tcp = self.data.oMf[self.tcp_frame_id]
         return tcp.translation.copy(), tcp.rotation.copy()
 
+    def frame_poses(
+        self, q: np.ndarray, names: tuple[str, ...]
+    ) -> list[tuple[tuple[float, float, float], tuple[float, float, float, float]]]:
+        """Base-frame poses of the model frames ``names`` at q (rad, (7,)): per frame its position
+        (x, y, z) m and orientation as a unit quaternion (x, y, z, w). Uses this model's own
+        Pinocchio data: a thread that calls it needs its own RobotModel."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        poses = []
+        for name in names:
+            placement = self.data.oMf[self.model.getFrameId(name)]
+            x, y, z = (float(v) for v in placement.translation)
+            qx, qy, qz, qw = (float(v) for v in pin.Quaternion(placement.rotation).coeffs())
+            poses.append(((x, y, z), (qx, qy, qz, qw)))
+        return poses
+
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Geometric TCP Jacobian at q, (6, 7): rows 0-2 linear, 3-5 angular, base frame."""
         return pin.computeFrameJacobian(

@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import threading
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -39,10 +40,14 @@ _DUMMY_CENTRE_XY = (0.32043, 0.0)
 _DUMMY_TOP_Z = 0.070
 _DUMMY_HALF = (0.025, 0.025, 0.015)
 #: the model's frames sent on /tf, base to tool
-_TF_FRAMES = ("base", "link1", "link2", "link3", "link4", "link5", "link6", "flange", "impactor", "tcp")
+TF_FRAMES = ("base", "link1", "link2", "link3", "link4", "link5", "link6", "flange", "impactor", "tcp")
 WORLD_FRAME = "world"
 TF_TOPIC = "/tf"
 SCENE_TOPIC = "/scene"
+
+
+#: q (rad, (7,)), frame names -> per frame ((x, y, z), (qx, qy, qz, qw)) in the base frame
+FramePoses = Callable[[np.ndarray, tuple[str, ...]], list[tuple[tuple[float, ...], tuple[float, ...]]]]
 
 
 class LiveViewError(CraneHilError):
@@ -64,15 +69,22 @@ class LiveView:
     """Serves a run on ``ws://host:port`` while it happens. Use as a recorder sink; ``close()`` at
     the end (idempotent). ``port`` is the port actually bound (``port=0`` picks a free one).
 
+    frame_poses: ``frame_poses(q, names)`` -> per frame ((x, y, z) m, (qx, qy, qz, qw)) in the
+        base frame, e.g. a :meth:`crane_hil.model.robot.RobotModel.frame_poses` of a model of its
+        own (it is called from the publisher thread); None: no /tf and /scene.
     queue_size: messages held for the publisher thread; beyond it new messages are dropped.
     scene_rate: /tf and /scene per second of run time, Hz.
     """
 
     def __init__(
-        self, host: str = "127.0.0.1", port: int = 8765, queue_size: int = 8192, scene_rate: float = 50.0
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        frame_poses: FramePoses | None = None,
+        queue_size: int = 8192,
+        scene_rate: float = 50.0,
     ) -> None:
         foxglove, channels, messages = _import_foxglove()
-        from crane_hil.model.robot import RobotModel
 
         self._fg, self._msg = foxglove, messages
         self._context = foxglove.Context()
@@ -91,9 +103,7 @@ class LiveView:
             raise LiveViewError(f"cannot serve the live view on {host}:{port}: {exc}") from exc
         self.host = host
         self.port = int(self._server.port)
-        # its own model and Pinocchio data: the tick's model is not shared with this thread
-        self._model = RobotModel.from_mjcf()
-        self._frame_ids = [self._model.model.getFrameId(name) for name in _TF_FRAMES]
+        self._frame_poses = frame_poses
         self._queue: deque[tuple[str, int, bytes]] = deque()
         self.queue_size = int(queue_size)
         self._scene_period_ns = int(1e9 / scene_rate)
@@ -148,6 +158,7 @@ class LiveView:
             if (
                 topic == rec.JOINT_STATE
                 and stamp - self._last_scene_ns >= self._scene_period_ns
+                and self._frame_poses is not None
                 and (self._tf.has_sinks() or self._scene.has_sinks())
             ):
                 self._last_scene_ns = stamp
@@ -156,18 +167,12 @@ class LiveView:
     def _publish_arm(self, q: list[float | None], stamp: int) -> None:
         if any(value is None for value in q):  # a non-finite state was recorded as null
             return
-        import pinocchio as pin
-
         m = self._msg
-        model, data = self._model.model, self._model.data
-        pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
         timestamp = m.Timestamp(stamp // 1_000_000_000, stamp % 1_000_000_000)
         upright = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
         transforms, origins = [], []
-        for name, frame_id in zip(_TF_FRAMES, self._frame_ids, strict=True):
-            placement = data.oMf[frame_id]
-            x, y, z = (float(v) for v in placement.translation)
-            qx, qy, qz, qw = (float(v) for v in pin.Quaternion(placement.rotation).coeffs())
+        poses = self._frame_poses(np.asarray(q, dtype=float), TF_FRAMES)
+        for name, ((x, y, z), (qx, qy, qz, qw)) in zip(TF_FRAMES, poses, strict=True):
             transforms.append(
                 m.FrameTransform(
                     timestamp=timestamp,
