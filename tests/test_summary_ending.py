@@ -72,3 +72,13 @@ def test_a_table_without_events_counts_as_completed_unless_told():
     assert "safety stop at 3.500 s, 2.500 s into the hold" in stopped["steady_state_note"]
     assert "steady state" in summary.format_summary(stopped)
     assert "steady state" not in summary.format_summary(summary.summarize(table))
+
+
+def test_a_run_stopped_before_the_descent_ended_has_no_hold():
+    n = 800
+    t = np.arange(n) * 0.002
+    table = {"t": t, "x_cmd_z": np.full(n, 0.1592), "e_z": np.zeros(n), "compute_s": np.full(n, 1e-4)}
+    meta = {"config": {"experiment": {"target_z": 0.060}}}
+    result = summary.summarize(table, meta=meta, ended=(summary.SAFETY_STOP, 1.598))
+    assert result["hold_start_t"] is None and result["e_ss_z"] is None
+    assert "safety stop at 1.598 s, before the descent ended" in result["steady_state_note"]

@@ -102,13 +102,17 @@ def _first_time(t: np.ndarray, flags: np.ndarray) -> float | None:
     return float(t[hits[0]]) if hits.size else None
 
 
-def _hold_start(t: np.ndarray, x_cmd_z: np.ndarray) -> float | None:
-    """First time after which x_cmd_z stays within COMMAND_SETTLED of its final value."""
+def _hold_start(t: np.ndarray, x_cmd_z: np.ndarray, target: float | None = None) -> float | None:
+    """First time after which x_cmd_z stays within COMMAND_SETTLED of ``target`` (the configured
+    end of the descent), or of its final value when no target is known; None if it never does."""
     valid = np.isfinite(x_cmd_z)
     if not valid.any():
         return None
     t, x_cmd_z = t[valid], x_cmd_z[valid]
-    away = np.flatnonzero(np.abs(x_cmd_z - x_cmd_z[-1]) > COMMAND_SETTLED)
+    settled = np.abs(x_cmd_z - (x_cmd_z[-1] if target is None else target)) <= COMMAND_SETTLED
+    if not settled[-1]:  # a run stopped before the descent ended
+        return None
+    away = np.flatnonzero(~settled)
     return float(t[away[-1] + 1]) if away.size else float(t[0])
 
 
@@ -141,8 +145,11 @@ def _steady_state_note(ended: str | None, ended_at: float | None, hold_start: fl
                        t_end: float) -> str | None:
     """Why a run has no steady-state figures (None: it has them)."""
     window = f"the window is the last {STEADY_WINDOW:g} s of a hold that lasts at least that long"
+    if hold_start is None and ended not in (COMPLETED, None):
+        when = f" at {ended_at:.3f} s" if ended_at is not None else ""
+        return f"none: the run ended in a {ended}{when}, before the descent ended; {window}"
     if hold_start is None:
-        return "none: no commanded position in this log"
+        return "none: the command never settled at the end of its descent"
     if ended not in (COMPLETED, None):
         when = f" at {ended_at:.3f} s" if ended_at is not None else ""
         into = (f"{max(ended_at - hold_start, 0.0):.3f} s into the hold"
@@ -217,9 +224,13 @@ def summarize(
     summary["release_t"] = _release_time(t, force_z)
 
     x_cmd_z = np.where(control, column("x_cmd_z"), np.nan)
-    hold_start = _hold_start(t, x_cmd_z)
+    target = ((meta.get("config") or {}).get("experiment") or {}).get("target_z")
+    hold_start = _hold_start(t, x_cmd_z, None if target is None else float(target))
+    if not np.isfinite(x_cmd_z).any():
+        hold_start = None
     summary["hold_start_t"] = hold_start
-    note = _steady_state_note(summary["ended"], summary["ended_at_t"], hold_start, t_end)
+    note = (_steady_state_note(summary["ended"], summary["ended_at_t"], hold_start, t_end)
+            if np.isfinite(x_cmd_z).any() else "none: no commanded position in this log")
     summary["steady_state_note"] = note
     x_rsp_z = column("x_rsp_z")
     if note is None:
