@@ -67,7 +67,7 @@ def test_bad_values_raise_one_line_naming_file_key_and_value(tmp_path, text, key
 def test_messages_say_what_is_allowed(tmp_path):
     with pytest.raises(ConfigError, match=r"must be a number >= 0 or a list of 6 such numbers"):
         load_config(write(tmp_path, "[control]\nkp = -5.0\n"), env={})
-    allowed = r"allowed keys in \[control\]: external_momentum, k1, k2, kd, kp, l_index"
+    allowed = r"allowed keys in \[control\]: contact_compensation, external_momentum, k1, k2, kd, kp"
     with pytest.raises(ConfigError, match=allowed):
         load_config(write(tmp_path, "[control]\nkpp = 5.0\n"), env={})
     with pytest.raises(ConfigError, match=r"unknown section \[contrl\]; allowed sections: loop"):

@@ -28,9 +28,9 @@ def terms_at(q: np.ndarray) -> RobotTerms:
     return RobotTerms(START + q[:3], pin.exp3(q[3:6]) @ DOWN, JACOBIAN, MASS, ZEROS77, ZEROS7)
 
 
-def run(pattern: str, stop: str = "force-gate") -> dict[str, np.ndarray]:
+def run(pattern: str, stop: str = "force-gate", law: str = "article") -> dict[str, np.ndarray]:
     config = load_config(env={}, overrides={"control.pattern": pattern, "reshaping.stop": stop,
-                                            "loop.period": DT})
+                                            "reshaping.law": law, "loop.period": DT})
     controller = safety_controller(config)
     trajectory = ClampTrajectory(START, DOWN, 2.2, 0.25, 0.060, 5.0)
     q, dq = np.zeros(7), np.zeros(7)
@@ -59,7 +59,7 @@ def run(pattern: str, stop: str = "force-gate") -> dict[str, np.ndarray]:
 @pytest.fixture(scope="module")
 def runs() -> dict[str, dict[str, np.ndarray]]:
     return {"I": run("I"), "II": run("II"), "literal": run("III", "literal"),
-            "gate": run("III", "force-gate")}
+            "gate": run("III", "force-gate"), "budget": run("III", law="budget")}
 
 
 def test_pattern_one_steady_state_error_3_mm_at_4_9_newton(runs):
@@ -95,3 +95,21 @@ def test_force_gate_reshaping_settles(runs):
     # the limit is reached at about 4 s (article, hardware: 4.4 s)
     crossing = r["t"][np.argmax(-r["l_hat"] > 10.0)]
     assert crossing == pytest.approx(4.0, abs=0.2)
+
+
+def test_budget_law_releases_below_the_limit_and_settles(runs):
+    """The budget law (no sensor in this model: the estimate alone) judges L̂ + 0.05 s·F̂, so it
+    acts 0.05 s x 7 N = 0.35 N*s before the article's law and holds the impulse under L_index."""
+    r, article = runs["budget"], runs["gate"]
+    last = r["t"] >= DURATION - 2.0
+    assert np.max(-r["impulse"]) < 10.0
+    assert np.max(-r["impulse"]) == pytest.approx(np.max(-article["impulse"]), rel=0.06)
+    assert np.all(r["force"][last] == 0.0)
+    assert np.ptp(r["z_rsp"][last]) < 0.001 and r["z_rsp"][-1] > SURFACE
+    def retreat_starts(run):  # after the descent (2.2 s + ~0.4 s) the command sits at 60 mm
+        late = run["t"] > 3.0
+        return run["t"][late][np.argmax(run["z_rsp"][late] > 0.0601)]
+
+    first, first_article = retreat_starts(r), retreat_starts(article)
+    assert 0.0 < first_article - first < 0.2
+    assert first > 3.5

@@ -154,3 +154,20 @@ def test_summary_reports_the_figures(runs):
     assert 3.5 <= s["reshaping_first_active_t"] <= 5.5
     assert s["max_abs_L_meas_z"] <= 10.5
     assert "max |L_meas_z|" in runs["III"]["stdout"]
+
+
+def test_pattern_ii_press_is_steady(runs):
+    """No stick-slip hunting in the long press: over the last 2 s the lateral error stays within
+    three encoder counts at the TCP (the largest TCP x step one count of any joint makes at the
+    start posture) and F_x's standard deviation is under 1.2 N; the summary reports both."""
+    from crane_hil.model.robot import RobotModel
+
+    model = RobotModel.from_mjcf()
+    q = np.deg2rad([0.0, -20.0, 0.0, -90.0, 0.0, -70.0, 0.0])
+    count_x = np.max(np.abs(model.terms(q, np.zeros(7)).jacobian[0])) * 2 * np.pi / 4096
+    c, s = runs["II"]["csv"], runs["II"]["summary"]
+    tail = last(c, 2.0)
+    assert np.ptp(c["e_x"][tail]) <= 3 * count_x
+    assert np.std(c["F_meas_x"][tail]) < 1.2
+    assert s["e_band_x"] == pytest.approx(np.ptp(c["e_x"][tail]), abs=1e-6)
+    assert s["F_meas_x_std"] == pytest.approx(np.std(c["F_meas_x"][tail]), rel=0.05)

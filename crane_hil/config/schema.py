@@ -48,12 +48,15 @@ from crane_hil.config.checks import (
     vector,
 )
 from crane_hil.control.params import (
+    COMPENSATION_MODES,
     EXTERNAL_MOMENTUM_FORMS,
     FORCE_CAP_SOURCES,
+    IMPULSE_SOURCES,
     INJURY_BETA1,
     INJURY_BETA2,
     OBSERVER_FORMS,
     PATTERNS,
+    RESHAPING_LAWS,
     RESHAPING_STOPS,
     STRATEGIES,
 )
@@ -122,11 +125,47 @@ class ControlConfig:
         '"residual-reflex", "force-stop" (control/strategies.py); a strategy sets the pattern it runs; '
         "both set in one place must agree",
     )
+    observer_applied_torque: bool = setting(
+        True,
+        boolean,
+        "NOT in the article: L̃ [13] counts only the torque the motors can deliver (a goal current "
+        "clamped at its limit is momentum the arm never got); false = as printed",
+    )
+    contact_compensation: str = setting(
+        "normal",
+        choice(*COMPENSATION_MODES),
+        'NOT in the article: "normal" = in contact only the part of L̂\'s increments along the contact '
+        "normal enters L_ref (the tangential part is integral action against stiction: stick-slip "
+        'hunting, control/compensation.py); "all" = the article',
+    )
 
 
 @dataclass(frozen=True)
 class ReshapingConfig:
     """Block C of Fig. 2: motion reshaping [16], [17]."""
+
+    law: str = setting(
+        "budget",
+        choice(*RESHAPING_LAWS),
+        'NOT the article\'s [16], [17] as printed (that is "article"): "budget" judges the predicted '
+        "impulse, freezes the compensation once the limit acts and retreats at max_speed while the "
+        "contact pushes (control/reshaping.py; README: Where crane-hil departs from the article)",
+    )
+    predict_s: float = setting(
+        0.05, number(0.0), "budget law: the impulse is judged this far ahead, L + predict_s·F, s"
+    )
+    impulse_source: str = setting(
+        "auto",
+        choice(*IMPULSE_SOURCES),
+        'budget law: "auto" also judges (and gates on) the force sensor when one is read; '
+        '"estimated": the observer alone, as the article',
+    )
+    compensation_headroom: float = setting(
+        0.9,
+        number(0.0, False, 1.0),
+        "budget law: the compensation's torque increment is cut so that no motor is asked for more "
+        "than this fraction of its torque limit; 0 = off",
+    )
 
     stop: str = setting(
         "force-gate",

@@ -67,7 +67,8 @@ class MomentumController:
 
     def __init__(self, kp: np.ndarray, kd: np.ndarray, dt: float, derivative_filter_hz: float = 0.0,
                  nullspace_enabled: bool = False, nullspace_damping: float = 0.0,
-                 nullspace_stiffness: float = 0.0, external_momentum: str = "joint-impulse") -> None:
+                 nullspace_stiffness: float = 0.0, external_momentum: str = "joint-impulse",
+                 compensation_torque_limits: np.ndarray | None = None) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
         self.kp = np.array(kp, dtype=float).reshape(6)
@@ -82,6 +83,11 @@ class MomentumController:
             raise ValueError(f"unknown external_momentum {external_momentum!r}; known: "
                              f"{', '.join(EXTERNAL_MOMENTUM_FORMS)}")
         self.external_momentum = external_momentum
+        self.compensation_torque_limits = (
+            None if compensation_torque_limits is None
+            else np.asarray(compensation_torque_limits, dtype=float).reshape(7))
+        if self.compensation_torque_limits is not None and external_momentum != "joint-impulse":
+            raise ValueError("compensation_torque_limits needs external_momentum='joint-impulse'")
         self._zeros7 = np.zeros(7)
         self._zeros7.setflags(write=False)
         self.reset(np.zeros(6))
@@ -100,6 +106,7 @@ class MomentumController:
         self._dp = np.zeros(7)
         self._p_ext = np.zeros(7)  # joint-space impulse of the estimate, sum of Jᵀ ΔL̂ (N*m*s)
         self._l_ext_prev = np.zeros(6)
+        self._l_ext_fed = np.zeros(6)  # the part of L̂ in L_ref (all of it unless limits cut it)
         self._posture = None if posture is None else np.array(posture, dtype=float).reshape(7)
 
     def step(self, e: np.ndarray, e_dot: np.ndarray, accel_rsp: np.ndarray, ops: OperationalSpace,
@@ -116,12 +123,20 @@ class MomentumController:
         l_ref = ops.mass @ self.v_ref
         p_ref = jacobian.T @ l_ref
         if l_ext_hat is not None:
-            l_ref += l_ext_hat
             if self.external_momentum == "literal":
+                l_ref += l_ext_hat
                 p_ref = jacobian.T @ l_ref
             else:
-                self._p_ext += jacobian.T @ (l_ext_hat - self._l_ext_prev)
+                delta = l_ext_hat - self._l_ext_prev
+                dp_comp = jacobian.T @ delta
+                share = 1.0
+                if self.compensation_torque_limits is not None and self._p_prev is not None:
+                    share = self._compensation_share(p_ref + self._p_ext, dp_comp, coriolis, gravity,
+                                                     dq)
+                self._p_ext += share * dp_comp
                 self._l_ext_prev = np.array(l_ext_hat, dtype=float)
+                self._l_ext_fed = self._l_ext_fed + share * delta  # the cut part is dropped
+                l_ref += self._l_ext_fed
                 p_ref = p_ref + self._p_ext
         if self._p_prev is not None:
             self._dp += self._alpha * ((p_ref - self._p_prev) / self.dt - self._dp)
@@ -132,6 +147,20 @@ class MomentumController:
             tau_null = self._nullspace_torque(ops, jacobian, dq, q)
             tau += tau_null
         return ControllerStep(tau, l_ref, self.v_ref.copy(), tau_null)
+
+    def _compensation_share(self, p_base: np.ndarray, dp_comp: np.ndarray, coriolis: np.ndarray,
+                            gravity: np.ndarray, dq: np.ndarray) -> float:
+        """The largest s in [0, 1] such that the torque with s times this tick's compensation
+        increment stays within ``compensation_torque_limits`` on every joint (0 if the torque
+        without it is already beyond a limit in the increment's direction)."""
+        rest = (self._dp + self._alpha * ((p_base - self._p_prev) / self.dt - self._dp)
+                - coriolis.T @ dq + gravity)
+        push = self._alpha * dp_comp / self.dt
+        limits = self.compensation_torque_limits
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(push > 0.0, (limits - rest) / push,
+                            np.where(push < 0.0, (-limits - rest) / push, np.inf))
+        return float(np.clip(np.min(room), 0.0, 1.0))
 
     def _nullspace_torque(self, ops: OperationalSpace, jacobian: np.ndarray, dq: np.ndarray,
                           q: np.ndarray | None) -> np.ndarray:

@@ -24,6 +24,13 @@ OBSERVER_FORMS = ("article", "earlier")
 EXTERNAL_MOMENTUM_FORMS = ("joint-impulse", "literal")
 #: the reshaping's stop condition (control/reshaping.py)
 RESHAPING_STOPS = ("force-gate", "literal")
+#: the momentum limit's law (control/reshaping.py): "article" [16], [17] as printed (with the stop
+#: condition and speed cap), "budget" (predicted impulse, frozen compensation, capped retreat)
+RESHAPING_LAWS = ("budget", "article")
+#: which impulse the budget law judges: "auto" (the sensor's too, when one is read), "estimated"
+IMPULSE_SOURCES = ("auto", "estimated")
+#: which part of L̂ enters L_ref in contact (control/compensation.py)
+COMPENSATION_MODES = ("normal", "all")
 #: where the force cap takes the contact force from
 FORCE_CAP_SOURCES = ("auto", "measured", "estimated")
 
@@ -113,10 +120,24 @@ class ControlParams(Protocol):
     def external_momentum(self) -> str: ...
     @property
     def strategy(self) -> str: ...
+    @property
+    def observer_applied_torque(self) -> bool: ...
+    @property
+    def contact_compensation(self) -> str: ...
 
 
 class ReshapingParams(Protocol):
-    """Block C: stop condition, gate filter (Hz), hysteresis (N), retreat caps (m/s, rad/s)."""
+    """Block C: stop condition, gate filter (Hz), hysteresis (N), retreat caps (m/s, rad/s); the
+    law, its prediction horizon (s), impulse source and compensation headroom (fraction)."""
+
+    @property
+    def law(self) -> str: ...
+    @property
+    def predict_s(self) -> float: ...
+    @property
+    def impulse_source(self) -> str: ...
+    @property
+    def compensation_headroom(self) -> float: ...
 
     @property
     def stop(self) -> str: ...

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from crane_hil.control.compensation import TangentialHold
 from crane_hil.control.controller import MomentumController
 from crane_hil.control.observer import MomentumObserver
 from crane_hil.control.opspace import operational_space
@@ -44,7 +45,7 @@ from crane_hil.control.params import (
     ReshapingParams,
 )
 from crane_hil.control.pose import pose_error, rotate_by_vector
-from crane_hil.control.reshaping import MotionReshaper
+from crane_hil.control.reshaping import MotionReshaper, predicted_impulse
 from crane_hil.control.strategies import ContactReaction, resolve_strategy
 from crane_hil.control.trajectory import TaskCommand
 from crane_hil.model.terms import RobotTerms
@@ -98,7 +99,8 @@ class SafetyController:
 
     def __init__(self, config: ControlParams, dt: float, reshaping: ReshapingParams,
                  nullspace: NullspaceParams, safety: ForceCapParams | None = None,
-                 baseline: BaselineParams | None = None) -> None:
+                 baseline: BaselineParams | None = None,
+                 torque_limits: np.ndarray | None = None) -> None:
         if config.pattern not in PATTERNS:
             raise ValueError(f"unknown pattern {config.pattern!r}; known: {', '.join(PATTERNS)}")
         self.strategy = resolve_strategy(config.strategy, config.pattern)
@@ -112,13 +114,22 @@ class SafetyController:
         self.mu = float(config.mu)
         self._feed_observer = config.pattern in ("II", "III")
         self._reshape = config.pattern == "III"
+        headroom = reshaping.compensation_headroom if reshaping.law == "budget" else 0.0
         self.controller = MomentumController(
             config.kp, config.kd, dt, config.momentum_derivative_filter_hz,
-            nullspace.enabled, nullspace.damping, nullspace.stiffness, config.external_momentum)
+            nullspace.enabled, nullspace.damping, nullspace.stiffness, config.external_momentum,
+            compensation_torque_limits=(
+                headroom * np.asarray(torque_limits, dtype=float)
+                if torque_limits is not None and headroom > 0.0 and self._reshape
+                and config.external_momentum == "joint-impulse" else None))
         self.observer = MomentumObserver(config.k1, config.k2, dt, config.observer)
+        self.tangential_hold = TangentialHold(dt, config.contact_compensation)
         self.reshaper = MotionReshaper(config.l_index, dt, reshaping.stop,
                                        reshaping.force_filter_hz, reshaping.hysteresis_n,
-                                       reshaping.max_speed, reshaping.max_angular_speed)
+                                       reshaping.max_speed, reshaping.max_angular_speed,
+                                       reshaping.law)
+        self.predict_s = float(reshaping.predict_s) if reshaping.law == "budget" else 0.0
+        self._use_sensor_impulse = reshaping.law == "budget" and reshaping.impulse_source == "auto"
         # the force cap (not in the article) acts through the reshaping, so only in pattern III
         self.force_cap = (float(safety.force_cap) if safety is not None and self.strategy.force_cap
                           else 0.0)
@@ -133,6 +144,12 @@ class SafetyController:
             self.reaction = ContactReaction(
                 self.strategy, dt, baseline.residual_gain, baseline.residual_threshold,
                 baseline.force_threshold, baseline.retreat_distance, baseline.retreat_speed)
+        self._l_sensor = np.zeros(3)
+        # the motors' torque limits (N*m, (7,)): the observer's L̃ then counts only the torque the
+        # motors can deliver (a clamped goal current is momentum the arm never received)
+        self.torque_limits = (None if torque_limits is None or not config.observer_applied_torque
+                              else np.asarray(torque_limits, dtype=float).reshape(7))
+        self._undelivered = np.zeros(6)
 
     def reset(self, terms: RobotTerms, dq: np.ndarray, q: np.ndarray | None = None) -> None:
         """Start a run at the state of ``terms`` with joint velocities dq (rad/s, (7,); at rest: 0).
@@ -146,9 +163,12 @@ class SafetyController:
         self._l_ref_prev = ops.mass @ dx
         self.controller.reset(dx, posture=q, joint_momentum=terms.jacobian.T @ self._l_ref_prev)
         self.observer.reset()
+        self.tangential_hold.reset()
         self.reshaper.reset()
         if self.reaction is not None:
             self.reaction.reset(terms, dq)
+        self._l_sensor = np.zeros(3)
+        self._undelivered = np.zeros(6)
 
     def step(self, terms: RobotTerms, dq: np.ndarray, command: TaskCommand,
              q: np.ndarray | None = None, f_measured: np.ndarray | None = None) -> ControlOutput:
@@ -161,7 +181,7 @@ class SafetyController:
         jacobian = terms.jacobian
         ops = operational_space(jacobian, terms.mass, self.mu)
         dx = jacobian @ dq
-        l_tilde = self._l_ref_prev - ops.mass @ dx
+        l_tilde = self._l_ref_prev - self._undelivered - ops.mass @ dx
         observed = self.observer.step(l_tilde)
 
         x_rsp, rotation_rsp = command.position, command.rotation
@@ -169,12 +189,25 @@ class SafetyController:
         l_adj, offset, gate, active = self._zeros6, self._zeros6, self._closed, False
         f_filtered = self._zeros6
         capped = self._closed
+        compensation = observed.l_hat
         if self._reshape:
             capped = self._over_cap(observed.f_hat, f_measured)
+            judged = f_gate = None
+            if self.reshaper.law == "budget":
+                sensed = f_measured is not None and self._use_sensor_impulse
+                if sensed:
+                    self._l_sensor += self.dt * np.asarray(f_measured, dtype=float)
+                judged = predicted_impulse(observed.l_hat, observed.f_hat, self.predict_s,
+                                           self._l_sensor if sensed else None,
+                                           f_measured if sensed else None)
+                if sensed:
+                    f_gate = observed.f_hat.copy()
+                    f_gate[:3] = f_measured
             rs = self.reshaper.step(observed.l_hat, observed.f_hat, ops.inverse, capped,
-                                    command.velocity)
+                                    command.velocity, judged, f_gate)
             l_adj, offset, gate, active, f_filtered = (rs.l_adj, rs.offset, rs.gate, rs.any_active,
                                                        rs.f_filtered)
+            compensation = rs.compensation
             x_rsp = command.position - offset[:3]
             if offset[3:].any():
                 rotation_rsp = rotate_by_vector(-offset[3:], command.rotation)
@@ -190,14 +223,22 @@ class SafetyController:
                 offset[:3] = command.position - x_rsp
                 offset.setflags(write=False)
 
+        if self._feed_observer:
+            compensation = self.tangential_hold.step(
+                compensation, observed.f_hat[:3] if f_measured is None else f_measured,
+                command.velocity[:3])
         e = pose_error(x_rsp, rotation_rsp, terms.position, terms.rotation)
         e_dot = velocity_rsp - dx
         ctrl = self.controller.step(e, e_dot, accel_rsp, ops, jacobian, terms.coriolis,
                                     terms.gravity, dq,
-                                    observed.l_hat if self._feed_observer else None, q)
+                                    compensation if self._feed_observer else None, q)
         self._l_ref_prev = ctrl.l_ref
         if self.reaction is not None:
             self.reaction.held(ctrl.tau)
+        if self.torque_limits is not None:
+            excess = ctrl.tau - np.clip(ctrl.tau, -self.torque_limits, self.torque_limits)
+            if excess.any():  # task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
+                self._undelivered += self.dt * (ops.mass @ (ops.mass_inv_jt.T @ excess))
         return ControlOutput(
             tau=ctrl.tau, x=terms.position, rotation=terms.rotation, x_cmd=command.position,
             x_rsp=x_rsp, rotation_rsp=rotation_rsp, e=e, dx=dx, L_ref=ctrl.l_ref, L_tilde=l_tilde,

@@ -59,9 +59,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from crane_hil.control.params import RESHAPING_STOPS
+from crane_hil.control.params import RESHAPING_LAWS, RESHAPING_STOPS
 
 STOPS = RESHAPING_STOPS
+#: "article": [16]-[17] as printed (with the stop condition and speed cap above); "budget": the
+#: momentum-budget law of :class:`MotionReshaper` (the default of the run configuration)
+LAWS = RESHAPING_LAWS
+#: budget law: a sensor's push below this is no push (a few counts of a WEF-6A200's noise), N
+SENSOR_RELEASE_N = 0.05
 
 #: logical "all"/"any" of a small array: the ufunc reductions that ndarray.all/any reach through a
 #: Python-level wrapper, called directly (a third of the cost)
@@ -89,6 +94,8 @@ class ReshapingStep:
     gate: per-axis gate state (all True for ``stop="literal"``), (6,) bool.
     active: per-axis "this axis is reshaping" (gate open and |L̂| > L_index), (6,) bool.
     f_filtered: the low-pass-filtered F̂ the gate looks at, (6,), N.
+    compensation: the L̂_ext that block A adds to L_ref [18] this tick, (6,), N*s: L̂_ext itself
+        under the article's law; under the budget law frozen on an axis once the limit acted.
     """
 
     l_adj: np.ndarray
@@ -98,6 +105,7 @@ class ReshapingStep:
     gate: np.ndarray
     active: np.ndarray
     f_filtered: np.ndarray
+    compensation: np.ndarray
 
     @property
     def any_active(self) -> bool:
@@ -114,9 +122,21 @@ class MotionReshaper:
 
     def __init__(self, l_index: np.ndarray | float, dt: float, stop: str = "force-gate",
                  force_filter_hz: float = 5.0, hysteresis_n: float = 0.5,
-                 max_speed: float = np.inf, max_angular_speed: float = np.inf) -> None:
+                 max_speed: float = np.inf, max_angular_speed: float = np.inf,
+                 law: str = "article") -> None:
         if stop not in STOPS:
             raise ValueError(f"unknown reshaping stop {stop!r}; known: {', '.join(STOPS)}")
+        if law not in LAWS:
+            raise ValueError(f"unknown reshaping law {law!r}; known: {', '.join(LAWS)}")
+        if law == "budget" and not (np.isfinite(max_speed) and np.isfinite(max_angular_speed)):
+            raise ValueError("the budget law retreats at max_speed and max_angular_speed: both "
+                             "must be finite")
+        self.law = law
+        # the gate closes at a push of 0 N (article law); the budget law closes at SENSOR_RELEASE_N
+        # on a sensor's force (which decays to 0 without crossing it) and at h/2 on F̂ (a 10 %
+        # model error leaves F̂ a bias of a few tenths of a newton after the release)
+        self._gate_close = 0.5 * float(hysteresis_n) if law == "budget" else 0.0
+        self._sensor_close = np.array([SENSOR_RELEASE_N] * 3 + [self._gate_close] * 3)
         self.l_index = np.broadcast_to(np.asarray(l_index, dtype=float), (6,)).copy()
         self.dt = float(dt)
         self.stop = stop
@@ -133,27 +153,41 @@ class MotionReshaper:
         self._f_filtered = np.zeros(6)
         self._gate = np.full(6, self.stop == "literal")
         self._capped = np.zeros(6, dtype=bool)
+        self._latched = np.zeros(6, dtype=bool)
+        self._compensation_cap = np.full(6, np.inf)
+
 
     def step(self, l_hat: np.ndarray, f_hat: np.ndarray, inverse_mass: np.ndarray,
              force_over_cap: np.ndarray | None = None,
-             command_velocity: np.ndarray | None = None) -> ReshapingStep:
+             command_velocity: np.ndarray | None = None,
+             l_trigger: np.ndarray | None = None,
+             f_gate: np.ndarray | None = None) -> ReshapingStep:
         """Advance one tick with L̂_ext (6,), F̂_ext (6,), ΣM̂_inv (6, 6), the axes over the
         force cap (6 bools, optional) and ẋ_cmd (6,, optional: the speed caps then bound the
-        reshaped command's own speed, so a retreat during the approach does reverse it)."""
+        reshaped command's own speed, so a retreat during the approach does reverse it).
+
+        l_trigger: the impulse [16] compares with L_index (6,), N*s; default L̂_ext. The budget
+        law passes the predicted impulse (:func:`predicted_impulse`).
+        f_gate: the force the gate filters (6,), N; default F̂_ext. The budget law passes the
+        sensor's force on the translational axes when a sensor is read."""
         over = self._no_cap if force_over_cap is None else np.asarray(force_over_cap, dtype=bool)
         self._capped |= over
-        self._f_filtered += self._alpha * (f_hat - self._f_filtered)
+        self._f_filtered += self._alpha * ((f_hat if f_gate is None else f_gate) - self._f_filtered)
         l_index = np.where(self._capped, 0.0, self.l_index) if _any(self._capped) else self.l_index
-        excess = excess_momentum(l_hat, l_index)
+        judged = l_hat if l_trigger is None else l_trigger
+        excess = excess_momentum(judged, l_index)
         if self.stop == "force-gate":
-            pushing = np.sign(l_hat) * self._f_filtered
+            pushing = np.sign(judged) * self._f_filtered
+            close = self._gate_close if f_gate is None else self._sensor_close
             self._gate = ((self._gate | (pushing >= self.hysteresis_n) | over)
-                          & ((pushing > 0.0) | over))
+                          & ((pushing > close) | over))
             self._capped &= self._gate
+        if self.law == "budget":
+            return self._budget_step(l_hat, judged, excess, inverse_mass, command_velocity)
         active = self._gate & (excess != 0.0)
         if not _any(active):  # the common tick: nothing to reshape, the offset holds
             return ReshapingStep(np.zeros(6), self._offset.copy(), np.zeros(6), np.zeros(6),
-                                 self._gate.copy(), active, self._f_filtered.copy())
+                                 self._gate.copy(), active, self._f_filtered.copy(), l_hat)
         l_adj = np.where(active, excess, 0.0)
         velocity = inverse_mass @ l_adj
         acceleration = -(inverse_mass @ np.where(active, f_hat, 0.0))
@@ -166,4 +200,46 @@ class MotionReshaper:
                 acceleration[part] = 0.0  # at the cap the retreat moves at constant speed
         self._offset += self.dt * velocity
         return ReshapingStep(l_adj, self._offset.copy(), velocity, acceleration, self._gate.copy(),
-                             active, self._f_filtered.copy())
+                             active, self._f_filtered.copy(), l_hat)
+
+    def _budget_step(self, l_hat: np.ndarray, judged: np.ndarray, excess: np.ndarray,
+                     inverse_mass: np.ndarray,
+                     command_velocity: np.ndarray | None) -> ReshapingStep:
+        """The budget law (module docstring): latch on the judged impulse, freeze the
+        compensation, retreat at the capped speed while the gate is open."""
+        self._latched = (self._latched | (excess != 0.0)) & self._gate
+        active = self._latched
+        self._compensation_cap = np.where(active, np.minimum(self._compensation_cap, np.abs(l_hat)),
+                                          self._compensation_cap)
+        compensation = np.sign(l_hat) * np.minimum(np.abs(l_hat), self._compensation_cap)
+        velocity = np.zeros(6)
+        if active.any():
+            away = inverse_mass @ np.where(active, np.sign(judged), 0.0)
+            for part, limit in ((slice(0, 3), self.max_speed),
+                                (slice(3, 6), self.max_angular_speed)):
+                if command_velocity is not None:
+                    limit = limit + _norm(command_velocity[part])
+                size = _norm(away[part])
+                if size > 0.0:
+                    velocity[part] = away[part] * (limit / size)
+            self._offset += self.dt * velocity
+        return ReshapingStep(np.where(active, excess, 0.0), self._offset.copy(), velocity,
+                             np.zeros(6), self._gate.copy(), active.copy(),
+                             self._f_filtered.copy(), compensation)
+
+
+def predicted_impulse(l_hat: np.ndarray, f_hat: np.ndarray, horizon_s: float,
+                      l_sensor: np.ndarray | None = None,
+                      f_sensor: np.ndarray | None = None) -> np.ndarray:
+    """The impulse the budget law judges: L̂ + horizon·F̂ per axis (6,), N*s.
+
+    With a force sensor, ``l_sensor`` (its impulse ∫F dt, (3,)) and ``f_sensor`` (its force, (3,))
+    give a second prediction on the translational axes, L_meas + horizon·F_meas; each axis takes
+    the one of larger magnitude (the sensor has no observer lag; the estimate still sees contacts
+    the sensor cannot, e.g. on a link).
+    """
+    judged = l_hat + horizon_s * f_hat
+    if l_sensor is not None and f_sensor is not None:
+        sensed = l_sensor + horizon_s * f_sensor
+        judged[:3] = np.where(np.abs(sensed) > np.abs(judged[:3]), sensed, judged[:3])
+    return judged

@@ -128,7 +128,8 @@ def plot_momentum(table: Mapping[str, np.ndarray], path: Path, l_index: float,
 
 def plot_z_position_force(table: Mapping[str, np.ndarray], path: Path,
                           surface_z: float = DUMMY_SURFACE_Z, title: str = "") -> Path:
-    """Fig. 8: z of the command, the reshaped command and the TCP (mm); contact force F_z (N)."""
+    """Fig. 8: z of the command, the reshaped command and the TCP (mm); contact force F_z (N), with
+    the lateral F_x and F_y beside it (the article plots F_z only; a lateral swing shows here)."""
     t = table["t"]
     fig, (upper, lower) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True,
                                        gridspec_kw={"height_ratios": [3, 2]})
@@ -143,10 +144,15 @@ def plot_z_position_force(table: Mapping[str, np.ndarray], path: Path,
     upper.set_ylabel("z position (mm)")
     upper.set_title(f"z position and contact force{title}")
     lower.plot(t, table["F_meas_z"], color="tab:purple", label="measured $F_z$")
+    for axis in "xy":
+        name = f"F_meas_{axis}"
+        if name in table:
+            lower.plot(t, table[name], color=_AXIS_COLOURS[axis], linewidth=1.0,
+                       label=f"measured $F_{axis}$")
     lower.axhline(0.0, color="0.6", linewidth=0.8)
     if not _has(table, "F_meas_z"):
         _missing(lower, "/sensor")
-    lower.set_ylabel("contact force $F_z$ (N)\n(pressing down < 0)")
+    lower.set_ylabel("contact force (N)\n($F_z$: pressing down < 0)")
     lower.set_xlabel("time (s)")
     for ax in (upper, lower):
         ax.grid(True, alpha=0.3)

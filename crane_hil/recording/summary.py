@@ -17,7 +17,9 @@ Definitions:
   its final value) to the last control tick. The steady-state errors are the means of ``e_x, e_y,
   e_z`` over the last ``STEADY_WINDOW`` s of the hold, and the ``x_rsp_z`` movement is its change
   over that window. They exist only for a completed run whose hold lasted at least
-  ``STEADY_WINDOW``; otherwise they are None and ``steady_state_note`` says why.
+  ``STEADY_WINDOW``; otherwise they are None and ``steady_state_note`` says why. A mean hides an
+  oscillation: the band (max − min) of each error and the standard deviation of the lateral sensor
+  forces ``F_meas_x, F_meas_y`` over the same window are reported beside it.
 - *final* force: the mean of ``|F_meas_z|`` over the last ``FINAL_WINDOW`` s of the recording
   (after a release reaction: the force the hand is left with).
 - injury probability [1]: ``p(L) = 1 / (1 + exp(-(L - beta1) / beta2))`` at the largest magnitude
@@ -71,6 +73,11 @@ FIELDS: dict[str, tuple[str, str, float, str]] = {
     "e_ss_x": ("steady-state e_x", "m", 1e3, "mm"),
     "e_ss_y": ("steady-state e_y", "m", 1e3, "mm"),
     "e_ss_z": ("steady-state e_z", "m", 1e3, "mm"),
+    "e_band_x": ("steady-state e_x band (max - min)", "m", 1e3, "mm"),
+    "e_band_y": ("steady-state e_y band (max - min)", "m", 1e3, "mm"),
+    "e_band_z": ("steady-state e_z band (max - min)", "m", 1e3, "mm"),
+    "F_meas_x_std": ("steady-state F_meas_x std", "N", 1.0, "N"),
+    "F_meas_y_std": ("steady-state F_meas_y std", "N", 1.0, "N"),
     "max_x_rsp_z": ("max x_rsp_z", "m", 1e3, "mm"),
     "final_x_rsp_z": ("final x_rsp_z", "m", 1e3, "mm"),
     "x_rsp_z_movement_last_2s": ("x_rsp_z movement, last 2 s", "m", 1e3, "mm"),
@@ -238,7 +245,12 @@ def summarize(
         summary["steady_window_start_t"] = float(t[window][0])
         summary["steady_window_end_t"] = t_end
         for axis in "xyz":
-            summary[f"e_ss_{axis}"] = _mean(column(f"e_{axis}")[window])
+            error = _finite(column(f"e_{axis}")[window])
+            summary[f"e_ss_{axis}"] = _mean(error)
+            summary[f"e_band_{axis}"] = float(np.ptp(error)) if error.size else None
+        for axis in "xy":
+            force = _finite(column(f"F_meas_{axis}")[window])
+            summary[f"F_meas_{axis}_std"] = float(np.std(force)) if force.size else None
         recent = _finite(x_rsp_z[window])
         if recent.size:
             summary["x_rsp_z_movement_last_2s"] = float(recent[-1] - recent[0])

@@ -23,6 +23,7 @@ from crane_hil.config.schema import Config, start_posture_rad
 from crane_hil.control.pipeline import ControlOutput, SafetyController
 from crane_hil.control.trajectory import ClampTrajectory
 from crane_hil.errors import CraneHilError, SafetyFault, TransportError
+from crane_hil.profiles.motors import ArmProfile
 from crane_hil.recording import rows
 from crane_hil.runtime.loop import FixedRateLoop, TickTiming
 from crane_hil.runtime.reactions import Reaction, reaction_torque
@@ -47,11 +48,15 @@ class RunResult:
     interrupted: bool = False
 
 
-def safety_controller(config: Config) -> SafetyController:
+def safety_controller(config: Config, arm_profile: ArmProfile | None = None) -> SafetyController:
     """The controller of Fig. 2 at the configured period, from the [control], [reshaping],
-    [nullspace], [safety] (force cap) and [baseline] sections."""
+    [nullspace], [safety] (force cap) and [baseline] sections; with the arm's profile it knows the
+    motors' torque limits (Kt x Current Limit), which the observer input and the budget law use."""
+    limits = None
+    if arm_profile is not None:
+        limits = arm_profile.torque_constants * arm_profile.current_limits
     return SafetyController(config.control, config.loop.period, config.reshaping,
-                            config.nullspace, config.safety, config.baseline)
+                            config.nullspace, config.safety, config.baseline, limits)
 
 
 def _vec(a: np.ndarray) -> list[float]:
@@ -66,7 +71,7 @@ class ClampExperiment:
         self.duration = float(duration)
         cfg = session.config
         self.period = cfg.loop.period
-        self.controller = safety_controller(cfg)
+        self.controller = safety_controller(cfg, session.arm_profile)
         self.supervisor = Supervisor(
             session.supervisor_config, session.arm_profile, self.period, session.model
         )
