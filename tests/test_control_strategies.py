@@ -146,3 +146,18 @@ def test_force_stop_holds_once_the_sensor_passes_its_threshold():
     late = trace["t"] > trace["t"][-1] - 1.0
     assert np.ptp(trace["z"][late]) < 1.0e-3  # held still (one encoder count is ~0.5 mm at the tool)
     assert trace["F"][late].min() > 1.0  # the hand stays clamped
+
+
+def test_run_refuses_a_pattern_and_a_controller_that_disagree(tmp_path):
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "crane_hil", "run", "--sim", "--pattern", "II", "--controller", "article"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1
+    assert 'control.strategy = "article" runs control.pattern = "III"' in done.stderr
+    assert not (tmp_path / "runs").exists()
