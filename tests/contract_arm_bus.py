@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from crane_hil.errors import BusTimeoutError, TransportError
-from crane_hil.transport.base import ArmBus, ArmState
+from crane_hil.transport.base import ArmBus, ArmState, PositionHold
 
 
 @dataclass
@@ -131,3 +131,25 @@ class ArmBusContract:
             backend.drop_next_reads(1)
             bus.read_state()
             bus.write_currents(np.zeros(7))
+
+    def test_a_held_arm_stays_held_through_close_and_open(self, backend: BackendHandle):
+        bus = backend.bus
+        bus.open()
+        try:
+            q = bus.read_state().q
+            bus.hold_position(PositionHold(q=q, current_limit=np.full(7, 1.0), p_gain=800,
+                                           i_gain=0, d_gain=0))
+            assert bus.held and all(backend.torque_on())
+            with pytest.raises(TransportError):
+                bus.write_currents(np.zeros(7))  # held: the servos command, not the host
+            bus.close()
+            assert all(backend.torque_on())  # close() leaves a held arm held
+            bus.open()
+            assert bus.held and all(backend.torque_on())
+            assert [s.operating_mode for s in bus.status()] == [5] * 7
+            bus.start_current_control(np.zeros(7))
+            assert not bus.held and all(backend.torque_on())
+            assert [s.operating_mode for s in bus.status()] == [0] * 7
+        finally:
+            bus.close()
+        assert not any(backend.torque_on())

@@ -1,9 +1,12 @@
 """Every simulated row of the bench matrix is a test with its expectation written in crane_hil.bench.sim_rows:
-detected within its bound, the stated reaction, every motor at zero current with torque off, and a
-recording that is readable and holds the fault with the ticks before it."""
+detected within its bound, the stated reaction, the arm's end state (a torque-off reaction: every
+motor at zero current with torque off, the arm limp; hold and release: held by the servos' position
+control with under 1 N on the dummy over the 3 s after the stop), and a recording that is readable
+and holds the fault with the ticks before it."""
 
 import pytest
 
+from crane_hil.bench.cases import AFTER_FORCE_N
 from crane_hil.bench.sim_rows import SIM_CASES, run_sim_case
 from crane_hil.recording.log import read_log
 
@@ -13,7 +16,12 @@ def test_fault_row_meets_its_expectation(case, tmp_path):
     row = run_sim_case(case, tmp_path)
     assert row.passed, f"{case.name}: {row.failures} ({row.message})"
     assert row.reaction == case.reaction
-    assert all(not m["torque"] and m["current_A"] == 0.0 for m in row.motors)
+    if case.reaction == "torque-off":  # category 0: the power is cut, the arm falls
+        assert row.arm_after == "limp"
+        assert all(not m["torque"] and m["current_A"] == 0.0 for m in row.motors)
+    else:  # category 2: held by the servos, off the dummy
+        assert row.arm_after == "held"
+        assert row.force_after_n < AFTER_FORCE_N
 
 
 def test_fault_log_holds_the_last_ticks_before_the_fault(tmp_path):

@@ -421,6 +421,7 @@ def test_watchdog_trips_at_its_deadline_and_is_reported(emu_factory):
     sink = _Sink()
     emulator, port, ph = emu_factory(truth=sink)
     for i in IDS:
+        assert ph.write1ByteTxRx(port, i, 11, 0) == (OK, 0)          # current mode: limp on a trip
         assert ph.write1ByteTxRx(port, i, 98, 5) == (OK, 0)          # 100 ms
         assert ph.write2ByteTxRx(port, i, 102, 50) == (OK, 0)
     _torque_on(port, ph)

@@ -138,15 +138,16 @@ def test_pattern_iii_end_to_end_against_the_ground_truth(tmp_path):
     table = np.genfromtxt(csv_path, delimiter=",", names=True)
     assert table["L_meas_z"] == pytest.approx(impulse[:, 2], abs=1e-6)
     assert table["F_meas_z"] == pytest.approx(force[:, 2], abs=1e-6)
-    # the truth log's motor fields: torque on during the run, off at the end, no watchdog trip
+    # the truth log's motor fields: torque on during the run, no watchdog trip while it ran; at
+    # the end the servos' own position control holds the arm (category-2 stop)
     states = truth.messages("/joint_state")
     during = [s for s in states if 0.1 < s["t"] < t_end - 0.1]
-    assert all(all(s["torque_enabled"]) for s in during)
-    assert not any(any(s["watchdog_tripped"]) for s in states)
-    assert states[-1]["torque_enabled"] == [False] * 7 and states[-1]["current"] == [0.0] * 7
+    assert all(all(s["torque_enabled"]) and s["operating_mode"] == [0] * 7 for s in during)
+    assert not any(any(s["watchdog_tripped"]) for s in states if s["t"] < t_end)
+    assert states[-1]["torque_enabled"] == [True] * 7 and states[-1]["operating_mode"] == [5] * 7
 
 
-def test_ctrl_c_during_a_run_exits_130_with_every_motor_off(tmp_path):
+def test_ctrl_c_during_a_run_exits_130_with_the_arm_held(tmp_path):
     truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
     emu = Emulator("--log", str(truth_path))
     try:
@@ -166,11 +167,10 @@ def test_ctrl_c_during_a_run_exits_130_with_every_motor_off(tmp_path):
     assert last_tick > 0.1                                   # the loop was running
     assert stop["t"] - 0.1 <= last_tick <= stop["t"]        # data up to the signal
     last = truth.messages("/joint_state")[-1]
-    assert last["torque_enabled"] == [False] * 7 and last["current"] == [0.0] * 7
-    # and the motors went off right after the signal (truth time ~ driver time + a few ms)
-    off = [s["t"] for s in truth.messages("/joint_state") if not any(s["torque_enabled"])
-           and s["t"] > 0.1]
-    assert off and stop["t"] <= off[0] + 0.01 and off[0] - stop["t"] < 0.1
+    assert last["torque_enabled"] == [True] * 7 and last["operating_mode"] == [5] * 7
+    # and the servos took over right after the signal (truth time ~ driver time + a few ms)
+    held = [s["t"] for s in truth.messages("/joint_state") if s["operating_mode"] == [5] * 7]
+    assert held and stop["t"] - 0.05 <= held[0] and held[0] - last_tick < 0.2
 
 
 def test_driver_killed_the_bus_watchdog_stops_the_motors(tmp_path):

@@ -26,7 +26,8 @@ def test_signal_stops_the_run_and_keeps_the_recording(sig, code, tmp_path):
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == code, err
-    assert "motors at zero current, torque off" in err and "Traceback" not in err
+    # a controlled stop (IEC 60204-1 category 2): the simulated servos hold the arm
+    assert "arm held by the servos' position control" in err and "Traceback" not in err
     recording = read_log(log)
     assert not recording.truncated
     ticks = recording.topics["/joint_state"]

@@ -106,8 +106,11 @@ def test_pattern_iii_releases_the_dummy(runs):
 
 def test_pattern_ii_keeps_pressing(runs):
     c = runs["II"]["csv"]
-    assert abs(c["F_meas_z"][-1]) > 1.0
-    assert abs(c["L_meas_z"][-1]) > 15.0
+    # the last sensor sample of the experiment (the controlled stop's back-off rows after it
+    # record the motors, not the sensor)
+    measured = np.isfinite(c["F_meas_z"])
+    assert abs(c["F_meas_z"][measured][-1]) > 1.0
+    assert abs(c["L_meas_z"][measured][-1]) > 15.0
     assert abs(np.nanmean(c["e_z"][last(c, 2.0)])) < 0.001
 
 

@@ -15,6 +15,11 @@ from crane_hil.recording.log import read_log
 
 PERIOD = 0.002
 FAULT_AT = 1.5  # s after the start: the arm holds its start pose, before the descent
+#: how long after the driver's stop the ground truth is watched, s, and the force allowed then, N
+AFTER_S = 3.0
+AFTER_FORCE_N = 1.0
+#: the arm's end state each reaction must leave (IEC 60204-1 category 2 holds, 0 cuts the power)
+END_STATE = {"hold": "held", "release": "held", "torque-off": "limp"}
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,8 @@ class BenchRow:
     passed: bool
     failures: list[str] = field(default_factory=list)
     attempts: int = 1
+    arm_after: str = "?"
+    force_after_n: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -81,9 +88,13 @@ def _check(
         failures.append(
             f"detected after {(detected - case.at) * 1e3:.1f} ms (bound {case.detect_within_s * 1e3:.1f} ms)"
         )
-    # NaN current (no ground truth) counts as energised
-    if any(m["torque"] or abs(m["current_A"]) != 0.0 for m in motors):
-        failures.append("a motor is still energised")
+    expected = END_STATE.get(case.reaction, "limp")
+    if expected == "limp":
+        # NaN current (no ground truth) counts as energised
+        if any(m["torque"] or abs(m["current_A"]) != 0.0 for m in motors):
+            failures.append("a motor is still energised")
+    elif not motors or not all(m["torque"] and m.get("held", False) for m in motors):
+        failures.append("the arm is not held by the servos' position control")
     if not intact:
         failures.append("recording not readable or without the fault")
     return failures
@@ -98,9 +109,20 @@ def judge(
     intact: bool,
     message: str,
     extra_failures: tuple[str, ...] = (),
+    force_after_n: float | None = None,
 ) -> BenchRow:
-    """The row of ``case``: what happened, checked against its expectation."""
+    """The row of ``case``: what happened, checked against its expectation; ``force_after_n``:
+    the largest ground-truth force on the dummy over the :data:`AFTER_S` after the stop, N."""
     failures = _check(case, detected, reaction, motors, intact) + list(extra_failures)
+    held = bool(motors) and all(m["torque"] and m.get("held", False) for m in motors)
+    limp = bool(motors) and not any(m["torque"] for m in motors)
+    arm_after = "held" if held else "limp" if limp else "mixed"
+    if END_STATE.get(case.reaction) == "held":
+        if force_after_n is None:
+            failures.append("no ground truth after the stop")
+        elif force_after_n >= AFTER_FORCE_N:
+            failures.append(f"{force_after_n:.1f} N on the dummy after the stop (bound "
+                            f"{AFTER_FORCE_N:g} N)")
     return BenchRow(
         fault=case.name,
         what=case.what,
@@ -116,6 +138,8 @@ def judge(
         message=message,
         passed=not failures,
         failures=failures,
+        arm_after=arm_after,
+        force_after_n=force_after_n,
     )
 
 
@@ -134,7 +158,7 @@ def format_rows(rows: list[BenchRow]) -> str:
     """The matrix as a fixed-width table."""
     header = (
         f"{'fault':<22} {'backend':<8} {'at s':>5} {'detect ms':>9} {'bound':>6} "
-        f"{'reaction':<10} {'motors at end':<22} {'log':<5} result"
+        f"{'reaction':<10} {'motors at end':<22} {'arm':<5} {'F 3s N':>6} {'log':<5} result"
     )
     lines = [header, "-" * len(header)]
     for r in rows:
@@ -143,9 +167,10 @@ def format_rows(rows: list[BenchRow]) -> str:
         motors = f"{torque_on}/7 torque, {current:.2f} A"
         detect = "-" if r.detection_ms is None else f"{r.detection_ms:.1f}"
         result = "ok" if r.passed else "FAIL: " + "; ".join(r.failures)
+        force = "-" if r.force_after_n is None else f"{r.force_after_n:.2f}"
         lines.append(
             f"{r.fault:<22} {r.backend:<8} {r.injected_at_s:>5.2f} {detect:>9} "
-            f"{r.bound_ms:>6.1f} {str(r.reaction):<10} {motors:<22} "
-            f"{'ok' if r.recording_intact else 'BAD':<5} {result}"
+            f"{r.bound_ms:>6.1f} {str(r.reaction):<10} {motors:<22} {r.arm_after:<5} "
+            f"{force:>6} {'ok' if r.recording_intact else 'BAD':<5} {result}"
         )
     return "\n".join(lines)

@@ -13,16 +13,20 @@ The final motor state comes from the emulator's ground truth, not from the drive
 from __future__ import annotations
 
 import json
+import math
 import selectors
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
+from crane_hil.bench.cases import AFTER_S
 from crane_hil.bench.sim_rows import PERIOD, BenchRow, FaultCase, judge, recording_intact
 from crane_hil.errors import CraneHilError
 from crane_hil.recording.log import read_log
+from crane_hil.sim.servo import POSITION_MODES
 
 CLI = [sys.executable, "-m", "crane_hil"]
 START_OFFSET_S = 0.002  # driver t = emulator run time - this
@@ -65,7 +69,7 @@ EMULATOR_CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "emu-voltage-drop",
         "supply reads 8.0 V",
-        "torque-off",
+        "hold",
         0.100,
         backend="emulator",
         emulator_faults=(f"voltage:v=8.0,at={T}",),
@@ -116,25 +120,35 @@ def _read_json_line(proc: subprocess.Popen, timeout: float) -> dict[str, str]:
     return json.loads(proc.stdout.readline())
 
 
-def _final_motors(truth_path: Path) -> list[dict[str, Any]]:
-    """Each motor's last state in the ground truth: torque register, present current, watchdog."""
-    states = read_log(truth_path).topics.get("/joint_state", [])
+def _final_motors(truth_path: Path) -> tuple[list[dict[str, Any]], float | None]:
+    """Each motor's last state in the ground truth (torque register, present current, watchdog,
+    operating mode), and the largest force on the dummy over its last :data:`AFTER_S` (the
+    emulator is stopped that long after the driver exited), N."""
+    log = read_log(truth_path)
+    states = log.topics.get("/joint_state", [])
     if not states:
-        return [{"joint": f"J{i + 1}", "torque": True, "current_A": float("nan")} for i in range(7)]
+        nan = float("nan")
+        return [{"joint": f"J{i + 1}", "torque": True, "current_A": nan} for i in range(7)], None
     last = states[-1]
     motors = []
     for i in range(7):
         tripped = bool(last.get("watchdog_tripped", [False] * 7)[i])
         torque = bool(last.get("torque_enabled", [True] * 7)[i])
+        mode = int(last.get("operating_mode", [0] * 7)[i])
+        held = torque and mode in POSITION_MODES  # a watchdog trip only brakes these
         motors.append(
             {
                 "joint": f"J{i + 1}",
-                "torque": torque and not tripped,
+                "torque": held or (torque and not tripped),
                 "current_A": float(last["current"][i]),
                 "watchdog_tripped": tripped,
+                "operating_mode": mode,
+                "held": held,
             }
         )
-    return motors
+    end = last["t"]
+    forces = [math.hypot(*m["F"]) for m in log.topics.get("/sensor", []) if m["t"] > end - AFTER_S]
+    return motors, (max(forces) if forces else None)
 
 
 #: how often a row pre-empted by another stop before its injection is run again
@@ -188,6 +202,7 @@ def _run_once(case: FaultCase, folder: Path) -> BenchRow:
             timeout=120,
         )
         message = run.stderr.strip().splitlines()[-1] if run.stderr.strip() else "no fault"
+        time.sleep(AFTER_S + 0.2)  # the ground truth of what the arm does after the driver exits
     finally:
         if emulator.poll() is None:
             emulator.send_signal(signal.SIGINT)
@@ -210,7 +225,8 @@ def _run_once(case: FaultCase, folder: Path) -> BenchRow:
             # the event's own time: when the fault was handled, after the read that timed out
             detected = faults[0]["t"] + START_OFFSET_S
             reaction = faults[0]["data"].get("reaction")
-    motors = _final_motors(truth) if truth.exists() else []
+    motors, force_after = _final_motors(truth) if truth.exists() else ([], None)
     intact = driver_log.exists() and recording_intact(driver_log)
     missing = () if motors else ("no ground truth from the emulator",)
-    return judge(case, case.at, detected, reaction, motors, intact, message, missing)
+    return judge(case, case.at, detected, reaction, motors, intact, message, missing,
+                 force_after_n=force_after)

@@ -7,7 +7,15 @@ from pathlib import Path
 import numpy as np
 
 from crane_hil import __version__
-from crane_hil.bench.cases import FAULT_AT, PERIOD, BenchRow, FaultCase, judge, recording_intact
+from crane_hil.bench.cases import (
+    AFTER_S,
+    FAULT_AT,
+    PERIOD,
+    BenchRow,
+    FaultCase,
+    judge,
+    recording_intact,
+)
 from crane_hil.config import load_config
 from crane_hil.errors import SafetyFault
 from crane_hil.recording.log import Recorder
@@ -40,7 +48,7 @@ SIM_CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "input-voltage-drop",
         "supply sags to 8.0 V",
-        "torque-off",
+        "hold",
         2 * PERIOD,
         sim_faults={"input_voltage": (T, 8.0)},
     ),
@@ -147,12 +155,25 @@ def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
     supervisor = experiment.supervisor
     bus = session.bus
     motors = [
-        {"joint": f"J{i + 1}", "torque": torque, "current_A": float(c)}
+        {"joint": f"J{i + 1}", "torque": torque, "current_A": float(c), "held": bool(bus.held)}
         for i, (torque, c) in enumerate(zip(bus.torque_enabled, bus.motor_currents, strict=True))
     ]
+    force_after = _force_after(session.plant)
     intact = recording_intact(path)
     detected = supervisor.detected_at
     at = case.at
     if case.name == "reshaping-runaway":
         at = detected if detected is not None else case.at  # judged on the bound, not a time
-    return judge(case, at, detected, supervisor.reaction, motors, intact, message)
+    return judge(case, at, detected, supervisor.reaction, motors, intact, message,
+                 force_after_n=force_after)
+
+
+def _force_after(plant, step: float = 0.001) -> float:
+    """Largest contact force on the dummy over the :data:`AFTER_S` after the run, N: the plant
+    goes on with whatever the motors were left doing (held by the servos, or limp)."""
+    t0, largest = plant.time, 0.0
+    for k in range(int(round(AFTER_S / step))):
+        with plant.lock:
+            plant.advance_to(t0 + (k + 1) * step)
+            largest = max(largest, float(np.linalg.norm(plant.contact_force())))
+    return largest

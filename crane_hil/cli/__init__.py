@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "crane_hil.cli.run_cmd",
     "crane_hil.cli.model_cmd",
     "crane_hil.cli.emulate_cmd",
+    "crane_hil.cli.park_cmd",
     "crane_hil.cli.scan_cmd",
     "crane_hil.cli.ft_cmd",
     "crane_hil.cli.export_cmd",

@@ -268,8 +268,12 @@ def _live_view(args: argparse.Namespace):
 
 
 def _motor_state(experiment: ClampExperiment | None) -> str:
+    report = getattr(experiment, "stop_report", None)
+    if report is not None and report.end_state == "held" and experiment.stopped_cleanly:
+        return ("arm held by the servos' position control (crane-hil park status | rest | off "
+                "--port P)")
     if experiment is not None and experiment.stopped_cleanly:
-        return "motors at zero current, torque off"
+        return "motors at zero current, torque off (the arm falls)"
     return (
         "the bus did not confirm the stop: the Bus Watchdog stops the motors within its "
         "time; check the arm"
@@ -345,5 +349,7 @@ def run(args: argparse.Namespace) -> int:
     }
     write_summary_json(summary, summary_path)
     print(format_summary(summary))
+    if exit_code in (0, 3):
+        print(f"crane-hil run: {_motor_state(experiment)}", file=sys.stderr)
     print(f"log: {log_path}\nsummary: {summary_path}")
     return exit_code

@@ -140,6 +140,15 @@ def integer_at_least(lo: int) -> Check:
     return Check(f"must be an integer >= {lo}", normalise)
 
 
+def integer_between(lo: int, hi: int) -> Check:
+    def normalise(value: Any) -> Any:
+        if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
+            return _REJECT
+        return value
+
+    return Check(f"must be an integer {lo}..{hi}", normalise)
+
+
 def _posture_deg(value: Any) -> Any:
     if (
         not isinstance(value, list)

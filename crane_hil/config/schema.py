@@ -40,6 +40,7 @@ from crane_hil.config.checks import (
     boolean,
     choice,
     integer_at_least,
+    integer_between,
     interval,
     number,
     number_or_auto,
@@ -265,6 +266,47 @@ class SafetyConfig:
     )
 
 
+@dataclass(frozen=True, eq=False)
+class StopConfig:
+    """How every stop whose bus still works ends (runtime/stopping.py, IEC 60204-1 category 2): back
+    off from the contact, then the servos' current-based position control (mode 5) holds the arm;
+    also the moves of a held arm to the start posture and of `crane-hil park rest`."""
+
+    p_gain: int = setting(
+        800, integer_between(0, 16383), "Position P Gain of the hold, servo units (KPP = P/128; factory 800)"
+    )
+    i_gain: int = setting(
+        0, integer_between(0, 16383), "Position I Gain (KPI = I/65536); 0: nothing winds up against a push"
+    )
+    d_gain: int = setting(0, integer_between(0, 16383), "Position D Gain (KPD = D/16; factory 0)")
+    current_scale: float = setting(
+        1.5,
+        number(1.0),
+        "Goal Current of the hold = this x |gravity current| + current_margin_a: the most a person "
+        "must push against; 1.5 covers a torque constant 30 % off",
+    )
+    current_margin_a: float = setting(0.2, number(0.0), "added to the hold's Goal Current, A")
+    backoff_m: float = setting(
+        0.02, number(0.0, False, 0.1), "back off this far along the contact normal before the hold, m"
+    )
+    backoff_speed: float = setting(0.05, number(0.0, True, 0.25), "the back-off's speed, m/s")
+    contact_force_n: float = setting(
+        1.0, number(0.0), "back off only when the last contact force was above this, N"
+    )
+    start_max_deg: float = setting(
+        30.0,
+        number(0.0, False, 90.0),
+        "a held arm within this of the start posture is moved there by the servos before a run, deg",
+    )
+    start_speed_deg_s: float = setting(10.0, number(0.0, True, 60.0), "that move's joint speed, deg/s")
+    rest_posture_deg: np.ndarray = setting(
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        posture_deg,
+        "`park rest` posture, deg: upright, no gravity torque on any joint",
+    )
+    rest_speed_deg_s: float = setting(10.0, number(0.0, True, 60.0), "`park rest` joint speed cap, deg/s")
+
+
 @dataclass(frozen=True)
 class NullspaceConfig:
     """NOT in the article: a posture term in the 1-D null space of the 7-joint arm."""
@@ -368,6 +410,7 @@ class Config:
     control: ControlConfig = field(default_factory=ControlConfig)
     reshaping: ReshapingConfig = field(default_factory=ReshapingConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    stop: StopConfig = field(default_factory=StopConfig)
     nullspace: NullspaceConfig = field(default_factory=NullspaceConfig)
     injury: InjuryConfig = field(default_factory=InjuryConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
@@ -390,6 +433,7 @@ SECTIONS: dict[str, type] = {
     "control": ControlConfig,
     "reshaping": ReshapingConfig,
     "safety": SafetyConfig,
+    "stop": StopConfig,
     "nullspace": NullspaceConfig,
     "injury": InjuryConfig,
     "experiment": ExperimentConfig,

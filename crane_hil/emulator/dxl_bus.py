@@ -62,9 +62,11 @@ from crane_hil.emulator.faults import (
 )
 from crane_hil.emulator.server import PtyServer
 from crane_hil.emulator.truth import TruthSample
+from crane_hil.errors import ProfileError
 from crane_hil.model.postures import START_POSTURE_DEG
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
+from crane_hil.sim.servo import POSITION_MODES, SERVO_PERIOD_S
 
 #: a watchdog trips once the silence exceeds its timeout: checked this long after it, s
 WATCHDOG_MARGIN_S = 1e-4
@@ -117,7 +119,7 @@ class DynamixelBusEmulator(PtyServer):
         self.truth_period = float(truth_period or period)
         self.sensor_faults = sensor_faults
         self.motors: dict[int, DxlMotor] = {
-            j.dxl_id: DxlMotor(j.motor, j.dxl_id) for j in self.arm.joints
+            j.dxl_id: DxlMotor(j.motor, j.dxl_id, drive=_drive(j)) for j in self.arm.joints
         }
         self._index = {j.dxl_id: i for i, j in enumerate(self.arm.joints)}
         self._joint_motors = [self.motors[j.dxl_id] for j in self.arm.joints]
@@ -254,6 +256,7 @@ class DynamixelBusEmulator(PtyServer):
             goal_current=arm.counts_to_current([m.value("goal_current") for m in motors]),
             torque_enabled=tuple(m.torque_on for m in motors),
             watchdog_tripped=tuple(m.watchdog_tripped for m in motors),
+            operating_mode=tuple(m.operating_mode for m in motors),
             hardware_error=tuple(m.hardware_error for m in motors),
             force=force, impulse=impulse - self._impulse0))
         self._next_sample += 1
@@ -269,6 +272,17 @@ class DynamixelBusEmulator(PtyServer):
             motor.set_present(pos[i], vel[i], now)
 
     def _update_torques(self) -> None:
+        """Hand the plant the motors' torques: held currents in current mode; the servos' own
+        position loop, run by the plant every servo period, while any motor holds a position."""
+        if any(motor.holds_position for motor in self._joint_motors):
+            if self.plant.torque_law is None:
+                with self.plant.lock:
+                    self.plant.set_torque_law(self._servo_torques, SERVO_PERIOD_S)
+            return
+        if self.plant.torque_law is not None:
+            with self.plant.lock:
+                self.plant.set_torque_law(None)
+            self._counts = None  # re-apply the held currents below
         counts = [motor.effective_goal_current() for motor in self._joint_motors]
         if counts == self._counts:
             return
@@ -278,6 +292,21 @@ class DynamixelBusEmulator(PtyServer):
             self._torques = tau
             with self.plant.lock:
                 self.plant.apply_joint_torques(tau)
+
+    def _servo_torques(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """The plant's torque law while a motor holds a position: joint torques, N*m (7,).
+        Scalar Python floats: this runs every servo period."""
+        tau = [0.0] * self.arm.n_joints
+        for i, (joint, motor, qi, dqi) in enumerate(zip(self.arm.joints, self._joint_motors,
+                                                         q.tolist(), dq.tolist(), strict=True)):
+            d = joint.direction
+            if motor.holds_position:
+                counts = d * qi / joint.motor.position_unit_rad + joint.zero_count
+                tau[i] = d * motor.servo.torque(motor.position_registers(), counts, d * dqi)
+            else:
+                tau[i] = _current_torque(joint, motor.effective_goal_current())
+        self._torques = np.array(tau)
+        return self._torques
 
     @property
     def joint_torques(self) -> np.ndarray:
@@ -302,7 +331,11 @@ class DynamixelBusEmulator(PtyServer):
         if not new:
             return
         origin = self._run_origin if self._run_origin is not None else 0.0
-        self._emit("watchdog", f"Bus Watchdog tripped on ID(s) {new}: goal current 0", at=now,
+        limp = [i for i in new if self.motors[i].operating_mode not in POSITION_MODES]
+        what = ("goal current 0, the joints go limp" if len(limp) == len(new) else
+                "the position loops brake and hold" if not limp else
+                f"ID(s) {limp} limp (current mode), the others hold")
+        self._emit("watchdog", f"Bus Watchdog tripped on ID(s) {new}: {what}", at=now,
                    ids=new, last_instruction_t=last_instruction - origin,
                    silent_s=now - last_instruction)
 
@@ -610,6 +643,19 @@ class DynamixelBusEmulator(PtyServer):
                 continue
             view = view[n:]
         self.stats["replies"] += 1
+
+
+def _drive(joint):
+    """The joint's motor drive for the position modes (None if its profile has no [drive])."""
+    try:
+        return joint.motor.drive(joint.torque_constant)
+    except ProfileError:
+        return None
+
+
+def _current_torque(joint, counts: int) -> float:
+    """Joint torque, N*m, of a current-mode motor driving ``counts`` of current."""
+    return joint.direction * counts * joint.motor.current_unit_a * joint.torque_constant
 
 
 def _word(data: bytes, at: int) -> int:

@@ -7,15 +7,25 @@ follow facts/dynamixel-x-series.md sec. 0, 1, 2.8-2.10 and 6. Choices where the 
 * out-of-range Goal Current: the value is **clamped** to +-Current Limit and a unicast write answers
   **Data Limit Error (0x06)**; other out-of-range writes are refused with Data Range Error (0x04)
   and leave the register unchanged;
-* every write of Operating Mode (even of the same value) resets Goal Current to Current Limit;
-* a Bus Watchdog trip sets Goal Current to 0 (no torque) with Torque Enable left on; any instruction
-  packet on the bus (to any ID, broadcast included) counts as communication;
+* every write of Operating Mode (even of the same value) resets what the e-Manual says a mode change
+  resets: Profile Velocity and Acceleration to 0, Goal PWM and Goal Current to PWM Limit and Current
+  Limit, the position, velocity and feed-forward gains to the profile's factory defaults (the
+  e-Manual gives per-mode defaults without listing them: the same defaults for every mode);
+* a Bus Watchdog trip "stops" the motor, which depends on the mode (rt-net, crane_x7_ros #11): in
+  current mode Goal Current becomes 0 with Torque Enable left on (the arm goes limp); in a position
+  mode (3, 4, 5) the profile stops: Goal Position becomes the position trajectory's present point,
+  so the servo brakes and holds there (a servo at rest at its goal keeps holding it).
+  Any instruction packet on the bus (to any ID, broadcast included) counts as communication;
+* position modes 3 and 5 run the servo's own PID (:mod:`crane_hil.sim.servo`), started from the
+  present position whenever torque comes on; velocity (1) and PWM (16) modes are not modelled and
+  give no torque;
 * torque cannot be switched on while a hardware error is latched: the write answers Result Fail;
 * reads may span gaps between registers (gaps read as 0); a read or write past the end of the
   table is an Access Error; a write must cover whole registers (else Data Length Error) and may
   only touch writable ones (else Access Error);
 * Present Current equals the effective goal current (clamped goal while torque is on and the
-  watchdog has not tripped, else 0): the current loop is taken as ideal.
+  watchdog has not tripped, else 0) in current mode, and the position loop's output current in the
+  position modes: the current loop is taken as ideal.
 """
 
 from __future__ import annotations
@@ -25,9 +35,19 @@ import struct
 from crane_hil.emulator import protocol2 as p2
 from crane_hil.profiles.motors import MotorProfile
 from crane_hil.profiles.registers import Register
+from crane_hil.sim.servo import (
+    CURRENT_MODE,
+    POSITION_MODES,
+    Drive,
+    PositionRegisters,
+    PositionServo,
+)
 
 TABLE_SIZE = 662  # X-series control table: 0..661 (Indirect Data 56 ends at 661)
 GOAL_REGISTERS = ("goal_pwm", "goal_current", "goal_velocity", "goal_position")
+#: what an Operating Mode write resets to the factory default (e-Manual, Operating Mode)
+MODE_RESET_GAINS = ("velocity_i_gain", "velocity_p_gain", "position_d_gain", "position_i_gain",
+                    "position_p_gain", "feedforward_2nd_gain", "feedforward_1st_gain")
 WATCHDOG_TRIPPED = 0xFF
 #: values the emulator reports that the profile gives no default for
 INPUT_VOLTAGE_COUNTS = 120  # 12.0 V
@@ -41,8 +61,12 @@ class DxlMotor:
     lock-step mode). Present position/velocity/current are set by the bus from the plant.
     """
 
-    def __init__(self, profile: MotorProfile, dxl_id: int, now: float = 0.0) -> None:
+    def __init__(self, profile: MotorProfile, dxl_id: int, now: float = 0.0,
+                 drive: Drive | None = None) -> None:
         self.profile = profile
+        #: the position loop (None: the profile has no [drive]; position modes give no torque)
+        self.servo = PositionServo(drive) if drive is not None else None
+        self._position_regs: PositionRegisters | None = None
         self.mem = bytearray(TABLE_SIZE)
         self._regs = profile.registers
         self._layout = {r.name: (r.address, r.end, r.size, r.signed) for r in self._regs.values()}
@@ -55,6 +79,7 @@ class DxlMotor:
         self._hot = {name: (self._regs[name].address, _struct_of(self._regs[name]))
                      for name in HOT_REGISTERS}
         self._torque_address = self._regs["torque_enable"].address
+        self._mode_address = self._regs["operating_mode"].address
         self._goal_address = self._regs["goal_current"].address
         self._set("model_number", profile.model_number)
         for name, value in profile.defaults.items():
@@ -99,11 +124,10 @@ class DxlMotor:
         for name in ("torque_enable", "led", "registered_instruction", "hardware_error_status",
                      "bus_watchdog", "present_current", "present_velocity", "moving"):
             self._set(name, 0)
-        for name in ("status_return_level", "velocity_i_gain", "velocity_p_gain",
-                     "position_p_gain"):
-            if name in self.profile.defaults:
-                self._set(name, self.profile.defaults[name])
+        for name in ("status_return_level", *MODE_RESET_GAINS):
+            self._set(name, self.profile.defaults.get(name, 0))
         self._set("goal_current", self.value("current_limit"))
+        self._set("goal_pwm", self.value("pwm_limit"))
         self._set("present_input_voltage", self.input_voltage_counts)
         self._set("present_temperature", TEMPERATURE_C)
 
@@ -111,6 +135,28 @@ class DxlMotor:
     @property
     def torque_on(self) -> bool:
         return self.mem[self._torque_address] == 1
+
+    @property
+    def operating_mode(self) -> int:
+        return self.mem[self._mode_address]
+
+    @property
+    def holds_position(self) -> bool:
+        """Torque on in a position mode: the servo's own loop drives the joint."""
+        return (self.mem[self._torque_address] == 1 and self.mem[self._mode_address] in
+                POSITION_MODES and self.servo is not None)
+
+    def position_registers(self) -> PositionRegisters:
+        """What the position loop reads, raw (cached until the next write to the table: the plant
+        asks every servo period)."""
+        if self._position_regs is not None:
+            return self._position_regs
+        self._position_regs = PositionRegisters(
+            mode=self.operating_mode, goal_position=float(self.value("goal_position")),
+            p_gain=self.value("position_p_gain"), i_gain=self.value("position_i_gain"),
+            d_gain=self.value("position_d_gain"), goal_current=self.value("goal_current"),
+            goal_pwm=self.value("goal_pwm"), profile_velocity=self.value("profile_velocity"))
+        return self._position_regs
 
     @property
     def watchdog_tripped(self) -> bool:
@@ -141,8 +187,17 @@ class DxlMotor:
         return error | (p2.ALERT if self.hardware_error else 0)
 
     def effective_goal_current(self) -> int:
-        """Goal Current counts that act on the motor: 0 with torque off or watchdog tripped."""
-        if self.mem[self._torque_address] != 1 or self.watchdog_tripped:
+        """Current counts that act on the motor: 0 with torque off, in current mode after a
+        watchdog trip and in the modes not modelled; the position loop's output in a position
+        mode; else Goal Current."""
+        if self.mem[self._torque_address] != 1:
+            return 0
+        mode = self.mem[self._mode_address]
+        if mode in POSITION_MODES:
+            if self.servo is None:
+                return 0
+            return int(round(self.servo.current_a / self.profile.current_unit_a))
+        if mode != CURRENT_MODE or self.watchdog_tripped:
             return 0
         return self._get_hot("goal_current")
 
@@ -162,7 +217,14 @@ class DxlMotor:
         if 0 < watchdog < 128 and self.mem[self._torque_address] == 1 \
                 and now - self.last_instruction_at > watchdog * 0.02:
             self.mem[self._watchdog_address] = WATCHDOG_TRIPPED
-            self._set("goal_current", 0)
+            self._position_regs = None
+            if self.mem[self._mode_address] in POSITION_MODES:  # brake: the profile stops
+                stop_at = (self.servo.trajectory if self.servo is not None
+                           and self.servo.trajectory is not None
+                           else self.value("present_position"))
+                self._set("goal_position", int(round(stop_at)))
+            else:  # current mode: no current, the joint is free
+                self._set("goal_current", 0)
 
     def heard_instruction(self, now: float) -> None:
         """Any instruction packet on the bus: first check the watchdog, then restart its timer."""
@@ -178,6 +240,7 @@ class DxlMotor:
 
     def write(self, address: int, data: bytes) -> int:
         """WRITE: apply ``data`` at ``address`` if every rule allows it; returns the error byte."""
+        self._position_regs = None
         if address == self._goal_address and len(data) == 2:
             return self._write_goal_current(int.from_bytes(data, "little", signed=True))
         end = address + len(data)
@@ -219,16 +282,30 @@ class DxlMotor:
                 return self.error_byte(p2.ERR_DATA_RANGE)
             new.append((reg, value))
         for reg, value in new:
+            torque_was_on = self.torque_on
             self._set(reg.name, value)
             if reg.name == "operating_mode":
-                self._set("goal_current", self.value("current_limit"))
+                self._mode_changed()
+            elif reg.name == "torque_enable" and value == 1 and not torque_was_on \
+                    and self.servo is not None:
+                self.servo.start(self.value("present_position"))
             elif reg.name == "current_limit":
                 goal = self.value("goal_current")
                 self._set("goal_current", max(-value, min(value, goal)))
         return self.error_byte(error)
 
+    def _mode_changed(self) -> None:
+        """What an Operating Mode write resets (see the module docstring)."""
+        for name in ("profile_velocity", "profile_acceleration"):
+            self._set(name, 0)
+        self._set("goal_pwm", self.value("pwm_limit"))
+        self._set("goal_current", self.value("current_limit"))
+        for name in MODE_RESET_GAINS:
+            self._set(name, self.profile.defaults.get(name, 0))
+
     def _write_goal_current(self, value: int) -> int:
         """The per-tick write, without the general path's bookkeeping (same rules)."""
+        self._position_regs = None
         if self.watchdog_tripped:
             return self.error_byte(p2.ERR_DATA_RANGE)
         limit = self._get_hot("current_limit")
@@ -241,6 +318,7 @@ class DxlMotor:
 
     def reboot(self, now: float) -> None:
         """REBOOT: RAM back to power-on values (clears hardware errors and the watchdog)."""
+        self._position_regs = None
         self._power_on_ram()
         self.tick_origin = now
         self.last_instruction_at = now

@@ -5,8 +5,11 @@ same MCAP format as a driver's recording (:mod:`crane_hil.recording.log`, ``docs
 ``/meta`` backend ``"emulator-truth"``:
 
 * ``/joint_state``: ``q`` [7] rad, ``dq`` [7] rad/s, ``current`` [7] A (Present Current: the
-  current that acts), ``hardware_error`` [7], plus ``goal_current`` [7] A (the Goal Current
-  register), ``torque_enabled`` [7] and ``watchdog_tripped`` [7] (bools);
+  current that acts), ``hardware_error`` [7], plus what only the emulator knows, declared in the
+  truth's own ``/joint_state`` schema (:data:`crane_hil.recording.topics.TRUTH_TOPICS`):
+  ``goal_current`` [7] A (the Goal Current register), ``torque_enabled`` [7] and
+  ``watchdog_tripped`` [7] (bools), ``operating_mode`` [7] (0 current, 3 position, 5 current-based
+  position);
 * ``/sensor``: ``F`` [3] N, the true contact force of the impactor on the dummy (base frame,
   pressing down is negative z, ``plant.contact_force()``), ``L`` [3] N*s its time integral
   (``plant.contact_impulse()`` minus its value at the run start), ``M`` zeros, ``saturated`` all
@@ -30,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from crane_hil.recording.log import JOINT_STATE, SENSOR, Recorder
+from crane_hil.recording.topics import TRUTH_TOPICS
 
 _STOP = object()
 
@@ -48,6 +52,7 @@ class TruthSample:
     goal_current: np.ndarray
     torque_enabled: tuple[bool, ...]
     watchdog_tripped: tuple[bool, ...]
+    operating_mode: tuple[int, ...]
     hardware_error: tuple[int, ...]
     force: np.ndarray
     impulse: np.ndarray
@@ -66,7 +71,8 @@ class TruthLog:
                  config: dict[str, Any] | None = None) -> None:
         self.period = float(period)
         self._recorder = Recorder(path, meta={"backend": "emulator-truth", "period": self.period,
-                                              "pattern": None, "config": dict(config or {})})
+                                              "pattern": None, "config": dict(config or {})},
+                                  schemas=TRUTH_TOPICS)
         self.path = self._recorder.path
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._write_all, name="truth-log", daemon=True)
@@ -119,6 +125,7 @@ def _write_sample(recorder: Recorder, s: TruthSample) -> None:
         "tick": s.tick, "q": s.q, "dq": s.dq, "current": s.current,
         "hardware_error": list(s.hardware_error), "goal_current": s.goal_current,
         "torque_enabled": list(s.torque_enabled), "watchdog_tripped": list(s.watchdog_tripped),
+        "operating_mode": list(s.operating_mode),
     })
     recorder.write(SENSOR, s.t, {
         "tick": s.tick, "F": s.force, "M": [0.0, 0.0, 0.0], "L": s.impulse,

@@ -46,7 +46,9 @@ class MotorProfile:
     current_unit_a: A per LSB of Goal/Present Current; velocity_unit_rad_s: rad/s per LSB;
     position_unit_rad: rad per count (2*pi/4096); current_limit_counts / current_limit_a: factory
     Current Limit (38); torque_constant: N*m/A at the output shaft; torque_constant_spread: other
-    published values {label: N*m/A}; defaults: factory register values by name (raw counts).
+    published values {label: N*m/A}; defaults: factory register values by name (raw counts);
+    stall_torque_nm / no_load_speed_rad_s: the motor at 12 V (NaN where the file gives none), for
+    the emulated position modes (:meth:`drive`).
     """
 
     key: str
@@ -63,10 +65,33 @@ class MotorProfile:
     torque_constant_spread: Mapping[str, float]
     defaults: Mapping[str, int]
     source: str = ""
+    stall_torque_nm: float = math.nan
+    no_load_speed_rad_s: float = math.nan
 
     @property
     def current_limit_a(self) -> float:
         return self.current_limit_counts * self.current_unit_a
+
+    def position_stiffness(self, p_gain: int, torque_constant: float | None = None) -> float:
+        """N*m/rad of the proportional loop in current-based position control (mode 5): KPP =
+        P/128 Goal Current LSB per pulse of error (e-Manual gain units; the output read in
+        current LSB is UNVERIFIED), times Kt."""
+        kt = self.torque_constant if torque_constant is None else torque_constant
+        return p_gain / 128.0 * self.current_unit_a * kt / self.position_unit_rad
+
+    def drive(self, torque_constant: float | None = None):
+        """The motor's :class:`crane_hil.sim.servo.Drive` (torque constant: the joint's, if given)."""
+        from crane_hil.sim.servo import Drive
+
+        if not (math.isfinite(self.stall_torque_nm) and math.isfinite(self.no_load_speed_rad_s)):
+            raise ProfileError(f"{self.key}: no [drive] section (stall torque, no-load speed)")
+        return Drive(
+            kt=self.torque_constant if torque_constant is None else torque_constant,
+            current_unit_a=self.current_unit_a, stall_torque_nm=self.stall_torque_nm,
+            no_load_speed_rad_s=self.no_load_speed_rad_s,
+            velocity_unit_rad_s=self.velocity_unit_rad_s,
+            counts_per_rad=1.0 / self.position_unit_rad,
+        )
 
 
 @dataclass(frozen=True)
@@ -267,8 +292,10 @@ def load_motor_profile(key: str) -> MotorProfile:
     path = profile_path(key, "motor")
     data = load_toml(path)
     where = str(path)
-    reject_unknown(data, {"motor", "units", "current_limit", "torque_constant", "defaults",
-                          "register"}, where)
+    reject_unknown(data, {"motor", "units", "current_limit", "torque_constant", "drive",
+                          "defaults", "register"}, where)
+    drive = take(data, "drive", dict, where, default={})
+    reject_unknown(drive, {"stall_torque_nm", "no_load_speed_rpm", "source"}, f"{where}: [drive]")
     motor = take(data, "motor", dict, where)
     units = take(data, "units", dict, where)
     limit = take(data, "current_limit", dict, where)
@@ -311,6 +338,10 @@ def load_motor_profile(key: str) -> MotorProfile:
         torque_constant_spread=spread,
         defaults=defaults,
         source=take(motor, "source", str, f"{where}: [motor]", default=""),
+        stall_torque_nm=take(drive, "stall_torque_nm", float, f"{where}: [drive]",
+                             default=math.nan),
+        no_load_speed_rad_s=take(drive, "no_load_speed_rpm", float, f"{where}: [drive]",
+                                 default=math.nan) * 2.0 * math.pi / 60.0,
     )
     reg = registers["current_limit"]
     if reg.maximum is not None and not 0 < profile.current_limit_counts <= reg.maximum:

@@ -208,6 +208,7 @@ class Recorder:
         flush_interval: float = 0.1,
         sinks: Iterable[RecordSink] = (),
         reserve_ticks: int = 0,
+        schemas: Mapping[str, dict] | None = None,
     ) -> None:
         if not flush_interval > 0:
             raise ValueError(f"flush_interval must be > 0 s, got {flush_interval!r}")
@@ -230,6 +231,8 @@ class Recorder:
         self.zero_ns = int(meta["log_time_zero_ns"])
 
         self.path = Path(path)
+        #: topic -> JSON schema: TOPICS, with ``schemas`` (e.g. the truth's) in place of its own
+        self._schemas = {**TOPICS, **(schemas or {})}
         self.flush_interval = float(flush_interval)
         self._file = McapFileSink(self.path)
         self._sinks: list[RecordSink] = [self._file, *sinks]
@@ -434,7 +437,7 @@ class Recorder:
                 self._drop(sink, exc)
 
     def _register(self, topic: str) -> None:
-        schema = TOPICS[topic]
+        schema = self._schemas[topic]
         data = orjson.dumps(schema)
         for sink in list(self._sinks):
             try:

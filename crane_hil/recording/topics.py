@@ -161,3 +161,20 @@ TOPICS: dict[str, dict] = {
         "required": ["t", "fault", "ticks"],
     },
 }
+
+#: the emulator's ground truth (backend "emulator-truth", crane_hil/emulator/truth.py) carries in
+#: /joint_state what only the emulated motors know; its schema declares them
+TRUTH_TOPICS: dict[str, dict] = {
+    JOINT_STATE: _per_tick(
+        "crane_hil.TruthJointState",
+        {
+            **{k: v for k, v in TOPICS[JOINT_STATE]["properties"].items() if k not in ("t", "tick")},
+            "goal_current": _vector(7) | {"description": "Goal Current register, A"},
+            "torque_enabled": _vector(7, "boolean") | {"description": "Torque Enable register"},
+            "watchdog_tripped": _vector(7, "boolean")
+            | {"description": "Bus Watchdog tripped (the register reads -1)"},
+            "operating_mode": _vector(7, "integer")
+            | {"description": "Operating Mode register: 0 current, 3 position, 5 current-based position"},
+        },
+    ),
+}

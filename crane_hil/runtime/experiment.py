@@ -5,14 +5,18 @@ profile, one place) -> one batched write -> read the force sensor -> record. The
 simulated bus, on the Dynamixel driver against the emulator and on a real arm; only the
 :class:`Session` differs.
 
-Safety in this module is structural: the bus is closed (goal current 0, torque off) in a ``finally``
-whatever ends the run, the recorder is closed after it, and torque comes on only after the first
-command (gravity compensation at the held pose) has been written. The supervisor
-(:mod:`crane_hil.runtime.supervisor`) decides *when* to stop; this module guarantees *how*.
+Safety in this module is structural: whatever ends the run, a ``finally`` stops the arm by the
+stop category of what ended it (:mod:`crane_hil.runtime.stopping`): category 2 (back off from the
+contact, then the servos hold the arm) wherever the bus still works, category 0 (goal current 0,
+torque off: the arm falls) where it does not; the bus is closed after it and the recorder after
+that. Torque comes on only after the first command (gravity compensation at the held pose) has been
+written. The supervisor (:mod:`crane_hil.runtime.supervisor`) decides *when* to stop; this module
+guarantees *how*.
 """
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,8 +30,16 @@ from crane_hil.errors import CraneHilError, SafetyFault, TransportError
 from crane_hil.profiles.motors import ArmProfile
 from crane_hil.recording import rows
 from crane_hil.runtime.loop import FixedRateLoop, TickTiming
-from crane_hil.runtime.reactions import Reaction, reaction_torque
+from crane_hil.runtime.reactions import STOP_CATEGORY, Reaction, reaction_torque
 from crane_hil.runtime.session import Session
+from crane_hil.runtime.stopping import (
+    CATEGORY_0,
+    CATEGORY_2,
+    STOP_READ_ATTEMPTS,
+    ControlledStop,
+    StopReport,
+    move_held,
+)
 from crane_hil.runtime.supervisor import Supervisor, TickSnapshot
 from crane_hil.transport.base import ArmState, WrenchSample
 
@@ -46,6 +58,7 @@ class RunResult:
     fault: str | None = None
     reaction: Reaction | None = None
     interrupted: bool = False
+    stop: StopReport | None = None
 
 
 def safety_controller(config: Config, arm_profile: ArmProfile | None = None) -> SafetyController:
@@ -87,6 +100,9 @@ class ClampExperiment:
         #: whether closing the bus confirmed goal current 0 and torque off (else the Bus Watchdog
         #: is what stops the motors); False until the run has shut down
         self.stopped_cleanly = False
+        self._last_output: ControlOutput | None = None
+        self.stop_report: StopReport | None = None
+        self.reaction_ticks = 0
 
     # ---------------------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -96,38 +112,48 @@ class ClampExperiment:
         result_fault: str | None = None
         reaction: Reaction | None = None
         interrupted = False
+        category = CATEGORY_0  # until the run is under way, an error leaves the arm as it was
         try:
             s.bus.open()
             if s.sensor is not None:
                 s.sensor.open()
             if s.recorder is not None:
-                s.recorder.rows.reserve(n_ticks + self._reaction_ticks())
+                s.recorder.rows.reserve(n_ticks + self._reaction_ticks() + self._backoff_ticks())
                 if not isinstance(s.clock, SimulatedClock):
                     s.recorder.start_writer(s.clock.now)  # encodes while the loop sleeps
             self._start()
+            category = CATEGORY_2
             loop.run(self._tick, max_ticks=n_ticks, on_timing=self._on_timing)
         except SafetyFault as fault:
             result_fault, reaction = str(fault), self.supervisor.reaction
+            category = STOP_CATEGORY.get(reaction, CATEGORY_0)
             self._event(
-                "fault", str(fault), reaction=reaction, detected_at=self.supervisor.detected_at
+                "fault", str(fault), reaction=reaction, detected_at=self.supervisor.detected_at,
+                category=category,
             )
-            self._react(reaction)
+            if not self._react(reaction):
+                category = CATEGORY_0
             raise
         except CraneHilError as exc:
             result_fault = str(exc)
-            self._event("fault", str(exc), reaction=Reaction.TORQUE_OFF)
+            category = CATEGORY_0
+            self._event("fault", str(exc), reaction=Reaction.TORQUE_OFF, category=category)
             raise
         except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's Terminated), or a bug
             if isinstance(exc, Exception):
                 result_fault = f"internal error: {exc!r}"
-                self._event("fault", result_fault, reaction=Reaction.TORQUE_OFF)
+                category = CATEGORY_0
+                self._event("fault", result_fault, reaction=Reaction.TORQUE_OFF, category=category)
             else:
                 interrupted = True
-                self._event("stop", "interrupted by signal")
+                self._event("stop", "interrupted by signal", category=category)
             raise
         finally:
             self.supervisor.finish()
-            self._shutdown()
+            try:
+                self._end_state(category)
+            finally:
+                self._shutdown()
             self.result = RunResult(
                 ticks=loop.stats.ticks,
                 duration=self.duration,
@@ -135,6 +161,7 @@ class ClampExperiment:
                 fault=result_fault,
                 reaction=reaction,
                 interrupted=interrupted,
+                stop=self.stop_report,
             )
             if s.recorder is not None:
                 s.recorder.commit()
@@ -162,12 +189,24 @@ class ClampExperiment:
         state = s.bus.read_state()
         q_start = start_posture_rad(cfg)
         worst = int(np.argmax(np.abs(state.q - q_start)))
-        if abs(state.q[worst] - q_start[worst]) > s.start_tolerance_rad:
+        off = abs(state.q[worst] - q_start[worst])
+        if off > s.start_tolerance_rad and s.bus.held and off <= np.deg2rad(cfg.stop.start_max_deg):
+            # a previous stop left the arm held near the start: the servos carry it there
+            self._event("move-to-start", "the servos move the held arm to the start posture",
+                        q=_vec(state.q))
+            move_held(s.bus, s.model, s.arm_profile, s.clock, cfg.stop, q_start,
+                      np.deg2rad(cfg.stop.start_speed_deg_s))
+            state = s.bus.read_state()
+            worst = int(np.argmax(np.abs(state.q - q_start)))
+            off = abs(state.q[worst] - q_start[worst])
+        if off > s.start_tolerance_rad:
             raise StartPostureError(
                 f"joint J{worst + 1} is at {np.rad2deg(state.q[worst]):.1f} deg, the start posture "
                 f"wants {np.rad2deg(q_start[worst]):.1f} deg (tolerance "
                 f"{np.rad2deg(s.start_tolerance_rad):.1f} deg): move the arm to "
-                f"({', '.join(f'{v:g}' for v in cfg.experiment.start_posture_deg)}) deg first"
+                f"({', '.join(f'{v:g}' for v in cfg.experiment.start_posture_deg)}) deg first "
+                f"(an arm that a previous run "
+                f"left held within {cfg.stop.start_max_deg:g} deg of it is moved there by itself)"
             )
         if s.sensor is not None:
             s.sensor.tare(s.tare_samples)
@@ -192,8 +231,7 @@ class ClampExperiment:
         # the first command: what the controller wants at the held pose, written before torque on
         out = self.controller.step(terms, state.dq, self.trajectory.sample(0.0))
         amps, _ = s.arm_profile.torque_to_current(out.tau)
-        s.bus.write_currents(amps)
-        s.bus.enable_torque()
+        s.bus.start_current_control(amps)  # a held arm: a torque-off window of a few ms
         self.controller.reset(terms, state.dq)
         self._t0 = s.clock.now()
 
@@ -228,6 +266,7 @@ class ClampExperiment:
             amps, saturated = s.arm_profile.torque_to_current(out.tau)
             self.supervisor.check_command(t, state, out, amps, saturated)
             s.bus.write_currents(amps)
+            self._last_output = out
         except CraneHilError as exc:
             error = exc
         snapshot = TickSnapshot(
@@ -264,6 +303,11 @@ class ClampExperiment:
     def _reaction_ticks(self) -> int:
         return int(round(self.s.supervisor_config.reaction_hold_s / self.period))
 
+    def _backoff_ticks(self) -> int:
+        """Ticks the controlled stop's back-off may add to the recording."""
+        stop = self.s.config.stop
+        return int(round((stop.backoff_m / stop.backoff_speed + 0.1) / self.period)) + 1
+
     def _record_tick(
         self,
         t: float,
@@ -290,22 +334,36 @@ class ClampExperiment:
         if rec is not None:
             rec.event(self._t(), kind, message, **data)
 
-    def _react(self, reaction: Reaction | None) -> None:
-        """Carry out a hold or release reaction for ``reaction_hold_s`` (torque off follows in
-        ``_shutdown``). Its ticks are recorded like any other; any failure ends it at once."""
+    def _react(self, reaction: Reaction | None) -> bool:
+        """Carry out a hold or release reaction for ``reaction_hold_s`` (the controlled stop
+        follows in ``_end_state``). Its ticks are recorded like any other. It needs no force
+        sensor: a sensor that fails (the fault that started it, often) is simply not recorded.
+        A failure of the bus or non-finite values end it at once; returns False then."""
         if reaction in (None, Reaction.TORQUE_OFF):
-            return
+            return reaction is None
         s = self.s
         clock = s.clock
         ticks = self._reaction_ticks()
         start = clock.now()
         try:
+            failures = 0
             for k in range(ticks):
                 clock.sleep_until(start + (k + 1) * self.period)
-                state = s.bus.read_state()
-                sample = s.sensor.read() if s.sensor is not None else None
+                try:
+                    state = s.bus.read_state()
+                    failures = 0
+                except TransportError:  # a late reply: this tick writes nothing
+                    failures += 1
+                    if failures >= STOP_READ_ATTEMPTS:
+                        raise
+                    continue
+                sample = None
+                if s.sensor is not None:
+                    with contextlib.suppress(TransportError):  # the reaction does not need it
+                        sample = s.sensor.read()
                 if sample is not None:
                     self.L_meas = self.L_meas + sample.force * self.period
+                    self.last_sample = sample
                 terms = s.model.terms(state.q, state.dq)
                 tau = reaction_torque(reaction, terms, state.dq)
                 amps, saturated = s.arm_profile.torque_to_current(tau)
@@ -324,12 +382,60 @@ class ClampExperiment:
                 )
                 if s.recorder is not None:
                     s.recorder.commit()
+                self.reaction_ticks = k + 1
+        except TransportError as exc:  # the bus stopped answering: the hand-over may still work
+            self._event("fault", f"reaction {reaction} cut short: {exc}")
         except CraneHilError as exc:
-            self._event("fault", f"reaction {reaction} aborted: {exc}", reaction=Reaction.TORQUE_OFF)
+            self._event("fault", f"reaction {reaction} aborted: {exc}",
+                        reaction=Reaction.TORQUE_OFF, category=CATEGORY_0)
+            return False
+        return True
+
+    def _contact_force(self) -> np.ndarray | None:
+        """The force the robot last exerted on the contact, N (3,): the sensor's last sample if
+        it is recent (within 0.1 s), else the observer's last estimate F̂, else None."""
+        s = self.s
+        sample = self.last_sample
+        if sample is not None and s.clock.now() - sample.t < 0.1:
+            return np.asarray(sample.force)
+        if self._last_output is not None:
+            return np.asarray(self._last_output.F_hat)[:3]
+        return None
+
+    def _end_state(self, category: int) -> None:
+        """Category 2: the controlled stop (back off, then hold); category 0: nothing here (the
+        bus's close() cuts the torque). A controlled stop that fails falls back to category 0."""
+        s = self.s
+        if category != CATEGORY_2 or not s.bus.is_open:
+            self.stop_report = StopReport(CATEGORY_0, "limp")
+            self._event("stop-category", "category 0: torque off, the arm falls", category=0)
+            return
+        tick = [self._last_tick + 1 + self.reaction_ticks]
+
+        def record(state: ArmState, tau: np.ndarray, amps: np.ndarray) -> None:
+            tick[0] += 1
+            self._record_tick(s.clock.now() - self._t0, tick[0], state, tau, amps,
+                              np.zeros(len(amps), dtype=bool), None, None)
+            if s.recorder is not None:
+                s.recorder.commit()
+
+        stop = ControlledStop(s.bus, s.model, s.arm_profile, s.clock, self.period,
+                              s.config.stop, record=record)
+        try:
+            self.stop_report = stop.run(self._contact_force())
+        except CraneHilError as exc:
+            self.stop_report = StopReport(CATEGORY_0, "limp", error=str(exc))
+            self._event("fault", f"controlled stop failed: {exc}; torque off",
+                        reaction=Reaction.TORQUE_OFF, category=CATEGORY_0)
+            return
+        r = self.stop_report
+        self._event("stop-category", "category 2: backed off, held by the servos' position "
+                    "control", category=2, backoff_m=r.backoff_m, switch_s=r.switch_s)
 
     def _shutdown(self) -> None:
-        """Close the bus (goal current 0, torque off) and the sensor; ``self.stopped_cleanly``
-        says whether the bus confirmed it (if not, the Bus Watchdog is what stops the motors)."""
+        """Close the bus (a held arm stays held; any other gets goal current 0 and torque off)
+        and the sensor; ``self.stopped_cleanly`` says whether the bus confirmed it (if not, the
+        Bus Watchdog is what stops the motors)."""
         s = self.s
         self.stopped_cleanly = True
         for device in (s.bus, s.sensor):

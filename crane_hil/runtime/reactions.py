@@ -1,24 +1,27 @@
-"""What the motors get after the supervisor stops a run: the reactions and the hold's damping law.
+"""What the motors get after the supervisor stops a run: the reactions, their IEC 60204-1 stop
+categories (:mod:`crane_hil.runtime.stopping`) and the hold's damping law.
 
 ========== ===================================================== =====================================
 reaction   what the motors get                                    used when
 ========== ===================================================== =====================================
-hold       gravity compensation + joint velocity damping          the bus works and the arm must stop
+hold (2)   gravity compensation + joint velocity damping          the bus works and the arm must stop
                                                                   where it is: joint near a limit, joint
                                                                   too fast, loop deadline misses, the
-                                                                  reshaped command out of its bounds
-release    gravity compensation only (the arm can be pushed)      the bus works but the contact cannot
+                                                                  reshaped command out of its bounds,
+                                                                  supply voltage or temperature out of
+                                                                  range
+release(2) gravity compensation only (the arm can be pushed)      the bus works but the contact cannot
                                                                   be judged or is too hard: force
                                                                   sensor stale/silent/saturated, goal
                                                                   current saturated for a streak
-torque-off goal current 0, torque off (the Bus Watchdog is the    the bus or the model cannot be
-           last line if even that write is lost)                  trusted: bus read/write failures,
-                                                                  NaN/inf, motor hardware error, input
-                                                                  voltage or temperature out of range
+torque-off goal current 0, torque off: the arm falls (the Bus    the bus or the model cannot be
+(0)        Watchdog is the last line if even that write is lost)  trusted: bus read/write failures,
+                                                                  NaN/inf, motor hardware error
 ========== ===================================================== =====================================
 
-*hold* and *release* last ``safety.reaction_hold_s`` and then the motors are switched off too (the
-run is over either way). The recorded names are the enum's values ("hold", "release", "torque-off").
+*hold* and *release* last ``safety.reaction_hold_s`` each; then the controlled stop backs off from
+the contact and hands the arm to the servos' own position control (category 2: the arm is held).
+The recorded names are the enum's values ("hold", "release", "torque-off").
 """
 
 from __future__ import annotations
@@ -40,6 +43,16 @@ class Reaction(enum.StrEnum):
     HOLD = "hold"
     RELEASE = "release"
     TORQUE_OFF = "torque-off"
+
+    @property
+    def stop_category(self) -> int:
+        """IEC 60204-1: 2 = controlled stop, power kept (the servos hold the arm); 0 = power cut
+        at once (the arm falls)."""
+        return STOP_CATEGORY[self]
+
+
+#: the stop category each reaction ends in (see :attr:`Reaction.stop_category`)
+STOP_CATEGORY = {Reaction.HOLD: 2, Reaction.RELEASE: 2, Reaction.TORQUE_OFF: 0}
 
 
 def reaction_torque(reaction: Reaction, terms: RobotTerms, dq: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The safety supervisor between the loop and the transports: detection only.
 
 It watches every tick and decides when the run must stop and with which reaction
-(:mod:`crane_hil.runtime.reactions`: what the motors get, always followed by torque off).
+(:mod:`crane_hil.runtime.reactions`: what the motors get, and its IEC 60204-1 stop category).
 Detection is per tick, so every bound is a number of periods. Every threshold is a key of the
 [safety] section (:class:`~crane_hil.config.schema.SafetyConfig`: default, allowed values and
 reason). The states follow ros2_control's lifecycle in spirit:
@@ -211,7 +211,7 @@ class Supervisor:
                     t,
                     f"input voltage {v.min():.1f}..{v.max():.1f} V outside "
                     f"{cfg.voltage_range_v[0]}..{cfg.voltage_range_v[1]} V",
-                    TORQUE_OFF,
+                    HOLD,  # the bus works: a controlled stop (category 2)
                 )
             self._checked_voltage = _if_read_only(voltage)
         if temperature is not self._checked_temperature:
@@ -220,7 +220,7 @@ class Supervisor:
                 self._trip(
                     t,
                     f"motor temperature {temp.max():.0f} degC above {cfg.max_temperature_c:.0f} degC",
-                    TORQUE_OFF,
+                    HOLD,  # the bus works: a controlled stop (category 2)
                 )
             self._checked_temperature = _if_read_only(temperature)
 

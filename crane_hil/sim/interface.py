@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
@@ -20,6 +21,16 @@ class Plant(abc.ABC):
 
     def __init__(self) -> None:
         self.lock = threading.RLock()
+        #: called as ``law(q, dq) -> tau`` every ``torque_law_period`` s of plant time while the
+        #: plant advances (a servo's own control loop); None: torques are held between calls
+        self.torque_law: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+        self.torque_law_period = 0.001
+
+    def set_torque_law(self, law: Callable[[np.ndarray, np.ndarray], np.ndarray] | None,
+                       period: float = 0.001) -> None:
+        """Let ``law`` set the joint torques every ``period`` s of plant time (None: stop)."""
+        self.torque_law = law
+        self.torque_law_period = float(period)
 
     @property
     @abc.abstractmethod
@@ -41,7 +52,8 @@ class Plant(abc.ABC):
 
     @abc.abstractmethod
     def advance_to(self, t: float) -> None:
-        """Step the physics until ``time >= t`` (no-op if already there)."""
+        """Step the physics until ``time >= t`` (no-op if already there); with a torque law,
+        the law sets the torques at the start of every one of its periods."""
 
     @abc.abstractmethod
     def joint_positions(self) -> np.ndarray:

@@ -139,6 +139,7 @@ class MujocoClampPlant(Plant):
         self._contact_buffer = np.zeros(6)
         self._contact_force = np.zeros(3)
         self._impulse = np.zeros(3)
+        self._next_law = 0.0
         self.reset(np.zeros(7))
         if abs(self.dummy_top_z() - DUMMY_TOP_Z) > 1e-9:
             raise ConfigError(
@@ -163,8 +164,13 @@ class MujocoClampPlant(Plant):
         self.data.qpos[self.arm_qpos_adr] = q0
         self.data.qpos[self.dummy_qpos_adr] = 0.0
         mujoco.mj_forward(self.model, self.data)
+        self._next_law = 0.0
         self._impulse[:] = 0.0
         self._contact_force[:] = self.data.sensordata[self._contact_adr]
+
+    def set_torque_law(self, law, period: float = 0.001) -> None:
+        super().set_torque_law(law, period)
+        self._next_law = self.time
 
     def apply_joint_torques(self, tau: np.ndarray) -> None:
         """Motor torques, N*m, (7,), clamped to each motor's range (Kt x current limit), held."""
@@ -179,7 +185,11 @@ class MujocoClampPlant(Plant):
         model, data = self.model, self.data
         dt = model.opt.timestep
         force = self._contact_force
+        law = self.torque_law
         while data.time < t - 1e-12:
+            if law is not None and data.time >= self._next_law - 1e-12:
+                self.apply_joint_torques(law(self.joint_positions(), self.joint_velocities()))
+                self._next_law = data.time + self.torque_law_period
             mujoco.mj_step(model, data)
             force[:] = data.sensordata[self._contact_adr]
             self._impulse += force * dt

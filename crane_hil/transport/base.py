@@ -6,9 +6,13 @@ backend.
 
 Lifecycle (all backends):
 
-* ``open()`` connects and leaves the device *safe* (arm: torque off, goal current 0);
-* ``close()`` leaves it safe again (arm: goal current 0, torque off, watchdog cleared) and releases
-  the port; it is idempotent and never raises for a device that is already gone;
+* ``open()`` connects and leaves the device *safe*: arm torque off with goal current 0, except an arm
+  that a previous stop left *held* by the servos' own position control: that one stays held
+  (``held`` is True) until :meth:`ArmBus.start_current_control` takes it over;
+* ``close()`` leaves it safe again and releases the port: an arm that :meth:`ArmBus.hold_position`
+  handed to the servos stays held (torque on, Bus Watchdog armed), any other gets goal current 0,
+  torque off and its watchdog cleared; it is idempotent and never raises for a device that is
+  already gone;
 * both are context managers (``with bus:`` opens and closes).
 
 The shared logic lives here, as python-can's ``BusABC`` keeps it: ``open()``/``close()`` are
@@ -139,6 +143,66 @@ class WrenchSample:
         return sample
 
 
+@dataclass(frozen=True)
+class PositionHold:
+    """How the servos' own position control is to hold the arm (current-based position control,
+    Operating Mode 5): the end state of a controlled stop (IEC 60204-1 category 2).
+
+    q: the posture to hold, rad (7,).
+    current_limit: Goal Current per joint, A (7,): in mode 5 the most current the position loop may
+        use, so Kt x this bounds the torque each joint can put on a person pushing it away.
+    p_gain, i_gain, d_gain: Position P/I/D Gain (registers 84/82/80) in the servo's own units
+        (KPP = P/128, KPI = I/65536, KPD = D/16 per control period); they are the numbers a
+        Dynamixel user tunes, and no SI form of them is published for mode 5.
+    profile_velocity: how fast the servos move their goal to ``q``, rad/s (0 = at once: the goal
+        is the present posture, or a few degrees from it).
+    torque: the torque the hold must supply at ``q`` (its gravity load), N*m (7,), or None. The
+        goal is then set past ``q`` by torque / stiffness of the proportional loop, so the servo
+        delivers that torque at ``q`` instead of sagging until the error does (droop
+        compensation; as good as the torque constant and the gain's unit).
+    """
+
+    q: np.ndarray
+    current_limit: np.ndarray
+    p_gain: int
+    i_gain: int
+    d_gain: int
+    profile_velocity: float = 0.0
+    torque: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q", _frozen(self.q, (N_JOINTS,), "q"))
+        object.__setattr__(
+            self, "current_limit", _frozen(self.current_limit, (N_JOINTS,), "current_limit")
+        )
+        if not (np.isfinite(self.q).all() and (self.current_limit >= 0).all()):
+            raise ValueError("q must be finite and current_limit >= 0 A")
+        for name in ("p_gain", "i_gain", "d_gain"):
+            if not 0 <= int(getattr(self, name)) <= 16383:
+                raise ValueError(f"{name} must be 0..16383 (servo units)")
+        if not (np.isfinite(self.profile_velocity) and self.profile_velocity >= 0):
+            raise ValueError("profile_velocity must be >= 0 rad/s")
+        if self.torque is not None:
+            object.__setattr__(self, "torque", _frozen(self.torque, (N_JOINTS,), "torque"))
+            if not np.isfinite(self.torque).all():
+                raise ValueError("torque must be finite")
+
+
+@dataclass(frozen=True)
+class MotorStatus:
+    """One motor as ``status()`` reads it: joint name, Dynamixel ID (0 where none), Operating
+    Mode (0 current, 3 position, 5 current-based position), torque on, q (rad), Bus Watchdog
+    register (0 off, > 0 armed in 20 ms steps, -1 tripped), Hardware Error Status."""
+
+    joint: str
+    dxl_id: int
+    operating_mode: int
+    torque_enabled: bool
+    q: float
+    watchdog: int
+    hardware_error: int
+
+
 class Device(abc.ABC):
     """The lifecycle both contracts share: idempotent ``open()``/``close()`` around the backend's
     ``_connect()``/``_disconnect()``, ``is_open``, ``_require_open()``, a context manager."""
@@ -187,10 +251,18 @@ class Device(abc.ABC):
 
 
 class ArmBus(Device):
-    """The arm: seven current-controlled joints read and written once per tick in one batch."""
+    """The arm: seven current-controlled joints read and written once per tick in one batch.
+
+    After a run, :meth:`hold_position` hands the arm to the servos' own position control, and the
+    next run's :meth:`start_current_control` takes it back, each with a torque-off window of a
+    few ms (Operating Mode is an EEPROM item: it can change only with torque off).
+    """
 
     #: True from a failed read_state until a read succeeds; write_currents refuses meanwhile
     _stale: bool = False
+    #: True while the servos' own position control holds the arm (set by hold_position, and by
+    #: open() when it finds the arm held)
+    held: bool = False
 
     @property
     def where(self) -> str:
@@ -223,6 +295,27 @@ class ArmBus(Device):
     @abc.abstractmethod
     def disable_torque(self) -> None:
         """Switch torque off for all joints."""
+
+    @abc.abstractmethod
+    def hold_position(self, hold: PositionHold) -> None:
+        """Hand the arm to the servos' own position control: torque off -> Operating Mode 5 ->
+        set again what the mode change reset (profile, gains, Goal Current) -> Goal Position ->
+        torque on, as one burst so the torque-off window is a few ms; the Bus Watchdog stays
+        armed. Afterwards ``held`` is True and only :meth:`read_state`, :meth:`status`,
+        :meth:`hold_position`, :meth:`start_current_control`, :meth:`disable_torque` and
+        :meth:`close` apply (``write_currents`` raises)."""
+
+    def start_current_control(self, current: np.ndarray) -> None:
+        """Goal currents (A, (7,)) written, then torque on, in current mode. A held arm is
+        switched back with the same few-ms torque-off window as :meth:`hold_position`, the goal
+        currents written before its torque comes back on. This default suits a backend whose
+        arm is never held; the backends override it."""
+        self.write_currents(current)
+        self.enable_torque()
+
+    @abc.abstractmethod
+    def status(self) -> list[MotorStatus]:
+        """One :class:`MotorStatus` per joint, J1..J7 (set-up speed, not per tick)."""
 
     @property
     @abc.abstractmethod

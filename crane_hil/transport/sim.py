@@ -11,6 +11,11 @@ They behave like the devices where it matters to the controller:
 * the force sensor reports 14-bit counts around an offset near 8192 with noise, so it must be tared
   exactly like the DynPick.
 
+* :meth:`SimArmBus.hold_position` runs the servos' own current-based position loop
+  (:mod:`crane_hil.sim.servo`, the emulator's) as the plant's torque law, so a held arm holds in
+  simulation as on the emulator; the switch is instantaneous here, and there is no Bus Watchdog
+  (the simulated host and bus live and die together).
+
 Both read the plant at the clock's current time: ``read_state`` advances the physics to
 ``clock.now()`` first, so in simulated time the loop's ``sleep_until`` is what lets time pass.
 Injected faults (see :class:`SimFaults`) reproduce bus and sensor failures in-process.
@@ -27,7 +32,22 @@ from crane_hil.errors import BusTimeoutError, SensorTimeoutError, TransportError
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
-from crane_hil.transport.base import N_JOINTS, ArmBus, ArmState, ForceSensor, WrenchSample
+from crane_hil.sim.servo import (
+    CURRENT_BASED_POSITION_MODE,
+    CURRENT_MODE,
+    SERVO_PERIOD_S,
+    PositionRegisters,
+    PositionServo,
+)
+from crane_hil.transport.base import (
+    N_JOINTS,
+    ArmBus,
+    ArmState,
+    ForceSensor,
+    MotorStatus,
+    PositionHold,
+    WrenchSample,
+)
 from crane_hil.transport.dynpick.protocol import WrenchConverter, wrench_to_counts
 
 
@@ -114,6 +134,12 @@ class SimArmBus(ArmBus):
         self._motor_currents = np.zeros(N_JOINTS)  # kept by _apply, the one place it changes
         self._voltage_reading = _constant(self._voltage)
         self._temperature_reading = _constant(self._temperature)
+        self._mode = CURRENT_MODE
+        self._servos = [PositionServo(j.motor.drive(j.torque_constant)) for j in self.profile.joints]
+        self._direction = self.profile.directions.tolist()
+        self._pos_unit = self.profile.position_units.tolist()
+        self._zero = self.profile.zero_counts.tolist()
+        self._hold_registers: list[PositionRegisters] = []
 
     # -- lifecycle -------------------------------------------------------------------------------
     @property
@@ -130,9 +156,22 @@ class SimArmBus(ArmBus):
         return self.profile.counts_to_current(self._goal_counts)
 
     @property
+    def operating_mode(self) -> int:
+        """0 (current) or 5 (current-based position, while held)."""
+        return self._mode
+
+    @property
     def motor_currents(self) -> np.ndarray:
-        """Current the motors drive now, A (7,): the goal while torque is on and no error, else 0."""
+        """Current the motors drive now, A (7,): the goal (or, held, the position loop's output)
+        while torque is on and no error, else 0."""
+        if self.held:
+            return self._held_currents()
         return self._motor_currents.copy()
+
+    def _held_currents(self) -> np.ndarray:
+        currents = np.array([servo.current_a for servo in self._servos])
+        currents.flags.writeable = False
+        return currents
 
     def _currents_now(self) -> np.ndarray:
         if not self._torque_on:
@@ -142,16 +181,91 @@ class SimArmBus(ArmBus):
         return self.goal_currents * (np.asarray(self._hw_error) == 0)
 
     def _connect(self) -> None:
-        self._goal_counts[:] = 0
-        self._torque_on = False
-        self._apply()
+        """Torque off with goal current 0, unless the arm is held (it stays held)."""
+        if not self.held:
+            self._goal_counts[:] = 0
+            self._torque_on = False
+            self._apply()
         self._opened = True
 
     def _disconnect(self) -> None:
-        self._goal_counts[:] = 0
-        self._torque_on = False
-        self._apply()
+        """Goal current 0 and torque off; a held arm stays held."""
+        if not self.held:
+            self._goal_counts[:] = 0
+            self._torque_on = False
+            self._apply()
         self._opened = False
+    def hold_position(self, hold: PositionHold) -> None:
+        self._require_open()
+        if any(self._hw_error):
+            raise TransportError("sim bus: cannot hold: a motor reports a hardware error")
+        profile = self.profile
+        with self.plant.lock:
+            self.plant.advance_to(self.clock.now())
+            q = self.plant.joint_positions()
+        goal = profile.directions * hold.q / profile.position_units + profile.zero_counts
+        if hold.torque is not None and hold.p_gain > 0:
+            stiffness = np.array([j.motor.position_stiffness(hold.p_gain, j.torque_constant)
+                                  for j in profile.joints])
+            goal = goal + profile.directions * hold.torque / stiffness / profile.position_units
+        present = profile.directions * q / profile.position_units + profile.zero_counts
+        limit = np.rint(hold.current_limit / profile.current_units)
+        limit = np.minimum(limit, profile.current_limit_counts)
+        speed = np.rint(hold.profile_velocity / profile.velocity_units)
+        self._hold_registers = [
+            PositionRegisters(
+                mode=CURRENT_BASED_POSITION_MODE, goal_position=float(goal[i]), p_gain=hold.p_gain,
+                i_gain=hold.i_gain, d_gain=hold.d_gain, goal_current=int(limit[i]),
+                goal_pwm=885, profile_velocity=int(speed[i]),
+            )
+            for i in range(N_JOINTS)
+        ]
+        for servo, counts in zip(self._servos, present, strict=True):
+            servo.start(float(counts))
+        self._mode = CURRENT_BASED_POSITION_MODE
+        self._torque_on = True
+        self.held = True
+        with self.plant.lock:
+            self.plant.set_torque_law(self._servo_torques, SERVO_PERIOD_S)
+
+    def start_current_control(self, current: np.ndarray) -> None:
+        self._require_open()
+        if self.held:
+            with self.plant.lock:
+                self.plant.set_torque_law(None)
+            self.held = False
+            self._mode = CURRENT_MODE
+            self._torque_on = False
+        self.write_currents(current)
+        self.enable_torque()
+
+    def status(self) -> list[MotorStatus]:
+        self._require_open()
+        with self.plant.lock:
+            self.plant.advance_to(self.clock.now())
+            q = self.plant.joint_positions()
+        return [
+            MotorStatus(joint=j.name, dxl_id=j.dxl_id, operating_mode=self._mode,
+                        torque_enabled=self._torque_on, q=float(q[i]), watchdog=0,
+                        hardware_error=self._hw_error[i])
+            for i, j in enumerate(self.profile.joints)
+        ]
+
+    def _servo_torques(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """The plant's torque law while held: each joint's position loop, N*m (7,)."""
+        offset = [0.0] * N_JOINTS
+        glitch = self.faults.encoder_offset  # the servo reads its own (glitched) encoder too
+        if glitch is not None and self.clock.now() >= glitch[0]:
+            offset[glitch[1]] = glitch[2]
+        tau = [0.0] * N_JOINTS
+        for i, (servo, regs, qi, dqi) in enumerate(zip(self._servos, self._hold_registers,
+                                                       q.tolist(), dq.tolist(), strict=True)):
+            if self._torque_on and not self._hw_error[i]:
+                d = self._direction[i]
+                counts = d * (qi + offset[i]) / self._pos_unit[i] + self._zero[i]
+                tau[i] = d * servo.torque(regs, counts, d * dqi)
+        return np.array(tau)
+
 
     def enable_torque(self) -> None:
         self._require_open()
@@ -164,6 +278,10 @@ class SimArmBus(ArmBus):
 
     def disable_torque(self) -> None:
         self._require_open()
+        if self.held:
+            with self.plant.lock:
+                self.plant.set_torque_law(None)
+            self.held = False
         self._torque_on = False
         self._apply()
 
@@ -208,13 +326,17 @@ class SimArmBus(ArmBus):
         self._stale = False
         # the backend is the boundary: its arrays are fresh float64 (7,) (currents and readings
         # read-only and replaced, never written), so the state takes them without a copy
+        currents = self._held_currents() if self.held else self._motor_currents
         return ArmState.trusted(
-            float(t), q, dq, self._motor_currents, tuple(self._hw_error), voltage,
+            float(t), q, dq, currents, tuple(self._hw_error), voltage,
             self._temperature_reading,
         )
 
     def write_currents(self, current: np.ndarray) -> None:
         self._require_open()
+        if self.held:
+            raise TransportError("sim bus: the arm is held in position mode; "
+                                 "start_current_control() first")
         self._require_fresh_state()
         if self.faults._on(self.faults.bus_dead_from, self.clock.now()):
             raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
@@ -226,7 +348,10 @@ class SimArmBus(ArmBus):
 
     # -- internals -------------------------------------------------------------------------------
     def _apply(self) -> None:
-        """Motor torque = goal current (quantised, clamped) x true torque constant, if torque on."""
+        """Motor torque = goal current (quantised, clamped) x true torque constant, if torque on
+        (held, the position loop sets the torques instead)."""
+        if self.held:
+            return
         currents = self._currents_now()
         currents.flags.writeable = False
         self._motor_currents = currents

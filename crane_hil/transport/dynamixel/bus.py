@@ -28,11 +28,18 @@ dynamixel-sdk 4.1.0 quirks handled here (facts/dynamixel-x-series.md sec. 0, 3):
   and the 10 bytes are decoded as int16/int32/int32;
 * a failed read is retried at most once, and only if another attempt fits in the period; after a
   failed ``read_state`` ``write_currents`` raises :class:`StaleStateError` until a read succeeds.
+
+End of a run: :meth:`DynamixelArmBus.hold_position` hands the arm to the servos' current-based
+position control (:mod:`crane_hil.transport.dynamixel.modes`), and ``close()`` then leaves it held
+with the Bus Watchdog armed; ``open()`` finds such an arm held and keeps it so (watchdog cleared and
+re-armed), and :meth:`DynamixelArmBus.start_current_control` switches it back to current mode.
+The port is locked (``flock``) while open: a second process gets a one-line "busy" error.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import logging
 import os
 import select
@@ -58,7 +65,8 @@ from crane_hil.errors import (
 )
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile, motor_by_model_number
 from crane_hil.profiles.registers import Register
-from crane_hil.transport.base import ArmBus, ArmState
+from crane_hil.transport.base import ArmBus, ArmState, MotorStatus, PositionHold
+from crane_hil.transport.dynamixel.modes import ModeSwitcher
 
 log = logging.getLogger(__name__)
 
@@ -198,6 +206,14 @@ def open_port(port: str, baud: int, latency_ms: float | None,
         handler.openPort()
     except (serial.SerialException, OSError, ValueError) as exc:
         raise PortError(f"cannot open port {port}: {_reason(exc)}") from None
+    try:  # one user of the arm at a time (pyserial's exclusive=True takes the same lock)
+        fcntl.flock(handler.ser.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handler.closePort()
+        raise PortError(f"port {port} is busy: another process (a crane-hil run?) has it "
+                        f"open") from None
+    except (OSError, AttributeError, ValueError):
+        pass  # a port that cannot be locked is used unlocked, as before
     return handler
 
 
@@ -266,6 +282,9 @@ class DynamixelArmBus(ArmBus):
         self._poll_failures = 0
         self._torque_enabled = (False,) * len(self._ids)
         self.watchdog_values = (0,) * len(self._ids)
+        self.held = False
+        self._attached = False
+        self.modes = ModeSwitcher(self)
         self.stats = {"reads": 0, "read_retries": 0, "read_failures": 0, "writes": 0, "polls": 0,
                       "poll_failures": 0}
         # per-tick constants: plain floats/ints, so the 7-element conversions below are scalar
@@ -340,6 +359,23 @@ class DynamixelArmBus(ArmBus):
         self._fatal = None
         self._next_poll = 0.0
 
+    def attach(self) -> None:
+        """Connect and check every motor's model, changing nothing on the motors (for ``park``);
+        ``held`` says whether a previous stop left the arm held. ``close()`` then releases the
+        port with no writes unless a method here changed the arm's state."""
+        if self.is_open:
+            return
+        self._port = open_port(self.port_name, self.baud, self.latency_ms, self.config_timeout_ms)
+        try:
+            with self._port.margin(self.config_timeout_ms):
+                self._check_models()
+                self.held = self.modes.is_held()
+        except BaseException:
+            self._release()
+            raise
+        self._attached = True
+        self._opened = True
+
     def _check_models(self) -> None:
         for joint in self.arm.joints:
             model, comm, _ = self._guard(self._ph.ping, joint.dxl_id)
@@ -356,7 +392,18 @@ class DynamixelArmBus(ArmBus):
 
     def _safe_start(self) -> None:
         """Torque off, watchdog cleared, RDT, mode 0 (current), goal current 0 *after* the mode
-        change (which resets it to Current Limit), watchdog armed. Torque stays off."""
+        change (which resets it to Current Limit), watchdog armed. Torque stays off.
+
+        An arm that a previous stop left held (every motor torque-on in a position mode) is left
+        held instead: only its watchdog is cleared (a trip makes goals read-only) and re-armed."""
+        self.held = self.modes.is_held()
+        if self.held:
+            self.modes.clear_watchdog()
+            self.modes.arm_watchdog()
+            self._torque_enabled = (True,) * len(self._ids)
+            for i, joint in enumerate(self.arm.joints):
+                self._hw_error[i] = self._read(joint.dxl_id, self._regs.hardware_error_status)
+            return
         self._write_all(self._regs.torque_enable, 0)
         self._write_all(self._regs.bus_watchdog, 0)
         for joint in self.arm.joints:
@@ -393,11 +440,16 @@ class DynamixelArmBus(ArmBus):
         return False
 
     def _disconnect(self) -> None:
-        """Goal current 0, torque off, watchdog cleared, port released. Never raises."""
+        """Goal current 0, torque off, watchdog cleared, port released; a held arm is left held
+        (watchdog armed), an attached one as it was. Never raises."""
         if self._port is None:
             self._opened = False
             return
         self._port.is_using = False  # a transaction cut short (Ctrl-C) must not block these
+        if self.held or self._attached:
+            self._attached = False
+            self._release()
+            return
         try:
             with self._port.margin(self.config_timeout_ms):
                 steps = (
@@ -433,7 +485,37 @@ class DynamixelArmBus(ArmBus):
         self._require_open()
         with self._port.margin(self.config_timeout_ms):
             self._write_all(self._regs.torque_enable, 0)
+            if self.held:  # leave it as a fresh start would: watchdog off
+                self.modes.clear_watchdog()
         self._torque_enabled = (False,) * len(self._ids)
+        self.held = False
+
+    # -- operating modes ---------------------------------------------------------------------
+    def hold_position(self, hold: PositionHold) -> None:
+        self._require_open()
+        self._port.is_using = False
+        with self._port.margin(self.config_timeout_ms):
+            self.modes.hold(hold)
+        self.held = True
+        self._fatal = None  # a tripped watchdog was cleared
+        self._torque_enabled = (True,) * len(self._ids)
+
+    def start_current_control(self, current: np.ndarray) -> None:
+        self._require_open()
+        if not self.held:
+            super().start_current_control(current)
+            return
+        with self._port.margin(self.config_timeout_ms):
+            self.modes.to_current(current)
+        self.held = False
+        self._fatal = None
+        self._stale = False
+        self._torque_enabled = (True,) * len(self._ids)
+
+    def status(self) -> list[MotorStatus]:
+        self._require_open()
+        with self._port.margin(self.config_timeout_ms):
+            return self.modes.status()
 
     # -- per tick ----------------------------------------------------------------------------
     def write_currents(self, current: np.ndarray) -> None:
@@ -441,6 +523,9 @@ class DynamixelArmBus(ArmBus):
         self._require_open()
         if self._fatal is not None:
             raise self._fatal
+        if self.held:
+            raise TransportError(f"{self.port_name}: the arm is held in position mode; "
+                                 f"start_current_control() first")
         self._require_fresh_state()
         amps = np.asarray(current, dtype=float)
         if amps.shape != self._shape:
@@ -543,7 +628,7 @@ class DynamixelArmBus(ArmBus):
         else:  # Bus Watchdog, signed: -1 once tripped
             self.watchdog_values = tuple(v[0] for v in values)
             tripped = [self._ids[i] for i, v in enumerate(self.watchdog_values) if v < 0]
-            if tripped:
+            if tripped and not self.held:  # held, a trip only brakes the servos: harmless
                 self._fatal = WatchdogTrippedError(
                     f"{self.port_name}: Bus Watchdog tripped on ID(s) {tripped}: the host was "
                     f"silent longer than {self.watchdog_ms} ms; goal writes are ignored until "
@@ -686,3 +771,6 @@ class DynamixelArmBus(ArmBus):
             text = self._ph.getRxPacketError(error & 0x7F)
             raise TransportError(f"{self.port_name}: ID {dxl_id}: {what}: {text} "
                                  f"(0x{error & 0x7F:02X})")
+
+    def _comm_failure(self, what: str, comm: int) -> TransportError:
+        return _comm_error(self.port_name, what, self._ph, comm)

@@ -1,0 +1,123 @@
+"""``crane-hil park status|rest|off --port P``: what the arm's motors do now, and how to leave it.
+
+* ``status``: one row per motor: joint, ID, operating mode, torque, position (deg), Bus Watchdog
+  (off, armed ms, TRIPPED), hardware error. Changes nothing.
+* ``rest``: the servos' own position control carries the arm to ``stop.rest_posture_deg`` at
+  ``stop.rest_speed_deg_s`` (Profile Velocity), then torque off (IEC 60204-1 stop category 1).
+* ``off``: torque off now (category 0). The CRANE-X7's gears are back-drivable: unless the arm rests
+  on something, **it falls**. Needs ``--yes``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from crane_hil.errors import ConfigError, TransportError
+
+MODES = {0: "current", 1: "velocity", 3: "position", 4: "ext-position", 5: "current-pos", 16: "pwm"}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "park", help="show or end the arm's state after a run", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument(
+        "action",
+        choices=("status", "rest", "off"),
+        help="status: read only; rest: move slowly to the rest posture, then "
+        "torque off; off: torque off now (the arm falls; needs --yes)",
+    )
+    parser.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
+    parser.add_argument("--baud", type=int, default=3_000_000, help="bps (default 3000000)")
+    parser.add_argument("--yes", action="store_true", help="off: confirm that the arm may fall")
+    parser.add_argument("--config", type=Path, help="TOML file with a [stop] section")
+    parser.set_defaults(func=run)
+
+
+def _attach(port: str, baud: int):
+    """The driver attached to ``port`` without changing the motors; one-line errors for no arm,
+    wrong IDs and a busy port."""
+    from crane_hil.profiles.motors import load_arm_profile
+    from crane_hil.transport.dynamixel.bus import DynamixelArmBus
+    from crane_hil.transport.dynamixel.scan import scan
+
+    arm = load_arm_profile("crane_x7")
+    bus = DynamixelArmBus(port, baud=baud, profile=arm)
+    try:
+        bus.attach()
+    except TransportError as exc:
+        if "busy" in str(exc) or "cannot open" in str(exc):
+            raise
+        found = {m.dxl_id: m.model_name for m in scan(port, baud, arm.ids)}
+        expected = ", ".join(f"{j.name}={j.dxl_id}" for j in arm.joints)
+        if not found:
+            raise TransportError(
+                f"no arm on {port}: none of the IDs {expected} answers at {baud} "
+                f"bps (is the arm powered, the baud right?)"
+            ) from None
+        answering = ", ".join(f"{i} ({name})" for i, name in sorted(found.items()))
+        raise TransportError(
+            f"wrong motors on {port}: expected IDs {expected}; answering: {answering}; {exc}"
+        ) from None
+    return bus
+
+
+def _watchdog(value: int) -> str:
+    if value < 0:
+        return "TRIPPED"
+    return "off" if value == 0 else f"{value * 20} ms"
+
+
+def _print_status(rows) -> None:
+    print(f"{'joint':<5} {'ID':>3}  {'mode':<12} {'torque':<6} {'pos deg':>8}  {'watchdog':<8} hw_error")
+    for r in rows:
+        print(
+            f"{r.joint:<5} {r.dxl_id:>3}  {MODES.get(r.operating_mode, str(r.operating_mode)):<12} "
+            f"{'on' if r.torque_enabled else 'off':<6} {np.rad2deg(r.q):>8.1f}  "
+            f"{_watchdog(r.watchdog):<8} 0x{r.hardware_error:02X}"
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    from crane_hil.clock import MonotonicClock
+    from crane_hil.config import load_config
+
+    if args.action == "off" and not args.yes:
+        raise ConfigError(
+            "park off switches the torque off at once: the arm falls unless it "
+            "rests on something; add --yes to confirm (or use park rest)"
+        )
+    cfg = load_config(args.config)
+    bus = _attach(args.port, args.baud)
+    try:
+        if args.action == "status":
+            _print_status(bus.status())
+            return 0
+        if args.action == "off":
+            print("crane-hil park: torque off: the arm falls unless it rests on something", file=sys.stderr)
+            bus.disable_torque()
+            _print_status(bus.status())
+            return 0
+        from crane_hil.model.robot import RobotModel
+        from crane_hil.runtime.stopping import move_held
+
+        q_rest = np.deg2rad(np.asarray(cfg.stop.rest_posture_deg, dtype=float))
+        model = RobotModel.from_mjcf(mass_scale=cfg.model.mass_scale)
+        print(
+            f"crane-hil park: moving to the rest posture "
+            f"({', '.join(f'{v:g}' for v in cfg.stop.rest_posture_deg)}) deg at "
+            f"{cfg.stop.rest_speed_deg_s:g} deg/s",
+            file=sys.stderr,
+        )
+        move_held(
+            bus, model, bus.arm, MonotonicClock(), cfg.stop, q_rest, np.deg2rad(cfg.stop.rest_speed_deg_s)
+        )
+        bus.disable_torque()
+        _print_status(bus.status())
+        return 0
+    finally:
+        bus.close()

@@ -1,0 +1,193 @@
+"""Operating-mode switches of the Dynamixel driver: the hand-over to the servos' own position
+control at the end of a run, and back to current control at the start of the next.
+
+Operating Mode (11) is an EEPROM item, so it can change only with torque off, and the change
+resets Profile Velocity/Acceleration, the gains and Goal Current/PWM (facts: stops-and-timing
+sec. 1). Each switch is therefore one burst of Sync Writes (broadcast, no status packets, about
+0.1 ms of wire each at 3 Mbps): torque off -> mode -> what the change reset -> goals -> torque on.
+The torque-off window is the burst's duration (``last_switch_s``, a few ms from Python), too short
+for the arm to fall measurably (from rest it drops g t^2 / 2: 0.1 mm of tool travel in 5 ms).
+Register addresses come from the motor profiles; every motor of the arm must agree on them.
+
+Why current-based position control (mode 5) and not position control (mode 3): Goal Current bounds
+the current the position loop may use, i.e. the torque each joint can put on a person pushing the
+arm away (Kt x Goal Current), independent of the supply voltage; in mode 3 only Goal PWM bounds
+it, as a duty whose torque scales with the supply. Mode 5 also keeps Present Position multi-turn
+(mode 3 folds it into one turn and limits goals to the position limits).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from crane_hil.errors import TransportError
+from crane_hil.profiles.registers import Register
+from crane_hil.sim.servo import CURRENT_BASED_POSITION_MODE, CURRENT_MODE, POSITION_MODES
+from crane_hil.transport.base import MotorStatus, PositionHold
+
+HOLD_MODE = CURRENT_BASED_POSITION_MODE
+#: largest step between the present posture and a hold's goal without a profile velocity, rad
+#: (droop compensation adds up to a few degrees)
+MAX_STEP_RAD = np.deg2rad(10.0)
+
+
+class ModeSwitcher:
+    """The mode bursts of one :class:`~crane_hil.transport.dynamixel.bus.DynamixelArmBus`."""
+
+    def __init__(self, bus) -> None:
+        self.bus = bus
+        self.arm = bus.arm
+        #: duration of the last torque-off window, s (None before the first switch)
+        self.last_switch_s: float | None = None
+
+    # -- registers ---------------------------------------------------------------------------
+    def register(self, name: str) -> Register:
+        """The register ``name``; all motors of the arm must place it at the same address."""
+        regs = [j.motor.registers[name] for j in self.arm.joints]
+        if len({(r.address, r.size) for r in regs}) != 1:
+            raise TransportError(f"register {name!r} differs between the arm's motors")
+        return regs[0]
+
+    def sync_write(self, name: str, values) -> None:
+        """One Sync Write of ``values`` (raw, one per joint) to register ``name``."""
+        import dynamixel_sdk as sdk
+
+        bus = self.bus
+        reg = self.register(name)
+        param: list[int] = []
+        for dxl_id, value in zip(bus._ids, values, strict=True):
+            param.append(dxl_id)
+            param += reg.to_unsigned(int(value)).to_bytes(reg.size, "little")
+        comm = bus._guard(bus._ph.syncWriteTxOnly, reg.address, reg.size, param, len(param))
+        if comm != sdk.COMM_SUCCESS:
+            raise bus._comm_failure(f"sync write of {name}", comm)
+
+    def sync_read(self, name: str) -> list[int]:
+        """Register ``name`` of every joint (signed where the register is)."""
+        import dynamixel_sdk as sdk
+
+        bus = self.bus
+        reg = self.register(name)
+        comm, rows = bus._sync_read(reg.address, reg.size, fast=False)
+        if comm != sdk.COMM_SUCCESS:
+            raise bus._comm_failure(f"sync read of {name}", comm)
+        return [reg.to_signed(int.from_bytes(bytes(data), "little")) for data, _ in rows]
+
+    def status(self) -> list[MotorStatus]:
+        modes = self.sync_read("operating_mode")
+        torque = self.sync_read("torque_enable")
+        watchdog = self.sync_read("bus_watchdog")
+        errors = self.sync_read("hardware_error_status")
+        q = self.arm.counts_to_q(self.sync_read("present_position"))
+        return [
+            MotorStatus(
+                joint=j.name,
+                dxl_id=j.dxl_id,
+                operating_mode=modes[i],
+                torque_enabled=bool(torque[i]),
+                q=float(q[i]),
+                watchdog=watchdog[i],
+                hardware_error=errors[i],
+            )
+            for i, j in enumerate(self.arm.joints)
+        ]
+
+    def is_held(self) -> bool:
+        """Every motor torque-on in a position mode: a previous stop left the arm held."""
+        modes = self.sync_read("operating_mode")
+        torque = self.sync_read("torque_enable")
+        return all(torque) and all(m in POSITION_MODES for m in modes)
+
+    def clear_watchdog(self) -> None:
+        """Bus Watchdog 0 on every motor: clears a trip (goals writable again) and disarms it."""
+        self.sync_write("bus_watchdog", [0] * len(self.bus._ids))
+
+    def arm_watchdog(self) -> None:
+        from crane_hil.profiles.motors import watchdog_counts
+
+        if self.bus.watchdog_ms:
+            self.sync_write("bus_watchdog", [watchdog_counts(self.bus.watchdog_ms)] * len(self.bus._ids))
+
+    # -- the switches ------------------------------------------------------------------------
+    def hold(self, hold: PositionHold) -> None:
+        """Hand the arm to mode 5 holding ``hold.q`` (see the module docstring); an arm already
+        held in mode 5 only gets its new goal, limits and gains, with no torque-off window."""
+        arm, n = self.arm, len(self.bus._ids)
+        goal = arm.directions * np.asarray(hold.q) / arm.position_units + arm.zero_counts
+        if hold.torque is not None and hold.p_gain > 0:
+            stiffness = np.array(
+                [j.motor.position_stiffness(hold.p_gain, j.torque_constant) for j in arm.joints]
+            )
+            goal = goal + arm.directions * np.asarray(hold.torque) / stiffness / arm.position_units
+        goal_counts = np.rint(goal).astype(np.int64)
+        limit = np.minimum(
+            np.rint(np.asarray(hold.current_limit) / arm.current_units), arm.current_limit_counts
+        ).astype(np.int64)
+        speed_limit = [j.motor.defaults.get("velocity_limit", 1023) for j in arm.joints]
+        speed = [
+            min(int(round(hold.profile_velocity / u)), lim)
+            for u, lim in zip(arm.velocity_units, speed_limit, strict=True)
+        ]
+        present_counts = np.asarray(self.sync_read("present_position"), dtype=float)
+        jump = np.max(np.abs(goal - present_counts)) * float(np.max(arm.position_units))
+        if hold.profile_velocity <= 0 and jump > MAX_STEP_RAD:
+            raise TransportError(
+                f"{self.bus.port_name}: refusing a hold {np.rad2deg(jump):.1f} "
+                f"deg from the present posture without a profile velocity"
+            )
+        already = self.bus.held and all(m == HOLD_MODE for m in self.sync_read("operating_mode"))
+        self.clear_watchdog()  # a tripped watchdog refuses goal writes
+        start = time.perf_counter()
+        if not already:
+            self.sync_write("torque_enable", [0] * n)
+            self.sync_write("operating_mode", [HOLD_MODE] * n)
+        # what the mode change reset, then the goals
+        self.sync_write("position_p_gain", [hold.p_gain] * n)
+        self.sync_write("position_i_gain", [hold.i_gain] * n)
+        self.sync_write("position_d_gain", [hold.d_gain] * n)
+        self.sync_write("profile_acceleration", [0] * n)
+        self.sync_write("profile_velocity", speed)
+        self.sync_write("goal_current", limit)
+        self.sync_write("goal_position", goal_counts)
+        if not already:
+            self.sync_write("torque_enable", [1] * n)
+            self.last_switch_s = time.perf_counter() - start
+        self.arm_watchdog()
+        modes, torque = self.sync_read("operating_mode"), self.sync_read("torque_enable")
+        goals = self.sync_read("goal_position")
+        wrong = [
+            j.name
+            for j, m, t, g, want in zip(arm.joints, modes, torque, goals, goal_counts, strict=True)
+            if m != HOLD_MODE or not t or g != want
+        ]
+        if wrong:
+            raise TransportError(
+                f"{self.bus.port_name}: hand-over to position control did not "
+                f"take on {', '.join(wrong)} (mode, torque or goal read back "
+                f"wrong)"
+            )
+
+    def to_current(self, current: np.ndarray) -> None:
+        """Take a held arm back to current control with ``current`` (A, (7,)) as the first goal:
+        torque off -> mode 0 -> Goal Current (the change reset it to Current Limit) -> torque
+        on."""
+        arm, n = self.arm, len(self.bus._ids)
+        counts = arm.current_to_counts(current)
+        self.clear_watchdog()
+        start = time.perf_counter()
+        self.sync_write("torque_enable", [0] * n)
+        self.sync_write("operating_mode", [CURRENT_MODE] * n)
+        self.sync_write("goal_current", counts)
+        self.sync_write("torque_enable", [1] * n)
+        self.last_switch_s = time.perf_counter() - start
+        self.arm_watchdog()
+        modes, torque = self.sync_read("operating_mode"), self.sync_read("torque_enable")
+        wrong = [
+            j.name for j, m, t in zip(arm.joints, modes, torque, strict=True) if m != CURRENT_MODE or not t
+        ]
+        if wrong:
+            raise TransportError(
+                f"{self.bus.port_name}: switch to current control did not take on {', '.join(wrong)}"
+            )

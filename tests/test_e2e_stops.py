@@ -1,0 +1,98 @@
+"""The stops of issue #10 as a user meets them, two processes: ``crane-hil emulate`` and
+``crane-hil run --port``. After every stop whose bus still works the emulator's ground truth must
+show the arm held: over the 3 s after the driver exited J2 and J4 move less than 2 deg and the
+force on the dummy stays under 1 N; a second run starts against the same emulator."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+import numpy as np
+from test_e2e_emulator import Emulator, _run_args, _start_run, _wait_for_ticks
+
+from crane_hil.recording.log import read_log
+
+AFTER_S = 3.0
+
+
+def _held_after_exit(truth, exited_at: float) -> tuple[float, float, list]:
+    """(J2/J4 travel in deg, largest |F| in N) over the AFTER_S after ``exited_at`` (truth time),
+    and the truth's last /joint_state."""
+    states = [s for s in truth.messages("/joint_state")
+              if exited_at <= s["t"] <= exited_at + AFTER_S]
+    forces = [np.linalg.norm(s["F"]) for s in truth.messages("/sensor")
+              if exited_at <= s["t"] <= exited_at + AFTER_S]
+    assert states and states[-1]["t"] - states[0]["t"] > AFTER_S - 0.1
+    q = np.array([s["q"] for s in states])
+    travel = np.rad2deg(np.ptp(q[:, [1, 3]], axis=0)).max()
+    return float(travel), float(max(forces)), states[-1]
+
+
+def _exit_time(truth) -> float:
+    """Truth time at which the driver stopped talking: the Bus Watchdog trip minus its 100 ms."""
+    trips = [e for e in truth.messages("/events") if e["kind"] == "watchdog"]
+    assert trips, "the driver never went silent"
+    return trips[0]["data"]["last_instruction_t"]
+
+
+def _assert_held(state) -> None:
+    assert state["torque_enabled"] == [True] * 7 and state["operating_mode"] == [5] * 7
+
+
+def test_completed_run_leaves_the_arm_held_and_a_second_run_starts(tmp_path):
+    truth_path = tmp_path / "truth.mcap"
+    emu = Emulator("--log", str(truth_path))
+    try:
+        first = subprocess.run(_run_args(emu, tmp_path / "run1.mcap"), capture_output=True,
+                               text=True, timeout=120)
+        time.sleep(AFTER_S + 0.3)
+        second = subprocess.run(_run_args(emu, tmp_path / "run2.mcap", "--duration", "3"),
+                                capture_output=True, text=True, timeout=120)
+    finally:
+        emu.stop()
+    assert first.returncode == 0, first.stderr
+    assert "arm held by the servos' position control" in first.stderr
+    truth = read_log(truth_path)
+    travel, force, last = _held_after_exit(truth, _exit_time(truth))
+    assert travel < 2.0 and force < 1.0
+    assert second.returncode == 0, second.stderr  # the held arm was taken back, not dropped
+    _assert_held(truth.messages("/joint_state")[-1])
+
+
+def test_ctrl_c_at_4_5_s_exits_130_and_the_arm_stays_held(tmp_path):
+    truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
+    emu = Emulator("--log", str(truth_path))
+    try:
+        run = _start_run(emu, run_path)
+        _wait_for_ticks(run, run_path, size=1)
+        time.sleep(4.5)
+        run.send_signal(signal.SIGINT)
+        _, err = run.communicate(timeout=60)
+        time.sleep(AFTER_S + 0.3)
+    finally:
+        emu.stop()
+    assert run.returncode == 130, err
+    assert not read_log(run_path).truncated  # the recording is readable and closed
+    truth = read_log(truth_path)
+    travel, force, last = _held_after_exit(truth, _exit_time(truth))
+    assert travel < 2.0 and force < 1.0
+    _assert_held(last)  # every motor held in a position mode (none left in current mode)
+
+
+def test_force_sensor_silent_at_3_s_exits_3_and_the_arm_is_held_off_the_dummy(tmp_path):
+    truth_path = tmp_path / "truth.mcap"
+    emu = Emulator("--log", str(truth_path), "--fault", "ft-silent:at=3.0")
+    try:
+        run = subprocess.run(_run_args(emu, tmp_path / "run.mcap"), capture_output=True,
+                             text=True, timeout=120)
+        time.sleep(AFTER_S + 0.3)
+    finally:
+        emu.stop()
+    assert run.returncode == 3, run.stderr
+    assert "reaction: release" in run.stderr
+    truth = read_log(truth_path)
+    travel, force, last = _held_after_exit(truth, _exit_time(truth))
+    assert travel < 2.0 and force < 1.0
+    _assert_held(last)

@@ -1,0 +1,119 @@
+"""``crane-hil park status|rest|off --port P`` as a user runs it (subprocess), against the byte-level
+emulator serving in this process; the emulator's registers are the ground truth."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
+from crane_hil.profiles.motors import load_arm_profile
+
+CLI = [sys.executable, "-m", "crane_hil", "park"]
+ARM = load_arm_profile("crane_x7")
+
+
+def _park(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run(CLI + list(args), capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture
+def emulator():
+    from crane_hil.sim.plant import MujocoClampPlant
+
+    emu = DynamixelBusEmulator(MujocoClampPlant())  # at the start posture until torque comes on
+    emu.start()
+    yield emu
+    emu.stop()
+    assert emu.error is None
+
+
+def _hold_at_start(emu) -> None:
+    """Leave the emulated arm as a finished run does: mode 5, torque on, goal = present."""
+    for motor in emu.motors.values():
+        regs = motor.profile.registers
+        motor.write(regs["operating_mode"].address, bytes((5,)))
+        present = motor.value("present_position")
+        motor.write(regs["goal_position"].address, present.to_bytes(4, "little", signed=True))
+        motor.write(regs["torque_enable"].address, bytes((1,)))
+    emu._start_run(emu.now())  # the physics runs from here
+    emu._update_torques()
+
+
+def test_status_prints_one_row_per_motor_and_changes_nothing(emulator):
+    _hold_at_start(emulator)
+    result = _park("status", "--port", emulator.path)
+    assert result.returncode == 0, result.stderr
+    rows = result.stdout.strip().splitlines()[1:]
+    assert [r.split()[0] for r in rows] == [j.name for j in ARM.joints]
+    assert all("current-pos" in r and " on " in r for r in rows)
+    assert all(m.torque_on and m.operating_mode == 5 for m in emulator.motors.values())
+
+
+def test_off_needs_yes_and_then_leaves_every_motor_torque_off(emulator):
+    _hold_at_start(emulator)
+    refused = _park("off", "--port", emulator.path)
+    assert refused.returncode == 2 and "falls" in refused.stderr and "--yes" in refused.stderr
+    assert all(m.torque_on for m in emulator.motors.values())
+    done = _park("off", "--yes", "--port", emulator.path)
+    assert done.returncode == 0, done.stderr
+    assert "falls" in done.stderr
+    assert not any(m.torque_on for m in emulator.motors.values())
+    assert _park("status", "--port", emulator.path).returncode == 0
+
+
+def test_rest_moves_slowly_to_the_rest_posture_then_switches_torque_off(emulator):
+    _hold_at_start(emulator)
+    result = _park("rest", "--port", emulator.path, timeout=180.0)
+    assert result.returncode == 0, result.stderr
+    with emulator.plant.lock:
+        q = emulator.plant.joint_positions()
+    assert np.rad2deg(np.abs(q)).max() < 2.0  # the default rest posture: upright, all zeros
+    assert not any(m.torque_on for m in emulator.motors.values())
+    # the servos carried it at the configured cap (10 deg/s): Profile Velocity was set to it
+    speed = {m.value("profile_velocity") for m in emulator.motors.values()}
+    unit = ARM.joints[0].motor.velocity_unit_rad_s
+    assert speed == {round(np.deg2rad(10.0) / unit)}
+
+
+def test_no_arm_is_a_one_line_error():
+    master, slave = os.openpty()
+    try:
+        result = _park("status", "--port", os.ttyname(slave))
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert result.returncode == 1
+    assert result.stderr.count("\n") == 1 and "no arm" in result.stderr
+
+
+def test_wrong_ids_are_a_one_line_error():
+    from crane_hil.sim.plant import MujocoClampPlant
+
+    emu = DynamixelBusEmulator(MujocoClampPlant())
+    emu.motors[15] = emu.motors.pop(5)  # J4's motor answers as ID 15, not 5
+    emu._index[15] = emu._index.pop(5)
+    emu.start()
+    try:
+        result = _park("status", "--port", emu.path)
+    finally:
+        emu.stop()
+    assert result.returncode == 1
+    assert result.stderr.count("\n") == 1 and "wrong motors" in result.stderr
+    assert "J4=5" in result.stderr
+
+
+def test_a_busy_port_is_a_one_line_error(emulator):
+    fd = os.open(emulator.path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # what a running crane-hil holds
+        result = _park("status", "--port", emulator.path)
+    finally:
+        os.close(fd)
+    assert result.returncode == 1
+    assert result.stderr.count("\n") == 1 and "busy" in result.stderr

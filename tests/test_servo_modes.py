@@ -1,0 +1,196 @@
+"""The servos' own position modes: the law against its closed form, what a mode change resets,
+the Bus Watchdog per mode, and the driver's hand-over burst against the byte-level emulator in
+lock-step (the plant moves only when the test steps it: nothing here depends on scheduling)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crane_hil.config import load_config
+from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
+from crane_hil.emulator.dxl_motor import DxlMotor
+from crane_hil.model.robot import RobotModel
+from crane_hil.profiles.motors import load_arm_profile, load_motor_profile
+from crane_hil.runtime.stopping import hold_for
+from crane_hil.sim.servo import FULL_PWM, PositionRegisters, PositionServo
+from crane_hil.transport.dynamixel.bus import DynamixelArmBus
+
+ARM = load_arm_profile("crane_x7")
+XM430 = load_motor_profile("xm430_w350")
+
+
+def _regs(mode=5, goal=2148.0, p=800, i=0, d=0, current=1193, pwm=885, speed=0):
+    return PositionRegisters(
+        mode=mode,
+        goal_position=goal,
+        p_gain=p,
+        i_gain=i,
+        d_gain=d,
+        goal_current=current,
+        goal_pwm=pwm,
+        profile_velocity=speed,
+    )
+
+
+def test_current_based_position_law_is_p_over_128_current_lsb_per_pulse_and_goal_current_limits():
+    servo = PositionServo(XM430.drive())
+    servo.start(2048.0)
+    tau = servo.torque(_regs(goal=2148.0), 2048.0, 0.0)  # 100 pulses of error, P = 800
+    assert tau == pytest.approx(800 / 128 * 100 * 0.00269 * 1.783)
+    servo.start(2048.0)
+    assert servo.torque(_regs(goal=2148.0, current=100), 2048.0, 0.0) == pytest.approx(
+        100 * 0.00269 * 1.783
+    )  # 625 LSB asked, Goal Current 100 allows 100
+    # the stiffness the profile states is the same law
+    assert XM430.position_stiffness(800) == pytest.approx(800 / 128 * 0.00269 * 1.783 * 4096 / (2 * np.pi))
+
+
+def test_position_mode_law_is_a_pwm_duty_on_a_dc_motor_limited_by_goal_pwm():
+    servo = PositionServo(XM430.drive())
+    servo.start(2048.0)
+    w0 = 46 * 2 * np.pi / 60
+    tau = servo.torque(_regs(mode=3, goal=2148.0, pwm=300), 2048.0, 1.0)  # duty 625 -> 300
+    assert tau == pytest.approx(4.1 * (300 / FULL_PWM - 1.0 / w0))
+
+
+def test_profile_velocity_moves_the_trajectory_at_its_speed():
+    servo = PositionServo(XM430.drive())
+    servo.start(2048.0)
+    speed = 10  # LSB of 0.229 rpm
+    for _ in range(100):  # 0.1 s at 1 ms
+        servo.torque(_regs(goal=4000.0, speed=speed), 2048.0, 0.0)
+    expected = speed * XM430.velocity_unit_rad_s / XM430.position_unit_rad * 0.1
+    assert servo.trajectory - 2048.0 == pytest.approx(expected)
+
+
+def test_a_mode_change_resets_profile_gains_and_goal_current_and_pwm():
+    motor = DxlMotor(XM430, 2, drive=XM430.drive())
+    regs = XM430.registers
+    for name, value in (
+        ("profile_velocity", 50),
+        ("profile_acceleration", 20),
+        ("position_p_gain", 100),
+        ("position_d_gain", 40),
+        ("goal_current", 200),
+        ("goal_pwm", 300),
+    ):
+        address = regs[name].address
+        assert motor.write(address, value.to_bytes(regs[name].size, "little")) == 0
+    assert motor.write(regs["operating_mode"].address, bytes((5,))) == 0
+    assert motor.value("profile_velocity") == motor.value("profile_acceleration") == 0
+    assert motor.value("position_p_gain") == 800 and motor.value("position_d_gain") == 0
+    assert motor.value("goal_current") == 1193 and motor.value("goal_pwm") == 885
+
+
+@pytest.mark.parametrize(("mode", "limp"), [(0, True), (5, False), (3, False)])
+def test_watchdog_trip_makes_current_mode_limp_and_position_modes_brake(mode, limp):
+    motor = DxlMotor(XM430, 2, drive=XM430.drive())
+    regs = XM430.registers
+    motor.write(regs["operating_mode"].address, bytes((mode,)))
+    motor.write(regs["goal_current"].address, (300).to_bytes(2, "little"))
+    motor.write(regs["goal_position"].address, (2100).to_bytes(4, "little"))
+    motor.write(regs["bus_watchdog"].address, bytes((5,)))  # 100 ms
+    motor.heard_instruction(0.0)
+    motor.write(regs["torque_enable"].address, bytes((1,)))
+    motor.servo.trajectory = 2090.0  # the profile is on its way to 2100
+    motor.update_clock(0.2)
+    assert motor.watchdog_tripped and motor.torque_on
+    if limp:
+        assert motor.effective_goal_current() == 0
+    else:
+        assert motor.holds_position and motor.value("goal_position") == 2090  # stops there
+
+
+@pytest.fixture
+def lockstep():
+    from crane_hil.sim.plant import MujocoClampPlant
+
+    emu = DynamixelBusEmulator(MujocoClampPlant(), lockstep=True)
+    emu.start()
+    yield emu
+    emu.stop()
+    assert emu.error is None
+
+
+def _step(emu, seconds: float):
+    """Advance the plant ``seconds`` (the emulator's clock follows it, so its watchdogs run)."""
+    plant = emu.plant
+    for _ in range(int(round(seconds / 0.01))):
+        with plant.lock:
+            plant.advance_to(plant.time + 0.01)
+        emu._idle()
+
+
+def _gravity_hold(bus, model):
+    state = bus.read_state()
+    amps, _ = ARM.torque_to_current(model.terms(state.q, state.dq).gravity)
+    bus.start_current_control(amps)
+    return bus.read_state()
+
+
+def test_hand_over_is_one_burst_of_writes_and_the_arm_stays_held_after_the_driver(lockstep):
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, period=0.08, timeout_margin_ms=25.0)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    q_before = emu.plant.joint_positions()
+    emu.write_log.clear()
+    bus.hold_position(hold_for(model, ARM, cfg.stop, state.q))
+    log = list(emu.write_log)
+    torque = ARM.joints[0].motor.registers["torque_enable"].address
+    off = next(k for k, e in enumerate(log) if e[2] == torque and e[3] == b"\x00")
+    on = next(k for k, e in enumerate(log) if e[2] == torque and e[3] == b"\x01")
+    # between torque off and torque on only the burst's writes: mode, gains, profile, goals
+    written = {e[2] for e in log[off:on]}
+    names = {ARM.joints[0].motor.registers.at(a).name for a in written}
+    assert names == {
+        "torque_enable",
+        "operating_mode",
+        "position_p_gain",
+        "position_i_gain",
+        "position_d_gain",
+        "profile_acceleration",
+        "profile_velocity",
+        "goal_current",
+        "goal_position",
+    }
+    assert np.rad2deg(np.abs(emu.plant.joint_positions() - q_before)).max() < 0.1
+    assert all(m.operating_mode == 5 and m.torque_on for m in emu.motors.values())
+    assert all(s.operating_mode == 5 and s.torque_enabled and s.watchdog == 5 for s in bus.status())
+    bus.close()  # the driver goes away: the watchdog trips 100 ms later and the servos brake
+    q_held = emu.plant.joint_positions()
+    _step(emu, 3.0)
+    assert all(m.watchdog_tripped and m.holds_position for m in emu.motors.values())
+    travel = np.rad2deg(np.abs(emu.plant.joint_positions() - q_held))
+    assert travel[[1, 3]].max() < 2.0
+    assert np.linalg.norm(emu.plant.contact_force()) < 1.0
+
+    # the next run finds the arm held and takes it back to current mode without a drop
+    bus2 = DynamixelArmBus(emu.path, period=0.08, timeout_margin_ms=25.0)
+    bus2.open()
+    assert bus2.held and all(m.torque_on for m in emu.motors.values())
+    state = bus2.read_state()
+    amps, _ = ARM.torque_to_current(model.terms(state.q, state.dq).gravity)
+    emu.write_log.clear()
+    bus2.start_current_control(amps)
+    log = list(emu.write_log)
+    goal = ARM.joints[0].motor.registers["goal_current"].address
+    order = [e[2] for e in log]
+    first_on = next(k for k, e in enumerate(log) if e[2] == torque and e[3] == b"\x01")
+    assert goal in order[:first_on]  # the goal current is in place before torque comes back
+    assert all(m.operating_mode == 0 and m.torque_on for m in emu.motors.values())
+    bus2.disable_torque()
+    bus2.close()
+
+
+def test_a_hold_far_from_the_present_posture_needs_a_profile_velocity(lockstep):
+    from crane_hil.errors import TransportError
+
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, period=0.08, timeout_margin_ms=25.0)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    with pytest.raises(TransportError, match="without a profile velocity"):
+        bus.hold_position(hold_for(model, ARM, cfg.stop, state.q + np.deg2rad(20.0)))
+    bus.close()

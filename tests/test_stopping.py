@@ -1,0 +1,115 @@
+"""Controlled stops on the simulated bus (simulated time: deterministic): every stop path ends in
+its IEC 60204-1 category, the arm's end state is the one the README's "Stops" table states, and
+the ground truth over the 3 s after the stop shows it (held: J2 and J4 move < 2 deg, < 1 N on the
+dummy; limp: it falls)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crane_hil.config import load_config
+from crane_hil.errors import SafetyFault
+from crane_hil.model.robot import RobotModel
+from crane_hil.profiles.motors import load_arm_profile
+from crane_hil.runtime.experiment import ClampExperiment
+from crane_hil.runtime.reactions import STOP_CATEGORY
+from crane_hil.runtime.session import sim_session
+from crane_hil.runtime.stopping import hold_for
+from crane_hil.transport.sim import SimFaults
+
+PERIOD = 0.002
+
+
+def _run(pattern: str, duration: float, **faults):
+    cfg = load_config(None, env={}, overrides={"control.pattern": pattern, "experiment.duration": duration})
+    session = sim_session(cfg, faults=SimFaults(**faults))
+    experiment = ClampExperiment(session, duration)
+    fault = None
+    try:
+        experiment.run()
+    except SafetyFault as exc:
+        fault = exc
+    return session, experiment, fault
+
+
+def _after(plant, seconds: float = 3.0):
+    """Step the plant ``seconds`` on whatever the motors were left doing: (J2/J4 travel, deg;
+    largest |F| on the dummy, N)."""
+    q0, t0, largest = plant.joint_positions(), plant.time, 0.0
+    for k in range(int(seconds / 0.001)):
+        plant.advance_to(t0 + (k + 1) * 0.001)
+        largest = max(largest, float(np.linalg.norm(plant.contact_force())))
+    travel = np.rad2deg(np.abs(plant.joint_positions() - q0))
+    return travel[[1, 3]], largest
+
+
+def test_completed_pattern_iii_run_ends_held_off_the_dummy():
+    session, experiment, fault = _run("III", 5.0)
+    assert fault is None
+    report = experiment.result.stop
+    assert (report.category, report.end_state) == (2, "held")
+    assert session.bus.held and session.bus.operating_mode == 5
+    assert report.backoff_m == 0.0  # the reshaping's retreat left the contact already
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0
+
+
+def test_pattern_i_end_backs_off_the_contact_before_the_hold():
+    session, experiment, fault = _run("I", 3.5)  # still pressing the dummy at the end
+    assert fault is None
+    report = experiment.result.stop
+    assert report.end_state == "held"
+    assert report.backoff_m == pytest.approx(0.02, abs=0.003)  # stop.backoff_m, upwards
+    assert session.plant.tcp_position()[2] > 0.075  # above the dummy's 70 mm top
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0
+
+
+@pytest.mark.parametrize(
+    ("faults", "reaction"),
+    [
+        ({"sensor_silent_from": 3.0}, "release"),  # pressing the dummy when the sensor dies
+        ({"velocity_spike": (3.0, 0, 6.0)}, "hold"),
+        ({"input_voltage": (3.0, 8.0)}, "hold"),  # a brown-out is no reason to drop the arm
+    ],
+)
+def test_reaction_lasts_its_time_without_the_sensor_then_holds(faults, reaction):
+    session, experiment, fault = _run("III", 4.0, **faults)
+    assert fault is not None and experiment.result.reaction == reaction
+    assert STOP_CATEGORY[reaction] == 2
+    # reaction_hold_s = 0.5 s at 2 ms: every tick of it ran (a failing sensor no longer ends it)
+    assert experiment.reaction_ticks == round(0.5 / PERIOD)
+    assert experiment.result.stop.end_state == "held"
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0
+
+
+@pytest.mark.parametrize(
+    "faults", [{"bus_dead_from": 3.0}, {"nan_state_from": 3.0}, {"hardware_error": (3.0, 3, 0x20)}]
+)
+def test_category_0_cuts_the_power_and_the_arm_falls(faults):
+    session, experiment, fault = _run("III", 4.0, **faults)
+    assert experiment.result.reaction == "torque-off" and STOP_CATEGORY["torque-off"] == 0
+    assert experiment.result.stop.end_state == "limp"
+    assert not any(session.bus.torque_enabled) and not session.bus.held
+    travel, _ = _after(session.plant)
+    assert travel.max() > 5.0  # what the README says plainly: the arm falls
+
+
+def test_held_arm_yields_to_a_push_and_does_not_sag():
+    """Held with Goal Current = 1.5 x gravity current + 0.2 A: a 15 N push at the tool moves it
+    (the joints' current limits give way), and without it the posture stays."""
+    cfg = load_config(None, env={})
+    session = sim_session(cfg)
+    bus, plant, model = session.bus, session.plant, RobotModel.from_mjcf()
+    bus.open()
+    q = bus.read_state().q
+    bus.hold_position(hold_for(model, load_arm_profile(), cfg.stop, q))
+    plant.advance_to(plant.time + 1.0)
+    assert np.rad2deg(np.abs(plant.joint_positions() - q)).max() < 0.5  # droop compensated
+    body = plant.model.body("impactor").id
+    plant.data.xfrc_applied[body, :3] = (0.0, 15.0, 0.0)  # sideways, 15 N
+    plant.advance_to(plant.time + 1.0)
+    plant.data.xfrc_applied[body, :3] = 0.0
+    assert np.rad2deg(np.abs(plant.joint_positions() - q)).max() > 5.0
