@@ -113,3 +113,15 @@ def test_held_arm_yields_to_a_push_and_does_not_sag():
     plant.advance_to(plant.time + 1.0)
     plant.data.xfrc_applied[body, :3] = 0.0
     assert np.rad2deg(np.abs(plant.joint_positions() - q)).max() > 5.0
+
+
+def test_a_second_run_takes_over_the_held_arm_and_moves_it_to_the_start_first():
+    session, experiment, fault = _run("III", 5.0)
+    assert fault is None and session.bus.held
+    q_start = np.deg2rad([0.0, -20.0, 0.0, -90.0, 0.0, -70.0, 0.0])
+    off = np.rad2deg(np.abs(session.plant.joint_positions() - q_start)).max()
+    assert 5.0 < off < 30.0  # held near the start, but outside the 5 deg start tolerance
+    second = ClampExperiment(session, 1.0)
+    second.run()  # no StartPostureError: the servos carried it there, then current mode
+    assert second.result.fault is None and second.result.ticks > 0
+    assert session.bus.operating_mode == 5  # and it ended held again
