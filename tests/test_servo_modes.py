@@ -13,7 +13,7 @@ from crane_hil.emulator.dxl_motor import DxlMotor
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import load_arm_profile, load_motor_profile
 from crane_hil.runtime.stopping import hold_for
-from crane_hil.sim.servo import FULL_PWM, PositionRegisters, PositionServo
+from crane_hil.sim.servo import FULL_PWM, Drive, PositionRegisters, PositionServo
 from crane_hil.transport.dynamixel.bus import DynamixelArmBus
 
 ARM = load_arm_profile("crane_x7")
@@ -34,7 +34,7 @@ def _regs(mode=5, goal=2148.0, p=800, i=0, d=0, current=1193, pwm=885, speed=0):
 
 
 def test_current_based_position_law_is_p_over_128_current_lsb_per_pulse_and_goal_current_limits():
-    servo = PositionServo(XM430.drive())
+    servo = PositionServo(Drive.of(XM430))
     servo.start(2048.0)
     tau = servo.torque(_regs(goal=2148.0), 2048.0, 0.0)  # 100 pulses of error, P = 800
     assert tau == pytest.approx(800 / 128 * 100 * 0.00269 * 1.783)
@@ -47,7 +47,7 @@ def test_current_based_position_law_is_p_over_128_current_lsb_per_pulse_and_goal
 
 
 def test_position_mode_law_is_a_pwm_duty_on_a_dc_motor_limited_by_goal_pwm():
-    servo = PositionServo(XM430.drive())
+    servo = PositionServo(Drive.of(XM430))
     servo.start(2048.0)
     w0 = 46 * 2 * np.pi / 60
     tau = servo.torque(_regs(mode=3, goal=2148.0, pwm=300), 2048.0, 1.0)  # duty 625 -> 300
@@ -55,7 +55,7 @@ def test_position_mode_law_is_a_pwm_duty_on_a_dc_motor_limited_by_goal_pwm():
 
 
 def test_profile_velocity_moves_the_trajectory_at_its_speed():
-    servo = PositionServo(XM430.drive())
+    servo = PositionServo(Drive.of(XM430))
     servo.start(2048.0)
     speed = 10  # LSB of 0.229 rpm
     for _ in range(100):  # 0.1 s at 1 ms
@@ -65,7 +65,7 @@ def test_profile_velocity_moves_the_trajectory_at_its_speed():
 
 
 def test_a_mode_change_resets_profile_gains_and_goal_current_and_pwm():
-    motor = DxlMotor(XM430, 2, drive=XM430.drive())
+    motor = DxlMotor(XM430, 2, drive=Drive.of(XM430))
     regs = XM430.registers
     for name, value in (
         ("profile_velocity", 50),
@@ -85,7 +85,7 @@ def test_a_mode_change_resets_profile_gains_and_goal_current_and_pwm():
 
 @pytest.mark.parametrize(("mode", "limp"), [(0, True), (5, False), (3, False)])
 def test_watchdog_trip_makes_current_mode_limp_and_position_modes_brake(mode, limp):
-    motor = DxlMotor(XM430, 2, drive=XM430.drive())
+    motor = DxlMotor(XM430, 2, drive=Drive.of(XM430))
     regs = XM430.registers
     motor.write(regs["operating_mode"].address, bytes((mode,)))
     motor.write(regs["goal_current"].address, (300).to_bytes(2, "little"))

@@ -62,11 +62,10 @@ from crane_hil.emulator.faults import (
 )
 from crane_hil.emulator.server import PtyServer
 from crane_hil.emulator.truth import TruthSample
-from crane_hil.errors import ProfileError
 from crane_hil.model.postures import START_POSTURE_DEG
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
-from crane_hil.sim.servo import POSITION_MODES, SERVO_PERIOD_S
+from crane_hil.sim.servo import POSITION_MODES, SERVO_PERIOD_S, Drive
 
 #: a watchdog trips once the silence exceeds its timeout: checked this long after it, s
 WATCHDOG_MARGIN_S = 1e-4
@@ -648,8 +647,8 @@ class DynamixelBusEmulator(PtyServer):
 def _drive(joint):
     """The joint's motor drive for the position modes (None if its profile has no [drive])."""
     try:
-        return joint.motor.drive(joint.torque_constant)
-    except ProfileError:
+        return Drive.of(joint.motor, joint.torque_constant)
+    except ValueError:
         return None
 
 

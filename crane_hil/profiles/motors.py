@@ -48,7 +48,7 @@ class MotorProfile:
     Current Limit (38); torque_constant: N*m/A at the output shaft; torque_constant_spread: other
     published values {label: N*m/A}; defaults: factory register values by name (raw counts);
     stall_torque_nm / no_load_speed_rad_s: the motor at 12 V (NaN where the file gives none), for
-    the emulated position modes (:meth:`drive`).
+    the emulated position modes (:meth:`crane_hil.sim.servo.Drive.of`).
     """
 
     key: str
@@ -79,19 +79,6 @@ class MotorProfile:
         kt = self.torque_constant if torque_constant is None else torque_constant
         return p_gain / 128.0 * self.current_unit_a * kt / self.position_unit_rad
 
-    def drive(self, torque_constant: float | None = None):
-        """The motor's :class:`crane_hil.sim.servo.Drive` (torque constant: the joint's, if given)."""
-        from crane_hil.sim.servo import Drive
-
-        if not (math.isfinite(self.stall_torque_nm) and math.isfinite(self.no_load_speed_rad_s)):
-            raise ProfileError(f"{self.key}: no [drive] section (stall torque, no-load speed)")
-        return Drive(
-            kt=self.torque_constant if torque_constant is None else torque_constant,
-            current_unit_a=self.current_unit_a, stall_torque_nm=self.stall_torque_nm,
-            no_load_speed_rad_s=self.no_load_speed_rad_s,
-            velocity_unit_rad_s=self.velocity_unit_rad_s,
-            counts_per_rad=1.0 / self.position_unit_rad,
-        )
 
 
 @dataclass(frozen=True)

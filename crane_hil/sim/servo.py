@@ -26,6 +26,7 @@ the constants (the older e-Manual says so). Choices where nothing is published (
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 #: the servo's internal control period, s (not published; 1 ms taken)
@@ -52,6 +53,21 @@ class Drive:
     no_load_speed_rad_s: float
     velocity_unit_rad_s: float
     counts_per_rad: float
+
+    @classmethod
+    def of(cls, motor, torque_constant: float | None = None) -> Drive:
+        """The drive of a motor profile (:class:`crane_hil.profiles.motors.MotorProfile`: its
+        units and its [drive] section); the torque constant is the joint's, if given. Raises
+        ValueError for a profile without [drive]."""
+        if not (math.isfinite(motor.stall_torque_nm) and math.isfinite(motor.no_load_speed_rad_s)):
+            raise ValueError(f"{motor.key}: no [drive] section (stall torque, no-load speed)")
+        return cls(
+            kt=motor.torque_constant if torque_constant is None else torque_constant,
+            current_unit_a=motor.current_unit_a, stall_torque_nm=motor.stall_torque_nm,
+            no_load_speed_rad_s=motor.no_load_speed_rad_s,
+            velocity_unit_rad_s=motor.velocity_unit_rad_s,
+            counts_per_rad=1.0 / motor.position_unit_rad,
+        )
 
 
 @dataclass(frozen=True)

@@ -36,6 +36,7 @@ from crane_hil.sim.servo import (
     CURRENT_BASED_POSITION_MODE,
     CURRENT_MODE,
     SERVO_PERIOD_S,
+    Drive,
     PositionRegisters,
     PositionServo,
 )
@@ -135,7 +136,7 @@ class SimArmBus(ArmBus):
         self._voltage_reading = _constant(self._voltage)
         self._temperature_reading = _constant(self._temperature)
         self._mode = CURRENT_MODE
-        self._servos = [PositionServo(j.motor.drive(j.torque_constant)) for j in self.profile.joints]
+        self._servos = [PositionServo(Drive.of(j.motor, j.torque_constant)) for j in self.profile.joints]
         self._direction = self.profile.directions.tolist()
         self._pos_unit = self.profile.position_units.tolist()
         self._zero = self.profile.zero_counts.tolist()
