@@ -23,7 +23,15 @@ MODES = {0: "current", 1: "velocity", 3: "position", 4: "ext-position", 5: "curr
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "park", help="show or end the arm's state after a run", description=__doc__.splitlines()[0]
+        "park",
+        help="show or end the arm's state after a run",
+        description="Show what the arm's motors do now, and leave the arm safely. 'status' prints "
+        "one row per motor (joint, ID, operating mode, torque, position in degrees, Bus Watchdog, "
+        "hardware error) and changes nothing. 'rest' lets the servos' own position control carry "
+        "the arm slowly to the rest posture (stop.rest_posture_deg at stop.rest_speed_deg_s), "
+        "then switches torque off (IEC 60204-1 stop category 1). 'off' switches torque off now "
+        "(category 0): the CRANE-X7's gears are back-drivable, so unless the arm rests on "
+        "something it falls; it needs --yes.",
     )
     parser.add_argument(
         "action",
@@ -34,7 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
     parser.add_argument("--baud", type=int, default=3_000_000, help="bps (default 3000000)")
     parser.add_argument("--yes", action="store_true", help="off: confirm that the arm may fall")
-    parser.add_argument("--config", type=Path, help="TOML file with a [stop] section")
+    parser.add_argument(
+        "--config", type=Path, help="TOML file with a [stop] section (default: config/default.toml)"
+    )
     parser.set_defaults(func=run)
 
 

@@ -53,7 +53,9 @@ EPILOG = exit_codes(
     "143  terminated (SIGTERM)",
 ) + """
 
-On every exit the motors get zero current and torque off, and the recording is closed.
+Every exit stops the arm by its stop category: wherever the bus still works, the servos' own
+position control holds the arm at the end (crane-hil park shows that state and leaves it; see its
+help); the recording is closed.
 Options given no value here take theirs from the configuration (config/default.toml)."""
 
 
