@@ -64,7 +64,7 @@ def floor_per_tick(n: int = 4000) -> np.ndarray:
     sim = mujoco.MjData(scene)
     mujoco.mj_forward(scene, sim)
     rng = np.random.default_rng(0)
-    qs = start_posture_rad() + rng.normal(0, 0.05, (n, 7))
+    qs = start_posture_rad(load_config(None)) + rng.normal(0, 0.05, (n, 7))
     dqs = rng.normal(0, 0.2, (n, 7))
     times = np.empty(n)
     for i in range(n):
