@@ -119,9 +119,17 @@ def sdk_cycles(path: str, n: int, fast: bool) -> np.ndarray:
         comm = read.fastSyncRead() if fast else read.txRxPacket()
         out[k] = time.perf_counter() - t
         if comm != sdk.COMM_SUCCESS:
-            raise SystemExit(f"bare SDK read failed: {ph.getTxRxResult(comm)}")
+            # a reply the SDK's own timeout gave up on (a preempted emulator on a loaded host):
+            # the cycle is not a cycle of the packets compared, so it is left out and counted
+            out[k] = np.nan
+            BARE_FAILURES[0] += 1
+            port.clearPort()
     port.closePort()
     return out
+
+
+#: bare-SDK cycles that failed (left out of its median, reported)
+BARE_FAILURES = [0]
 
 
 def wire_cycle_s(fast: bool) -> float:
@@ -142,14 +150,16 @@ def main() -> int:
             # interleave blocks so machine-load drift hits both sides alike
             block = max(n // 10, 1)
             drv_t, bare_t = [], []
+            BARE_FAILURES[0] = 0
             for _ in range(10):
                 drv_t.append(driver_cycles(path, block, fast))
                 bare_t.append(sdk_cycles(path, block, fast))
-            drv, bare = np.median(np.concatenate(drv_t)), np.median(np.concatenate(bare_t))
+            drv, bare = np.median(np.concatenate(drv_t)), np.nanmedian(np.concatenate(bare_t))
             target = "   target <= 1.15" if fast else ""
             print(
                 f"cycle ({label}): driver {drv * 1e6:.0f} us, bare dynamixel-sdk "
                 f"{bare * 1e6:.0f} us, ratio {drv / bare:.2f}{target}"
+                + (f" ({BARE_FAILURES[0]} bare-SDK cycles timed out, left out)" if BARE_FAILURES[0] else "")
             )
     with emulator("--wire-time", "--baud", str(BAUD)) as path:
         for fast in (True, False):
