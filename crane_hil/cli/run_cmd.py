@@ -288,7 +288,15 @@ def run(args: argparse.Namespace) -> int:
 
     check_options(args)
     cfg = load_config(args.config, overrides=_overrides(args))
-    session, backend = _build_session(args, cfg)
+    # the live view first: a simulated plant on the wall clock (--realtime) runs from the moment
+    # its session exists, and the view takes a moment to start (its own model, the server)
+    live = _live_view(args)
+    try:
+        session, backend = _build_session(args, cfg)
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
     log_path = args.log or _default_log(backend, cfg.control.pattern)
     summary_path = args.summary or log_path.with_suffix(".summary.json")
     meta = {
@@ -310,13 +318,15 @@ def run(args: argparse.Namespace) -> int:
     exit_code = 0
     experiment = None
     recorder = None
-    live = _live_view(args)
     try:
         with Recorder(log_path, meta=meta, sinks=(live,) if live else ()) as recorder:
             session.recorder = recorder
             experiment = ClampExperiment(session, cfg.experiment.duration)
             try:
                 gc.freeze()  # start-up heap out of full GC passes (10-30 ms stalls at 2 ms)
+                restart = getattr(session.clock, "restart", None)  # --sim --realtime: t = 0 now
+                if restart is not None:
+                    restart()
                 experiment.run()
             except SafetyFault as fault:
                 print(f"crane-hil run: safety stop: {fault}", file=sys.stderr)

@@ -48,6 +48,12 @@ class ElapsedClock:
     def sleep_until(self, deadline: float) -> None:
         self.base.sleep_until(deadline + self.start)
 
+    def restart(self) -> None:
+        """Read 0 again from now. Called just before the run: the time the set-up took (the
+        recorder, the live view, the controller) must not pass on the plant, where an arm with
+        torque off would fall away from the start posture before the run begins."""
+        self.start = self.base.now()
+
 
 def sim_session(
     cfg: Config, realtime: bool = False, supervisor: SafetyConfig | None = None, faults=None
