@@ -20,7 +20,8 @@ ground-truth log and fault times (``at=``) all count from it. After it the physi
 whatever the motors do (an arm whose torque goes off falls).
 
 The emulator clock (Realtime Tick, Bus Watchdog) is wall time since ``start()`` or, in lock-step,
-the plant's time; so in lock-step the watchdog never trips.
+the plant's time; so in lock-step the watchdog trips only once the plant moves without the driver:
+while every motor holds a position (after a stop) each idle period steps the plant by one period.
 
 Wire time (``wire_time=True``): a packet occupies the bus for 10 bits per byte at ``baud``; each
 status packet waits for the request (and the previous reply) plus the motor's Return Delay Time
@@ -445,6 +446,12 @@ class DynamixelBusEmulator(PtyServer):
             raise
 
     def _idle(self) -> None:
+        if self.lockstep and self._run_origin is not None and all(
+                m.holds_position for m in self._joint_motors):
+            # the servos' own position loops need no host: in lock-step, while every motor holds
+            # a position (after a stop), each idle period steps the plant by one period, so the
+            # held arm's physics (and its watchdog, on plant time) go on without the driver
+            self._advance_plant(self.plant.time + self.period)
         now = self._catch_up()
         self._apply_timed_faults(now)
         for motor in self.motors.values():
