@@ -154,11 +154,11 @@ def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
             message = str(fault)
     supervisor = experiment.supervisor
     bus = session.bus
+    force_after = _force_after(session.plant)  # then the motors as they are 3 s later
     motors = [
         {"joint": f"J{i + 1}", "torque": torque, "current_A": float(c), "held": bool(bus.held)}
         for i, (torque, c) in enumerate(zip(bus.torque_enabled, bus.motor_currents, strict=True))
     ]
-    force_after = _force_after(session.plant)
     intact = recording_intact(path)
     detected = supervisor.detected_at
     at = case.at
