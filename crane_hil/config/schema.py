@@ -15,16 +15,18 @@ Adding a key (e.g. ``[safety] max_joint_torque``):
 
 2. run ``python -m crane_hil.config.default_toml`` and commit the regenerated
    ``config/default.toml``;
-3. read it where it is used (``config.safety.max_joint_torque``). It is then settable from the
-   file, the environment (``CRANE_HIL_SAFETY_MAX_JOINT_TORQUE``) and ``--set safety.max_joint_torque=``.
+3. read it where it is used (``config.safety.max_joint_torque``). It is then settable from a file,
+   the environment (``CRANE_HIL_SAFETY_MAX_JOINT_TORQUE``) and the command line
+   (``load_config(overrides={"safety.max_joint_torque": 4.0})``; a CLI flag maps onto such a key).
 
 A new section is a new dataclass here plus one entry in :data:`SECTIONS` and a field of
 :class:`Config`. Checks that span keys (the observer's poles against the period) live in
 :func:`crane_hil.config.loading.load_config`.
 
 Dependencies: this package imports :mod:`crane_hil.control.params` (the names of patterns and
-forms, the injury model's β) and nothing else of the control room; the control blocks take these
-sections through the protocols defined there and never import the configuration.
+forms, the injury model's β) and nothing else of the control room, and
+:mod:`crane_hil.model.postures` (the start posture); the control blocks take these sections through
+the protocols defined in ``control/params.py`` and never import the configuration.
 """
 
 from __future__ import annotations
