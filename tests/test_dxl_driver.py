@@ -231,3 +231,24 @@ def test_pty_ports_get_a_period_based_timeout_margin(emulator):
     assert is_pseudo_terminal(emulator.path) and not is_pseudo_terminal("/dev/null")
     assert loop_margin_ms(emulator.path, 0.002) == pytest.approx(4.0)
     assert loop_margin_ms("/dev/ttyUSB-none", 0.002) == SERIAL_MARGIN_MS
+
+
+def test_guard_maps_only_transport_errors(emulator):
+    """A port failure becomes PortError keeping its cause; a TypeError is a bug and stays one."""
+    import termios
+
+    with DynamixelArmBus(emulator.path, **LOOSE) as bus:
+
+        def fails(exc):
+            def call(port):
+                raise exc
+            return call
+
+        for exc in (OSError(5, "Input/output error"), termios.error(5, "gone")):
+            with pytest.raises(PortError) as info:
+                bus._guard(fails(exc))
+            assert info.value.__cause__ is exc
+        with pytest.raises(TypeError, match="a bug"):
+            bus._guard(fails(TypeError("a bug")))
+        assert bus._port.is_using is False  # the SDK's busy flag is cleared either way
+        bus.read_state()  # and the port still works
