@@ -22,7 +22,7 @@ ALLOWED: dict[str, set[str]] = {
     "control": {"crane_hil.model.terms"},
     "config": {"crane_hil.control.params", "crane_hil.model.postures"},
     "transport": {"profiles", "sim"},
-    "recording": {"control", "model"},
+    "recording": {"control"},
     "emulator": {"profiles", "sim", "transport", "recording", "model"},
     "runtime": {"config", "control", "model", "profiles", "recording", "sim", "transport"},
     "bench": {"config", "recording", "runtime", "transport", "emulator", "sim", "model", "profiles"},
