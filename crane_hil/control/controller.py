@@ -23,6 +23,16 @@ J2 runs away at 6.5 s, with or without contact friction or a derivative filter).
 exact for the held torque) and differentiates Jᵀ ΣM̂ v_ref + p_ext; ``"literal"`` keeps Jᵀ L_ref.
 The two agree while J is constant; L_ref itself (and hence the observer's L̃) is the same in both.
 
+Compensation headroom (NOT in the article; ``compensation_torque_limits``, the pipeline passes
+``reshaping.compensation_headroom`` × the motors' torque limits under the budget law). Pattern III's
+compensation is integral action on the contact force: on a stiff hand it pushes the arm into its
+current limits within ~0.15 s, where a clamped joint bends the wrench (the tool tilts) and the
+observer reads the clamped part as external momentum. Each tick's increment of p_ext is therefore
+scaled by the largest s ∈ [0, 1] that keeps every joint's torque within the given limits, and the
+part cut is dropped, not owed (the compensation then lags L̂ by it for good). The PD and feedforward
+of [18] are not touched, so the supervisor's saturation rule still sees a controller that cannot
+track.
+
 An optional first-order low-pass on that derivative (cut-off in Hz, 0 = off, the default and the
 article) tames encoder noise at the price of a lag.
 """

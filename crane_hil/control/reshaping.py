@@ -50,6 +50,28 @@ the reshaping axes (dΣM̂_inv/dt neglected). The jumps of the reshaping velocit
 closes with |L̂| > L_index are not differentiated (they would be one-tick torque impulses); the PD
 part of [18] absorbs them. With ``stop="literal"`` L_adj is continuous and this is the exact
 derivative.
+
+Everything above is ``law="article"``. The budget law (``law="budget"``, the run configuration's
+default; NOT in the article) keeps what [27] says the article's law achieves, L_ref ≈ ΣM̂ẋ_cmd +
+L_index once the limit acts, on hands the printed law does not hold on:
+
+* [16] judges ``l_trigger`` instead of L̂: the pipeline passes the predicted impulse
+  L + τ·F (:func:`predicted_impulse`, τ = ``reshaping.predict_s``), on the estimate and, when a
+  force sensor is read, on the sensor's impulse, the larger of the two;
+* an axis over its limit latches while the gate is open (``f_gate``: the sensor's force when one is
+  read), and its ``compensation`` (the L̂ that block A adds to L_ref) is frozen at its magnitude
+  when it latched: it may fall, never grow. That is [27] held exactly: the printed law removes
+  L_adj from L_ref through ẍ_rsp, which needs the command to move at ΣM̂_inv·L_adj; with the speed
+  cap it cannot, and on a 75 N/mm hand the compensation then pushes with F̂ ~ 90 N while the command
+  retreats (19.9 N·s, 99 N);
+* while latched the command retreats at ``max_speed`` (``max_angular_speed``), relative to the
+  command's own motion, along ΣM̂_inv·sign(L); there is no ẍ_rsp term (the freeze did its job);
+* the gate closes at a push of ``SENSOR_RELEASE_N`` on a sensor's force (which decays to 0 without
+  crossing it) and at h/2 on F̂ (a 10 % model error leaves F̂ a bias of a few tenths of a newton).
+
+Its price on the article's dummy (0.7 N/mm): the limit acts τ·F ≈ 0.35 N·s early (9.5 instead of
+10.0 N·s), and the command settles lower (97 instead of 101 mm). The compensation headroom that
+keeps the press off the motors' limits is in :class:`~crane_hil.control.controller.MomentumController`.
 """
 
 from __future__ import annotations
@@ -132,9 +154,7 @@ class MotionReshaper:
             raise ValueError("the budget law retreats at max_speed and max_angular_speed: both "
                              "must be finite")
         self.law = law
-        # the gate closes at a push of 0 N (article law); the budget law closes at SENSOR_RELEASE_N
-        # on a sensor's force (which decays to 0 without crossing it) and at h/2 on F̂ (a 10 %
-        # model error leaves F̂ a bias of a few tenths of a newton after the release)
+        # the gate closes at a push of 0 N (article law), or as the module docstring says
         self._gate_close = 0.5 * float(hysteresis_n) if law == "budget" else 0.0
         self._sensor_close = np.array([SENSOR_RELEASE_N] * 3 + [self._gate_close] * 3)
         self.l_index = np.broadcast_to(np.asarray(l_index, dtype=float), (6,)).copy()
