@@ -30,7 +30,8 @@ def test_bench_rows_table_and_json(tmp_path):
     assert [r["fault"] for r in rows] == ["bus-dead", "sensor-saturated", "emu-hardware-error"]
     for row in rows:
         assert row["passed"] and row["recording_intact"]
-        assert {"fault", "injected_at_s", "detection_ms", "reaction", "motors"} <= row.keys()
+        assert {"fault", "injected_at_s", "detection_ms", "reaction", "motors", "arm_after",
+                "force_after_n"} <= row.keys()
     assert "bus-dead" in done.stdout and "3 passed, 0 failed" in done.stdout
 
 

@@ -10,6 +10,13 @@ from crane_hil.bench.emulator_rows import EMULATOR_CASES, run_emulator_case
 def test_emulator_fault_row_meets_its_expectation(case, tmp_path):
     row = run_emulator_case(case, tmp_path)
     assert row.passed, f"{case.name}: {row.failures} ({row.message})"
-    # the ground truth, not the driver, says every motor ended without output
+    # the ground truth, not the driver, says how the arm ended: a torque-off reaction (category
+    # 0) leaves every motor without output; hold and release (category 2) leave every motor held
+    # in a position mode, with under 1 N on the dummy over the 3 s after the driver exited
     assert len(row.motors) == 7
-    assert all(not m["torque"] and m["current_A"] == 0.0 for m in row.motors)
+    if case.reaction == "torque-off":
+        assert row.arm_after == "limp"
+        assert all(not m["torque"] and m["current_A"] == 0.0 for m in row.motors)
+    else:
+        assert row.arm_after == "held" and all(m["operating_mode"] == 5 for m in row.motors)
+        assert row.force_after_n < 1.0
