@@ -21,7 +21,8 @@ whatever the motors do (an arm whose torque goes off falls).
 
 The emulator clock (Realtime Tick, Bus Watchdog) is wall time since ``start()`` or, in lock-step,
 the plant's time; so in lock-step the watchdog trips only once the plant moves without the driver:
-while every motor holds a position (after a stop) each idle period steps the plant by one period.
+while every motor holds a position (after a stop) each idle period, and each read of the present
+position, steps the plant by one period.
 
 Wire time (``wire_time=True``): a packet occupies the bus for 10 bits per byte at ``baud``; each
 status packet waits for the request (and the previous reply) plus the motor's Return Delay Time
@@ -445,9 +446,12 @@ class DynamixelBusEmulator(PtyServer):
             self.error = exc
             raise
 
+    def _all_held(self) -> bool:
+        """The run has started and every motor's own position loop drives its joint."""
+        return self._run_origin is not None and all(m.holds_position for m in self._joint_motors)
+
     def _idle(self) -> None:
-        if self.lockstep and self._run_origin is not None and all(
-                m.holds_position for m in self._joint_motors):
+        if self.lockstep and self._all_held():
             # the servos' own position loops need no host: in lock-step, while every motor holds
             # a position (after a stop), each idle period steps the plant by one period, so the
             # held arm's physics (and its watchdog, on plant time) go on without the driver
@@ -557,6 +561,11 @@ class DynamixelBusEmulator(PtyServer):
             return
         address, length = _word(params, 0), _word(params, 2)
         ids = list(params[4:])
+        position = self.arm.registers.present_position.address
+        if (self.lockstep and address <= position < address + length and self._all_held()):
+            # stepped mode with the servos in charge (a held arm, moved or watched by polling):
+            # each read of the position steps the plant one period, as a Goal Current write does
+            self._advance_plant(self.plant.time + self.period)
         self._refresh_if_present(address, length, now)
         blocks = [self._block(i, address, length) for i in ids]
         self._send_blocks(inst == p2.FAST_SYNC_READ, blocks, now)

@@ -195,7 +195,7 @@ class ClampExperiment:
             self._event("move-to-start", "the servos move the held arm to the start posture",
                         q=_vec(state.q))
             move_held(s.bus, s.model, s.arm_profile, s.clock, cfg.stop, q_start,
-                      np.deg2rad(cfg.stop.start_speed_deg_s))
+                      np.deg2rad(cfg.stop.start_speed_deg_s), poll_s=self.period)
             state = s.bus.read_state()
             worst = int(np.argmax(np.abs(state.q - q_start)))
             off = abs(state.q[worst] - q_start[worst])

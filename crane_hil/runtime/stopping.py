@@ -196,8 +196,10 @@ def move_held(
     poll_s: float = 0.02,
 ) -> np.ndarray:
     """Let the servos carry a held arm to ``q_goal`` at ``speed_rad_s`` (Profile Velocity) and
-    wait until every joint is within :data:`ARRIVED_RAD` and still; returns the posture reached. Raises
-    SafetyFault if it does not arrive within 1.5 x the planned time + 2 s."""
+    wait, reading the arm every ``poll_s`` of ``clock`` (a run passes its period: a stepped
+    emulator steps its plant once per read), until every joint is within :data:`ARRIVED_RAD` and
+    still; returns the posture reached. Raises SafetyFault if it does not arrive within 1.5 x
+    the planned time + 2 s."""
     q0 = bus.read_state().q
     path = np.linspace(q0, q_goal, 8)
     bus.hold_position(
