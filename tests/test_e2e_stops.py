@@ -20,10 +20,12 @@ AFTER_S = 3.0
 def _held_after_exit(truth, exited_at: float) -> tuple[float, float, list]:
     """(J2/J4 travel in deg, largest |F| in N) over the AFTER_S after ``exited_at`` (truth time),
     and the truth's last /joint_state."""
-    states = [s for s in truth.messages("/joint_state")
-              if exited_at <= s["t"] <= exited_at + AFTER_S]
-    forces = [np.linalg.norm(s["F"]) for s in truth.messages("/sensor")
-              if exited_at <= s["t"] <= exited_at + AFTER_S]
+    states = [s for s in truth.messages("/joint_state") if exited_at <= s["t"] <= exited_at + AFTER_S]
+    forces = [
+        np.linalg.norm(s["F"])
+        for s in truth.messages("/sensor")
+        if exited_at <= s["t"] <= exited_at + AFTER_S
+    ]
     assert states and states[-1]["t"] - states[0]["t"] > AFTER_S - 0.1
     q = np.array([s["q"] for s in states])
     travel = np.rad2deg(np.ptp(q[:, [1, 3]], axis=0)).max()
@@ -45,11 +47,16 @@ def test_completed_run_leaves_the_arm_held_and_a_second_run_starts(tmp_path):
     truth_path = tmp_path / "truth.mcap"
     emu = Emulator("--log", str(truth_path))
     try:
-        first = subprocess.run(_run_args(emu, tmp_path / "run1.mcap"), capture_output=True,
-                               text=True, timeout=120)
+        first = subprocess.run(
+            _run_args(emu, tmp_path / "run1.mcap"), capture_output=True, text=True, timeout=120
+        )
         time.sleep(AFTER_S + 0.3)
-        second = subprocess.run(_run_args(emu, tmp_path / "run2.mcap", "--duration", "3"),
-                                capture_output=True, text=True, timeout=120)
+        second = subprocess.run(
+            _run_args(emu, tmp_path / "run2.mcap", "--duration", "3"),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     finally:
         emu.stop()
     assert first.returncode == 0, first.stderr
@@ -85,8 +92,9 @@ def test_force_sensor_silent_at_3_s_exits_3_and_the_arm_is_held_off_the_dummy(tm
     truth_path = tmp_path / "truth.mcap"
     emu = Emulator("--log", str(truth_path), "--fault", "ft-silent:at=3.0")
     try:
-        run = subprocess.run(_run_args(emu, tmp_path / "run.mcap"), capture_output=True,
-                             text=True, timeout=120)
+        run = subprocess.run(
+            _run_args(emu, tmp_path / "run.mcap"), capture_output=True, text=True, timeout=120
+        )
         time.sleep(AFTER_S + 0.3)
     finally:
         emu.stop()

@@ -63,7 +63,8 @@ class Drive:
             raise ValueError(f"{motor.key}: no [drive] section (stall torque, no-load speed)")
         return cls(
             kt=motor.torque_constant if torque_constant is None else torque_constant,
-            current_unit_a=motor.current_unit_a, stall_torque_nm=motor.stall_torque_nm,
+            current_unit_a=motor.current_unit_a,
+            stall_torque_nm=motor.stall_torque_nm,
             no_load_speed_rad_s=motor.no_load_speed_rad_s,
             velocity_unit_rad_s=motor.velocity_unit_rad_s,
             counts_per_rad=1.0 / motor.position_unit_rad,
