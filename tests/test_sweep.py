@@ -101,6 +101,51 @@ def _closed_port() -> int:
         return s.getsockname()[1]
 
 
+def test_ray_address_from_the_environment_and_a_missing_ray_name_the_fix(tmp_path):
+    out = tmp_path / "out"
+    env = {**os.environ, "RAY_ADDRESS": f"127.0.0.1:{_closed_port()}"}
+    done = sweep(
+        "--grid", "plant.dummy_stiffness=1", "--engine", "ray", "--out", str(out), cwd=tmp_path, env=env
+    )
+    assert done.returncode == 1 and "cannot reach the Ray cluster at 127.0.0.1:" in done.stderr
+    # a package called ray that cannot be imported stands for Ray not installed
+    (tmp_path / "fake" / "ray").mkdir(parents=True)
+    (tmp_path / "fake" / "ray" / "__init__.py").write_text("raise ImportError('no ray here')\n")
+    path = os.pathsep.join([str(tmp_path / "fake"), os.environ.get("PYTHONPATH", "")])
+    done = sweep(
+        "--grid",
+        "plant.dummy_stiffness=1",
+        "--engine",
+        "ray",
+        "--out",
+        str(out),
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": path},
+    )
+    assert done.returncode == 2 and "pip install 'crane-hil[cluster]'" in done.stderr, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise():
+    import io
+
+    from crane_hil.sweep.progress import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    terminal, log = Terminal(), io.StringIO()
+    for stream in (terminal, log):
+        progress = Progress(2, stream)
+        progress.update("article k=0.7", "completed", 1.0)
+        progress.update("article k=75", "safety-stop: x", 1.0)
+        progress.close()
+    assert "2/2" in terminal.getvalue() and "stops=1" in terminal.getvalue() and "\r" in terminal.getvalue()
+    lines = log.getvalue().splitlines()
+    assert lines[0].startswith("[1/2] article k=0.7: completed") and "1 stops, 0 crashed; ETA" in lines[1]
+
+
 @pytest.mark.parametrize(
     "args, code, match",
     [

@@ -56,10 +56,12 @@ class PoolEngine:
     def __init__(self, workers: int) -> None:
         self.workers = workers
         self._executor: ProcessPoolExecutor | None = None
+        self._others: set = set()
 
     def _start(self) -> ProcessPoolExecutor:
         for name, value in _single_threaded_env().items():
             os.environ.setdefault(name, value)  # inherited by the spawned workers
+        self._others = set(multiprocessing.active_children())  # children that are not the pool's
         return ProcessPoolExecutor(
             self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_warm_worker
         )
@@ -98,9 +100,10 @@ class PoolEngine:
         if self._executor is None:
             return
         self._executor.shutdown(wait=False, cancel_futures=True)
-        for process in multiprocessing.active_children():
+        workers = [p for p in multiprocessing.active_children() if p not in self._others]
+        for process in workers:
             process.terminate()
-        for process in multiprocessing.active_children():
+        for process in workers:
             process.join(timeout=5)
         self._executor = None
 
