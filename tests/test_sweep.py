@@ -246,7 +246,27 @@ def test_ray_gives_the_pool_rows(pool_sweep, tmp_path):
     assert by_cell(tmp_path / "out" / "results.csv") == by_cell(folder / "out" / "results.csv")
 
 
-def test_ctrl_c_keeps_every_finished_row(tmp_path):
+def test_a_crashed_cell_is_run_again_and_its_new_row_counts(tmp_path):
+    from crane_hil.sweep.results import ResultsFile, columns
+
+    header = columns(["plant.dummy_stiffness"])
+    with open(tmp_path / "results.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, header)
+        writer.writeheader()
+        writer.writerow({"controller": "article", "outcome": "crashed: OSError: disk", "cell": "a" * 16})
+        writer.writerow({"controller": "article", "outcome": "completed", "cell": "b" * 16})
+    with ResultsFile(tmp_path, ["plant.dummy_stiffness"]) as results:
+        assert results.done == {"b" * 16}
+        results.append({"controller": "article", "outcome": "completed", "cell": "a" * 16})
+        assert results.latest()["a" * 16]["outcome"] == "completed" and len(results.rows) == 3
+    with ResultsFile(tmp_path, ["plant.dummy_stiffness"]) as results:
+        assert results.done == {"a" * 16, "b" * 16}
+    with pytest.raises(ConfigError, match="give another --out"):
+        ResultsFile(tmp_path, ["experiment.speed"])
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_keeps_every_finished_row(tmp_path, signum, code):
     out = tmp_path / "out"
     args = [
         sys.executable,
@@ -274,15 +294,17 @@ def test_ctrl_c_keeps_every_finished_row(tmp_path):
         if results.exists() and len(results.read_text().splitlines()) >= 2:  # header + one row
             break
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     _, stderr = proc.communicate(timeout=60)
     rows = read_rows(results)
     if proc.returncode == 0:  # the sweep finished before the signal: nothing to interrupt
         assert len(rows) == 4
         return
-    assert proc.returncode == 130, stderr
+    assert proc.returncode == code, stderr
     assert "rows kept in" in stderr and 1 <= len(rows) < 4
     assert all(len(r["cell"]) == 16 and r["outcome"] == "completed" for r in rows)
+    if signum != signal.SIGINT:
+        return
     again = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert again.returncode == 0 and f"skipped {len(rows)} already in" in again.stdout
     assert len(read_rows(results)) == 4

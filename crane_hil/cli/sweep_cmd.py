@@ -4,10 +4,19 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 
 from crane_hil.errors import ConfigError
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived: stop like Ctrl-C, keeping every finished row."""
+
+
+def _on_sigterm(signum, frame):  # noqa: ARG001 - signal API
+    raise Terminated()
 
 
 def _default_workers() -> int:
@@ -103,21 +112,28 @@ def sweep(args: argparse.Namespace) -> int:
         done = results.done
         todo = [cell for cell in cells if cell.key not in done]
         skipped = len(cells) - len(todo)
+        retried = sum(1 for c in todo if c.key in results.latest())
         print(
             f"crane-hil sweep: {len(cells)} cells ({len(controllers)} controllers x "
             f"{len(cells) // len(controllers) // args.seeds} grid points x {args.seeds} seeds) on "
-            f"{engine.name} with {workers} workers; skipped {skipped} already in {results.path}",
+            f"{engine.name} with {workers} workers; skipped {skipped} already in {results.path}"
+            + (f" ({retried} that crashed before run again)" if retried else ""),
             flush=True,
         )
-        finished = _run(engine, todo, results, row_of)
-        if finished is None:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        try:
+            finished = _run(engine, todo, results, row_of)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+        if isinstance(finished, str):
             print(
-                f"crane-hil sweep: interrupted (Ctrl-C): {len(results.rows)} rows kept in "
+                f"crane-hil sweep: interrupted ({finished}): {len(results.rows)} rows kept in "
                 f"{results.path}; run the same command again to go on",
                 file=sys.stderr,
             )
-            return 130
-        rows = [row for row in results.rows if row["cell"] in {c.key for c in cells}]
+            return 130 if finished == "Ctrl-C" else 143
+        latest = results.latest()
+        rows = [latest[c.key] for c in cells if c.key in latest]
     written = _outputs(args, rows, grid, controllers, cells)
     stops = sum(row["outcome"].startswith("safety-stop") for row in rows)
     crashed = sum(row["outcome"].startswith("crashed") for row in rows)
@@ -128,8 +144,9 @@ def sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run(engine, todo, results, row_of) -> int | None:
-    """Run the cells, appending each row as it finishes; None when interrupted by Ctrl-C."""
+def _run(engine, todo, results, row_of) -> int | str:
+    """Run the cells, appending each row as it finishes: how many ran, or "Ctrl-C" / "SIGTERM"
+    when a signal stopped the sweep (the engine is closed either way)."""
     from crane_hil.sweep.progress import Progress
 
     progress = Progress(len(todo))
@@ -143,10 +160,10 @@ def _run(engine, todo, results, row_of) -> int | None:
                 [cell.controller, *(f"{k}={row[k]}" for k, _ in cell.values), f"seed={cell.seed}"]
             )
             progress.update(label, row["outcome"], result.get("wall_s"))
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Terminated) as stop:
         engine.close()
         progress.close()
-        return None
+        return "Ctrl-C" if isinstance(stop, KeyboardInterrupt) else "SIGTERM"
     finally:
         engine.close()
     progress.close()

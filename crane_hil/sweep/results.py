@@ -1,7 +1,8 @@
 """``results.csv``: one row per cell, appended and flushed as each cell finishes, so Ctrl-C (or a
-killed sweep) keeps every finished row; the ``cell`` column (the configuration's key) lets a second
-sweep into the same folder skip what is done. Floats are written with ``repr`` (shortest exact), so
-two engines that compute the same numbers write the same text.
+killed sweep) keeps every finished row. The ``cell`` column (the configuration's key) lets a second
+sweep into the same folder skip what is done; a crashed cell is run again (a new row after the old
+one). Floats are written with ``repr`` (shortest exact), so two engines that compute the same numbers
+write the same text.
 """
 
 from __future__ import annotations
@@ -85,8 +86,13 @@ class ResultsFile:
 
     @property
     def done(self) -> set[str]:
-        """Keys of the cells already in the file (any outcome, crashed included)."""
-        return {row["cell"] for row in self.rows}
+        """Keys of the cells already in the file with a result; a crashed cell is run again (its
+        row stays, and the new row after it is the one that counts: :meth:`latest`)."""
+        return {row["cell"] for row in self.latest().values() if not row["outcome"].startswith("crashed")}
+
+    def latest(self) -> dict[str, dict[str, str]]:
+        """The last row of each cell key, in file order."""
+        return {row["cell"]: row for row in self.rows}
 
     def append(self, row: dict[str, str]) -> None:
         """Write one row and flush it to the OS."""
