@@ -20,8 +20,9 @@ Definitions:
   ``STEADY_WINDOW``; otherwise they are None and ``steady_state_note`` says why. A mean hides an
   oscillation: the band (max − min) of each error and the standard deviation of the lateral sensor
   forces ``F_meas_x, F_meas_y`` over the same window are reported beside it.
-- *final* force: the mean of ``|F_meas_z|`` over the last ``FINAL_WINDOW`` s of the recording
-  (after a release reaction: the force the hand is left with).
+- *final* force: the mean of ``|F_meas_z|`` over the last ``FINAL_WINDOW`` s of the recorded sensor
+  force (after a release reaction: the force the hand is left with; rows of a stop that reads no
+  sensor do not count).
 - injury probability [1]: ``p(L) = 1 / (1 + exp(-(L - beta1) / beta2))`` at the largest magnitude
   of the measured momentum vector ``|L_meas|``, when ``config["injury"]`` has ``beta1``/``beta2``.
 """
@@ -224,9 +225,11 @@ def summarize(
         ))
 
     force_z = column("F_meas_z")
-    t_last = float(t[-1])
+    sensed = np.isfinite(force_z)
     summary["peak_abs_F_meas_z"] = _max_abs(force_z)
-    summary["final_abs_F_meas_z"] = _mean(np.abs(force_z[t >= t_last - FINAL_WINDOW - _TIME_EPS]))
+    if sensed.any():
+        t_last = float(t[sensed][-1])
+        summary["final_abs_F_meas_z"] = _mean(np.abs(force_z[t >= t_last - FINAL_WINDOW - _TIME_EPS]))
     summary["reshaping_first_active_t"] = _first_time(t, column("reshaping_active"))
     summary["release_t"] = _release_time(t, force_z)
 
