@@ -1,12 +1,17 @@
 """Every emulator row of the bench matrix is a test: the real drivers in one process,
-`crane-hil emulate --fault` in another, the expectation written once in crane_hil.bench.emulator_rows."""
+`crane-hil emulate --fault` in another, the expectation written once in crane_hil.bench.emulator_rows.
+Rows run stepped (deterministic) unless their fault is about wall time; those are marked realtime."""
 
 import pytest
 
 from crane_hil.bench.emulator_rows import EMULATOR_CASES, run_emulator_case
 
 
-@pytest.mark.parametrize("case", EMULATOR_CASES, ids=[c.name for c in EMULATOR_CASES])
+@pytest.mark.parametrize(
+    "case",
+    [pytest.param(c, marks=pytest.mark.realtime) if c.realtime else c for c in EMULATOR_CASES],
+    ids=[c.name for c in EMULATOR_CASES],
+)
 def test_emulator_fault_row_meets_its_expectation(case, tmp_path):
     row = run_emulator_case(case, tmp_path)
     assert row.passed, f"{case.name}: {row.failures} ({row.message})"

@@ -7,7 +7,7 @@ and holds the fault with the ticks before it."""
 import pytest
 
 from crane_hil.bench.cases import AFTER_FORCE_N
-from crane_hil.bench.sim_rows import SIM_CASES, run_sim_case
+from crane_hil.bench.sim_rows import MAX_STATE_AGE_S, PERIOD, SIM_CASES, run_sim_case
 from crane_hil.recording.log import read_log
 
 
@@ -30,6 +30,12 @@ def test_fault_log_holds_the_last_ticks_before_the_fault(tmp_path):
     log = read_log(tmp_path / "bus-dead.mcap")
     (entry,) = log.topics["/fault_log"]
     ticks = entry["ticks"]
-    assert len(ticks) == 500  # the default history; the run had 750 ticks before the fault
-    assert ticks[-1]["t"] == pytest.approx(case.at)
-    assert "error" in ticks[-1] and "q" in ticks[-2] and "tau" in ticks[-2]
+    assert len(ticks) == 500  # the default history; the run had 790 ticks before the fault
+    # the bus died at 1.5 s; the run went on without state until the newest was 80 ms old
+    assert ticks[-1]["t"] == pytest.approx(case.at + MAX_STATE_AGE_S, abs=2 * PERIOD)
+    assert "error" in ticks[-1] and "state is 80.0 ms old" in ticks[-1]["error"]
+    # the ticks without state wrote nothing; the last one with state is the last before 1.5 s
+    blind = [e for e in ticks if "q" not in e]
+    assert all("no status packet" in e["error"] for e in blind[:-1])
+    last_good = [e for e in ticks if "q" in e][-1]
+    assert "tau" in last_good and last_good["t"] == pytest.approx(case.at - PERIOD)

@@ -116,7 +116,9 @@ def test_patterns_are_configurations_of_the_same_blocks():
         controller.reset(stand_in(q), dq)
         controller.observer._l_hat[:] = 1.0  # a pretend estimate; pattern I must ignore it
         outputs[pattern] = controller.step(stand_in(q), dq, command)
-    np.testing.assert_allclose(outputs["II"].L_ref - outputs["I"].L_ref, np.ones(6))
+    # the estimate the step reads out (the pretend one carried over one period) is in L_ref
+    assert np.all(outputs["II"].L_hat > 0.9)
+    np.testing.assert_allclose(outputs["II"].L_ref - outputs["I"].L_ref, outputs["II"].L_hat)
     np.testing.assert_allclose(outputs["I"].L_hat, outputs["II"].L_hat)
 
 

@@ -80,13 +80,7 @@ def test_controller_sets_the_pattern_and_a_conflict_is_an_error(tmp_path):
 
 def _clamp(strategy: str, duration: float = 4.0) -> tuple[ClampExperiment, dict[str, np.ndarray]]:
     """The clamp on the article's dummy (0.7 N/mm, 0.25 m/s): contact at ~2.58 s."""
-    # until the loop judges simulated overruns on the simulated clock (issue #9), a loaded host
-    # must not stop these runs by the deadline-miss rule
-    overrides = {
-        "control.strategy": strategy,
-        "experiment.duration": duration,
-        "safety.overrun_streak": 10**9,
-    }
+    overrides = {"control.strategy": strategy, "experiment.duration": duration}
     config = load_config(env={}, overrides=overrides)
     session = sim_session(config)
     experiment = ClampExperiment(session, duration)

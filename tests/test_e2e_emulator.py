@@ -2,9 +2,15 @@
 
 Each test starts the emulator as a subprocess, reads its JSON line, runs the driver as a second
 subprocess, then SIGINTs the emulator. The emulator's ground-truth log (``emulate --log``) is the
-reference: its time base is plant time since the first torque enable; the driver's log counts from
-just after its last torque-enable write returned, a few ms later (7 unicast writes), so the two
-are compared on quantities that a few ms do not change (impulses, peaks, windows of seconds).
+reference: its time base is plant time since the first torque enable.
+
+Functional tests run stepped (``emulate --lockstep`` + ``run --lockstep``): the plant steps one
+period per Goal Current write and the driver's clock one period per tick, so their outcome does not
+depend on how the host schedules the two processes, and driver time equals truth time. Tests of
+wall-clock behaviour (signals, the watchdog, a killed emulator, stalls) are marked ``realtime``;
+their bounds follow from the timing policy (README "Timing policy", crane_hil.runtime.timing).
+There the driver's log counts from just after its last torque-enable write returned, a few ms
+after the truth's t = 0 (7 unicast writes).
 """
 
 from __future__ import annotations
@@ -21,10 +27,13 @@ import numpy as np
 import pytest
 
 from crane_hil.recording.log import read_log
+from crane_hil.runtime.timing import default_max_state_age
 
 CLI = [sys.executable, "-m", "crane_hil"]
 PERIOD = 0.002
 WATCHDOG_S = 0.100
+MAX_STATE_AGE_S = default_max_state_age(WATCHDOG_S)  # 80 ms
+PTY_TIMEOUT_S = 0.35e-3 + 2 * PERIOD  # Fast Sync Read wire time + the pty margin (2 periods)
 
 
 class Emulator:
@@ -94,10 +103,10 @@ def _events(log, kind: str) -> list[dict]:
 
 def test_pattern_iii_end_to_end_against_the_ground_truth(tmp_path):
     truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
-    emu = Emulator("--log", str(truth_path))
+    emu = Emulator("--lockstep", "--log", str(truth_path))
     try:
-        run = subprocess.run(_run_args(emu, run_path), capture_output=True, text=True,
-                             timeout=120)
+        run = subprocess.run(_run_args(emu, run_path, "--lockstep"), capture_output=True,
+                             text=True, timeout=300)
     finally:
         emu.stop()
     assert run.returncode == 0, run.stderr
@@ -124,7 +133,7 @@ def test_pattern_iii_end_to_end_against_the_ground_truth(tmp_path):
     # out before the sensor under it: its peak is taken over 10 ms (5 samples).
     t_d, impulse_d = _series(driver, "/sensor", "L")
     _, force_d = _series(driver, "/sensor", "F")
-    delta = 0.002  # driver t = 0 about one round trip per motor after the first torque enable
+    delta = 0.0  # stepped: driver tick k reads the plant at truth time k * period
     true_at_driver = np.interp(t_d + delta, t, impulse[:, 2])
     assert np.max(np.abs(impulse_d[:, 2] - true_at_driver)) < 0.3
     true_peak = np.min(np.convolve(force[in_run, 2], np.ones(5) / 5, mode="same"))
@@ -147,6 +156,7 @@ def test_pattern_iii_end_to_end_against_the_ground_truth(tmp_path):
     assert states[-1]["torque_enabled"] == [True] * 7 and states[-1]["operating_mode"] == [5] * 7
 
 
+@pytest.mark.realtime
 def test_ctrl_c_during_a_run_exits_130_with_the_arm_held(tmp_path):
     truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
     emu = Emulator("--log", str(truth_path))
@@ -173,6 +183,7 @@ def test_ctrl_c_during_a_run_exits_130_with_the_arm_held(tmp_path):
     assert held and stop["t"] - 0.05 <= held[0] and held[0] - last_tick < 0.2
 
 
+@pytest.mark.realtime
 def test_driver_killed_the_bus_watchdog_stops_the_motors(tmp_path):
     truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
     emu = Emulator("--log", str(truth_path))
@@ -205,6 +216,7 @@ def test_driver_killed_the_bus_watchdog_stops_the_motors(tmp_path):
     assert before and all(any(c != 0.0 for c in s["current"]) for s in before)
 
 
+@pytest.mark.realtime
 def test_emulator_killed_the_driver_stops_naming_the_port(tmp_path):
     run_path = tmp_path / "run.mcap"
     emu = Emulator()
@@ -225,13 +237,12 @@ def test_emulator_killed_the_driver_stops_naming_the_port(tmp_path):
     assert faults, driver.messages("/events")
     named = faults[0]["message"]
     assert emu.paths["arm"] in named or emu.paths["ft"] in named
-    # detected within two periods plus one read timeout of the kill; the kill came at most one
-    # period after the last good tick, and a killed process closes its ptys only as it exits,
-    # so the first transaction after it may time out instead of failing at once
-    timeout = 0.35e-3 + 2 * PERIOD      # Fast Sync Read wire time + the pty margin (2 periods)
+    # a killed process closes its ptys only as it exits, so reads after the kill may time out
+    # before one fails at once: the timing policy bounds it by the state age (80 ms), plus the
+    # read in flight and the period of the last good tick
     last_tick = driver.messages("/joint_state")[-1]["t"]
     assert last_tick > 0.1
-    assert faults[0]["t"] - last_tick <= 3 * PERIOD + timeout
+    assert faults[0]["t"] - last_tick <= MAX_STATE_AGE_S + PTY_TIMEOUT_S + PERIOD
     assert exited - killed < 10.0
 
 
@@ -239,11 +250,11 @@ def test_fault_times_count_from_the_run_start(tmp_path):
     """``--fault voltage:v=9.0,at=1.0``: the driver sees 9 V about 1 s into its own run, however
     long the emulator had been waiting before (the supervisor stops it, torque off)."""
     run_path = tmp_path / "run.mcap"
-    emu = Emulator("--fault", "voltage:v=9.0,at=1.0")
+    emu = Emulator("--lockstep", "--fault", "voltage:v=9.0,at=1.0")
     try:
         time.sleep(1.5)                               # the emulator's age must not matter
-        run = subprocess.run(_run_args(emu, run_path, "--duration", "3"), capture_output=True,
-                             text=True, timeout=120)
+        run = subprocess.run(_run_args(emu, run_path, "--duration", "3", "--lockstep"),
+                             capture_output=True, text=True, timeout=300)
     finally:
         emu.stop()
     assert run.returncode == 3, run.stderr

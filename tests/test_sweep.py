@@ -20,12 +20,11 @@ from crane_hil.sweep.grid import Cell, build_cells, parse_controllers, parse_gri
 COLUMNS = ["controller", "plant.dummy_stiffness", "seed", "outcome", *FIGURES, "wall_s", "cell"]
 
 
-HOST_CONFIG = "[safety]\noverrun_streak = 1000000000\n"
+# simulated time never stops on the wall clock (issue #9): a loaded host needs no relaxed config
+HOST_CONFIG = "[safety]\n"
 
 
 def sweep(*args, cwd, env=None, timeout=300):
-    # host.toml: until the loop judges simulated overruns on the simulated clock (issue #9), a loaded
-    # host must not stop a cell by the deadline-miss rule
     (Path(cwd) / "host.toml").write_text(HOST_CONFIG)
     return subprocess.run(
         [sys.executable, "-m", "crane_hil", "sweep", *args],

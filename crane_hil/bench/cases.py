@@ -30,6 +30,8 @@ class FaultCase:
     detect_within_s: largest delay from injection to detection; sim_faults: SimFaults fields
     (backend "sim"); emulator_faults: ``crane-hil emulate --fault`` specs (backend "emulator");
     overrides: config overrides (dotted keys); duration: run length, s; at: injection time, s.
+    realtime: an emulator row that runs on the wall clock (its fault is about time); the others
+    run stepped (``--lockstep``), so their outcome does not depend on the host's scheduling.
     """
 
     name: str
@@ -42,6 +44,7 @@ class FaultCase:
     overrides: dict[str, Any] = field(default_factory=dict)
     duration: float = 2.5
     at: float = FAULT_AT
+    realtime: bool = False
 
 
 @dataclass

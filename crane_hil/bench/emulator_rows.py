@@ -1,13 +1,15 @@
 """The emulator rows of the bench matrix: the real Dynamixel and DynPick drivers in one process,
 ``crane-hil emulate --fault SPEC --log TRUTH`` in another, as a user would run them.
 
-Times: a fault's ``at`` counts from the emulator's first torque enable (its run clock); the driver's
-clock starts a few ms later, after its seven torque-enable writes, so detection delays below are
-driver time minus ``at`` plus that offset (taken as 2 ms, measured; see tests/test_e2e_emulator.py),
-and "detected" is when the driver handled the fault (its fault event), so a read's timeout counts.
-Sensor bounds carry one more period than bus bounds: with one request always outstanding, the
-record a tick reads was requested one period earlier (the DynPick driver's pipelined mode).
-The final motor state comes from the emulator's ground truth, not from the driver's word.
+Rows run stepped (``emulate --lockstep`` + ``run --lockstep``): the plant steps one period per Goal
+Current write and the driver's clock one period per tick, so a row's outcome does not depend on the
+host's scheduling, and driver time is the emulator's run clock (a fault's ``at`` counts from the
+first torque enable). A row whose fault is about wall time (``realtime``: late replies) runs as a
+user would, on the wall clock; its driver clock starts a few ms after the emulator's run clock
+(its seven torque-enable writes), taken as 2 ms. "Detected" is when the driver handled the fault
+(its fault event). Bus bounds follow the timing policy: replies that stop coming are tolerated
+until the newest state is older than ``safety.max_state_age`` (80 ms). The final motor state comes
+from the emulator's ground truth, not from the driver's word.
 """
 
 from __future__ import annotations
@@ -26,11 +28,13 @@ from crane_hil.bench.cases import AFTER_S
 from crane_hil.bench.sim_rows import PERIOD, BenchRow, FaultCase, judge, recording_intact
 from crane_hil.errors import CraneHilError
 from crane_hil.recording.log import read_log
+from crane_hil.runtime.timing import DEFAULT_WATCHDOG_S, default_max_state_age
 from crane_hil.sim.servo import POSITION_MODES
 
 CLI = [sys.executable, "-m", "crane_hil"]
-START_OFFSET_S = 0.002  # driver t = emulator run time - this
+START_OFFSET_S = 0.002  # wall-clock rows: driver t = emulator run time - this
 TIMEOUT_S = 2 * PERIOD  # the driver's reply deadline on a pty (2 periods)
+MAX_STATE_AGE_S = default_max_state_age(DEFAULT_WATCHDOG_S)  # 80 ms
 T = 1.5
 
 EMULATOR_CASES: tuple[FaultCase, ...] = (
@@ -38,7 +42,7 @@ EMULATOR_CASES: tuple[FaultCase, ...] = (
         "emu-dropped-replies",
         "ID 4 (J3) stops replying",
         "torque-off",
-        2 * PERIOD + TIMEOUT_S,
+        MAX_STATE_AGE_S + 2 * PERIOD,
         backend="emulator",
         emulator_faults=(f"drop:id=4,at={T},count=all",),
     ),
@@ -46,17 +50,18 @@ EMULATOR_CASES: tuple[FaultCase, ...] = (
         "emu-corrupt-crc",
         "ID 5 (J4) replies with a bad CRC",
         "torque-off",
-        2 * PERIOD + TIMEOUT_S,
+        MAX_STATE_AGE_S + 2 * PERIOD,
         backend="emulator",
         emulator_faults=(f"corrupt:id=5,at={T},count=all",),
     ),
     FaultCase(
         "emu-delayed-replies",
-        "every reply 10 ms late",
+        "every reply 150 ms late (> max_state_age)",
         "torque-off",
-        2 * PERIOD + TIMEOUT_S,
+        MAX_STATE_AGE_S + 2 * TIMEOUT_S + 2 * PERIOD,  # the read in flight and the next
         backend="emulator",
-        emulator_faults=(f"delay:ms=10,at={T},count=all",),
+        emulator_faults=(f"delay:ms=150,at={T},count=all",),
+        realtime=True,
     ),
     FaultCase(
         "emu-hardware-error",
@@ -81,12 +86,13 @@ EMULATOR_CASES: tuple[FaultCase, ...] = (
         2 * PERIOD + TIMEOUT_S,
         backend="emulator",
         emulator_faults=(f"disconnect:at={T}",),
+        realtime=True,  # only the Bus Watchdog (wall time) can stop motors whose port is gone
     ),
     FaultCase(
         "emu-ft-silent",
         "DynPick stops answering",
         "release",
-        3 * PERIOD + TIMEOUT_S,
+        2 * PERIOD,
         backend="emulator",
         emulator_faults=(f"ft-silent:at={T}",),
     ),
@@ -102,7 +108,7 @@ EMULATOR_CASES: tuple[FaultCase, ...] = (
         "emu-ft-saturated",
         "DynPick Fz at full scale",
         "release",
-        3 * PERIOD,
+        2 * PERIOD,
         backend="emulator",
         emulator_faults=(f"ft-saturate:axis=2,at={T}",),
     ),
@@ -151,31 +157,16 @@ def _final_motors(truth_path: Path) -> tuple[list[dict[str, Any]], float | None]
     return motors, (max(forces) if forces else None)
 
 
-#: how often a row pre-empted by another stop before its injection is run again
-PRE_EMPTED_RETRIES = 2
-
-
 def run_emulator_case(case: FaultCase, folder: Path) -> BenchRow:
-    """``case`` through two processes; judged like a simulated row.
-
-    Two Python processes on a loaded 2-core machine can miss their 2 ms deadlines, and the
-    supervisor then (rightly) stops the run before the fault is injected. Such a row did not test
-    its fault: it is inconclusive and runs again, up to :data:`PRE_EMPTED_RETRIES` times; the row
-    says how many attempts it took. A stop at or after the injection is always judged as it is.
-    """
-    attempts = 0
-    while True:
-        attempts += 1
-        row = _run_once(case, folder)
-        pre_empted = row.detected_at_s is not None and row.detected_at_s < case.at - 1e-3
-        if not pre_empted or attempts > PRE_EMPTED_RETRIES:
-            row.attempts = attempts
-            return row
+    """``case`` through two processes (stepped unless ``case.realtime``); judged like a simulated
+    row."""
+    return _run_once(case, folder)
 
 
 def _run_once(case: FaultCase, folder: Path) -> BenchRow:
     truth, driver_log = folder / f"{case.name}-truth.mcap", folder / f"{case.name}.mcap"
-    args = ["emulate", "--log", str(truth)]
+    stepped = [] if case.realtime else ["--lockstep"]
+    args = ["emulate", "--log", str(truth), *stepped]
     for spec in case.emulator_faults:
         args += ["--fault", spec]
     emulator = subprocess.Popen(CLI + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -196,10 +187,11 @@ def _run_once(case: FaultCase, folder: Path) -> BenchRow:
                 str(driver_log),
                 "--summary",
                 str(folder / f"{case.name}.json"),
+                *stepped,
             ],
             capture_output=True,
             text=True,
-            timeout=120,
+            timeout=300,
         )
         message = run.stderr.strip().splitlines()[-1] if run.stderr.strip() else "no fault"
         time.sleep(AFTER_S + 0.2)  # the ground truth of what the arm does after the driver exits
@@ -214,16 +206,19 @@ def _run_once(case: FaultCase, folder: Path) -> BenchRow:
     detected = reaction = None
     if driver_log.exists():
         try:
-            faults = [
-                e
-                for e in read_log(driver_log).topics.get("/events", [])
-                if e.get("kind") == "fault" and "detected_at" in e.get("data", {})
-            ]
+            events = read_log(driver_log).topics.get("/events", [])
         except CraneHilError:
-            faults = []
+            events = []
+        faults = [e for e in events if e.get("kind") == "fault" and "detected_at" in e.get("data", {})]
+        offset = 0.0
+        if case.realtime:
+            # the emulator's run clock starts at the first torque-enable write, the driver's
+            # after the last one: the driver says how long its seven writes took
+            enabled = [e for e in events if e.get("kind") == "torque-on"]
+            offset = enabled[0]["data"].get("enable_s", START_OFFSET_S) if enabled else START_OFFSET_S
         if faults:
             # the event's own time: when the fault was handled, after the read that timed out
-            detected = faults[0]["t"] + START_OFFSET_S
+            detected = faults[0]["t"] + offset
             reaction = faults[0]["data"].get("reaction")
     motors, force_after = _final_motors(truth) if truth.exists() else ([], None)
     intact = driver_log.exists() and recording_intact(driver_log)

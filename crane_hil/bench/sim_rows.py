@@ -20,23 +20,26 @@ from crane_hil.config import load_config
 from crane_hil.errors import SafetyFault
 from crane_hil.recording.log import Recorder
 from crane_hil.runtime.experiment import ClampExperiment
+from crane_hil.runtime.timing import DEFAULT_WATCHDOG_S, default_max_state_age
 from crane_hil.transport.sim import SimFaults
 
 T = FAULT_AT
+#: the timing policy's limit on the newest valid arm state (safety.max_state_age "auto"), s
+MAX_STATE_AGE_S = default_max_state_age(DEFAULT_WATCHDOG_S)
 SIM_CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "bus-dead",
         "arm bus stops answering (cable cut)",
         "torque-off",
-        2 * PERIOD,
+        MAX_STATE_AGE_S + 2 * PERIOD,
         sim_faults={"bus_dead_from": T},
     ),
     FaultCase(
         "bus-dropped-replies",
-        "two replies lost in a row (retry lost too)",
+        "replies lost for 0.1 s (every retry too)",
         "torque-off",
-        2 * PERIOD,
-        sim_faults={"bus_drop_reads": (T, 2)},
+        MAX_STATE_AGE_S + 2 * PERIOD,
+        sim_faults={"bus_drop_reads": (T, 100)},
     ),
     FaultCase(
         "motor-hardware-error",
@@ -74,18 +77,11 @@ SIM_CASES: tuple[FaultCase, ...] = (
         sim_faults={"velocity_spike": (T, 0, 6.0)},
     ),
     FaultCase(
-        "loop-stall",
-        "one 30 ms stall of the host",
-        "hold",
-        2 * PERIOD,
-        sim_faults={"stall": (T, 0.030)},
-    ),
-    FaultCase(
-        "deadline-miss-streak",
-        "every tick 2.1 ms long (> 2 ms period)",
-        "hold",
-        21 * PERIOD,
-        sim_faults={"stall": (T, 0.0021)},
+        "host-freeze",
+        "the host freezes the driver for 0.1 s (> max_state_age)",
+        "release",
+        0.100 + 2 * PERIOD,
+        sim_faults={"freeze": (T, 0.100)},
     ),
     FaultCase(
         "current-saturation",

@@ -143,6 +143,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sensor.add_argument("--ft-can", dest="ft_can", metavar="INTERFACE:CHANNEL",
                         help="arm only: DynPick on CAN, INTERFACE:CHANNEL (default: no sensor)")
     p.add_argument(
+        "--max-state-age",
+        type=_positive("--max-state-age"),
+        dest="max_state_age",
+        help="stop when the newest valid arm state is older than this, s (default: the Bus "
+        "Watchdog minus 20 ms; must be > 2 periods and < the watchdog)",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="with `crane-hil emulate --lockstep` only: step the loop one period per tick as fast "
+        "as replies come, with generous timeouts (deterministic tests; never on a real arm)",
+    )
+    p.add_argument(
         "--start-tolerance-deg",
         type=_positive("--start-tolerance-deg"),
         dest="start_tolerance_deg",
@@ -215,6 +228,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         ("l_index", "control.l_index"),
         ("dummy_stiffness", "plant.dummy_stiffness"),
         ("force_cap", "safety.force_cap"),
+        ("max_state_age", "safety.max_state_age"),
     ):
         value = getattr(args, attr)
         if value is not None:
@@ -233,6 +247,8 @@ def _default_log(backend: str, pattern: str) -> Path:
 
 
 def _build_session(args: argparse.Namespace, cfg: Config) -> tuple[Session, str]:
+    if args.sim and args.lockstep:
+        raise ConfigError("--lockstep applies to --port (with crane-hil emulate --lockstep)")
     if args.sim:
         return sim_session(cfg, realtime=args.realtime), "sim"
     if resolve_strategy(cfg.control.strategy, cfg.control.pattern).detector == "force" and not (
@@ -248,6 +264,7 @@ def _build_session(args: argparse.Namespace, cfg: Config) -> tuple[Session, str]
         ft_port=args.ft_port,
         ft_can=args.ft_can,
         start_tolerance_deg=tolerance if tolerance is not None else DEFAULT_START_TOLERANCE_DEG,
+        lockstep=args.lockstep,
     ), "dynamixel"
 
 
@@ -305,6 +322,7 @@ def run(args: argparse.Namespace) -> int:
         "pattern": cfg.control.pattern,
         "controller": resolve_strategy(cfg.control.strategy, cfg.control.pattern).name,
         "period": cfg.loop.period,
+        "max_state_age_s": session.supervisor_config.max_state_age,
         "config": cfg.to_dict(),
         "started_at": _dt.datetime.now(_dt.UTC).isoformat(),
         "command_line": sys.argv,

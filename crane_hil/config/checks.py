@@ -171,6 +171,15 @@ def _number_or_auto(value: Any) -> Any:
 number_or_auto = Check('must be a number >= 0 (N*s/m) or "auto"', _number_or_auto)
 
 
+def _seconds_or_auto(value: Any) -> Any:
+    if value == "auto" and isinstance(value, str):
+        return value
+    return float(value) if is_number(value) and value > 0 else _REJECT
+
+
+seconds_or_auto = Check('must be a number of seconds > 0 or "auto"', _seconds_or_auto)
+
+
 def show(value: Any) -> str:
     """A value the way TOML writes it, on one line."""
     if isinstance(value, bool):

@@ -48,6 +48,7 @@ from crane_hil.config.checks import (
     number_or_auto,
     per_axis,
     posture_deg,
+    seconds_or_auto,
     vector,
 )
 from crane_hil.control.params import (
@@ -223,16 +224,18 @@ class SafetyConfig:
     workspace_max_m: tuple[float, float, float] = setting(
         (0.60, 0.40, 0.60), vector(3, "m"), "upper corner of that box, m"
     )
-    overrun_streak: int = setting(
-        20, integer_at_least(1), "deadline misses in a row that stop the run (libfranka: 20)"
+    max_state_age: float | str = setting(
+        "auto",
+        seconds_or_auto,
+        "s: the run stops when the newest valid arm state is older (README \"Timing policy\"); "
+        '"auto" = the Bus Watchdog minus 20 ms (80 ms at the default 100 ms); more than 2 periods '
+        "and less than the watchdog",
     )
-    max_tick_lateness_periods: float = setting(
-        10.0, number(0.0, True), "one tick starting this many periods late stops the run"
-    )
-    bus_error_streak: int = setting(
-        1,
-        integer_at_least(1),
-        "failed ticks in a row (after the driver's one retry within the period) that stop the run",
+    max_blind_impulse: float = setting(
+        1.0,
+        number(0.0, True),
+        "N*s: while in contact the state age is also bounded by this / |F| (10 % of L_index; "
+        "17.5 ms at 57 N), so a blind interval adds little impulse",
     )
     sensor_error_streak: int = setting(
         1,

@@ -84,6 +84,7 @@ class MomentumController:
         self.kp = np.array(kp, dtype=float).reshape(6)
         self.kd = np.array(kd, dtype=float).reshape(6)
         self.dt = float(dt)
+        self.derivative_filter_hz = float(derivative_filter_hz)
         self._alpha = (1.0 - np.exp(-2.0 * np.pi * derivative_filter_hz * dt)
                        if derivative_filter_hz > 0 else 1.0)
         self.nullspace_enabled = bool(nullspace_enabled)
@@ -121,15 +122,24 @@ class MomentumController:
 
     def step(self, e: np.ndarray, e_dot: np.ndarray, accel_rsp: np.ndarray, ops: OperationalSpace,
              jacobian: np.ndarray, coriolis: np.ndarray, gravity: np.ndarray, dq: np.ndarray,
-             l_ext_hat: np.ndarray | None, q: np.ndarray | None = None) -> ControllerStep:
+             l_ext_hat: np.ndarray | None, q: np.ndarray | None = None,
+             dt: float | None = None) -> ControllerStep:
         """One tick of [18] and [10].
 
         e, e_dot: x_rsp − x and ẋ_rsp − Jθ̇, (6,). accel_rsp: ẍ_rsp, (6,). ops: ΣM̂ at this posture.
         jacobian (6, 7), coriolis Ĉ (7, 7), gravity ĝ (7,), dq θ̇ (7,) rad/s.
         l_ext_hat: L̂_ext (6,) fed into L_ref (patterns II, III), or None (pattern I).
         q: joint angles (7,), rad; only needed for the null-space stiffness.
+        dt: seconds since the previous tick (default the period); after skipped deadlines v_ref
+        integrates over the real interval and p_ref is differentiated over it, so the torque
+        keeps its size instead of delivering the whole interval's increment in one period.
         """
-        self.v_ref += self.dt * (self.kp * e + self.kd * e_dot + accel_rsp)
+        if dt is None or dt == self.dt:
+            dt, alpha = self.dt, self._alpha
+        else:
+            alpha = (1.0 - np.exp(-2.0 * np.pi * self.derivative_filter_hz * dt)
+                     if self.derivative_filter_hz > 0 else 1.0)
+        self.v_ref += dt * (self.kp * e + self.kd * e_dot + accel_rsp)
         l_ref = ops.mass @ self.v_ref
         p_ref = jacobian.T @ l_ref
         if l_ext_hat is not None:
@@ -149,7 +159,7 @@ class MomentumController:
                 l_ref += self._l_ext_fed
                 p_ref = p_ref + self._p_ext
         if self._p_prev is not None:
-            self._dp += self._alpha * ((p_ref - self._p_prev) / self.dt - self._dp)
+            self._dp += alpha * ((p_ref - self._p_prev) / dt - self._dp)
         self._p_prev = p_ref
         tau = self._dp - coriolis.T @ dq + gravity
         tau_null = self._zeros7

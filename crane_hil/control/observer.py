@@ -94,34 +94,57 @@ class MomentumObserver:
         self.k2 = np.broadcast_to(np.asarray(k2, dtype=float), (6,)).copy()
         self.dt = float(dt)
         self.form = form
-        phi = np.empty((6, 2, 2))
-        gamma = np.empty((6, 2))
-        for axis in range(6):
-            phi[axis], gamma[axis] = zoh(self.k1[axis], self.k2[axis], dt, form)
-        self._p00, self._p01 = phi[:, 0, 0].copy(), phi[:, 0, 1].copy()
-        self._p10, self._p11 = phi[:, 1, 0].copy(), phi[:, 1, 1].copy()
-        self._g0, self._g1 = gamma[:, 0].copy(), gamma[:, 1].copy()
+        self._discrete: dict[float, tuple[np.ndarray, ...]] = {}
+        (self._p00, self._p01, self._p10, self._p11, self._g0,
+         self._g1) = self._coefficients(self.dt)
         self._feedthrough = self.k2 if form == "article" else np.zeros(6)
         self.reset()
+
+    def _coefficients(self, dt: float) -> tuple[np.ndarray, ...]:
+        """(Φ00, Φ01, Φ10, Φ11, Γ0, Γ1), each (6,), of the ZOH discretisation over ``dt``; kept
+        per interval (intervals are whole periods, so a few entries cover every skip)."""
+        found = self._discrete.get(dt)
+        if found is None:
+            phi = np.empty((6, 2, 2))
+            gamma = np.empty((6, 2))
+            for axis in range(6):
+                phi[axis], gamma[axis] = zoh(self.k1[axis], self.k2[axis], dt, self.form)
+            found = (phi[:, 0, 0].copy(), phi[:, 0, 1].copy(), phi[:, 1, 0].copy(),
+                     phi[:, 1, 1].copy(), gamma[:, 0].copy(), gamma[:, 1].copy())
+            if len(self._discrete) < 64:
+                self._discrete[dt] = found
+        return found
 
     def reset(self) -> None:
         """L̂ = 0, ∫(L̃ − L̂) = 0."""
         self._w = np.zeros(6)
         self._l_hat = np.zeros(6)
+        self._held = np.zeros(6)
 
     @property
     def l_hat(self) -> np.ndarray:
-        """The current estimate L̂_ext (a copy), N*s, (6,)."""
+        """The estimate L̂_ext of the last step (a copy), N*s, (6,)."""
         return self._l_hat.copy()
 
-    def step(self, l_tilde: np.ndarray) -> ObserverStep:
-        """Take L̃[k] (6,), return L̂[k] and F̂[k], then advance the state to k + 1 (L̃ held)."""
-        w, l_hat = self._w, self._l_hat
-        f_hat = self.k1 * w - self.k2 * l_hat + self._feedthrough * l_tilde
-        out = ObserverStep(l_hat, f_hat)  # no copy: the state arrays are replaced, never written
-        self._w = self._p00 * w + self._p01 * l_hat + self._g0 * l_tilde
-        self._l_hat = self._p10 * w + self._p11 * l_hat + self._g1 * l_tilde
-        return out
+    def step(self, l_tilde: np.ndarray, dt: float | None = None) -> ObserverStep:
+        """Take L̃[k] (6,) and return L̂[k] and F̂[k].
+
+        dt: seconds since the previous step (default the period). The state is first carried
+        from k − 1 to k by the exact ZOH over that interval with L̃[k − 1] held (the input did
+        stay at L̃[k − 1] until this tick, however long that took), then read out. At a constant
+        period this is the same arithmetic as advancing right after each output.
+        """
+        if dt is None or dt == self.dt:
+            p00, p01, p10, p11, g0, g1 = (self._p00, self._p01, self._p10, self._p11, self._g0,
+                                          self._g1)
+        else:
+            p00, p01, p10, p11, g0, g1 = self._coefficients(float(dt))
+        w, l_hat, held = self._w, self._l_hat, self._held
+        w, l_hat = p00 * w + p01 * l_hat + g0 * held, p10 * w + p11 * l_hat + g1 * held
+        self._w, self._l_hat = w, l_hat
+        self._held = np.asarray(l_tilde, dtype=float)  # the caller's fresh array, never written
+        f_hat = self.k1 * w - self.k2 * l_hat + self._feedthrough * self._held
+        return ObserverStep(l_hat, f_hat)  # no copy: the state arrays are replaced, never written
 
     def frequency_response(self, frequency_hz: np.ndarray | float) -> np.ndarray:
         """Discrete transfer L̂/L̃ at e^{jωdt}, complex, shape (..., 6)."""

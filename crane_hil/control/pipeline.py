@@ -24,6 +24,14 @@ Baselines (``residual-stop``, ``residual-reflex``, ``force-stop``) run pattern I
 contact the command passes through; after, it is the hold (or retreat) command. Its activity is
 reported as ``reshaping_active`` and its command change as ``offset`` (x_cmd − x_rsp), so the
 recording, the summary and the supervisor's retreat bound read it as they read the reshaping.
+
+Skipped ticks (``step(..., dt=)``, dt = the real interval since the previous tick). Every block
+integrates over dt (v_ref, the observer's ZOH, the reshaping offset and filter), and the torque is
+the momentum increment divided by dt. That torque was held for the whole interval that follows, so
+a tick whose interval is longer than the previous one's delivered ΔL_ref[k−1]·dt[k]/dt[k−1], not
+ΔL_ref[k−1]: the difference is kept as the offset between L_ref and the momentum the arm was
+given, and L̃ is taken against that (otherwise the observer would read every skip as a contact).
+The baselines' contact reaction (control/strategies.py) still steps at the nominal period.
 """
 
 from __future__ import annotations
@@ -139,6 +147,9 @@ class SafetyController:
         self._closed = np.zeros(6, dtype=bool)
         self._closed.setflags(write=False)
         self._l_ref_prev = np.zeros(6)
+        self._l_ref_step = np.zeros(6)  # L_ref[k−1] − L_ref[k−2]
+        self._dt_prev = self.dt
+        self._delivered_offset = np.zeros(6)  # delivered momentum − L_ref, from skipped ticks
         self.reaction: ContactReaction | None = None
         if self.strategy.detector is not None and baseline is not None:
             self.reaction = ContactReaction(
@@ -150,6 +161,7 @@ class SafetyController:
         self.torque_limits = (None if torque_limits is None or not config.observer_applied_torque
                               else np.asarray(torque_limits, dtype=float).reshape(7))
         self._undelivered = np.zeros(6)
+        self._undelivered_rate: np.ndarray | None = None  # N*s/s of clamped torque, this tick
 
     def reset(self, terms: RobotTerms, dq: np.ndarray, q: np.ndarray | None = None) -> None:
         """Start a run at the state of ``terms`` with joint velocities dq (rad/s, (7,); at rest: 0).
@@ -161,6 +173,9 @@ class SafetyController:
         ops = operational_space(terms.jacobian, terms.mass, self.mu)
         dx = terms.jacobian @ dq
         self._l_ref_prev = ops.mass @ dx
+        self._l_ref_step = np.zeros(6)
+        self._dt_prev = self.dt
+        self._delivered_offset = np.zeros(6)
         self.controller.reset(dx, posture=q, joint_momentum=terms.jacobian.T @ self._l_ref_prev)
         self.observer.reset()
         self.tangential_hold.reset()
@@ -169,20 +184,31 @@ class SafetyController:
             self.reaction.reset(terms, dq)
         self._l_sensor = np.zeros(3)
         self._undelivered = np.zeros(6)
+        self._undelivered_rate: np.ndarray | None = None  # N*s/s of clamped torque, this tick
 
     def step(self, terms: RobotTerms, dq: np.ndarray, command: TaskCommand,
-             q: np.ndarray | None = None, f_measured: np.ndarray | None = None) -> ControlOutput:
+             q: np.ndarray | None = None, f_measured: np.ndarray | None = None,
+             dt: float | None = None) -> ControlOutput:
         """One control tick from the model terms at the measured state, θ̇ (7,) and the command.
 
         q (rad, (7,)) is only needed with a null-space stiffness > 0. f_measured (3,), N: the
         measured contact force in the base frame (robot on environment), for the force cap; None
-        when no sensor is read.
+        when no sensor is read. dt: s since the previous tick (default the period; see the
+        module docstring for skipped ticks).
         """
+        if dt is None:
+            dt = self.dt
         jacobian = terms.jacobian
         ops = operational_space(jacobian, terms.mass, self.mu)
         dx = jacobian @ dq
-        l_tilde = self._l_ref_prev - self._undelivered - ops.mass @ dx
-        observed = self.observer.step(l_tilde)
+        if dt != self._dt_prev:
+            self._delivered_offset = (self._delivered_offset
+                                      + self._l_ref_step * (dt / self._dt_prev - 1.0))
+        if self._undelivered_rate is not None:  # the clamped torque, held over the interval
+            self._undelivered += self._undelivered_rate * dt
+            self._undelivered_rate = None
+        l_tilde = self._l_ref_prev + self._delivered_offset - self._undelivered - ops.mass @ dx
+        observed = self.observer.step(l_tilde, dt)
 
         x_rsp, rotation_rsp = command.position, command.rotation
         velocity_rsp, accel_rsp = command.velocity, command.acceleration
@@ -196,7 +222,7 @@ class SafetyController:
             if self.reshaper.law == "budget":
                 sensed = f_measured is not None and self._use_sensor_impulse
                 if sensed:
-                    self._l_sensor += self.dt * np.asarray(f_measured, dtype=float)
+                    self._l_sensor += dt * np.asarray(f_measured, dtype=float)
                 judged = predicted_impulse(observed.l_hat, observed.f_hat, self.predict_s,
                                            self._l_sensor if sensed else None,
                                            f_measured if sensed else None)
@@ -204,7 +230,7 @@ class SafetyController:
                     f_gate = observed.f_hat.copy()
                     f_gate[:3] = f_measured
             rs = self.reshaper.step(observed.l_hat, observed.f_hat, ops.inverse, capped,
-                                    command.velocity, judged, f_gate)
+                                    command.velocity, judged, f_gate, dt)
             l_adj, offset, gate, active, f_filtered = (rs.l_adj, rs.offset, rs.gate, rs.any_active,
                                                        rs.f_filtered)
             compensation = rs.compensation
@@ -231,14 +257,16 @@ class SafetyController:
         e_dot = velocity_rsp - dx
         ctrl = self.controller.step(e, e_dot, accel_rsp, ops, jacobian, terms.coriolis,
                                     terms.gravity, dq,
-                                    compensation if self._feed_observer else None, q)
+                                    compensation if self._feed_observer else None, q, dt)
+        self._l_ref_step = ctrl.l_ref - self._l_ref_prev
         self._l_ref_prev = ctrl.l_ref
+        self._dt_prev = dt
         if self.reaction is not None:
             self.reaction.held(ctrl.tau)
         if self.torque_limits is not None:
             excess = ctrl.tau - np.clip(ctrl.tau, -self.torque_limits, self.torque_limits)
             if excess.any():  # task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
-                self._undelivered += self.dt * (ops.mass @ (ops.mass_inv_jt.T @ excess))
+                self._undelivered_rate = ops.mass @ (ops.mass_inv_jt.T @ excess)
         return ControlOutput(
             tau=ctrl.tau, x=terms.position, rotation=terms.rotation, x_cmd=command.position,
             x_rsp=x_rsp, rotation_rsp=rotation_rsp, e=e, dx=dx, L_ref=ctrl.l_ref, L_tilde=l_tilde,

@@ -160,6 +160,7 @@ class MotionReshaper:
         self.l_index = np.broadcast_to(np.asarray(l_index, dtype=float), (6,)).copy()
         self.dt = float(dt)
         self.stop = stop
+        self.force_filter_hz = float(force_filter_hz)
         self._alpha = 1.0 - np.exp(-2.0 * np.pi * force_filter_hz * dt)
         self.hysteresis_n = float(hysteresis_n)
         self.max_speed = float(max_speed)
@@ -181,7 +182,8 @@ class MotionReshaper:
              force_over_cap: np.ndarray | None = None,
              command_velocity: np.ndarray | None = None,
              l_trigger: np.ndarray | None = None,
-             f_gate: np.ndarray | None = None) -> ReshapingStep:
+             f_gate: np.ndarray | None = None,
+             dt: float | None = None) -> ReshapingStep:
         """Advance one tick with L̂_ext (6,), F̂_ext (6,), ΣM̂_inv (6, 6), the axes over the
         force cap (6 bools, optional) and ẋ_cmd (6,, optional: the speed caps then bound the
         reshaped command's own speed, so a retreat during the approach does reverse it).
@@ -189,10 +191,16 @@ class MotionReshaper:
         l_trigger: the impulse [16] compares with L_index (6,), N*s; default L̂_ext. The budget
         law passes the predicted impulse (:func:`predicted_impulse`).
         f_gate: the force the gate filters (6,), N; default F̂_ext. The budget law passes the
-        sensor's force on the translational axes when a sensor is read."""
+        sensor's force on the translational axes when a sensor is read.
+        dt: s since the previous tick (default the period): the filter and the offset integrate
+        over it."""
+        if dt is None or dt == self.dt:
+            dt, alpha = self.dt, self._alpha
+        else:
+            alpha = 1.0 - np.exp(-2.0 * np.pi * self.force_filter_hz * dt)
         over = self._no_cap if force_over_cap is None else np.asarray(force_over_cap, dtype=bool)
         self._capped |= over
-        self._f_filtered += self._alpha * ((f_hat if f_gate is None else f_gate) - self._f_filtered)
+        self._f_filtered += alpha * ((f_hat if f_gate is None else f_gate) - self._f_filtered)
         l_index = np.where(self._capped, 0.0, self.l_index) if _any(self._capped) else self.l_index
         judged = l_hat if l_trigger is None else l_trigger
         excess = excess_momentum(judged, l_index)
@@ -203,7 +211,7 @@ class MotionReshaper:
                           & ((pushing > close) | over))
             self._capped &= self._gate
         if self.law == "budget":
-            return self._budget_step(l_hat, judged, excess, inverse_mass, command_velocity)
+            return self._budget_step(l_hat, judged, excess, inverse_mass, command_velocity, dt)
         active = self._gate & (excess != 0.0)
         if not _any(active):  # the common tick: nothing to reshape, the offset holds
             return ReshapingStep(np.zeros(6), self._offset.copy(), np.zeros(6), np.zeros(6),
@@ -218,13 +226,13 @@ class MotionReshaper:
             if speed > limit:
                 velocity[part] *= limit / speed
                 acceleration[part] = 0.0  # at the cap the retreat moves at constant speed
-        self._offset += self.dt * velocity
+        self._offset += dt * velocity
         return ReshapingStep(l_adj, self._offset.copy(), velocity, acceleration, self._gate.copy(),
                              active, self._f_filtered.copy(), l_hat)
 
     def _budget_step(self, l_hat: np.ndarray, judged: np.ndarray, excess: np.ndarray,
                      inverse_mass: np.ndarray,
-                     command_velocity: np.ndarray | None) -> ReshapingStep:
+                     command_velocity: np.ndarray | None, dt: float) -> ReshapingStep:
         """The budget law (module docstring): latch on the judged impulse, freeze the
         compensation, retreat at the capped speed while the gate is open."""
         self._latched = (self._latched | (excess != 0.0)) & self._gate
@@ -242,7 +250,7 @@ class MotionReshaper:
                 size = _norm(away[part])
                 if size > 0.0:
                     velocity[part] = away[part] * (limit / size)
-            self._offset += self.dt * velocity
+            self._offset += dt * velocity
         return ReshapingStep(np.where(active, excess, 0.0), self._offset.copy(), velocity,
                              np.zeros(6), self._gate.copy(), active.copy(),
                              self._f_filtered.copy(), compensation)

@@ -172,6 +172,10 @@ class DynamixelBusEmulator(PtyServer):
         self._refresh_present(now)
 
     def _after_serving(self) -> None:
+        if self.lockstep and self._run_origin is not None:
+            # in lock-step the plant (and the truth) stands still between Goal Current writes:
+            # one more sample records the motors as the driver left them
+            self._sample_due(self.plant.time)
         self._emit("stop", "emulator stopped", ticks=self.ticks)  # to the truth sink
 
     # -- clocks and physics ------------------------------------------------------------------

@@ -40,7 +40,7 @@ from crane_hil.runtime.stopping import (
     StopReport,
     move_held,
 )
-from crane_hil.runtime.supervisor import Supervisor, TickSnapshot
+from crane_hil.runtime.supervisor import TRANSIENT_BUS_ERRORS, Supervisor, TickSnapshot
 from crane_hil.transport.base import ArmState, WrenchSample
 
 
@@ -95,6 +95,10 @@ class ClampExperiment:
         self._reshaping_reported = False
         self._last_timing: TickTiming | None = None
         self._last_tick = -1
+        self._last_control_tick = -1  # the tick the control blocks last ran
+        self._last_sample_tick = -1  # the tick that read the last force sample
+        self._last_state_at = 0.0  # loop-clock time of the newest valid arm state
+        self._contact_force = 0.0  # N, |F| of the newest sample (or of F̂ without a sensor)
         #: how the run ended; set when run() returns or raises
         self.result: RunResult | None = None
         #: whether closing the bus confirmed goal current 0 and torque off (else the Bus Watchdog
@@ -154,10 +158,13 @@ class ClampExperiment:
                 self._end_state(category)
             finally:
                 self._shutdown()
+            stats = loop.stats.summary()
+            stats["stale_ticks"] = self.supervisor.stale_ticks
+            stats["max_state_age_s"] = self.supervisor.max_state_age
             self.result = RunResult(
                 ticks=loop.stats.ticks,
                 duration=self.duration,
-                loop_stats=loop.stats.summary(),
+                loop_stats=stats,
                 fault=result_fault,
                 reaction=reaction,
                 interrupted=interrupted,
@@ -231,9 +238,13 @@ class ClampExperiment:
         # the first command: what the controller wants at the held pose, written before torque on
         out = self.controller.step(terms, state.dq, self.trajectory.sample(0.0))
         amps, _ = s.arm_profile.torque_to_current(out.tau)
+        enabling = s.clock.now()
         s.bus.start_current_control(amps)  # a held arm: a torque-off window of a few ms
         self.controller.reset(terms, state.dq)
         self._t0 = s.clock.now()
+        self._last_state_at = self._t0
+        # t = 0 is when the last motor's torque came on; the first came on enable_s earlier
+        self._event("torque-on", "torque enabled on every joint", enable_s=self._t0 - enabling)
 
     def _tick(self, tick: int, deadline: float) -> bool:
         s = self.s
@@ -246,7 +257,18 @@ class ClampExperiment:
         error: Exception | None = None
         sensor_error: Exception | None = None
         try:
-            state = s.bus.read_state()
+            # the timing policy: the run stops once the newest valid state is too old, whether
+            # the bus stopped answering or the host froze (before or inside this read)
+            try:
+                state = s.bus.read_state()
+            except TRANSIENT_BUS_ERRORS:
+                self.supervisor.check_state_age(
+                    self._t(), s.clock.now() - self._last_state_at, self._contact_force)
+                raise
+            read_at = s.clock.now()
+            self.supervisor.check_state_age(
+                self._t(), read_at - self._last_state_at, self._contact_force, bus_answers=True)
+            self._last_state_at = read_at
             self.supervisor.check_state(t, state)  # a bad state never reaches the model
             if s.sensor is not None:
                 # read before the control step: the force cap needs it; a late record costs the
@@ -256,13 +278,27 @@ class ClampExperiment:
                 except TransportError as exc:  # timeout, or the sensor's port went away
                     sensor_error = exc
                 if sample is not None:
-                    self.L_meas = self.L_meas + sample.force * self.period
+                    # over the interval since the previous sample (longer after a skip or a miss)
+                    gap = tick - self._last_sample_tick if self._last_sample_tick >= 0 else 1
+                    self.L_meas = self.L_meas + sample.force * (self.period * gap)
+                    self._last_sample_tick = tick
                     self.last_sample = sample
+                    self._contact_force = float(np.linalg.norm(sample.force))
             terms = s.model.terms(state.q, state.dq)
             command = self.trajectory.sample(t)
+            # the real interval since the control blocks last ran (ticks skipped or without state)
+            dt = (self.period * (tick - self._last_control_tick) if self._last_control_tick >= 0
+                  else self.period)
             out = self.controller.step(
-                terms, state.dq, command, f_measured=sample.force if sample is not None else None
+                terms,
+                state.dq,
+                command,
+                f_measured=sample.force if sample is not None else None,
+                dt=dt,
             )
+            self._last_control_tick = tick
+            if s.sensor is None:
+                self._contact_force = float(np.linalg.norm(out.F_hat[:3]))
             amps, saturated = s.arm_profile.torque_to_current(out.tau)
             self.supervisor.check_command(t, state, out, amps, saturated)
             s.bus.write_currents(amps)
@@ -297,7 +333,6 @@ class ClampExperiment:
         if rec is not None:
             rows.put_timing(rec.rows, timing)
             rec.commit(idle_until=timing.deadline + self.period)
-        self.supervisor.observe_timing(timing, timing.deadline - self._t0)
 
     # ---------------------------------------------------------------------------------------------
     def _reaction_ticks(self) -> int:

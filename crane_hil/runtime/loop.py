@@ -2,12 +2,19 @@
 
 The clock is injected. :class:`SimulatedClock` jumps to each deadline at once (simulated time, as
 fast as the machine allows); :class:`MonotonicClock` sleeps to it on the wall clock. Deadlines are
-never recomputed from "now", so the schedule does not drift however long a tick takes; a tick that
-starts late is counted, reported and left to the safety supervisor: the loop itself never skips or
-bursts ticks to catch up.
+never recomputed from "now", so the schedule does not drift however long a tick takes.
 
-Compute time is always measured on the wall clock (``time.perf_counter``), also in simulated time,
-so a simulated run reports whether its ticks would have met a real-time deadline.
+A tick that starts late but before the next deadline runs late. A tick that starts a whole period
+late or more (the previous tick overran, or the host froze the process) does not run the deadlines
+that have passed: the loop skips ahead to the newest one, counts the deadlines it skipped as missed
+ticks and reports them (``TickTiming.missed``, ``LoopStats.missed_ticks``), as ros2_control does
+after an overrun. It never bursts ticks to catch up. The tick function sees the tick index it runs
+as, so ``(tick - previous tick) * period`` is the time the control blocks integrate over.
+
+Overruns are judged on the loop's clock: in simulated time a tick takes no clock time, so a slow
+host never makes a simulated run miss a deadline. Compute time is always measured on the wall clock
+(``time.perf_counter``) and reported; ``compute_overruns`` counts ticks whose wall compute alone
+exceeded a period, i.e. those that would have missed a real-time deadline.
 """
 
 from __future__ import annotations
@@ -26,9 +33,9 @@ from crane_hil.clock import Clock
 class TickTiming:
     """Timing of one tick.
 
-    tick: index k; deadline: t0 + k*period (clock s); lateness_s: start - deadline (>= 0);
-    compute_s: wall seconds the tick's work took; overrun: the work did not finish before the next
-    deadline (on the clock, or on the wall clock in simulated time).
+    tick: index k; deadline: t0 + k*period (clock s); lateness_s: start - deadline (>= 0, less
+    than a period); compute_s: wall seconds the tick's work took; overrun: the work did not finish
+    before the next deadline, on the loop's clock; missed: deadlines skipped just before this tick.
     """
 
     tick: int
@@ -36,6 +43,7 @@ class TickTiming:
     lateness_s: float
     compute_s: float
     overrun: bool
+    missed: int = 0
 
 
 @dataclass
@@ -46,6 +54,9 @@ class LoopStats:
     ticks: int = 0
     overruns: int = 0
     longest_overrun_streak: int = 0
+    missed_ticks: int = 0
+    longest_miss: int = 0
+    compute_overruns: int = 0
     _streak: int = 0
     _compute: list[float] = field(default_factory=list)
     _lateness: list[float] = field(default_factory=list)
@@ -54,6 +65,10 @@ class LoopStats:
         self.ticks += 1
         self._compute.append(timing.compute_s)
         self._lateness.append(timing.lateness_s)
+        self.missed_ticks += timing.missed
+        self.longest_miss = max(self.longest_miss, timing.missed)
+        if timing.compute_s > self.period:
+            self.compute_overruns += 1
         if timing.overrun:
             self.overruns += 1
             self._streak += 1
@@ -74,6 +89,9 @@ class LoopStats:
             "ticks": self.ticks,
             "overruns": self.overruns,
             "longest_overrun_streak": self.longest_overrun_streak,
+            "missed_ticks": self.missed_ticks,
+            "longest_miss": self.longest_miss,
+            "compute_overruns": self.compute_overruns,
             "compute_median_ms": float(np.median(compute) * 1e3),
             "compute_p99_ms": float(np.percentile(compute, 99) * 1e3),
             "compute_max_ms": float(compute.max() * 1e3),
@@ -115,23 +133,31 @@ class FixedRateLoop:
         max_ticks: int | None = None,
         on_timing: Callable[[TickTiming], None] | None = None,
     ) -> LoopStats:
-        """Run until ``step`` returns False or ``max_ticks`` ticks have run."""
+        """Run until ``step`` returns False or the tick index reaches ``max_ticks`` (skipped
+        deadlines count towards it: the run keeps its length in time)."""
         self.t0 = self.clock.now()
         tick = 0
         while max_ticks is None or tick < max_ticks:
             deadline = self.deadline(tick)
             self.clock.sleep_until(deadline)
             started = self.clock.now()
+            missed = int(math.floor((started - deadline) / self.period + 1e-9))
+            if missed > 0:  # whole periods late: run as the newest deadline that has passed
+                if max_ticks is not None and tick + missed >= max_ticks:
+                    self.stats.missed_ticks += max_ticks - tick
+                    break
+                tick += missed
+                deadline = self.deadline(tick)
             wall_start = self.wall_clock()
             keep_running = step(tick, deadline)
             compute = self.wall_clock() - wall_start
-            finished = max(self.clock.now(), started + compute)
             timing = TickTiming(
                 tick=tick,
                 deadline=deadline,
                 lateness_s=max(0.0, started - deadline),
                 compute_s=compute,
-                overrun=finished > deadline + self.period,
+                overrun=self.clock.now() > deadline + self.period,
+                missed=max(missed, 0),
             )
             self.stats.add(timing)
             if on_timing is not None:

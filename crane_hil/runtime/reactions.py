@@ -6,16 +6,17 @@ reaction   what the motors get                                    used when
 ========== ===================================================== =====================================
 hold (2)   gravity compensation + joint velocity damping          the bus works and the arm must stop
                                                                   where it is: joint near a limit, joint
-                                                                  too fast, loop deadline misses, the
-                                                                  reshaped command out of its bounds,
-                                                                  supply voltage or temperature out of
-                                                                  range
+                                                                  too fast, the reshaped command out of
+                                                                  its bounds, supply voltage or
+                                                                  temperature out of range
 release(2) gravity compensation only (the arm can be pushed)      the bus works but the contact cannot
-                                                                  be judged or is too hard: force
+                                                                  be judged or is too hard: a host
+                                                                  freeze past max_state_age, force
                                                                   sensor stale/silent/saturated, goal
                                                                   current saturated for a streak
 torque-off goal current 0, torque off: the arm falls (the Bus    the bus or the model cannot be
-(0)        Watchdog is the last line if even that write is lost)  trusted: bus read/write failures,
+(0)        Watchdog is the last line if even that write is lost)  trusted: no state past max_state_age,
+                                                                  the port gone, a watchdog trip,
                                                                   NaN/inf, motor hardware error
 ========== ===================================================== =====================================
 

@@ -3,6 +3,7 @@ on a bus (``--port``)."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,6 +14,7 @@ from crane_hil.errors import ConfigError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.recording.log import Recorder
+from crane_hil.runtime.timing import DEFAULT_WATCHDOG_S, resolve_max_state_age
 from crane_hil.sim.interface import Plant
 from crane_hil.transport.base import ArmBus, ForceSensor
 from crane_hil.transport.registry import create_arm_bus, create_force_sensor
@@ -55,6 +57,15 @@ class ElapsedClock:
         self.start = self.base.now()
 
 
+def safety_config(cfg: Config, watchdog_s: float = DEFAULT_WATCHDOG_S) -> SafetyConfig:
+    """The [safety] section with ``max_state_age`` resolved to seconds: "auto" derived from the
+    Bus Watchdog ``watchdog_s``, a number validated against it and the period (ConfigError, exit
+    2, naming where the value came from)."""
+    where = cfg.sources.get("safety.max_state_age", "defaults")
+    age = resolve_max_state_age(cfg.safety.max_state_age, cfg.loop.period, watchdog_s, where)
+    return dataclasses.replace(cfg.safety, max_state_age=age)
+
+
 def sim_session(
     cfg: Config, realtime: bool = False, supervisor: SafetyConfig | None = None, faults=None
 ) -> Session:
@@ -87,9 +98,14 @@ def sim_session(
         arm_profile=arm_profile,
         clock=clock,
         sensor=sensor,
-        supervisor_config=supervisor or cfg.safety,
+        supervisor_config=supervisor or safety_config(cfg),
         plant=plant,
     )
+
+
+#: stepped mode (``run --lockstep``): how long one reply may take on the wall clock, s. The
+#: emulator in lock-step answers within a millisecond; this only bounds a reply that never comes.
+STEPPED_REPLY_TIMEOUT_S = 0.1
 
 
 def bus_session(
@@ -101,12 +117,27 @@ def bus_session(
     ft_can: str | None = None,
     supervisor: SafetyConfig | None = None,
     start_tolerance_deg: float = 5.0,
+    lockstep: bool = False,
 ) -> Session:
-    """The Dynamixel driver on ``port`` (a U2D2 or an emulator's pty), optionally a DynPick."""
+    """The Dynamixel driver on ``port`` (a U2D2 or an emulator's pty), optionally a DynPick.
+
+    ``lockstep``: the stepped mode, against ``crane-hil emulate --lockstep`` only. The loop runs
+    on a :class:`SimulatedClock` that steps one period per tick (the emulator's plant steps one
+    period per Goal Current write), every reply may take :data:`STEPPED_REPLY_TIMEOUT_S`, and the
+    DynPick is read in request mode; so a run's outcome does not depend on how the host schedules
+    the two processes. It is for tests: on a real arm time does not wait.
+    """
     if ft_port and ft_can:
         raise ConfigError("give --ft-port or --ft-can, not both")
+    safety = supervisor or safety_config(cfg, watchdog_ms / 1000.0)
     model = RobotModel.from_mjcf(mass_scale=cfg.model.mass_scale)
     arm_profile = load_arm_profile("crane_x7")
+    clock: Clock = SimulatedClock() if lockstep else MonotonicClock()
+    stepped: dict = {}
+    sensor_timeout = 2 * cfg.loop.period
+    if lockstep:
+        stepped = {"clock": clock.now, "timeout_margin_ms": STEPPED_REPLY_TIMEOUT_S * 1e3}
+        sensor_timeout = STEPPED_REPLY_TIMEOUT_S
     bus = create_arm_bus(
         "dynamixel",
         port=port,
@@ -114,21 +145,25 @@ def bus_session(
         profile="crane_x7",
         watchdog_ms=watchdog_ms,
         period=cfg.loop.period,
+        **stepped,
     )
     sensor = None
     if ft_port:
-        sensor = create_force_sensor("dynpick-serial", port=ft_port, timeout=2 * cfg.loop.period)
-    elif ft_can:
         sensor = create_force_sensor(
-            "dynpick-can", channel_spec=ft_can, timeout=2 * cfg.loop.period
+            "dynpick-serial",
+            port=ft_port,
+            timeout=sensor_timeout,
+            mode="request" if lockstep else "pipelined",
         )
+    elif ft_can:
+        sensor = create_force_sensor("dynpick-can", channel_spec=ft_can, timeout=sensor_timeout)
     return Session(
         config=cfg,
         bus=bus,
         model=model,
         arm_profile=arm_profile,
-        clock=MonotonicClock(),
+        clock=clock,
         sensor=sensor,
-        supervisor_config=supervisor or cfg.safety,
+        supervisor_config=safety,
         start_tolerance_rad=np.deg2rad(start_tolerance_deg),
     )

@@ -2,7 +2,10 @@
 
 It watches every tick and decides when the run must stop and with which reaction
 (:mod:`crane_hil.runtime.reactions`: what the motors get, and its IEC 60204-1 stop category).
-Detection is per tick, so every bound is a number of periods. Every threshold is a key of the
+Timing is judged in physical time (:mod:`crane_hil.runtime.timing`): a tick without a fresh arm
+state is tolerated until the newest valid state is older than ``max_state_age`` (in contact, also
+than the blind-impulse bound); the other checks act on the tick that sees them. Every threshold is
+a key of the
 [safety] section (:class:`~crane_hil.config.schema.SafetyConfig`: default, allowed values and
 reason). The states follow ros2_control's lifecycle in spirit:
 initialising -> ready -> running -> faulted (a check tripped) -> stopped.
@@ -22,11 +25,12 @@ import numpy as np
 
 from crane_hil.config.schema import SafetyConfig
 from crane_hil.control.pipeline import ControlOutput
-from crane_hil.errors import SafetyFault, TransportError
+from crane_hil.errors import BusCorruptError, BusTimeoutError, SafetyFault, TransportError
 from crane_hil.profiles.motors import ArmProfile
 from crane_hil.runtime.fault_log import FaultLog
 from crane_hil.runtime.loop import TickTiming
 from crane_hil.runtime.reactions import Reaction
+from crane_hil.runtime.timing import DEFAULT_WATCHDOG_S, resolve_max_state_age, state_age_limit
 from crane_hil.transport.base import ArmState, WrenchSample
 
 if TYPE_CHECKING:
@@ -37,6 +41,10 @@ HOLD, RELEASE, TORQUE_OFF = Reaction.HOLD, Reaction.RELEASE, Reaction.TORQUE_OFF
 #: logical "all"/"any" of a small array: the ufunc reductions that ndarray.all/any reach through a
 #: Python-level wrapper, called directly (a third of the cost; the per-tick checks make ~20)
 _all, _any = np.logical_and.reduce, np.logical_or.reduce
+
+#: read failures a later tick may recover from: the run goes on until the state is too old. Any
+#: other TransportError (the port gone, a watchdog trip, a hardware error) stops at once.
+TRANSIENT_BUS_ERRORS = (BusTimeoutError, BusCorruptError)
 
 
 class State(enum.Enum):
@@ -88,15 +96,18 @@ class Supervisor:
 
     def __post_init__(self) -> None:
         self.fault_log = FaultLog(self.config.history_ticks)
-        self._bus = _Counter()
         self._sensor = _Counter()
         self._saturation = _Counter()
-        self._overruns = _Counter()
+        self.stale_ticks = 0
+        # seconds; the session resolves "auto" against the watchdog it arms (default 100 ms)
+        self.max_state_age = resolve_max_state_age(self.config.max_state_age, self.period,
+                                                   DEFAULT_WATCHDOG_S)
         self._q_low = np.asarray(self.model.q_lower) + math.radians(self.config.joint_limit_margin_deg)
         self._q_high = np.asarray(self.model.q_upper) - math.radians(self.config.joint_limit_margin_deg)
         self._dq_max = np.asarray(self.model.velocity_limit) * self.config.velocity_limit_scale
         self._frozen = _Counter()
         self._last_sample_t: float | None = None
+        self._last_sample: WrenchSample | None = None
         self._box_low = np.asarray(self.config.workspace_min_m, dtype=float)
         self._box_high = np.asarray(self.config.workspace_max_m, dtype=float)
         self._last_raw: tuple[int, ...] | None = None
@@ -145,8 +156,9 @@ class Supervisor:
         if isinstance(snap.error, SafetyFault):
             raise snap.error
         sensor_failed = snap.sensor_error is not None
-        bus_failed = isinstance(snap.error, TransportError)
-        if self._bus.step(bus_failed) >= cfg.bus_error_streak:
+        if isinstance(snap.error, TRANSIENT_BUS_ERRORS):
+            self.stale_ticks += 1  # nothing was written; check_state_age bounds how long
+        elif isinstance(snap.error, TransportError):
             self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
         if (
             snap.saturated is not None
@@ -160,18 +172,20 @@ class Supervisor:
             )
         self._check_sensor(snap, sensor_failed)
 
-    def observe_timing(self, timing: TickTiming, t: float) -> None:
-        """Deadline checks after a tick; ``t`` is the tick's time since the run started, s."""
+    def check_state_age(self, t: float, age: float, force_n: float, bus_answers: bool = False) -> None:
+        """The timing policy's stop: ``age`` (s) is how old the newest valid arm state is, on the
+        loop's clock; ``force_n`` (N) the present contact force (0 without contact). With
+        ``bus_answers`` (a fresh state came in after a blind interval: the host froze) the
+        reaction is a release; while the bus does not answer, torque off."""
         cfg = self.config
-        if self._overruns.step(timing.overrun) >= cfg.overrun_streak:
-            self._trip(t, f"{cfg.overrun_streak} deadline misses in a row", HOLD)
-        if timing.lateness_s > cfg.max_tick_lateness_periods * self.period:
-            self._trip(
-                t,
-                f"a tick started {timing.lateness_s * 1e3:.1f} ms late "
-                f"(limit {cfg.max_tick_lateness_periods:g} periods)",
-                HOLD,
-            )
+        limit = state_age_limit(self.max_state_age, cfg.max_blind_impulse, force_n)
+        if age > limit:
+            why = (f"safety.max_state_age {self.max_state_age * 1e3:.1f} ms"
+                   if limit >= self.max_state_age else
+                   f"{cfg.max_blind_impulse:g} N*s at the present {force_n:.1f} N")
+            self._trip(t, f"newest valid arm state is {age * 1e3:.1f} ms old (limit "
+                          f"{limit * 1e3:.1f} ms: {why}); the Bus Watchdog may have stopped the "
+                          "motors", RELEASE if bus_answers else TORQUE_OFF)
 
     def finish(self) -> None:
         self.state = State.STOPPED
@@ -242,9 +256,14 @@ class Supervisor:
                 self._trip(snap.t, f"force sensor saturated on {', '.join(axes)}", RELEASE)
             # the drivers never return a record twice (a read waits, at most its deadline of
             # two periods, for a newer one); a sample no newer than the last one is stale
-            if self._last_sample_t is not None and sample.t <= self._last_sample_t:
+            # (the same record again, or an older one; two records read at one instant of
+            # simulated time, as after a skipped deadline, are both new)
+            if self._last_sample_t is not None and (
+                sample is self._last_sample or sample.t < self._last_sample_t
+            ):
                 stale = True
             self._last_sample_t = sample.t
+            self._last_sample = sample
             if sample.raw:
                 same = sample.raw == self._last_raw
                 self._last_raw = sample.raw

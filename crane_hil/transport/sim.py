@@ -70,6 +70,8 @@ class SimFaults:
     velocity_spike: (t, joint index, rad/s): that joint reports the velocity from t on.
     stall: (t, seconds): from t on every read takes that long (a stalled host or bus); needs a clock
         with ``advance`` (simulated time).
+    freeze: (t, seconds): the first read at or after t takes that long, once (the host froze the
+        process, as a VM or SIGSTOP does); needs a clock with ``advance``.
     weak_motors: (t, scale): from t on the motors make ``scale`` x the torque asked (brown-out).
     """
 
@@ -84,8 +86,10 @@ class SimFaults:
     encoder_offset: tuple[float, int, float] | None = None
     velocity_spike: tuple[float, int, float] | None = None
     stall: tuple[float, float] | None = None
+    freeze: tuple[float, float] | None = None
     weak_motors: tuple[float, float] | None = None
     _dropped: int = field(default=0, repr=False)
+    _frozen: bool = field(default=False, repr=False)
 
     def drop_next_reads(self, n: int) -> None:
         """From now on, the next ``n`` read attempts get no reply."""
@@ -301,6 +305,11 @@ class SimArmBus(ArmBus):
             )
         if faults.stall is not None and t >= faults.stall[0] and hasattr(self.clock, "advance"):
             self.clock.advance(faults.stall[1])
+            t = self.clock.now()
+        if (faults.freeze is not None and not faults._frozen and t >= faults.freeze[0]
+                and hasattr(self.clock, "advance")):
+            faults._frozen = True
+            self.clock.advance(faults.freeze[1])
             t = self.clock.now()
         plant = self.plant
         with plant.lock:

@@ -584,7 +584,7 @@ class DynamixelArmBus(ArmBus):
                 if err & _ALERT and not hw_error[i]:
                     self._alert_pending = True
         voltage = temperature = self._nan
-        now = time.monotonic()
+        now = t  # the poll schedule runs on the bus's clock (simulated in the stepped mode)
         if self._alert_pending or now >= self._next_poll:
             polled = self._poll(now)
             if polled is not None:
@@ -602,7 +602,7 @@ class DynamixelArmBus(ArmBus):
         )
 
     def _poll(self, now: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """The error-poll transaction due at ``now`` (time.monotonic()); returns (voltage,
+        """The error-poll transaction due at ``now`` (the bus's clock); returns (voltage,
         temperature) when it read them, else None."""
         regs = self._regs
         block = regs.status if self._alert_pending else self._polls[self._poll_index]

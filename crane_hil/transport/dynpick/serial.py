@@ -9,7 +9,10 @@ off the port. Two modes:
 * ``"pipelined"`` (default, the vendor sample's pattern): one ``R`` is always outstanding; each
   ``read()`` takes the reply to the previous request and sends the next ``R``;
 * ``"stream"``: ``S`` starts continuous output at open, ``read()`` returns the newest record,
-  ``E`` stops it at close.
+  ``E`` stops it at close;
+* ``"request"``: each ``read()`` sends ``R`` and waits for its own reply (one record old by the
+  round trip, never by a period). The stepped mode (``crane-hil run --lockstep``) uses it: the record
+  then belongs to the plant state of the tick that asked for it, whatever the host's scheduling.
 
 Unlike every public driver, a read that gets no new complete record within ``timeout`` raises
 :class:`~crane_hil.errors.SensorTimeoutError` naming the port instead of spinning forever.
@@ -28,7 +31,7 @@ from crane_hil.profiles.dynpick import DynPickProfile
 from crane_hil.transport.dynpick.base import DynPickSensor, load_profile
 from crane_hil.transport.dynpick.protocol import RecordParser, parse_sensitivity_reply
 
-MODES = ("pipelined", "stream")
+MODES = ("pipelined", "stream", "request")
 _QUIET = 0.02  # s without a byte that ends a free-text reply (V)
 _READER_POLL = 0.05  # s: the reader thread's read timeout (bounds how long close() waits)
 
@@ -161,7 +164,8 @@ class DynPickSerialSensor(DynPickSensor):
             target=self._reader, name=f"dynpick-reader {self.port}", daemon=True
         )
         self._thread.start()
-        self._write(b"S" if self.mode == "stream" else b"R")
+        if self.mode != "request":
+            self._write(b"S" if self.mode == "stream" else b"R")
 
     def _disconnect(self) -> None:
         """Stop the reader, send ``E`` in stream mode, release the port. Never raises for a port
@@ -202,6 +206,10 @@ class DynPickSerialSensor(DynPickSensor):
     def _next_counts(self, timeout: float) -> tuple[float, tuple[int, ...]]:
         self._require_open()
         deadline = time.monotonic() + timeout
+        if self.mode == "request":
+            with self._cond:
+                self._consumed = self._seq  # a late reply to an earlier request is not this one's
+            self._write(b"R")
         with self._cond:
             while True:
                 if self._error is not None:
