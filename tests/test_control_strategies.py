@@ -87,8 +87,8 @@ def _clamp(strategy: str, duration: float = 4.0) -> tuple[ClampExperiment, dict[
     trace: dict[str, list] = {"t": [], "F": [], "z": [], "z_rsp": [], "active": []}
     step = experiment.controller.step
 
-    def recording_step(terms, dq, command, q=None, f_measured=None):
-        out = step(terms, dq, command, q=q, f_measured=f_measured)
+    def recording_step(terms, dq, command, q=None, f_measured=None, dt=None):
+        out = step(terms, dq, command, q=q, f_measured=f_measured, dt=dt)
         trace["t"].append(session.clock.now())
         trace["F"].append(np.linalg.norm(f_measured) if f_measured is not None else 0.0)
         trace["z"].append(out.x[2])

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from crane_hil.clock import SimulatedClock
-from crane_hil.config.schema import load_config
+from crane_hil.config import load_config
+from crane_hil.config.schema import SafetyConfig
 from crane_hil.errors import ConfigError, SafetyFault
 from crane_hil.runtime.experiment import ClampExperiment
 from crane_hil.runtime.session import sim_session
-from crane_hil.runtime.supervisor import Supervisor, SupervisorConfig
+from crane_hil.runtime.supervisor import Supervisor
 from crane_hil.runtime.timing import resolve_max_state_age, state_age_limit
 from crane_hil.transport.sim import SimFaults
 
@@ -45,15 +46,15 @@ def _run(faults: SimFaults | None = None, clock: SimulatedClock | None = None, *
         session.clock = session.bus.clock = session.sensor.clock = clock
     experiment = ClampExperiment(session, cfg.experiment.duration)
     impulse, forces = [], []
-    original = experiment._record
+    read = session.sensor.read
 
-    def record(snap):
-        original(snap)
-        if snap.sensor is not None:
-            impulse.append(experiment.L_meas[2])
-            forces.append((snap.t, float(np.linalg.norm(snap.sensor.force))))
+    def recording_read():
+        impulse.append(experiment.L_meas[2])  # after the previous tick's integration
+        sample = read()
+        forces.append((session.clock.now(), float(np.linalg.norm(sample.force))))
+        return sample
 
-    experiment._record = record
+    session.sensor.read = recording_read
     experiment.run()
     forces = np.array(forces)
     # |F| over 6-8 s, averaged over 50 records (the sensor's one count of noise is 0.04 N)
@@ -119,12 +120,12 @@ def test_in_contact_the_age_is_bounded_by_the_blind_impulse():
     assert state_age_limit(0.080, 1.0, 57.0) == pytest.approx(1.0 / 57.0)
     assert state_age_limit(0.080, 1.0, 7.5) == 0.080
     assert state_age_limit(0.080, 1.0, 0.0) == 0.080
-    supervisor = Supervisor(SupervisorConfig(max_state_age=0.080, max_blind_impulse=1.0), None,
+    supervisor = Supervisor(SafetyConfig(max_state_age=0.080, max_blind_impulse=1.0), None,
                             PERIOD, _Limits())
     supervisor.check_state_age(1.0, 0.060, 7.5)  # no contact bound at 7.5 N
     with pytest.raises(SafetyFault, match=r"20.0 ms old \(limit 17.5 ms: 1 N\*s at the present 57.0 N"):
         supervisor.check_state_age(1.0, 0.020, 57.0)
-    assert supervisor.reaction == "torque-off"
+    assert supervisor.reaction.value == "torque-off"
 
 
 class _Limits:
