@@ -1,7 +1,13 @@
 """The stops of issue #10 as a user meets them, two processes: ``crane-hil emulate`` and
 ``crane-hil run --port``. After every stop whose bus still works the emulator's ground truth must
 show the arm held: over the 3 s after the driver exited J2 and J4 move less than 2 deg and the
-force on the dummy stays under 1 N; a second run starts against the same emulator."""
+force on the dummy stays under 1 N; a second run starts against the same emulator.
+
+Stepped (``--lockstep`` on both sides) where the test is functional: the outcome does not depend
+on how the host schedules the processes. After the driver has gone the stepped emulator steps its
+plant once per idle period while the servos hold the arm, so the test waits for 3 s of plant time
+in the ground truth. Ctrl-C is wall-clock behaviour: marked ``realtime``, like the other signal
+tests."""
 
 from __future__ import annotations
 
@@ -10,6 +16,7 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 from test_e2e_emulator import Emulator, _run_args, _start_run, _wait_for_ticks
 
 from crane_hil.recording.log import read_log
@@ -39,20 +46,37 @@ def _exit_time(truth) -> float:
     return trips[0]["data"]["last_instruction_t"]
 
 
+def _wait_for_truth(path, seconds: float, timeout: float = 120.0) -> None:
+    """Wait until the (growing, flushed every 100 ms) ground truth reaches ``seconds`` of plant
+    time after the driver exited."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        time.sleep(1.0)
+        truth = read_log(path)
+        states = truth.messages("/joint_state")
+        trips = [e for e in truth.messages("/events") if e["kind"] == "watchdog"]
+        if trips and states and states[-1]["t"] >= _exit_time(truth) + seconds + 0.1:
+            return
+    raise AssertionError(f"the ground truth did not reach {seconds} s after the driver's exit")
+
+
 def _assert_held(state) -> None:
     assert state["torque_enabled"] == [True] * 7 and state["operating_mode"] == [5] * 7
 
 
 def test_completed_run_leaves_the_arm_held_and_a_second_run_starts(tmp_path):
     truth_path = tmp_path / "truth.mcap"
-    emu = Emulator("--log", str(truth_path))
+    emu = Emulator("--lockstep", "--log", str(truth_path))
     try:
         first = subprocess.run(
-            _run_args(emu, tmp_path / "run1.mcap"), capture_output=True, text=True, timeout=120
+            _run_args(emu, tmp_path / "run1.mcap", "--lockstep"),
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
-        time.sleep(AFTER_S + 0.3)
+        _wait_for_truth(truth_path, AFTER_S)
         second = subprocess.run(
-            _run_args(emu, tmp_path / "run2.mcap", "--duration", "3"),
+            _run_args(emu, tmp_path / "run2.mcap", "--duration", "3", "--lockstep"),
             capture_output=True,
             text=True,
             timeout=120,
@@ -68,6 +92,7 @@ def test_completed_run_leaves_the_arm_held_and_a_second_run_starts(tmp_path):
     _assert_held(truth.messages("/joint_state")[-1])
 
 
+@pytest.mark.realtime
 def test_ctrl_c_at_4_5_s_exits_130_and_the_arm_stays_held(tmp_path):
     truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
     emu = Emulator("--log", str(truth_path))
@@ -90,12 +115,15 @@ def test_ctrl_c_at_4_5_s_exits_130_and_the_arm_stays_held(tmp_path):
 
 def test_force_sensor_silent_at_3_s_exits_3_and_the_arm_is_held_off_the_dummy(tmp_path):
     truth_path = tmp_path / "truth.mcap"
-    emu = Emulator("--log", str(truth_path), "--fault", "ft-silent:at=3.0")
+    emu = Emulator("--lockstep", "--log", str(truth_path), "--fault", "ft-silent:at=3.0")
     try:
         run = subprocess.run(
-            _run_args(emu, tmp_path / "run.mcap"), capture_output=True, text=True, timeout=120
+            _run_args(emu, tmp_path / "run.mcap", "--lockstep"),
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
-        time.sleep(AFTER_S + 0.3)
+        _wait_for_truth(truth_path, AFTER_S)
     finally:
         emu.stop()
     assert run.returncode == 3, run.stderr
