@@ -145,6 +145,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--max-state-age",
         type=_positive("--max-state-age"),
+        metavar="S",
         dest="max_state_age",
         help="stop when the newest valid arm state is older than this, s (default: the Bus "
         "Watchdog minus 20 ms; must be > 2 periods and < the watchdog)",
@@ -152,8 +153,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--lockstep",
         action="store_true",
-        help="with `crane-hil emulate --lockstep` only: step the loop one period per tick as fast "
-        "as replies come, with generous timeouts (deterministic tests; never on a real arm)",
+        help="arm only, with crane-hil emulate --lockstep: step the loop one period per tick as "
+        "fast as replies come, with generous timeouts (deterministic tests; never on a real arm; "
+        "default: off)",
     )
     p.add_argument(
         "--start-tolerance-deg",
