@@ -169,7 +169,8 @@ def test_pattern_ii_press_is_steady(runs):
     q = np.deg2rad([0.0, -20.0, 0.0, -90.0, 0.0, -70.0, 0.0])
     count_x = np.max(np.abs(model.terms(q, np.zeros(7)).jacobian[0])) * 2 * np.pi / 4096
     c, s = runs["II"]["csv"], runs["II"]["summary"]
-    tail = last(c, 2.0)
+    control = np.isfinite(c["e_x"])  # rows of the controlled stop after the run have no /task
+    tail = control & (c["t"] >= c["t"][control][-1] - 2.0)
     assert np.ptp(c["e_x"][tail]) <= 3 * count_x
     assert np.std(c["F_meas_x"][tail]) < 1.2
     assert s["e_band_x"] == pytest.approx(np.ptp(c["e_x"][tail]), abs=1e-6)

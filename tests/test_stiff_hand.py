@@ -62,7 +62,8 @@ def test_stiff_hand_is_released_within_the_limit(tmp_path, speed, duration):
     assert crane_hil("export", str(log), "--csv", str(csv_path), cwd=tmp_path, speed=speed).returncode == 0
     c = read_csv(csv_path)
     assert np.nanmax(np.abs(c["L_meas_z"])) <= 11.0  # 1.1 L_index
-    tail = c["t"] >= c["t"][-1] - 2.0
+    control = np.isfinite(c["e_x"])  # rows of the controlled stop after the run have no /task
+    tail = control & (c["t"] >= c["t"][control][-1] - 2.0)
     force = np.sqrt(c["F_meas_x"] ** 2 + c["F_meas_y"] ** 2 + c["F_meas_z"] ** 2)
     assert np.nanmean(force[tail]) < 0.2  # released (the sensor's noise is ~0.05 N a count)
     x_rsp = c["x_rsp_z"][tail]
