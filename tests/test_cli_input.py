@@ -104,3 +104,17 @@ def test_start_posture_error_prints_plain_numbers():
     message = str(caught.value)
     assert "np." not in message and "float64" not in message
     assert "J4" in message and "(0, -20, 0, -90, 0, -70, 0) deg" in message
+
+
+def test_a_reader_that_goes_away_ends_the_command_without_a_traceback():
+    # crane-hil bench --list | head -0: the reading end is closed before the command prints a
+    # byte, so its first write finds no reader, whatever the scheduling
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "crane_hil", "bench", "--list"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141  # 128 + SIGPIPE, as `yes | head -1` ends
+    assert "Traceback" not in err and "BrokenPipeError" not in err
