@@ -415,8 +415,8 @@ class ClampExperiment:
                     None,
                     sample,
                 )
-                if s.recorder is not None:
-                    s.recorder.commit()
+                if s.recorder is not None:  # the writer may work until the next reaction tick
+                    s.recorder.commit(idle_until=start + (k + 2) * self.period)
                 self.reaction_ticks = k + 1
         except TransportError as exc:  # the bus stopped answering: the hand-over may still work
             self._event("fault", f"reaction {reaction} cut short: {exc}")
