@@ -29,7 +29,10 @@ def test_scan_lists_the_emulated_arm_and_emulate_exits_130_on_ctrl_c():
         emu.send_signal(signal.SIGINT)
         out, err = emu.communicate(timeout=20)
     assert emu.returncode == 130, err               # Ctrl-C, as the README lists it
-    assert out == ""                                # exactly one JSON line was printed
+    # one more JSON line when it stops: its reply latency (the scan's pings and reads)
+    stopped = json.loads(out)
+    assert stopped["stopped"] is True and stopped["replies"] > 0
+    assert stopped["reply_latency_us"]["max"] >= stopped["reply_latency_us"]["p50"] > 0
 
 
 def test_scan_bad_port_is_one_line_exit_1():

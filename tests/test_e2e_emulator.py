@@ -45,12 +45,17 @@ class Emulator:
         self.paths = json.loads(_readline(self.proc, timeout=60.0))
 
     def stop(self) -> str:
-        """SIGINT; returns stderr; the emulator must exit 130 with nothing more on stdout."""
+        """SIGINT; returns stderr; the emulator must exit 130 with one more stdout line, its
+        reply latency (kept in ``self.latency``)."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         out, err = self.proc.communicate(timeout=30)
         assert self.proc.returncode == 130, err
-        assert out == ""
+        (line,) = out.splitlines()
+        stopped = json.loads(line)
+        assert stopped["stopped"] is True and stopped["replies"] >= 0
+        self.latency = stopped["reply_latency_us"]
+        assert set(self.latency) == {"p50", "p99", "max"}
         return err
 
     def kill(self) -> None:
@@ -110,6 +115,7 @@ def test_pattern_iii_end_to_end_against_the_ground_truth(tmp_path):
     finally:
         emu.stop()
     assert run.returncode == 0, run.stderr
+    assert 0.0 < emu.latency["p50"] <= emu.latency["p99"] <= emu.latency["max"]
     truth, driver = read_log(truth_path), read_log(run_path)
     assert not truth.truncated and truth.meta["backend"] == "emulator-truth"
     assert truth.meta["period"] == PERIOD

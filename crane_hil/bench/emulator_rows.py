@@ -92,7 +92,7 @@ EMULATOR_CASES: tuple[FaultCase, ...] = (
         "emu-ft-silent",
         "DynPick stops answering",
         "release",
-        2 * PERIOD,
+        MAX_STATE_AGE_S + 2 * PERIOD,
         backend="emulator",
         emulator_faults=(f"ft-silent:at={T}",),
     ),

@@ -94,7 +94,7 @@ SIM_CASES: tuple[FaultCase, ...] = (
         "sensor-silent",
         "force sensor stops answering",
         "release",
-        2 * PERIOD,
+        MAX_STATE_AGE_S + 2 * PERIOD,
         sim_faults={"sensor_silent_from": T},
     ),
     FaultCase(

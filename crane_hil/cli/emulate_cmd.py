@@ -1,8 +1,9 @@
 """``crane-hil emulate``: the CRANE-X7's seven Dynamixel motors (and the DynPick) on ptys.
 
-One process owns the MuJoCo plant (arm + impactor + dummy). It prints exactly one JSON line on
-stdout, ``{"arm": "/dev/pts/N", "ft": "/dev/pts/M"}``, then serves until SIGINT (exit 130) or
-SIGTERM (exit 143), as ``crane-hil run`` does.
+One process owns the MuJoCo plant (arm + impactor + dummy). It prints one JSON line on stdout,
+``{"arm": "/dev/pts/N", "ft": "/dev/pts/M"}``, then serves until SIGINT (exit 130) or SIGTERM
+(exit 143), as ``crane-hil run`` does; when it stops it prints a second JSON line with its reply
+latency, ``{"stopped": true, "replies": N, "reply_latency_us": {"p50": .., "p99": .., "max": ..}}``.
 The arm rests at the start posture until the first torque enable; that moment is t = 0 of the run
 clock, which ``--fault ... at=T`` and the ground-truth log (``--log PATH``) use.
 Faults: ``--fault SPEC`` (repeatable), forms: drop:id=3,at=2.5,count=5 | corrupt:id=4,at=1.0 |
@@ -134,6 +135,9 @@ def run(args: argparse.Namespace) -> int:
                 return 1
     finally:
         arm.stop()
+        latency = arm.reply_latency()
+        print(json.dumps({"stopped": True, "replies": latency.pop("n"), "reply_latency_us": latency}),
+              flush=True)
         if ft is not None:
             ft.stop()
         if truth is not None:

@@ -237,13 +237,6 @@ class SafetyConfig:
         "N*s: while in contact the state age is also bounded by this / |F| (10 % of L_index; "
         "17.5 ms at 57 N), so a blind interval adds little impulse",
     )
-    sensor_error_streak: int = setting(
-        1,
-        integer_at_least(1),
-        "failed/stale force-sensor reads in a row that stop the run (a read "
-        "waits two periods, so one miss already means data older than two "
-        "periods)",
-    )
     sensor_frozen_ticks: int = setting(
         25,
         integer_at_least(1),

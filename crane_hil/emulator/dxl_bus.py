@@ -6,6 +6,14 @@ Protocol 2.0 from one thread: Ping (unicast and broadcast), Read, Write, Reboot,
 Sync Read, Sync Write, Bulk Read, Fast Bulk Read, Bulk Write. Register semantics live in
 :class:`~crane_hil.emulator.dxl_motor.DxlMotor`.
 
+Answers first: against wall time a read (Ping, Read, Sync/Bulk Read) is answered from the present
+values the motors have, and the physics catches up after the reply has gone out; between packets
+the thread wakes at every physics step that falls due, so those values are never more than one
+physics step (1 ms) old and no reply waits for physics or for the ground-truth log (which is
+written by a thread of its own). Writes catch the physics up first, so a new goal current acts
+from the instant it arrived. Reply latency (packet read to status written) is measured;
+:meth:`DynamixelBusEmulator.reply_latency` gives p50/p99/max, reported with the ``stop`` event.
+
 Physics: each motor's effective goal current times the joint's torque constant (the arm profile's
 Kt) is the plant's joint torque, held until it changes (0 with torque off). The plant is advanced
 either against wall time (default: before every packet is handled and every ``period`` while idle,
@@ -41,6 +49,7 @@ start, and events (start, faults, watchdog trips, stop) are reported with their 
 
 from __future__ import annotations
 
+import array
 import collections
 import errno
 import os
@@ -148,6 +157,8 @@ class DynamixelBusEmulator(PtyServer):
         self._bus_free_at = 0.0
         self._torques = np.zeros(self.arm.n_joints)
         self.error: BaseException | None = None
+        self._latency = array.array("d")  # s from a request's arrival to its reply written
+        self._arrived = 0.0
 
     # -- lifecycle (start/stop: PtyServer) -------------------------------------------------
 
@@ -176,7 +187,18 @@ class DynamixelBusEmulator(PtyServer):
             # in lock-step the plant (and the truth) stands still between Goal Current writes:
             # one more sample records the motors as the driver left them
             self._sample_due(self.plant.time)
-        self._emit("stop", "emulator stopped", ticks=self.ticks)  # to the truth sink
+        self._emit("stop", "emulator stopped", ticks=self.ticks,  # to the truth sink
+                   reply_latency_us=self.reply_latency())
+
+    def reply_latency(self) -> dict[str, float | int]:
+        """Reply latency so far, µs (p50, p99, max) over ``n`` replies: from the moment the
+        request's bytes were read to its status packet written."""
+        if not self._latency:
+            return {"n": 0, "p50": 0.0, "p99": 0.0, "max": 0.0}
+        values = np.frombuffer(self._latency, dtype=float) * 1e6
+        p50, p99 = np.percentile(values, [50, 99])
+        return {"n": int(values.size), "p50": round(float(p50), 1), "p99": round(float(p99), 1),
+                "max": round(float(values.max()), 1)}
 
     # -- clocks and physics ------------------------------------------------------------------
     def now(self) -> float:
@@ -344,9 +366,18 @@ class DynamixelBusEmulator(PtyServer):
                    ids=new, last_instruction_t=last_instruction - origin,
                    silent_s=now - last_instruction)
 
+    def _physics_due_in(self, now: float) -> float:
+        """Seconds until the next physics step falls due on the wall clock (inf in lock-step or
+        while the plant is held before the run)."""
+        if self.lockstep or self._run_origin is None:
+            return float("inf")
+        ahead = self.plant.time + self.plant.timestep - self._truth_t0
+        return max(0.0, ahead - (now - self._run_origin))
+
     def _watchdog_wake(self, now: float) -> float:
-        """Seconds until the earliest armed watchdog would trip (``period`` if none is sooner)."""
-        wait = self.period
+        """Seconds until the earliest armed watchdog would trip or the next physics step falls
+        due (``period`` if none is sooner)."""
+        wait = min(self.period, self._physics_due_in(now))
         for motor in self.motors.values():
             timeout = motor.watchdog_timeout_s
             if timeout is not None:
@@ -467,11 +498,22 @@ class DynamixelBusEmulator(PtyServer):
         self._check_watchdogs(self._last_instruction_at, now)
         self._update_torques()
 
+    def _watchdog_due(self, now: float) -> bool:
+        """An armed Bus Watchdog has expired since the last instruction (not yet handled)."""
+        for motor in self._joint_motors:
+            timeout = motor.watchdog_timeout_s
+            if timeout is not None and self._last_instruction_at + timeout + WATCHDOG_MARGIN_S <= now:
+                return True
+        return False
+
     def _handle(self, packet: p2.Packet, arrived: float) -> None:
         self.stats["packets"] += 1
         if not packet.crc_ok:
             return  # a device ignores a packet with a bad CRC (choice; see facts sec. 2.4)
-        now = self._catch_up()
+        self._arrived = arrived
+        answer_first = (packet.instruction in _READS and not self.lockstep
+                        and not self._watchdog_due(self.now()))
+        now = self.now() if answer_first else self._catch_up()
         self._apply_timed_faults(now)
         if self._disconnected:
             return
@@ -500,6 +542,8 @@ class DynamixelBusEmulator(PtyServer):
             return
         handler(inst, dxl_id, params, broadcast, now)
         self._update_torques()
+        if answer_first:
+            self._catch_up()  # the reply is out: now the physics
 
     def _refresh_if_present(self, address: int, length: int, now: float) -> None:
         low, high = self._present_area
@@ -662,6 +706,14 @@ class DynamixelBusEmulator(PtyServer):
                 continue
             view = view[n:]
         self.stats["replies"] += 1
+        self._latency.append(time.monotonic() - self._arrived)
+        if len(self._latency) > 4_000_000:  # about an hour at 1 kHz: keep the newest half
+            del self._latency[:2_000_000]
+
+
+#: instructions that only read: answered before the physics catches up
+_READS = frozenset((p2.PING, p2.READ, p2.SYNC_READ, p2.FAST_SYNC_READ, p2.BULK_READ,
+                    p2.FAST_BULK_READ))
 
 
 def _drive(joint):

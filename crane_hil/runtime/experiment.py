@@ -160,6 +160,7 @@ class ClampExperiment:
                 self._shutdown()
             stats = loop.stats.summary()
             stats["stale_ticks"] = self.supervisor.stale_ticks
+            stats["stale_sensor_ticks"] = self.supervisor.stale_samples
             stats["max_state_age_s"] = self.supervisor.max_state_age
             self.result = RunResult(
                 ticks=loop.stats.ticks,

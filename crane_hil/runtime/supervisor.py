@@ -96,7 +96,9 @@ class Supervisor:
 
     def __post_init__(self) -> None:
         self.fault_log = FaultLog(self.config.history_ticks)
-        self._sensor = _Counter()
+        self._sensor_ok_t: float | None = None  # tick time of the newest good force record
+        self._sensor_force = 0.0  # N, its |F|
+        self.stale_samples = 0
         self._saturation = _Counter()
         self.stale_ticks = 0
         # seconds; the session resolves "auto" against the watchdog it arms (default 100 ms)
@@ -274,13 +276,21 @@ class Supervisor:
                         "records in a row",
                         RELEASE,
                     )
-        if self._sensor.step(failed or stale) >= cfg.sensor_error_streak:
-            why = (
-                snap.sensor_error
-                if failed
-                else "no new record since the previous tick"
-            )
-            self._trip(snap.t, f"force sensor stale or silent: {why}", RELEASE)
+        # the timing policy for the force too: a late or missing record is ridden out (the force
+        # cap falls back to F̂) until the newest good one is older than the state-age limit
+        if sample is not None and not (failed or stale):
+            self._sensor_ok_t = snap.t
+            self._sensor_force = float(np.sqrt(sample.force @ sample.force))
+            return
+        self.stale_samples += 1
+        if self._sensor_ok_t is None:
+            self._sensor_ok_t = snap.t - self.period  # the tare's records came just before
+        age = snap.t - self._sensor_ok_t
+        limit = state_age_limit(self.max_state_age, cfg.max_blind_impulse, self._sensor_force)
+        if age > limit + 1e-9:
+            why = snap.sensor_error if failed else "no new record since the previous tick"
+            self._trip(snap.t, f"force sensor stale or silent for {age * 1e3:.1f} ms (limit "
+                               f"{limit * 1e3:.1f} ms): {why}", RELEASE)
 
     def _trip(self, t: float, message: str, reaction: Reaction) -> None:
         if self.state is State.FAULTED:

@@ -26,7 +26,9 @@ dynamixel-sdk 4.1.0 quirks handled here (facts/dynamixel-x-series.md sec. 0, 3):
 * GroupSyncRead discards error bytes and returns unsigned values: the group read is done with the
   packet handler's ``syncReadTx`` / ``readRx`` / ``rxPacket`` so each motor's error byte is kept,
   and the 10 bytes are decoded as int16/int32/int32;
-* a failed read is retried at most once, and only if another attempt fits in the period; after a
+* a failed read is retried while another attempt fits in the period (at most
+  :data:`MAX_READ_ATTEMPTS`, as ROBOTIS's MAX_COMM_RETRIES); a tick whose reads all failed is left
+  to the timing policy (crane_hil.runtime.timing: the run goes on until the state is too old); after a
   failed ``read_state`` ``write_currents`` raises :class:`StaleStateError` until a read succeeds.
 
 End of a run: :meth:`DynamixelArmBus.hold_position` hands the arm to the servos' current-based
@@ -76,6 +78,8 @@ log = logging.getLogger(__name__)
 TRANSPORT_FAILURES = (serial.SerialException, OSError, termios.error)
 _ALERT = 0x80
 _STUFFED = b"\xff\xff\xfd\xfd"
+#: attempts of one state read within a tick (ROBOTIS's dynamixel_hardware_interface: 5)
+MAX_READ_ATTEMPTS = 5
 SDK_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
              1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
@@ -567,7 +571,7 @@ class DynamixelArmBus(ArmBus):
                 break
             elapsed_ms = (time.perf_counter() - t_start) * 1000.0
             retry_ms = self._port.timeout_ms((11 + self._state.length) * len(self._ids))
-            if attempts >= 2 or elapsed_ms + retry_ms > self.period * 1000.0:
+            if attempts >= MAX_READ_ATTEMPTS or elapsed_ms + retry_ms > self.period * 1000.0:
                 self._stale = True
                 self.stats["read_failures"] += 1
                 raise _comm_error(self.port_name, f"{'fast ' if self._fast else ''}sync read "
