@@ -252,6 +252,67 @@ def test_emulator_killed_the_driver_stops_naming_the_port(tmp_path):
     assert exited - killed < 10.0
 
 
+def _freeze(run: subprocess.Popen, seconds: float) -> float:
+    """SIGSTOP the driver for ``seconds`` (as a VM or the OS freezes a process), then SIGCONT;
+    returns the time.monotonic() it ran again."""
+    run.send_signal(signal.SIGSTOP)
+    time.sleep(seconds)
+    run.send_signal(signal.SIGCONT)
+    return time.monotonic()
+
+
+@pytest.mark.realtime
+def test_a_20_ms_freeze_of_the_driver_is_ridden_out(tmp_path):
+    """20 ms frozen in the press (a quarter of max_state_age): the run completes and releases;
+    the deadlines it slept through are reported as missed ticks."""
+    truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
+    summary_path = tmp_path / "run.json"
+    emu = Emulator("--log", str(truth_path))
+    try:
+        run = _start_run(emu, run_path, "--summary", str(summary_path))
+        _wait_for_ticks(run, run_path)
+        time.sleep(3.5)                                   # into the press (contact at ~2.6 s)
+        _freeze(run, 0.020)
+        _, err = run.communicate(timeout=120)
+    finally:
+        emu.stop()
+    assert run.returncode == 0, err
+    loop = json.loads(summary_path.read_text())["loop"]
+    assert loop["missed_ticks"] >= 5 and loop["longest_miss"] >= 5
+    truth = read_log(truth_path)
+    t, impulse = _series(truth, "/sensor", "L")
+    _, force = _series(truth, "/sensor", "F")
+    t_end = read_log(run_path).messages("/joint_state")[-1]["t"]
+    in_run = t <= t_end
+    assert np.max(np.abs(impulse[in_run, 2])) <= 11.0
+    assert np.max(np.linalg.norm(force[in_run & (t >= 6.0)], axis=1)) < 0.2
+
+
+@pytest.mark.realtime
+def test_a_400_ms_freeze_of_the_driver_is_a_safety_stop(tmp_path):
+    """400 ms frozen (longer than max_state_age and the 100 ms Bus Watchdog): once it runs again
+    the driver sees its newest state is too old and stops (exit 3) within 2 s, never commanding
+    on; the motors end without output."""
+    truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
+    emu = Emulator("--log", str(truth_path))
+    try:
+        run = _start_run(emu, run_path, "--duration", "4")
+        _wait_for_ticks(run, run_path)
+        resumed = _freeze(run, 0.400)
+        _, err = run.communicate(timeout=60)
+        exited = time.monotonic()
+    finally:
+        emu.stop()
+    assert run.returncode == 3, err
+    assert "newest valid arm state is" in err and "ms old" in err
+    assert exited - resumed < 2.0
+    fault = _events(read_log(run_path), "fault")[0]
+    age_ms = float(fault["message"].split("state is ")[1].split(" ms")[0])
+    assert age_ms >= 400.0
+    last = read_log(truth_path).messages("/joint_state")[-1]
+    assert last["current"] == [0.0] * 7
+
+
 def test_fault_times_count_from_the_run_start(tmp_path):
     """``--fault voltage:v=9.0,at=1.0``: the driver sees 9 V about 1 s into its own run, however
     long the emulator had been waiting before (the supervisor stops it, torque off)."""

@@ -120,8 +120,7 @@ def test_in_contact_the_age_is_bounded_by_the_blind_impulse():
     assert state_age_limit(0.080, 1.0, 57.0) == pytest.approx(1.0 / 57.0)
     assert state_age_limit(0.080, 1.0, 7.5) == 0.080
     assert state_age_limit(0.080, 1.0, 0.0) == 0.080
-    supervisor = Supervisor(SafetyConfig(max_state_age=0.080, max_blind_impulse=1.0), None,
-                            PERIOD, _Limits())
+    supervisor = Supervisor(SafetyConfig(max_state_age=0.080, max_blind_impulse=1.0), None, PERIOD, _Limits())
     supervisor.check_state_age(1.0, 0.060, 7.5)  # no contact bound at 7.5 N
     with pytest.raises(SafetyFault, match=r"20.0 ms old \(limit 17.5 ms: 1 N\*s at the present 57.0 N"):
         supervisor.check_state_age(1.0, 0.020, 57.0)
@@ -156,8 +155,14 @@ def test_max_state_age_default_is_below_the_watchdog_and_validated():
 def test_a_bad_max_state_age_or_key_exits_2_with_one_line(args, env, message, tmp_path):
     import os
 
-    done = subprocess.run(CLI + ["run", "--sim", "--duration", "0.1", *args], capture_output=True,
-                          text=True, timeout=120, cwd=tmp_path, env={**os.environ, **env})
+    done = subprocess.run(
+        CLI + ["run", "--sim", "--duration", "0.1", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        env={**os.environ, **env},
+    )
     assert done.returncode == 2, done.stderr
     assert message in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1

@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "crane_hil.cli.export_cmd",
     "crane_hil.cli.plot_cmd",
     "crane_hil.cli.bench_cmd",
+    "crane_hil.cli.doctor_cmd",
     "crane_hil.cli.sweep_cmd",
 )
 

@@ -18,6 +18,7 @@ from crane_hil.config import Config, load_config
 from crane_hil.control.strategies import STRATEGIES, resolve_strategy
 from crane_hil.errors import ConfigError, SafetyFault
 from crane_hil.runtime.experiment import ClampExperiment
+from crane_hil.runtime.realtime import enter_realtime, leave_realtime, loop_clock
 from crane_hil.runtime.session import Session, bus_session, sim_session
 
 
@@ -149,6 +150,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         dest="max_state_age",
         help="stop when the newest valid arm state is older than this, s (default: the Bus "
         "Watchdog minus 20 ms; must be > 2 periods and < the watchdog)",
+    )
+    p.add_argument(
+        "--no-rt",
+        action="store_true",
+        dest="no_rt",
+        help="--port: skip the real-time hygiene (SCHED_FIFO, CPU affinity, mlockall, GC off)",
     )
     p.add_argument(
         "--lockstep",
@@ -342,15 +349,25 @@ def run(args: argparse.Namespace) -> int:
         with Recorder(log_path, meta=meta, sinks=(live,) if live else ()) as recorder:
             session.recorder = recorder
             experiment = ClampExperiment(session, cfg.experiment.duration)
+            rt = None
             try:
                 gc.freeze()  # start-up heap out of full GC passes (10-30 ms stalls at 2 ms)
                 restart = getattr(session.clock, "restart", None)  # --sim --realtime: t = 0 now
                 if restart is not None:
                     restart()
+                if backend == "dynamixel" and not args.lockstep:  # the loop runs on the wall clock
+                    rt = enter_realtime(enabled=not args.no_rt)
+                    for line in rt.lines():
+                        print(f"crane-hil run: {line}", file=sys.stderr)
+                    session.clock = loop_clock(rt)
+                    recorder.event(0.0, "realtime", "real-time hygiene", **rt.as_dict())
                 experiment.run()
             except SafetyFault as fault:
                 print(f"crane-hil run: safety stop: {fault}", file=sys.stderr)
                 exit_code = 3
+            finally:
+                if rt is not None:
+                    leave_realtime(rt)
     except KeyboardInterrupt:
         print(
             f"crane-hil run: interrupted (Ctrl-C): {_motor_state(experiment)}; recording "

@@ -42,8 +42,9 @@ def default_max_state_age(watchdog_s: float) -> float:
     return watchdog - WATCHDOG_UNIT_S
 
 
-def resolve_max_state_age(value: float | str, period: float, watchdog_s: float,
-                          where: str = "defaults") -> float:
+def resolve_max_state_age(
+    value: float | str, period: float, watchdog_s: float, where: str = "defaults"
+) -> float:
     """``safety.max_state_age`` in s: ``"auto"`` or a number, validated to be more than two
     periods and less than the Bus Watchdog time (when the watchdog is on). ConfigError (one
     line naming ``where`` the value came from) otherwise."""
@@ -51,10 +52,12 @@ def resolve_max_state_age(value: float | str, period: float, watchdog_s: float,
     low = 2.0 * period
     high = watchdog_s if watchdog_s > 0 else math.inf
     if not (math.isfinite(age) and low < age < high):
-        allowed = (f"more than 2 periods ({low:g} s) and less than the Bus Watchdog "
-                   f"({watchdog_s:g} s)" if watchdog_s > 0 else f"more than 2 periods ({low:g} s)")
-        raise ConfigError(f"{where}: safety.max_state_age = {value!r} s: must be {allowed}, "
-                          'or "auto"')
+        allowed = (
+            f"more than 2 periods ({low:g} s) and less than the Bus Watchdog ({watchdog_s:g} s)"
+            if watchdog_s > 0
+            else f"more than 2 periods ({low:g} s)"
+        )
+        raise ConfigError(f'{where}: safety.max_state_age = {value!r} s: must be {allowed}, or "auto"')
     return age
 
 
@@ -65,8 +68,7 @@ def state_age_limit(max_state_age: float, max_blind_impulse: float, force_n: flo
     return max_state_age
 
 
-def blind_figures(max_state_age: float, force_n: float,
-                  speed: float = APPROACH_SPEED) -> dict[str, float]:
+def blind_figures(max_state_age: float, force_n: float, speed: float = APPROACH_SPEED) -> dict[str, float]:
     """What the arm can do blind for ``max_state_age`` s: distance at ``speed`` (m) and impulse at
     ``force_n`` (N*s)."""
     return {"distance_m": speed * max_state_age, "impulse_Ns": force_n * max_state_age}
