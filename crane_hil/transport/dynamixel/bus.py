@@ -27,7 +27,7 @@ dynamixel-sdk 4.1.0 quirks handled here (facts/dynamixel-x-series.md sec. 0, 3):
   packet handler's ``syncReadTx`` / ``readRx`` / ``rxPacket`` so each motor's error byte is kept,
   and the 10 bytes are decoded as int16/int32/int32;
 * a failed read is retried while another attempt fits in the period (at most
-  :data:`MAX_READ_ATTEMPTS`, as ROBOTIS's MAX_COMM_RETRIES); a tick whose reads all failed is left
+  :data:`MAX_READ_ATTEMPTS`); a tick whose reads all failed is left
   to the timing policy (crane_hil.runtime.timing: the run goes on until the state is too old); after a
   failed ``read_state`` ``write_currents`` raises :class:`StaleStateError` until a read succeeds.
 
@@ -78,8 +78,9 @@ log = logging.getLogger(__name__)
 TRANSPORT_FAILURES = (serial.SerialException, OSError, termios.error)
 _ALERT = 0x80
 _STUFFED = b"\xff\xff\xfd\xfd"
-#: attempts of one state read within a tick (ROBOTIS's dynamixel_hardware_interface: 5)
-MAX_READ_ATTEMPTS = 5
+#: attempts of one state read within a tick; on a real port one attempt already fills most of a 2 ms
+#: period, so the second fits only after an early failure (a bad CRC)
+MAX_READ_ATTEMPTS = 2
 SDK_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
              1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
