@@ -101,7 +101,7 @@ SIM_CASES: tuple[FaultCase, ...] = (
         "sensor-frozen",
         "force sensor delivers no new record",
         "release",
-        3 * PERIOD,
+        26 * PERIOD,  # the frozen rule (25 identical records) acts before the age limit (80 ms)
         sim_faults={"sensor_frozen_from": T},
     ),
     FaultCase(
