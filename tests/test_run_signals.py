@@ -34,7 +34,12 @@ def test_signal_stops_the_run_and_keeps_the_recording(sig, code, tmp_path):
     kinds = [e["kind"] for e in recording.topics["/events"]]
     assert kinds[-1] == "stop" and "interrupted by signal" in [e["message"] for e in
                                                                 recording.topics["/events"]]
-    # nothing recorded before the signal is lost: every tick up to the last one is there
+    # nothing recorded before the signal is lost: every tick that ran up to the last one is there
+    # (the loop skips deadlines that passed, so tick numbers may jump; each tick that ran has its
+    # /loop timing and its /joint_state row)
     assert ticks[-1]["t"] > 0.1
-    assert len(ticks) == ticks[-1]["tick"] + 1
+    ran = [m["tick"] for m in recording.topics["/loop"]]
+    numbers = [m["tick"] for m in ticks]
+    assert numbers == sorted(set(numbers))
+    assert set(ran) <= set(numbers) and numbers[: len(ran)] == ran
     assert time.monotonic() - sent < 30

@@ -6,9 +6,10 @@ written beside the loop:
 
 * in simulated time (no writer thread) in batches, whenever :data:`BATCH_ROWS` rows are waiting
   or ``flush_interval`` of wall time has passed;
-* on hardware (:meth:`Recorder.start_writer`) by a writer thread that drains the rows while the
-  loop sleeps: the loop says until when it is idle (``commit(idle_until=...)``, the next deadline
-  minus a guard) and the writer stops before that, so it never holds the interpreter when the
+* on hardware (:meth:`Recorder.start_writer`) by a writer thread (SCHED_OTHER, whatever the
+  loop's scheduling) that drains the rows while the loop sleeps: the loop says until when it is
+  idle (``commit(idle_until=...)``, the next deadline minus a guard) and the writer stops before
+  that, so it never holds the interpreter when the
   loop wakes (and the interpreter's switch interval is 0.2 ms meanwhile, so it would let go
   within that). If the rows wait more than half a flush interval for idle time, the writer
   drains anyway: durability comes first.
@@ -326,6 +327,12 @@ class Recorder:
     def _writer_loop(self) -> None:
         rows, wake = self.rows, self._wake
         patience = self.flush_interval / 2
+        # a thread inherits its creator's scheduling: under the loop's SCHED_FIFO (and CPU pin)
+        # the writer would compete with the loop as its equal; as SCHED_OTHER on the loop's CPU
+        # the kernel gives it that CPU only while the loop sleeps
+        if hasattr(os, "sched_setscheduler"):
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         try:
             while True:
                 wake.wait(self.flush_interval / 4)
