@@ -11,8 +11,12 @@ from test_dxl_plant import DecoupledPlant
 
 from crane_hil.emulator.dxl_bus import DynamixelBusEmulator, Fault, parse_fault
 from crane_hil.errors import ConfigError
+from crane_hil.transport.dynamixel.bus import BoundedPortHandler
 
 IDS = (2, 3, 4, 5, 6, 7, 8)
+#: the SDK's own reply margin (2 x LATENCY_TIMER + 2 ms); BoundedPortHandler waits for it in
+#: select instead of spinning, so the emulator thread in this process gets the interpreter
+SDK_MARGIN_MS = 34.0
 OK = sdk.COMM_SUCCESS
 
 
@@ -24,7 +28,7 @@ def emu_factory():
         plant = options.pop("plant", None) or DecoupledPlant()
         emulator = DynamixelBusEmulator(plant, **options)
         path = emulator.start()
-        port = sdk.PortHandler(path)
+        port = BoundedPortHandler(path, margin_ms=SDK_MARGIN_MS)
         assert port.openPort() and port.setBaudRate(3_000_000)
         made.append((emulator, port))
         return emulator, port, sdk.PacketHandler(2.0)
@@ -331,7 +335,7 @@ def test_client_closing_its_port_does_not_kill_the_emulator(emu):
     emulator, port, ph = emu
     port.closePort()
     time.sleep(0.02)
-    again = sdk.PortHandler(emulator.path)
+    again = BoundedPortHandler(emulator.path, margin_ms=SDK_MARGIN_MS)
     assert again.openPort()
     assert ph.ping(again, 2)[1] == OK
     again.closePort()
