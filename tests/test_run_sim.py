@@ -73,7 +73,10 @@ def runs(tmp_path_factory) -> dict[str, dict]:
 
 
 def last(c: dict[str, np.ndarray], seconds: float) -> np.ndarray:
-    return c["t"] >= c["t"][-1] - seconds
+    """The last ``seconds`` of the experiment: up to its last controller tick (the controlled
+    stop's back-off rows after it have no task columns)."""
+    end = c["t"][np.isfinite(c["e_x"])][-1]
+    return (c["t"] >= end - seconds) & (c["t"] <= end)
 
 
 def test_default_run_leaves_a_log_a_summary_and_nothing_else(tmp_path):

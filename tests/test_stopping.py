@@ -125,3 +125,21 @@ def test_a_second_run_takes_over_the_held_arm_and_moves_it_to_the_start_first():
     second.run()  # no StartPostureError: the servos carried it there, then current mode
     assert second.result.fault is None and second.result.ticks > 0
     assert session.bus.operating_mode == 5  # and it ended held again
+
+
+def test_when_the_host_cannot_back_off_in_time_the_servos_do(monkeypatch):
+    """Replies too late for the host's own back-off (a loaded host): the arm is handed over where
+    it is and the servos' position control backs it off the contact."""
+    from crane_hil.errors import BusTimeoutError
+    from crane_hil.runtime.stopping import ControlledStop
+
+    def late(self, direction):
+        raise BusTimeoutError("sim: no status packet (test)")
+
+    monkeypatch.setattr(ControlledStop, "back_off", late)
+    session, experiment, fault = _run("I", 3.5)  # still pressing the dummy at the end
+    assert fault is None
+    report = experiment.result.stop
+    assert report.end_state == "held" and report.backoff_m > 0.015
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0

@@ -109,7 +109,7 @@ def hold_for(
 class ControlledStop:
     """Category-2 stop of a bus that still works: back off from the contact, then hold.
 
-    record(t, state, tau, amps): called for every tick of the back-off (the run's recorder).
+    record(state, tau, amps): called for every tick of the back-off (the run's recorder).
     """
 
     def __init__(
@@ -133,20 +133,42 @@ class ControlledStop:
         (the caller then cuts the power: category 0)."""
         moved = 0.0
         force = None if contact_force is None else np.asarray(contact_force, dtype=float)[:3]
+        servo_backoff = None
         if (
             force is not None
             and np.all(np.isfinite(force))
             and self.cfg.backoff_m > 0
             and np.linalg.norm(force) > self.cfg.contact_force_n
         ):
-            # held where it is beats falling onto the contact: a failed back-off still hands over
-            with contextlib.suppress(TransportError):
-                moved = self.back_off(-force / np.linalg.norm(force))
+            direction = -force / np.linalg.norm(force)
+            try:
+                moved = self.back_off(direction)
+            except TransportError:
+                # replies too late for the host's own back-off (a loaded host): hand over where
+                # it is, then let the servos back off (they need no host timing)
+                servo_backoff = direction
         state = read_state(self.bus)
         self._check(state)
         self.bus.hold_position(hold_for(self.model, self.profile, self.cfg, state.q))
         switch = getattr(getattr(self.bus, "modes", None), "last_switch_s", None)
+        if servo_backoff is not None:
+            moved = self._servo_back_off(state.q, servo_backoff)
         return StopReport(CATEGORY_2, "held", backoff_m=moved, switch_s=switch)
+
+    def _servo_back_off(self, q: np.ndarray, direction: np.ndarray) -> float:
+        """The back-off by the servos' own position control (the arm already held): the goal
+        moves to the backed-off posture at the back-off speed. A failure leaves it held where it
+        is. Returns how far the tool moved, m."""
+        model, cfg = self.model, self.cfg
+        x0 = model.fk(q)[0]
+        dq = np.linalg.pinv(model.jacobian(q)) @ np.concatenate([cfg.backoff_m * direction, np.zeros(3)])
+        speed = float(np.max(np.abs(dq))) / (cfg.backoff_m / cfg.backoff_speed)
+        with contextlib.suppress(TransportError, SafetyFault):
+            reached = move_held(
+                self.bus, model, self.profile, self.clock, cfg, q + dq, max(speed, 1e-3), poll_s=self.period
+            )
+            return float(np.linalg.norm(model.fk(reached)[0] - x0))
+        return 0.0
 
     def back_off(self, direction: np.ndarray) -> float:
         """Move the tool ``backoff_m`` along the unit vector ``direction`` (orientation kept) at

@@ -31,6 +31,8 @@ HOLD_MODE = CURRENT_BASED_POSITION_MODE
 #: largest step between the present posture and a hold's goal without a profile velocity, rad
 #: (droop compensation adds up to a few degrees)
 MAX_STEP_RAD = np.deg2rad(10.0)
+#: attempts of a set-up Sync Read (mode, torque, goals) before it fails
+READ_ATTEMPTS = 3
 
 
 class ModeSwitcher:
@@ -70,7 +72,10 @@ class ModeSwitcher:
 
         bus = self.bus
         reg = self.register(name)
-        comm, rows = bus._sync_read(reg.address, reg.size, fast=False)
+        for _ in range(READ_ATTEMPTS):  # set-up reads: a late reply is worth one more try
+            comm, rows = bus._sync_read(reg.address, reg.size, fast=False)
+            if comm == sdk.COMM_SUCCESS:
+                break
         if comm != sdk.COMM_SUCCESS:
             raise bus._comm_failure(f"sync read of {name}", comm)
         return [reg.to_signed(int.from_bytes(bytes(data), "little")) for data, _ in rows]
