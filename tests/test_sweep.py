@@ -20,12 +20,12 @@ from crane_hil.sweep.grid import Cell, build_cells, parse_controllers, parse_gri
 COLUMNS = ["controller", "plant.dummy_stiffness", "seed", "outcome", *FIGURES, "wall_s", "cell"]
 
 
-# simulated time never stops on the wall clock (issue #9): a loaded host needs no relaxed config
-HOST_CONFIG = "[safety]\n"
+# the file under the grid: a short hold, so that a 1 s cell reaches the dummy (at ~0.96 s)
+SHORT_HOLD = "[experiment]\nhold_s = 0.6\n"
 
 
 def sweep(*args, cwd, env=None, timeout=300):
-    (Path(cwd) / "host.toml").write_text(HOST_CONFIG)
+    (Path(cwd) / "short.toml").write_text(SHORT_HOLD)
     return subprocess.run(
         [sys.executable, "-m", "crane_hil", "sweep", *args],
         capture_output=True,
@@ -196,7 +196,7 @@ TINY = [
     "--workers",
     "2",
     "--config",
-    "host.toml",
+    "short.toml",
 ]
 
 
@@ -215,7 +215,8 @@ def test_pool_sweep_writes_rows_maps_and_summary(pool_sweep):
     assert list(rows[0]) == COLUMNS and len(rows) == 2
     assert sorted(r["plant.dummy_stiffness"] for r in rows) == ["0.7", "75"]
     assert all(r["outcome"] == "completed" and float(r["wall_s"]) > 0 for r in rows), rows
-    assert all(float(r["max_L_meas_z"]) >= 0 for r in rows)
+    # the file under the grid applies: with its short hold both cells touch the dummy within 1 s
+    assert all(float(r["peak_F_z"]) > 0.5 for r in rows), rows
     for metric in FIGURES:
         assert (out / f"map_{metric}.png").stat().st_size > 0
     assert "| plant.dummy_stiffness | article |" in (out / "summary.md").read_text()
@@ -283,9 +284,9 @@ def test_a_signal_keeps_every_finished_row(tmp_path, signum, code):
         "--out",
         str(out),
         "--config",
-        "host.toml",
+        "short.toml",
     ]
-    (tmp_path / "host.toml").write_text(HOST_CONFIG)
+    (tmp_path / "short.toml").write_text(SHORT_HOLD)
     proc = subprocess.Popen(args, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.csv"
     deadline = time.monotonic() + 240
