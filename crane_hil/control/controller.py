@@ -101,6 +101,8 @@ class MomentumController:
             raise ValueError("compensation_torque_limits needs external_momentum='joint-impulse'")
         self._zeros7 = np.zeros(7)
         self._zeros7.setflags(write=False)
+        self._room = np.empty(7)  # scratch of _compensation_share
+        self._bound = np.empty(7)
         self.reset(np.zeros(6))
 
     def reset(self, task_velocity: np.ndarray, posture: np.ndarray | None = None,
@@ -140,6 +142,7 @@ class MomentumController:
             alpha = (1.0 - np.exp(-2.0 * np.pi * self.derivative_filter_hz * dt)
                      if self.derivative_filter_hz > 0 else 1.0)
         self.v_ref += dt * (self.kp * e + self.kd * e_dot + accel_rsp)
+        coriolis_torque = coriolis.T @ dq  # Ĉᵀθ̇, once per tick (the share needs it too)
         l_ref = ops.mass @ self.v_ref
         p_ref = jacobian.T @ l_ref
         if l_ext_hat is not None:
@@ -151,8 +154,8 @@ class MomentumController:
                 dp_comp = jacobian.T @ delta
                 share = 1.0
                 if self.compensation_torque_limits is not None and self._p_prev is not None:
-                    share = self._compensation_share(p_ref + self._p_ext, dp_comp, coriolis, gravity,
-                                                     dq)
+                    share = self._compensation_share(p_ref + self._p_ext, dp_comp,
+                                                     coriolis_torque, gravity)
                 self._p_ext += share * dp_comp
                 self._l_ext_prev = np.array(l_ext_hat, dtype=float)
                 self._l_ext_fed = self._l_ext_fed + share * delta  # the cut part is dropped
@@ -161,26 +164,29 @@ class MomentumController:
         if self._p_prev is not None:
             self._dp += alpha * ((p_ref - self._p_prev) / dt - self._dp)
         self._p_prev = p_ref
-        tau = self._dp - coriolis.T @ dq + gravity
+        tau = self._dp - coriolis_torque + gravity
         tau_null = self._zeros7
         if self.nullspace_enabled:
             tau_null = self._nullspace_torque(ops, jacobian, dq, q)
             tau += tau_null
         return ControllerStep(tau, l_ref, self.v_ref.copy(), tau_null)
 
-    def _compensation_share(self, p_base: np.ndarray, dp_comp: np.ndarray, coriolis: np.ndarray,
-                            gravity: np.ndarray, dq: np.ndarray) -> float:
+    def _compensation_share(self, p_base: np.ndarray, dp_comp: np.ndarray,
+                            coriolis_torque: np.ndarray, gravity: np.ndarray) -> float:
         """The largest s in [0, 1] such that the torque with s times this tick's compensation
         increment stays within ``compensation_torque_limits`` on every joint (0 if the torque
-        without it is already beyond a limit in the increment's direction)."""
+        without it is already beyond a limit in the increment's direction). coriolis_torque: Ĉᵀθ̇."""
         rest = (self._dp + self._alpha * ((p_base - self._p_prev) / self.dt - self._dp)
-                - coriolis.T @ dq + gravity)
+                - coriolis_torque + gravity)
         push = self._alpha * dp_comp / self.dt
-        limits = self.compensation_torque_limits
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(push > 0.0, (limits - rest) / push,
-                            np.where(push < 0.0, (-limits - rest) / push, np.inf))
-        return float(np.clip(np.min(room), 0.0, 1.0))
+        # room per joint: (±limit − rest)/push toward the limit push points at, inf where push is
+        # 0 (or NaN); into preallocated buffers, without np.errstate (a third of the cost)
+        room, bound = self._room, self._bound
+        np.copysign(self.compensation_torque_limits, push, out=bound)
+        np.subtract(bound, rest, out=bound)
+        room.fill(np.inf)
+        np.divide(bound, push, out=room, where=np.abs(push) > 0.0)
+        return min(max(float(room.min()), 0.0), 1.0)
 
     def _nullspace_torque(self, ops: OperationalSpace, jacobian: np.ndarray, dq: np.ndarray,
                           q: np.ndarray | None) -> np.ndarray:
