@@ -264,7 +264,9 @@ class SafetyController:
         if self.reaction is not None:
             self.reaction.held(ctrl.tau)
         if self.torque_limits is not None:
-            excess = ctrl.tau - np.clip(ctrl.tau, -self.torque_limits, self.torque_limits)
+            # np.minimum(np.maximum()) is np.clip without its wrapper's cost
+            excess = ctrl.tau - np.minimum(np.maximum(ctrl.tau, -self.torque_limits),
+                                           self.torque_limits)
             if excess.any():  # task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
                 self._undelivered_rate = ops.mass @ (ops.mass_inv_jt.T @ excess)
         return ControlOutput(

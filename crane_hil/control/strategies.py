@@ -42,6 +42,8 @@ from __future__ import annotations
 __all__ = ["PATTERN_STRATEGY", "STRATEGIES", "ContactReaction", "Strategy", "resolve_strategy"]
 
 
+import math
+
 import numpy as np
 
 from crane_hil.control.params import PATTERN_STRATEGY, STRATEGIES, Strategy, resolve_strategy
@@ -125,10 +127,11 @@ class ContactReaction:
 
     def _tripped(self, r: np.ndarray, f_measured: np.ndarray | None) -> bool:
         if self.strategy.detector == "residual":
-            return bool(np.max(np.abs(r)) > self.residual_threshold)
+            return bool(np.abs(r).max() > self.residual_threshold)
         if f_measured is None:
             return False
-        return bool(np.linalg.norm(f_measured) > self.force_threshold)
+        f = np.asarray(f_measured, dtype=float)  # |F| as np.linalg.norm's sqrt(F.F), unwrapped
+        return math.sqrt(f @ f) > self.force_threshold
 
     @staticmethod
     def _away_from_contact(terms: RobotTerms, r: np.ndarray, command: TaskCommand) -> np.ndarray:

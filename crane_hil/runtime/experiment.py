@@ -17,6 +17,7 @@ guarantees *how*.
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -284,7 +285,8 @@ class ClampExperiment:
                     self.L_meas = self.L_meas + sample.force * (self.period * gap)
                     self._last_sample_tick = tick
                     self.last_sample = sample
-                    self._present_force = float(np.linalg.norm(sample.force))
+                    force = sample.force  # |F| as np.linalg.norm's sqrt(F.F), without its wrapper
+                    self._present_force = math.sqrt(force @ force)
             terms = s.model.terms(state.q, state.dq)
             command = self.trajectory.sample(t)
             # the real interval since the control blocks last ran (ticks skipped or without state)
@@ -299,7 +301,8 @@ class ClampExperiment:
             )
             self._last_control_tick = tick
             if s.sensor is None:
-                self._present_force = float(np.linalg.norm(out.F_hat[:3]))
+                f_hat = out.F_hat[:3]
+                self._present_force = math.sqrt(f_hat @ f_hat)
             amps, saturated = s.arm_profile.torque_to_current(out.tau)
             self.supervisor.check_command(t, state, out, amps, saturated)
             s.bus.write_currents(amps)
