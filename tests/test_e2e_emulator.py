@@ -291,8 +291,8 @@ def test_a_20_ms_freeze_of_the_driver_is_ridden_out(tmp_path):
 @pytest.mark.realtime
 def test_a_400_ms_freeze_of_the_driver_is_a_safety_stop(tmp_path):
     """400 ms frozen (longer than max_state_age and the 100 ms Bus Watchdog): once it runs again
-    the driver sees its newest state is too old and stops (exit 3) within 2 s, never commanding
-    on; the motors end without output."""
+    the driver sees the watchdog trip or that its newest state is too old and stops (exit 3)
+    within 2 s, never commanding on; the motors end without output."""
     truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
     emu = Emulator("--log", str(truth_path))
     try:
@@ -304,11 +304,16 @@ def test_a_400_ms_freeze_of_the_driver_is_a_safety_stop(tmp_path):
     finally:
         emu.stop()
     assert run.returncode == 3, err
-    assert "newest valid arm state is" in err and "ms old" in err
     assert exited - resumed < 2.0
+    # the first read after the freeze notices it: the motors report the watchdog trip (the
+    # error poll is due), or the state is too old
     fault = _events(read_log(run_path), "fault")[0]
-    age_ms = float(fault["message"].split("state is ")[1].split(" ms")[0])
-    assert age_ms >= 400.0
+    if "Bus Watchdog tripped" in fault["message"]:
+        assert "Bus Watchdog tripped" in err
+    else:
+        assert "newest valid arm state is" in err
+        age_ms = float(fault["message"].split("state is ")[1].split(" ms")[0])
+        assert age_ms >= 400.0
     last = read_log(truth_path).messages("/joint_state")[-1]
     assert last["current"] == [0.0] * 7
 

@@ -76,6 +76,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="inject a fault (repeatable), e.g. drop:id=3,at=2.5,count=5; "
                              "at = s since the first torque enable (default: none)")
     parser.add_argument("--no-ft", action="store_true", help="do not start the force sensor")
+    parser.add_argument("--no-rt", action="store_true", dest="no_rt",
+                        help="serve at normal priority (default: SCHED_FIFO below the driver's, on "
+                             "the first CPU, when it can be had)")
     parser.add_argument("--log", metavar="PATH",
                         help="record the ground truth (plant and motors) to this MCAP file "
                              "(default: not recorded)")
@@ -115,6 +118,8 @@ def run(args: argparse.Namespace) -> int:
     stopped_by: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: (stopped_by.append(signum), stop.set()))
+    if not (args.no_rt or args.lockstep):
+        _serve_at_device_priority()
     paths = {"arm": arm.start()}
     try:
         if not args.no_ft:
@@ -149,6 +154,24 @@ def run(args: argparse.Namespace) -> int:
         return 1
     # stopped by a signal, as the shell reports it: 128 + the signal's number
     return 128 + stopped_by[0] if stopped_by else 0
+
+
+def _serve_at_device_priority() -> None:
+    """Real motors answer whatever the host does; an emulator sharing a loaded host with other
+    processes should not be the first to stall. Its serving threads (started after this) inherit
+    SCHED_FIFO just below the driver's and run on the first CPU, away from the driver's (the
+    last). They block in select between packets; nothing in them spins. Best-effort: one line on
+    stderr says what was obtained."""
+    import os
+
+    from crane_hil.runtime.realtime import FIFO_PRIORITY, set_fifo_priority
+
+    why = set_fifo_priority(FIFO_PRIORITY - 5)
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if why is None and len(cpus) > 1:
+        os.sched_setaffinity(0, {cpus[0]})
+    got = f"SCHED_FIFO {FIFO_PRIORITY - 5} on CPU {cpus[0]}" if why is None and cpus else f"normal ({why})"
+    print(f"crane-hil emulate: serving at {got}", file=sys.stderr)
 
 
 def _sensor_fault(ft, fault) -> None:
