@@ -160,6 +160,7 @@ class SafetyController:
         # motors can deliver (a clamped goal current is momentum the arm never received)
         self.torque_limits = (None if torque_limits is None or not config.observer_applied_torque
                               else np.asarray(torque_limits, dtype=float).reshape(7))
+        self._torque_lows = None if self.torque_limits is None else -self.torque_limits
         self._undelivered = np.zeros(6)
         self._undelivered_rate: np.ndarray | None = None  # N*s/s of clamped torque, this tick
 
@@ -265,7 +266,7 @@ class SafetyController:
             self.reaction.held(ctrl.tau)
         if self.torque_limits is not None:
             # np.minimum(np.maximum()) is np.clip without its wrapper's cost
-            excess = ctrl.tau - np.minimum(np.maximum(ctrl.tau, -self.torque_limits),
+            excess = ctrl.tau - np.minimum(np.maximum(ctrl.tau, self._torque_lows),
                                            self.torque_limits)
             if excess.any():  # task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
                 self._undelivered_rate = ops.mass @ (ops.mass_inv_jt.T @ excess)

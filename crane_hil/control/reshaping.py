@@ -237,9 +237,10 @@ class MotionReshaper:
         compensation, retreat at the capped speed while the gate is open."""
         self._latched = (self._latched | (excess != 0.0)) & self._gate
         active = self._latched
-        self._compensation_cap = np.where(active, np.minimum(self._compensation_cap, np.abs(l_hat)),
-                                          self._compensation_cap)
-        compensation = np.sign(l_hat) * np.minimum(np.abs(l_hat), self._compensation_cap)
+        size = np.abs(l_hat)
+        # the cap falls to |L̂| on the latched axes, in place (the array is this reshaper's own)
+        np.minimum(self._compensation_cap, size, out=self._compensation_cap, where=active)
+        compensation = np.sign(l_hat) * np.minimum(size, self._compensation_cap)
         velocity = np.zeros(6)
         if active.any():
             away = inverse_mass @ np.where(active, np.sign(judged), 0.0)
