@@ -252,3 +252,22 @@ def test_guard_maps_only_transport_errors(emulator):
             bus._guard(fails(TypeError("a bug")))
         assert bus._port.is_using is False  # the SDK's busy flag is cleared either way
         bus.read_state()  # and the port still works
+
+
+def test_short_status_packet_is_a_corrupt_reply_not_a_crash(emulator):
+    """A Sync Read status packet with fewer data bytes than asked for (a garbled length that
+    still passed its CRC) is a failed read the timing policy can retry, not a struct.error."""
+    with DynamixelArmBus(emulator.path, fast_sync_read=False, **LOOSE) as bus:
+        real = bus._ph.readRx
+
+        def short(port, dxl_id, length):
+            data, comm, error = real(port, dxl_id, length)
+            return data[:-1], comm, error
+
+        bus._ph.readRx = short
+        try:
+            comm, rows = bus._sync_read(bus._state.address, bus._state.length, False)
+        finally:
+            bus._ph.readRx = real
+        assert rows is None and comm != 0
+        bus.read_state()  # the next read is whole again

@@ -29,9 +29,15 @@ MAX_LIMIT_S = 0.080 - 2 * PERIOD
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "doctor", help="check whether this host holds a 2 ms loop", description=__doc__.splitlines()[0]
+        "doctor",
+        help="check whether this host holds a 2 ms loop",
+        description="Will a 2 ms control loop hold on this host, and what to change if not. "
+        "Measures how late a loop wakes for 2 ms deadlines (p50, p99, p99.9, worst), at normal "
+        "priority and with SCHED_FIFO when it can be had; with --port it also checks the serial "
+        "adapter's USB latency timer. The verdict follows the timing policy: fit when p99 is at "
+        "most 1 ms and the worst lateness stays below safety.max_state_age less two periods.",
     )
-    p.add_argument("--port", help="also check this serial adapter's USB latency timer")
+    p.add_argument("--port", help="also check this serial adapter's USB latency timer (default: none)")
     p.add_argument(
         "--seconds",
         type=float,

@@ -350,18 +350,21 @@ def run(args: argparse.Namespace) -> int:
             session.recorder = recorder
             experiment = ClampExperiment(session, cfg.experiment.duration)
             rt = None
+
+            def on_open() -> None:  # the devices answer: the loop may now take the CPU
+                nonlocal rt
+                rt = enter_realtime(enabled=not args.no_rt)
+                print(f"crane-hil run: {rt.line()}", file=sys.stderr)
+                session.clock = loop_clock(rt)
+                recorder.event(0.0, "realtime", "real-time hygiene", **rt.as_dict())
+
             try:
                 gc.freeze()  # start-up heap out of full GC passes (10-30 ms stalls at 2 ms)
                 restart = getattr(session.clock, "restart", None)  # --sim --realtime: t = 0 now
                 if restart is not None:
                     restart()
-                if backend == "dynamixel" and not args.lockstep:  # the loop runs on the wall clock
-                    rt = enter_realtime(enabled=not args.no_rt)
-                    for line in rt.lines():
-                        print(f"crane-hil run: {line}", file=sys.stderr)
-                    session.clock = loop_clock(rt)
-                    recorder.event(0.0, "realtime", "real-time hygiene", **rt.as_dict())
-                experiment.run()
+                wall_clock_loop = backend == "dynamixel" and not args.lockstep
+                experiment.run(on_open=on_open if wall_clock_loop else None)
             except SafetyFault as fault:
                 print(f"crane-hil run: safety stop: {fault}", file=sys.stderr)
                 exit_code = 3

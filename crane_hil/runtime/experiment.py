@@ -16,6 +16,8 @@ guarantees *how*.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import contextlib
 import math
 from dataclasses import dataclass
@@ -110,7 +112,11 @@ class ClampExperiment:
         self.reaction_ticks = 0
 
     # ---------------------------------------------------------------------------------------------
-    def run(self) -> RunResult:
+    def run(self, on_open: Callable[[], None] | None = None) -> RunResult:
+        """Open the devices, start, run the loop, stop. ``on_open`` is called once the devices
+        are open and before the start (the CLI enters real-time scheduling there, so a port that
+        cannot be opened is reported before anything else); it may replace the session's clock,
+        which the loop then follows."""
         s = self.s
         loop = FixedRateLoop(self.period, s.clock)
         n_ticks = int(round(self.duration / self.period)) + 1
@@ -122,6 +128,9 @@ class ClampExperiment:
             s.bus.open()
             if s.sensor is not None:
                 s.sensor.open()
+            if on_open is not None:
+                on_open()
+                loop.clock = s.clock
             if s.recorder is not None:
                 s.recorder.rows.reserve(n_ticks + self._reaction_ticks() + self._backoff_ticks())
                 if not isinstance(s.clock, SimulatedClock):

@@ -35,7 +35,7 @@ _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
 
 @dataclass
 class RealtimeReport:
-    """What :func:`enter_realtime` obtained; ``lines()`` says it, one line per step."""
+    """What :func:`enter_realtime` obtained; :meth:`line` says it in one line."""
 
     priority: str = "not tried"
     affinity: str = "not tried"
@@ -44,13 +44,9 @@ class RealtimeReport:
     fifo: bool = False
     _gc_was_enabled: bool = field(default=True, repr=False)
 
-    def lines(self) -> list[str]:
-        return [
-            f"real-time: priority {self.priority}",
-            f"real-time: CPU affinity {self.affinity}",
-            f"real-time: memory {self.memory}",
-            f"real-time: garbage collector {self.gc}",
-        ]
+    def line(self) -> str:
+        return (f"real-time: priority {self.priority}; CPU affinity {self.affinity}; "
+                f"memory {self.memory}; garbage collector {self.gc}")
 
     def as_dict(self) -> dict[str, str | bool]:
         return {

@@ -687,6 +687,8 @@ class DynamixelArmBus(ArmBus):
                 data, comm, error = self._guard(ph.readRx, dxl_id, length)
                 if comm != sdk.COMM_SUCCESS:
                     return comm, None
+                if len(data) != length:  # a short status packet: corrupt, not a crash in decode
+                    return sdk.COMM_RX_CORRUPT, None
                 rows.append((data, error))
             return comm, rows
         packet, comm = self._guard(ph.rxPacket, True)
