@@ -16,10 +16,9 @@ guarantees *how*.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import contextlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
