@@ -7,17 +7,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from sigkill import kill_and_collect
 
 from crane_hil.recording import log as rec
 
@@ -228,36 +224,10 @@ while True:
 """
 
 
+@pytest.mark.realtime  # the 100 ms durability is a wall-clock promise
 def test_sigkilled_writer_leaves_a_readable_file(tmp_path):
     path = tmp_path / "killed.mcap"
-    child = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path)],
-                             stdout=subprocess.PIPE, text=True)
-    written_at: list[tuple[int, float]] = []
-    started = threading.Event()
-
-    def collect() -> None:
-        for line in child.stdout:
-            first, second = line.split()
-            if first == "start":
-                started.set()
-            else:
-                written_at.append((int(first), float(second)))
-
-    reader = threading.Thread(target=collect, daemon=True)
-    reader.start()
-    try:
-        assert started.wait(30), "the writer subprocess did not start"
-        time.sleep(0.5)
-        killed_at = time.monotonic()
-        os.kill(child.pid, signal.SIGKILL)
-    finally:
-        child.kill()
-        child.wait(10)
-    reader.join(5)
-    assert child.returncode == -signal.SIGKILL
-    # every record written 100 ms (+ 20 ms for scheduling) before the kill is in the file
-    due = [k for k, at in written_at if at <= killed_at - 0.1 - 0.02]
-    assert due, "the writer wrote nothing in 0.5 s"
+    due = kill_and_collect(_KILLED_WRITER, path)
     log = rec.read_log(path)
     assert log.truncated
     assert log.meta["backend"] == "sim"

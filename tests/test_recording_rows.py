@@ -5,14 +5,12 @@ encoded in batches or by the writer thread, and must read back as the per-tick m
 ``TOPICS`` at full precision; the in-memory table must equal the export of the file.
 """
 
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 
 import numpy as np
+import pytest
+from sigkill import kill_and_collect
 
 from crane_hil.recording import export, rows, summary
 from crane_hil.recording import log as rec
@@ -200,37 +198,10 @@ while True:
 """
 
 
+@pytest.mark.realtime  # the 100 ms durability is a wall-clock promise
 def test_sigkilled_loop_loses_at_most_the_last_100_ms(tmp_path):
     path = tmp_path / "killed.mcap"
-    child = subprocess.Popen(
-        [sys.executable, "-c", _KILLED_LOOP, str(path)], stdout=subprocess.PIPE, text=True
-    )
-    committed: list[tuple[int, float]] = []
-    started = threading.Event()
-
-    def collect() -> None:
-        for line in child.stdout:
-            first, second = line.split()
-            if first == "start":
-                started.set()
-            else:
-                committed.append((int(first), float(second)))
-
-    reader = threading.Thread(target=collect, daemon=True)
-    reader.start()
-    try:
-        assert started.wait(30), "the loop subprocess did not start"
-        time.sleep(0.5)
-        killed_at = time.monotonic()
-        os.kill(child.pid, signal.SIGKILL)
-    finally:
-        child.kill()
-        child.wait(10)
-    reader.join(5)
-    assert child.returncode == -signal.SIGKILL
-    # every row committed 100 ms (+ 20 ms for scheduling) before the kill is in the file
-    due = [k for k, at in committed if at <= killed_at - 0.1 - 0.02]
-    assert due, "the loop committed nothing in 0.5 s"
+    due = kill_and_collect(_KILLED_LOOP, path)
     log = rec.read_log(path)
     assert log.truncated
     ticks = [m["tick"] for m in log.messages(rec.JOINT_STATE)]
