@@ -17,8 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from crane_hil.errors import ConfigError, TransportError
-
-MODES = {0: "current", 1: "velocity", 3: "position", 4: "ext-position", 5: "current-pos", 16: "pwm"}
+from crane_hil.profiles.registers import operating_mode_name
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -86,7 +85,7 @@ def _print_status(rows) -> None:
     print(f"{'joint':<5} {'ID':>3}  {'mode':<12} {'torque':<6} {'pos deg':>8}  {'watchdog':<8} hw_error")
     for r in rows:
         print(
-            f"{r.joint:<5} {r.dxl_id:>3}  {MODES.get(r.operating_mode, str(r.operating_mode)):<12} "
+            f"{r.joint:<5} {r.dxl_id:>3}  {operating_mode_name(r.operating_mode):<12} "
             f"{'on' if r.torque_enabled else 'off':<6} {np.rad2deg(r.q):>8.1f}  "
             f"{_watchdog(r.watchdog):<8} 0x{r.hardware_error:02X}"
         )

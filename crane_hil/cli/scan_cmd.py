@@ -10,8 +10,7 @@ import argparse
 
 from crane_hil.cli.help import exit_codes
 from crane_hil.errors import ConfigError
-
-MODES = {0: "current", 1: "velocity", 3: "position", 4: "ext-position", 5: "current-pos", 16: "pwm"}
+from crane_hil.profiles.registers import operating_mode_name
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -60,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     print(header)
     for m in motors:
         model = f"{m.model_number} {m.model_name}"
-        mode = MODES.get(m.operating_mode, str(m.operating_mode))
+        mode = operating_mode_name(m.operating_mode)
         print(
             f"{m.dxl_id:>3}  {model:<18} {m.firmware:>3}  {mode:<12} "
             f"{'on' if m.torque_enabled else 'off':<6} {m.temperature_c:>5.0f} "

@@ -20,6 +20,17 @@ _STRUCT_CODES = {(1, False): "B", (1, True): "b", (2, False): "H", (2, True): "h
                  (4, True): "i"}
 
 
+#: Operating Mode (address 11) values and the names crane-hil prints for them (e-Manual control
+#: table; 5 is current-based position control)
+OPERATING_MODE_NAMES = {0: "current", 1: "velocity", 3: "position", 4: "ext-position",
+                        5: "current-pos", 16: "pwm"}
+
+
+def operating_mode_name(mode: int) -> str:
+    """The printed name of an Operating Mode value; an unknown value prints as its number."""
+    return OPERATING_MODE_NAMES.get(mode, str(mode))
+
+
 @dataclass(frozen=True)
 class Register:
     """One control-table item.
