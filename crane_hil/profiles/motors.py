@@ -135,6 +135,19 @@ class ArmProfile:
         }
         sets["_negative_current_limits"] = _readonly(-sets["current_limits"])
         sets["current_limit_counts"].setflags(write=False)
+        # direction x unit: with direction +-1, d * x / u == x / (d u) and d * x * u == x * (d u)
+        # bit for bit (IEEE rounding is symmetric in sign), so one operation does the work of two
+        directions = sets["directions"]
+        sets["_signed_current_units"] = _readonly(directions * sets["current_units"])
+        sets["_count_limits"] = _readonly(sets["current_limit_counts"])
+        sets["_negative_count_limits"] = _readonly(-sets["current_limit_counts"])
+        # quantise_joints on a (2, 7) [q; dq]: rows of d u, of the zero count and of its negative
+        # (0.0 on the velocity row: x - 0.0 is x exactly, signed zeros included)
+        signed = np.array([directions * sets["position_units"], directions * sets["velocity_units"]])
+        zero = np.array([sets["zero_counts"], np.zeros(len(j))])
+        sets["_joint_signed_units"] = _readonly(signed)
+        sets["_joint_zero"] = _readonly(zero)
+        sets["_joint_negative_zero"] = _readonly(np.array([-sets["zero_counts"], np.zeros(len(j))]))
         for key, value in sets.items():
             object.__setattr__(self, key, value)
 
@@ -155,6 +168,12 @@ class ArmProfile:
     #: the registers the driver uses, the same on every joint's motor
     registers: ArmRegisters = field(init=False, repr=False)
     _negative_current_limits: np.ndarray = field(init=False, repr=False)
+    _signed_current_units: np.ndarray = field(init=False, repr=False)
+    _count_limits: np.ndarray = field(init=False, repr=False)
+    _negative_count_limits: np.ndarray = field(init=False, repr=False)
+    _joint_signed_units: np.ndarray = field(init=False, repr=False)
+    _joint_zero: np.ndarray = field(init=False, repr=False)
+    _joint_negative_zero: np.ndarray = field(init=False, repr=False)
 
     @property
     def n_joints(self) -> int:
@@ -206,6 +225,17 @@ class ArmProfile:
         """dq (rad/s, float array) as reported: counts_to_dq(dq_to_counts(dq)), exactly."""
         return self.directions * np.rint(self.directions * dq / self.velocity_units) * self.velocity_units
 
+    def quantise_joints(self, joints: np.ndarray) -> np.ndarray:
+        """[q; dq] (2, 7) float64 as the encoders report them: a new (2, 7) array whose rows are
+        ``quantise_q(joints[0])`` and ``quantise_dq(joints[1])`` bit for bit, in five in-place
+        operations instead of eleven (see the signed units in ``__post_init__``)."""
+        signed = self._joint_signed_units
+        out = np.divide(joints, signed)
+        np.subtract(out, self._joint_negative_zero, out=out)  # + zero count on the q row
+        np.rint(out, out=out)
+        np.subtract(out, self._joint_zero, out=out)
+        return np.multiply(out, signed, out=out)
+
     def counts_to_dq(self, vel_counts) -> np.ndarray:
         """Present Velocity counts (0.229 rpm) -> dq, rad/s."""
         return self.directions * np.asarray(vel_counts, dtype=float) * self.velocity_units
@@ -217,14 +247,14 @@ class ArmProfile:
 
     def counts_to_current(self, counts) -> np.ndarray:
         """Goal/Present Current counts (2.69 mA) -> A, in the joint's sense."""
-        return self.directions * np.asarray(counts, dtype=float) * self.current_units
+        return np.asarray(counts, dtype=float) * self._signed_current_units
 
     def current_to_counts(self, amps) -> np.ndarray:
         """A -> Goal Current counts (rounded, clamped at +-Current Limit counts)."""
-        c = np.rint(self.directions * np.asarray(amps, dtype=float) / self.current_units)
-        limit = self.current_limit_counts
-        return np.minimum(np.maximum(c, -limit), limit).astype(np.int64)
-    _negative_current_limits: np.ndarray = field(init=False, repr=False)
+        c = np.divide(amps, self._signed_current_units)
+        np.rint(c, out=c)
+        np.maximum(c, self._negative_count_limits, out=c)
+        return np.minimum(c, self._count_limits, out=c).astype(np.int64)
 
 
 def watchdog_counts(ms: float) -> int:

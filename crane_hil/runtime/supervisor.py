@@ -112,6 +112,8 @@ class Supervisor:
         self._last_sample: WrenchSample | None = None
         self._box_low = np.asarray(self.config.workspace_min_m, dtype=float)
         self._box_high = np.asarray(self.config.workspace_max_m, dtype=float)
+        self._box = tuple(zip(self._box_low.tolist(), self._box_high.tolist(), strict=True))
+        self._box_finite = bool(_all(np.isfinite(self._box_low)) and _all(np.isfinite(self._box_high)))
         self._last_raw: tuple[int, ...] | None = None
         # a read-only reading that passed is not checked again (a backend that reports the same
         # constant reading every tick, like the simulated bus, hands over the same array)
@@ -126,10 +128,12 @@ class Supervisor:
     ) -> None:
         """Checks that must run *before* the command is written (a bad command is never sent)."""
         self.state = State.RUNNING
-        if not (_all(np.isfinite(output.tau)) and _all(np.isfinite(current))):
+        if not (_finite(np.asarray(output.tau)) and _finite(np.asarray(current))):
             self._trip(t, "non-finite command (NaN/inf in the model output or torque)", TORQUE_OFF)
         x_rsp = np.asarray(output.x_rsp)
-        if not _all(np.isfinite(x_rsp)):
+        # inside a finite box implies finite; the entry-wise check only when outside
+        inside = all(lo <= x <= hi for (lo, hi), x in zip(self._box, x_rsp.tolist(), strict=True))
+        if not (inside and self._box_finite) and not _all(np.isfinite(x_rsp)):
             self._trip(t, "non-finite reshaped command", TORQUE_OFF)
         away = x_rsp - np.asarray(output.x_cmd)
         retreat = math.sqrt(away @ away)  # np.linalg.norm's sqrt(x.x), without its wrapper
@@ -141,7 +145,7 @@ class Supervisor:
                 HOLD,
             )
         low, high = self._box_low, self._box_high
-        if _any(x_rsp < low) or _any(x_rsp > high):
+        if not inside:
             self._trip(
                 t,
                 f"reshaped command {np.round(x_rsp * 1e3, 1).tolist()} mm outside the "
@@ -198,6 +202,19 @@ class Supervisor:
         joint speed, supply voltage, temperature."""
         cfg = self.config
         self.state = State.RUNNING
+        q = st.q
+        # the common case in a few operations: q inside its band and |dq| below its limit (both
+        # false for NaN), finite currents, no hardware error, readings already checked; anything
+        # else goes through every rule below, in order, for its verdict and its message
+        if (
+            _all((q >= self._q_low) & (q <= self._q_high))
+            and _all(np.abs(st.dq) <= self._dq_max)
+            and _finite(st.current)
+            and not any(st.hardware_error)
+            and st.input_voltage is self._checked_voltage
+            and st.temperature is self._checked_temperature
+        ):
+            return
         if not (_all(np.isfinite(st.q)) and _all(np.isfinite(st.dq)) and _all(np.isfinite(st.current))):
             self._trip(t, "non-finite joint state (NaN/inf)", TORQUE_OFF)
         if any(st.hardware_error):
@@ -245,7 +262,7 @@ class Supervisor:
         sample = snap.sensor
         stale = False
         if sample is not None:
-            if not (_all(np.isfinite(sample.force)) and _all(np.isfinite(sample.torque))):
+            if not (_finite(sample.force) and _finite(sample.torque)):
                 self._trip(snap.t, "non-finite force sensor sample", RELEASE)
             if any(sample.saturated):
                 axes = [
@@ -280,7 +297,7 @@ class Supervisor:
         # cap falls back to F̂) until the newest good one is older than the state-age limit
         if sample is not None and not (failed or stale):
             self._sensor_ok_t = snap.t
-            self._sensor_force = float(np.sqrt(sample.force @ sample.force))
+            self._sensor_force = math.sqrt(sample.force @ sample.force)
             return
         self.stale_samples += 1
         if self._sensor_ok_t is None:
@@ -300,6 +317,12 @@ class Supervisor:
         self.detected_at = t
         self.fault_kind = message
         raise SafetyFault(f"{message} at t = {t:.3f} s; reaction: {reaction}")
+
+
+def _finite(values: np.ndarray) -> bool:
+    """Every entry finite: v @ v is finite exactly then (NaN and inf carry through), unless the
+    sum of squares overflows; only then the entry-wise check decides."""
+    return math.isfinite(values @ values) or bool(_all(np.isfinite(values)))
 
 
 def _if_read_only(values: np.ndarray) -> np.ndarray | None:

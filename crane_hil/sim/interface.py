@@ -55,6 +55,17 @@ class Plant(abc.ABC):
         """Step the physics until ``time >= t`` (no-op if already there); with a torque law,
         the law sets the torques at the start of every one of its periods."""
 
+    def apply_checked_torques(self, tau: np.ndarray) -> None:
+        """:meth:`apply_joint_torques` for a caller that already holds ``tau`` as a finite float64
+        (7,) array (a backend that checked its input once): a plant may skip its own check."""
+        self.apply_joint_torques(tau)
+
+    def read_joints(self, q_out: np.ndarray, dq_out: np.ndarray) -> None:
+        """Copy the joint positions (rad) into ``q_out`` and the velocities (rad/s) into
+        ``dq_out`` (float64 (7,) each): the per-tick read without new arrays."""
+        q_out[:] = self.joint_positions()
+        dq_out[:] = self.joint_velocities()
+
     @abc.abstractmethod
     def joint_positions(self) -> np.ndarray:
         """rad, (7,)."""

@@ -136,7 +136,20 @@ class MujocoClampPlant(Plant):
         contact = model.sensor("impactor_on_dummy")
         self._contact_adr = slice(int(contact.adr[0]), int(contact.adr[0]) + 3)
 
+        # views into MjData (its buffers stay where mj_makeData put them), so the per-step and
+        # per-tick code indexes nothing; the arm's entries as slices when they are contiguous
+        data = self.data
+        self._arm_qpos = _as_slice(self.arm_qpos_adr)
+        self._arm_dof = _as_slice(self.arm_dof_adr)
+        self._arm_ctrl = _as_slice(self._arm_actuators)
+        self._contact_view = data.sensordata[self._contact_adr]
+        self._force_view = data.sensordata[self._force_adr]
+        self._torque_view = data.sensordata[self._torque_adr]
+        self._support_xpos = data.site_xpos[self._support_site]
+        self._sensor_xpos = data.site_xpos[self._sensor_site]
+        self._sensor_rotation_t = data.site_xmat[self._sensor_site].reshape(3, 3).T
         self._contact_buffer = np.zeros(6)
+        self._step_impulse = np.zeros(3)
         self._contact_force = np.zeros(3)
         self._impulse = np.zeros(3)
         self._next_law = 0.0
@@ -174,9 +187,11 @@ class MujocoClampPlant(Plant):
 
     def apply_joint_torques(self, tau: np.ndarray) -> None:
         """Motor torques, N*m, (7,), clamped to each motor's range (Kt x current limit), held."""
-        tau = _joint_vector(tau, "tau")
+        self.apply_checked_torques(_joint_vector(tau, "tau"))
+
+    def apply_checked_torques(self, tau: np.ndarray) -> None:
         # np.minimum(np.maximum()) is np.clip without its wrapper's cost
-        self.data.ctrl[self._arm_actuators] = np.minimum(
+        self.data.ctrl[self._arm_ctrl] = np.minimum(
             np.maximum(tau, self._ctrl_low), self._ctrl_high
         )
 
@@ -184,21 +199,29 @@ class MujocoClampPlant(Plant):
         """Step until ``time >= t - 1e-12``; the impulse is updated every step."""
         model, data = self.model, self.data
         dt = model.opt.timestep
-        force = self._contact_force
+        force, contact = self._contact_force, self._contact_view
+        impulse, step_impulse = self._impulse, self._step_impulse
         law = self.torque_law
+        step = mujoco.mj_step
         while data.time < t - 1e-12:
             if law is not None and data.time >= self._next_law - 1e-12:
                 self.apply_joint_torques(law(self.joint_positions(), self.joint_velocities()))
                 self._next_law = data.time + self.torque_law_period
-            mujoco.mj_step(model, data)
-            force[:] = data.sensordata[self._contact_adr]
-            self._impulse += force * dt
+            step(model, data)
+            force[:] = contact
+            np.multiply(force, dt, out=step_impulse)
+            impulse += step_impulse
 
     def joint_positions(self) -> np.ndarray:
-        return self.data.qpos[self.arm_qpos_adr].copy()
+        return self.data.qpos[self._arm_qpos].copy()
 
     def joint_velocities(self) -> np.ndarray:
-        return self.data.qvel[self.arm_dof_adr].copy()
+        return self.data.qvel[self._arm_dof].copy()
+
+    def read_joints(self, q_out: np.ndarray, dq_out: np.ndarray) -> None:
+        data = self.data
+        q_out[:] = data.qpos[self._arm_qpos]
+        dq_out[:] = data.qvel[self._arm_dof]
 
     def contact_force(self) -> np.ndarray:
         """Force of the impactor on the dummy during the last step, N, (3,), base frame
@@ -215,14 +238,13 @@ class MujocoClampPlant(Plant):
         damper (+ the end-stop if the dummy bottoms out) + the dummy's weight. At rest the reading
         is F = (0, 0, -m_dummy g) (the driver's tare removes it); pressing the dummy down makes F_z
         more negative by k x compression, the same sign as :meth:`contact_force`."""
-        data = self.data
         # MuJoCo's force/torque sensors give what the support exerts on the dummy (in the
         # dummy_base site frame, aligned with the sensor frame); the sensor feels the opposite.
-        force_on_sensor = -data.sensordata[self._force_adr]
-        torque_on_sensor = -data.sensordata[self._torque_adr]
-        lever = data.site_xpos[self._support_site] - data.site_xpos[self._sensor_site]
-        moment = torque_on_sensor + cross3(lever, force_on_sensor)
-        rotation_t = data.site_xmat[self._sensor_site].reshape(3, 3).T
+        force_on_sensor = -self._force_view
+        lever = self._support_xpos - self._sensor_xpos
+        moment = cross3(lever, force_on_sensor)
+        moment -= self._torque_view  # (-torque) + lever x force, bit for bit
+        rotation_t = self._sensor_rotation_t
         out = np.empty(6)
         out[:3] = rotation_t @ force_on_sensor
         out[3:] = rotation_t @ moment
@@ -276,6 +298,14 @@ class MujocoClampPlant(Plant):
             else:
                 total -= force
         return total
+
+
+def _as_slice(indices: np.ndarray) -> slice | np.ndarray:
+    """The indices as a slice when they are consecutive (indexing by it gives a view)."""
+    first = int(indices[0])
+    if np.array_equal(indices, np.arange(first, first + len(indices))):
+        return slice(first, first + len(indices))
+    return indices
 
 
 def _joint_vector(value: np.ndarray, name: str) -> np.ndarray:

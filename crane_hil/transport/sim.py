@@ -23,6 +23,7 @@ Injected faults (see :class:`SimFaults`) reproduce bus and sensor failures in-pr
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -145,6 +146,10 @@ class SimArmBus(ArmBus):
         self._pos_unit = self.profile.position_units.tolist()
         self._zero = self.profile.zero_counts.tolist()
         self._hold_registers: list[PositionRegisters] = []
+        # the plant's joints are copied here on each read (then quantised into a new array)
+        self._joints = np.empty((2, N_JOINTS))
+        self._q_raw, self._dq_raw = self._joints
+        self._hw_error_tuple = tuple(self._hw_error)
 
     # -- lifecycle -------------------------------------------------------------------------------
     @property
@@ -314,20 +319,21 @@ class SimArmBus(ArmBus):
         plant = self.plant
         with plant.lock:
             plant.advance_to(t)
-            q = plant.joint_positions()
-            dq = plant.joint_velocities()
+            plant.read_joints(self._q_raw, self._dq_raw)
         if faults.encoder_offset is not None and t >= faults.encoder_offset[0]:
-            q[faults.encoder_offset[1]] += faults.encoder_offset[2]
+            self._q_raw[faults.encoder_offset[1]] += faults.encoder_offset[2]
         if faults.velocity_spike is not None and t >= faults.velocity_spike[0]:
-            dq[faults.velocity_spike[1]] = faults.velocity_spike[2]
+            self._dq_raw[faults.velocity_spike[1]] = faults.velocity_spike[2]
         if faults.hardware_error is not None and t >= faults.hardware_error[0]:
             _, joint, bits = faults.hardware_error
             if not self._hw_error[joint]:
                 self._hw_error[joint] = int(bits)
+                self._hw_error_tuple = tuple(self._hw_error)
                 self._apply()  # a shutdown error cuts that motor's torque
-        profile = self.profile
-        q = profile.quantise_q(q)
-        dq = profile.quantise_dq(dq)
+        # a new read-only (2, 7) array each read: the state's q and dq are its rows
+        joints = self.profile.quantise_joints(self._joints)
+        joints.flags.writeable = False
+        q, dq = joints
         if faults._on(faults.nan_state_from, t):
             q = np.full(N_JOINTS, np.nan)
         voltage = self._voltage_reading
@@ -338,8 +344,7 @@ class SimArmBus(ArmBus):
         # read-only and replaced, never written), so the state takes them without a copy
         currents = self._held_currents() if self.held else self._motor_currents
         return ArmState.trusted(
-            float(t), q, dq, currents, tuple(self._hw_error), voltage,
-            self._temperature_reading,
+            float(t), q, dq, currents, self._hw_error_tuple, voltage, self._temperature_reading,
         )
 
     def write_currents(self, current: np.ndarray) -> None:
@@ -351,8 +356,12 @@ class SimArmBus(ArmBus):
         if self.faults._on(self.faults.bus_dead_from, self.clock.now()):
             raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
         current = np.asarray(current, dtype=float)
-        if current.shape != (N_JOINTS,) or not np.isfinite(current).all():
-            raise ValueError(f"goal currents must be 7 finite values in A, got {current!r}")
+        # c @ c is finite when every entry is (NaN and inf carry through); the entry-wise check
+        # only when it is not (a sum of squares can also overflow)
+        if current.shape != (N_JOINTS,) or (
+            not math.isfinite(current @ current) and not np.isfinite(current).all()
+        ):
+            raise ValueError(f"goal currents must be 7 finite values in A, got {current.tolist()}")
         self._goal_counts = self.profile.current_to_counts(current)
         self._apply()
 
@@ -368,9 +377,10 @@ class SimArmBus(ArmBus):
         torque = currents * self._kt_true
         weak = self.faults.weak_motors
         if weak is not None and self.clock.now() >= weak[0]:
-            torque = torque * weak[1]
+            torque *= weak[1]
         with self.plant.lock:
-            self.plant.apply_joint_torques(torque)
+            # finite float64 (7,): counts (clamped) x units x the true torque constants
+            self.plant.apply_checked_torques(torque)
 
 
 def _constant(value: float) -> np.ndarray:

@@ -124,13 +124,16 @@ def wrench_to_counts(
     Returns (6,) ints, quantised and clipped to 0..max_count.
     """
     sens = profile.sensitivity if sensitivity is None else np.asarray(sensitivity, dtype=float)
-    raw = np.asarray(offset, dtype=float) + sens * np.asarray(wrench, dtype=float)
+    raw = np.multiply(sens, wrench, dtype=float)
+    raw += offset  # offset + S * wrench (one new array, then in place)
     if noise_counts > 0.0:
         if rng is None:
             raise ValueError("noise_counts > 0 needs an rng (np.random.default_rng(seed))")
-        raw = raw + rng.normal(0.0, noise_counts, 6)
+        raw += rng.normal(0.0, noise_counts, 6)
     # np.minimum(np.maximum()) is np.clip without its wrapper's cost
-    return np.minimum(np.maximum(np.rint(raw), 0.0), profile.max_count).astype(np.int64)
+    np.rint(raw, out=raw)
+    np.maximum(raw, 0.0, out=raw)
+    return np.minimum(raw, profile.max_count, out=raw).astype(np.int64)
 
 
 def counts_to_wrench(counts, zero, profile: DynPickProfile, sensitivity=None) -> np.ndarray:
@@ -204,6 +207,8 @@ class WrenchConverter:
             (0.0, 0.0, 0.0) if offset is None else offset, (3,), "mounting_offset"
         )
         self._has_offset = bool(np.any(self.offset))
+        # R v is v itself for the identity mounting (finite v), so sample() skips the products
+        self._identity = bool(np.array_equal(self.rotation, np.eye(3)))
         self.zero = _readonly(np.full(6, float(profile.zero_count)), (6,))
 
     def set_zero(self, zero) -> None:
@@ -211,23 +216,32 @@ class WrenchConverter:
         self.zero = _readonly(zero, (6,))
 
     def saturated(self, counts) -> tuple[bool, ...]:
-        counts = np.asarray(counts)
-        flags = (counts <= self.profile.saturation_low) | (counts >= self.profile.saturation_high)
-        return tuple(flags.tolist())
+        """Per axis, whether the raw count sits at a saturation threshold (<= low or >= high)."""
+        values = np.asarray(counts).tolist()
+        low, high = self.profile.saturation_low, self.profile.saturation_high
+        if low < min(values) and max(values) < high and len(values) == 6:  # the common case
+            return _NONE_SATURATED
+        return tuple(bool(c <= low or c >= high) for c in values)
 
     def sample(self, t: float, counts) -> WrenchSample:
         """The sample of one record's six raw counts (a sequence or an int array)."""
         counts = np.asarray(counts)
         if counts.dtype.kind != "i":  # whole numbers in another type: raw stays ints
             counts = counts.astype(np.int64)
-        wrench = (counts - self.zero) / self.sensitivity  # counts_to_wrench, inlined
-        force = self.rotation @ wrench[:3]
-        torque = self.rotation @ wrench[3:]
+        wrench = np.subtract(counts, self.zero)  # counts_to_wrench, inlined
+        wrench /= self.sensitivity
+        if self._identity:
+            force, torque = wrench[:3], wrench[3:]
+        else:
+            force = self.rotation @ wrench[:3]
+            torque = self.rotation @ wrench[3:]
         if self._has_offset:
             torque = torque + cross3(self.offset, force)
-        return WrenchSample.trusted(
-            float(t), force, torque, self.saturated(counts), tuple(counts.tolist())
-        )
+        raw = tuple(counts.tolist())
+        return WrenchSample.trusted(float(t), force, torque, self.saturated(raw), raw)
+
+
+_NONE_SATURATED = (False,) * 6
 
 
 def _readonly(values, shape: tuple[int, ...], name: str = "value") -> np.ndarray:
