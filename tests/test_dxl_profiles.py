@@ -115,3 +115,25 @@ def test_unknown_model_and_missing_register_are_profile_errors(tmp_path, monkeyp
     finally:
         motors.load_arm_profile.cache_clear()
         motors.load_motor_profile.cache_clear()
+
+
+def test_quantise_joints_is_quantise_q_and_quantise_dq_bit_for_bit():
+    """The sim bus's one-array form gives exactly the two-call form, signed zeros, half counts and
+    NaN included (its five operations replace eleven by sign symmetry of IEEE rounding)."""
+    arm = load_arm_profile("crane_x7")
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        scale = 10.0 ** rng.uniform(-9, 2)
+        joints = rng.normal(0.0, scale, (2, 7))
+        joints[0, k % 7] = 0.0
+        joints[1, (k + 1) % 7] = -0.0
+        joints[1, (k + 2) % 7] = 0.0
+        joints[0, 3] = (np.rint(joints[0, 3] / arm.position_units[3]) + 0.5) * arm.position_units[3]
+        joints[1, 4] = (np.rint(joints[1, 4] / arm.velocity_units[4]) + 0.5) * arm.velocity_units[4]
+        if k % 10 == 0:
+            joints[0, 1], joints[1, 6] = np.nan, np.inf
+        both = arm.quantise_joints(joints)
+        for row, expected in ((both[0], arm.quantise_q(joints[0])), (both[1], arm.quantise_dq(joints[1]))):
+            assert np.array_equal(np.isnan(row), np.isnan(expected))
+            finite = ~np.isnan(row)
+            assert np.array_equal(row[finite].view(np.int64), expected[finite].view(np.int64))

@@ -19,6 +19,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from operator import le
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -107,6 +108,9 @@ class Supervisor:
         self._q_low = np.asarray(self.model.q_lower) + math.radians(self.config.joint_limit_margin_deg)
         self._q_high = np.asarray(self.model.q_upper) - math.radians(self.config.joint_limit_margin_deg)
         self._dq_max = np.asarray(self.model.velocity_limit) * self.config.velocity_limit_scale
+        # the quick path's bounds as Python floats (7-long comparisons are faster on lists)
+        self._q_low_list, self._q_high_list = self._q_low.tolist(), self._q_high.tolist()
+        self._dq_max_list, self._dq_min_list = self._dq_max.tolist(), (-self._dq_max).tolist()
         self._frozen = _Counter()
         self._last_sample_t: float | None = None
         self._last_sample: WrenchSample | None = None
@@ -168,7 +172,8 @@ class Supervisor:
             self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
         if (
             snap.saturated is not None
-            and self._saturation.step(bool(_any(snap.saturated))) >= cfg.saturation_streak
+            and self._saturation.step(True in np.asarray(snap.saturated).tolist())
+            >= cfg.saturation_streak
         ):
             joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
             self._trip(
@@ -202,13 +207,15 @@ class Supervisor:
         joint speed, supply voltage, temperature."""
         cfg = self.config
         self.state = State.RUNNING
-        q = st.q
-        # the common case in a few operations: q inside its band and |dq| below its limit (both
-        # false for NaN), finite currents, no hardware error, readings already checked; anything
+        # the common case in a few operations: q inside its band and -dq_max <= dq <= dq_max
+        # (false for NaN), finite currents, no hardware error, readings already checked; anything
         # else goes through every rule below, in order, for its verdict and its message
+        q, dq = st.q.tolist(), st.dq.tolist()
         if (
-            _all((q >= self._q_low) & (q <= self._q_high))
-            and _all(np.abs(st.dq) <= self._dq_max)
+            all(map(le, self._q_low_list, q))
+            and all(map(le, q, self._q_high_list))
+            and all(map(le, self._dq_min_list, dq))
+            and all(map(le, dq, self._dq_max_list))
             and _finite(st.current)
             and not any(st.hardware_error)
             and st.input_voltage is self._checked_voltage
@@ -320,9 +327,9 @@ class Supervisor:
 
 
 def _finite(values: np.ndarray) -> bool:
-    """Every entry finite: v @ v is finite exactly then (NaN and inf carry through), unless the
-    sum of squares overflows; only then the entry-wise check decides."""
-    return math.isfinite(values @ values) or bool(_all(np.isfinite(values)))
+    """Every entry finite: the sum is finite exactly then (NaN and inf carry through), unless it
+    overflows; only then the entry-wise check decides."""
+    return math.isfinite(sum(values.tolist())) or bool(_all(np.isfinite(values)))
 
 
 def _if_read_only(values: np.ndarray) -> np.ndarray | None:

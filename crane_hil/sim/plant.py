@@ -142,6 +142,7 @@ class MujocoClampPlant(Plant):
         self._arm_qpos = _as_slice(self.arm_qpos_adr)
         self._arm_dof = _as_slice(self.arm_dof_adr)
         self._arm_ctrl = _as_slice(self._arm_actuators)
+        self._ctrl_view = data.ctrl[self._arm_ctrl] if isinstance(self._arm_ctrl, slice) else None
         self._contact_view = data.sensordata[self._contact_adr]
         self._force_view = data.sensordata[self._force_adr]
         self._torque_view = data.sensordata[self._torque_adr]
@@ -154,6 +155,12 @@ class MujocoClampPlant(Plant):
         self._impulse = np.zeros(3)
         self._next_law = 0.0
         self.reset(np.zeros(7))
+        # a sensor welded to the world with the world's axes: R^T v is v itself (finite v; the
+        # counts it becomes are the same, signed zeros aside), so sensor_wrench skips the products
+        self._sensor_in_world_axes = bool(
+            model.body_weldid[model.site_bodyid[self._sensor_site]] == 0
+            and np.array_equal(data.site_xmat[self._sensor_site], np.eye(3).ravel())
+        )
         if abs(self.dummy_top_z() - DUMMY_TOP_Z) > 1e-9:
             raise ConfigError(
                 f"{path}: the dummy's top rests at z = {self.dummy_top_z():.6f} m; the clamping"
@@ -191,9 +198,11 @@ class MujocoClampPlant(Plant):
 
     def apply_checked_torques(self, tau: np.ndarray) -> None:
         # np.minimum(np.maximum()) is np.clip without its wrapper's cost
-        self.data.ctrl[self._arm_ctrl] = np.minimum(
-            np.maximum(tau, self._ctrl_low), self._ctrl_high
-        )
+        clamped = np.maximum(tau, self._ctrl_low)
+        if self._ctrl_view is not None:
+            np.minimum(clamped, self._ctrl_high, out=self._ctrl_view)
+        else:
+            self.data.ctrl[self._arm_ctrl] = np.minimum(clamped, self._ctrl_high)
 
     def advance_to(self, t: float) -> None:
         """Step until ``time >= t - 1e-12``; the impulse is updated every step."""
@@ -244,6 +253,8 @@ class MujocoClampPlant(Plant):
         lever = self._support_xpos - self._sensor_xpos
         moment = cross3(lever, force_on_sensor)
         moment -= self._torque_view  # (-torque) + lever x force, bit for bit
+        if self._sensor_in_world_axes:
+            return np.concatenate((force_on_sensor, moment))
         rotation_t = self._sensor_rotation_t
         out = np.empty(6)
         out[:3] = rotation_t @ force_on_sensor

@@ -86,14 +86,16 @@ class ArmState:
         arrays of shape (7,) that nobody writes to afterwards (fresh each read, or read-only
         constants), and a tuple of 7 ints. No copy and no check (the backend is the boundary
         that validated its units once); the arrays are made read-only."""
-        state = object.__new__(cls)
-        for name, value in (("q", q), ("dq", dq), ("current", current),
-                            ("input_voltage", input_voltage), ("temperature", temperature)):
+        for value in (q, dq, current, input_voltage, temperature):
             if value.flags.writeable:
                 value.flags.writeable = False
-            object.__setattr__(state, name, value)
-        object.__setattr__(state, "t", t)
-        object.__setattr__(state, "hardware_error", hardware_error)
+        state = object.__new__(cls)
+        # a frozen dataclass's fields live in its __dict__: one update instead of seven
+        # object.__setattr__ calls
+        state.__dict__.update(
+            t=t, q=q, dq=dq, current=current, hardware_error=hardware_error,
+            input_voltage=input_voltage, temperature=temperature,
+        )
         return state
 
 
@@ -132,14 +134,10 @@ class WrenchSample:
     ) -> WrenchSample:
         """A sample from converter code that already made fresh float64 (3,) arrays and a tuple of
         6 bools: no copy, no check; the arrays are made read-only."""
-        sample = object.__new__(cls)
         force.flags.writeable = False
         torque.flags.writeable = False
-        object.__setattr__(sample, "t", t)
-        object.__setattr__(sample, "force", force)
-        object.__setattr__(sample, "torque", torque)
-        object.__setattr__(sample, "saturated", saturated)
-        object.__setattr__(sample, "raw", raw)
+        sample = object.__new__(cls)
+        sample.__dict__.update(t=t, force=force, torque=torque, saturated=saturated, raw=raw)
         return sample
 
 

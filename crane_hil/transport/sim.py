@@ -356,10 +356,10 @@ class SimArmBus(ArmBus):
         if self.faults._on(self.faults.bus_dead_from, self.clock.now()):
             raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
         current = np.asarray(current, dtype=float)
-        # c @ c is finite when every entry is (NaN and inf carry through); the entry-wise check
-        # only when it is not (a sum of squares can also overflow)
+        # the sum is finite when every entry is (NaN and inf carry through); the entry-wise
+        # check only when it is not (a sum can also overflow)
         if current.shape != (N_JOINTS,) or (
-            not math.isfinite(current @ current) and not np.isfinite(current).all()
+            not math.isfinite(sum(current.tolist())) and not np.isfinite(current).all()
         ):
             raise ValueError(f"goal currents must be 7 finite values in A, got {current.tolist()}")
         self._goal_counts = self.profile.current_to_counts(current)

@@ -217,7 +217,7 @@ class WrenchConverter:
 
     def saturated(self, counts) -> tuple[bool, ...]:
         """Per axis, whether the raw count sits at a saturation threshold (<= low or >= high)."""
-        values = np.asarray(counts).tolist()
+        values = counts if isinstance(counts, tuple) else np.asarray(counts).tolist()
         low, high = self.profile.saturation_low, self.profile.saturation_high
         if low < min(values) and max(values) < high and len(values) == 6:  # the common case
             return _NONE_SATURATED

@@ -1,0 +1,167 @@
+"""The supervisor's per-tick rules, each at its boundary: the quick 'all fine' path must pass
+exactly what the detailed rules pass, and every rule must still trip with its reaction and its
+message (including when several are broken at once: the first rule in order speaks)."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from crane_hil.config import load_config
+from crane_hil.config.schema import start_posture_rad
+from crane_hil.errors import SafetyFault
+from crane_hil.model.robot import RobotModel
+from crane_hil.profiles.motors import load_arm_profile
+from crane_hil.runtime.reactions import Reaction
+from crane_hil.runtime.session import safety_config
+from crane_hil.runtime.supervisor import Supervisor, TickSnapshot
+from crane_hil.transport.base import ArmState, WrenchSample
+
+CFG = load_config(None)
+MODEL = RobotModel.from_mjcf()
+ARM = load_arm_profile("crane_x7")
+Q0 = start_posture_rad(CFG)
+
+
+def supervisor() -> Supervisor:
+    return Supervisor(safety_config(CFG), ARM, CFG.loop.period, MODEL)
+
+
+def state(q=Q0, dq=None, current=None, hardware_error=(0,) * 7, voltage=12.0) -> ArmState:
+    return ArmState(
+        t=0.0,
+        q=q,
+        dq=np.zeros(7) if dq is None else dq,
+        current=np.zeros(7) if current is None else current,
+        hardware_error=hardware_error,
+        input_voltage=np.full(7, voltage),
+        temperature=np.full(7, 35.0),
+    )
+
+
+def trip(check) -> SafetyFault:
+    with pytest.raises(SafetyFault) as caught:
+        check()
+    return caught.value
+
+
+def test_a_state_at_the_limits_passes_and_one_ulp_beyond_trips():
+    sup = supervisor()
+    high, dq_max = sup._q_high.copy(), sup._dq_max.copy()
+    q = Q0.copy()
+    q[2] = high[2]
+    dq = np.zeros(7)
+    dq[4] = -dq_max[4]
+    sup.check_state(0.0, state(q=q, dq=dq))  # exactly at both limits: fine
+    q[2] = np.nextafter(high[2], np.inf)
+    sup = supervisor()
+    fault = trip(lambda: sup.check_state(0.0, state(q=q)))
+    assert sup.reaction is Reaction.HOLD and "J3 at" in str(fault) and "of its limit" in str(fault)
+    dq[4] = np.nextafter(-dq_max[4], -np.inf)
+    sup = supervisor()
+    fault = trip(lambda: sup.check_state(0.0, state(dq=dq)))
+    assert sup.reaction is Reaction.HOLD and "J5 at" in str(fault) and "exceeds" in str(fault)
+
+
+@pytest.mark.parametrize(
+    "field, value", [("q", math.nan), ("dq", math.inf), ("current", -math.inf), ("current", math.nan)]
+)
+def test_a_non_finite_state_is_a_torque_off_before_any_other_rule(field, value):
+    values = {"q": Q0.copy(), "dq": np.zeros(7), "current": np.zeros(7)}
+    values[field][1] = value
+    values["q"][5] = 10.0  # also far beyond a joint limit: the first rule in order speaks
+    sup = supervisor()
+    fault = trip(lambda: sup.check_state(0.0, state(**values)))
+    assert sup.reaction is Reaction.TORQUE_OFF and "non-finite joint state" in str(fault)
+
+
+def test_hardware_error_and_supply_voltage_trip_with_their_messages():
+    sup = supervisor()
+    fault = trip(lambda: sup.check_state(0.0, state(hardware_error=(0, 0, 0x20, 0, 0, 0, 0))))
+    assert sup.reaction is Reaction.TORQUE_OFF and "J3: 0x20" in str(fault)
+    sup = supervisor()
+    fault = trip(lambda: sup.check_state(0.0, state(voltage=9.0)))
+    assert sup.reaction is Reaction.HOLD and "input voltage 9.0..9.0 V" in str(fault)
+
+
+def test_a_large_finite_current_is_not_mistaken_for_a_non_finite_one():
+    # the quick check's sum of squares overflows; the entry-wise check decides
+    sup = supervisor()
+    sup.check_state(0.0, state(current=np.full(7, 1e200)))
+
+
+def command(tau=None, current=None, x_rsp=(0.3, 0.0, 0.2), x_cmd=(0.3, 0.0, 0.2)):
+    output = SimpleNamespace(
+        tau=np.zeros(7) if tau is None else np.asarray(tau, dtype=float),
+        x_rsp=np.asarray(x_rsp, dtype=float),
+        x_cmd=np.asarray(x_cmd, dtype=float),
+    )
+    amps = np.zeros(7) if current is None else np.asarray(current, dtype=float)
+    return output, amps
+
+
+def check_command(sup: Supervisor, output, amps) -> None:
+    sup.check_command(0.0, state(), output, amps, np.zeros(7, dtype=bool))
+
+
+def test_commands_on_the_workspace_box_pass_and_beyond_it_hold():
+    low, high = np.array(CFG.safety.workspace_min_m), np.array(CFG.safety.workspace_max_m)
+    sup = supervisor()
+    for corner in (low, high):
+        check_command(sup, *command(x_rsp=corner, x_cmd=corner))
+    beyond = high.copy()
+    beyond[1] = np.nextafter(high[1], np.inf)
+    sup = supervisor()
+    fault = trip(lambda: check_command(sup, *command(x_rsp=beyond, x_cmd=beyond)))
+    assert sup.reaction is Reaction.HOLD and "outside the workspace box" in str(fault)
+
+
+def test_non_finite_commands_are_a_torque_off_and_a_far_retreat_a_hold():
+    for kwargs, text in (
+        ({"tau": [0, 0, math.nan, 0, 0, 0, 0]}, "non-finite command"),
+        ({"current": [0, 0, 0, math.inf, 0, 0, 0]}, "non-finite command"),
+        ({"x_rsp": (math.nan, 0.0, 0.2)}, "non-finite reshaped command"),
+        ({"x_rsp": (0.3, math.inf, 0.2)}, "non-finite reshaped command"),
+    ):
+        sup = supervisor()
+        fault = trip(lambda sup=sup, kw=kwargs: check_command(sup, *command(**kw)))
+        assert sup.reaction is Reaction.TORQUE_OFF and text in str(fault), kwargs
+    retreat = CFG.safety.max_retreat_m
+    sup = supervisor()
+    check_command(sup, *command(x_rsp=(0.3, 0.0, 0.2 + retreat * 0.999)))
+    fault = trip(lambda: check_command(sup, *command(x_rsp=(0.3, 0.0, 0.2 + retreat * 1.01))))
+    assert sup.reaction is Reaction.HOLD and "away from the command" in str(fault)
+
+
+def snapshot(tick: int, force=(0.0, 0.0, -1.0), saturated=(False,) * 6, raw=None) -> TickSnapshot:
+    sample = WrenchSample(
+        t=tick * CFG.loop.period,
+        force=np.asarray(force, dtype=float),
+        torque=np.zeros(3),
+        saturated=saturated,
+        raw=tuple(range(tick, tick + 6)) if raw is None else raw,
+    )
+    return TickSnapshot(
+        t=sample.t,
+        tick=tick,
+        state=None,
+        output=None,
+        current=None,
+        saturated=None,
+        sensor=sample,
+        timing=None,
+    )
+
+
+def test_sensor_samples_non_finite_or_saturated_release():
+    sup = supervisor()
+    sup.observe(snapshot(1))
+    sup.observe(snapshot(2, force=(1e200, 0.0, 0.0)))  # finite, its square overflows: fine
+    fault = trip(lambda: sup.observe(snapshot(3, force=(0.0, math.nan, 0.0))))
+    assert sup.reaction is Reaction.RELEASE and "non-finite force sensor sample" in str(fault)
+    sup = supervisor()
+    fault = trip(lambda: sup.observe(snapshot(1, saturated=(False, False, True, False, False, True))))
+    assert sup.reaction is Reaction.RELEASE and "saturated on Fz, Mz" in str(fault)
