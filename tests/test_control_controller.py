@@ -114,7 +114,7 @@ def test_patterns_are_configurations_of_the_same_blocks():
         controller = SafetyController(ControlConfig(pattern=pattern), DT, ReshapingConfig(),
                                       NullspaceConfig())
         controller.reset(stand_in(q), dq)
-        controller.observer._l_hat[:] = 1.0  # a pretend estimate; pattern I must ignore it
+        controller.observer._state[1] = 1.0  # a pretend estimate L̂; pattern I must ignore it
         outputs[pattern] = controller.step(stand_in(q), dq, command)
     # the estimate the step reads out (the pretend one carried over one period) is in L_ref
     assert np.all(outputs["II"].L_hat > 0.9)

@@ -32,6 +32,26 @@ def test_residual_is_the_sampled_first_order_lag_of_the_external_torque():
     assert np.allclose(r, tau_ext, rtol=1e-6)
 
 
+def test_residual_over_a_skipped_interval_integrates_what_was_held():
+    # the same free bodies; every 10th step comes 3 periods late (2 skipped deadlines). With the
+    # real intervals passed, r stays the lag of tau_ext and settles on it; integrating the held
+    # terms over one nominal period instead would read the missed momentum as an external torque
+    gain, m = 50.0, np.array([0.5, 1.0, 2.0, 0.1, 0.3, 0.7, 0.05])
+    tau_ext = np.array([1.0, -2.0, 0.5, 0.0, 3.0, -0.1, 0.2])
+    tau = np.array([0.3, 0.0, -1.0, 2.0, 0.0, 0.5, -0.2])
+    residual = MomentumResidual(gain, DT)
+    dq = np.zeros(7)
+    residual.reset(m * dq)
+    zeros = np.zeros((7, 7))
+    interval = DT
+    for k in range(400):
+        r = residual.step(np.diag(m), zeros, np.zeros(7), dq, interval)
+        residual.held(tau)
+        interval = 3 * DT if k % 10 == 9 else DT
+        dq = dq + (tau + tau_ext) / m * interval
+    np.testing.assert_allclose(r, tau_ext, atol=0.05)
+
+
 def test_residual_gain_outside_its_stable_range_is_refused():
     with pytest.raises(ValueError, match="residual gain"):
         MomentumResidual(1000.0, DT)

@@ -166,3 +166,36 @@ def test_a_bad_max_state_age_or_key_exits_2_with_one_line(args, env, message, tm
     assert done.returncode == 2, done.stderr
     assert message in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def _baseline(strategy: str, clock: SimulatedClock | None = None):
+    experiment, impulse, released = _run(
+        clock=clock, **{"control.pattern": "II", "control.strategy": strategy})
+    reaction = experiment.controller.reaction
+    assert experiment.result.fault is None and reaction.detected
+    return experiment, impulse, released, reaction.since_detection
+
+
+def test_a_baseline_reflex_with_skipped_ticks_releases_as_without():
+    """The baselines' residual and retreat integrate over the real intervals too: with the host
+    late as above, the reflex detects the press within one skip (5 periods, 10 ms) of the steady
+    run, retreats the same way and lets go. Tolerance on the impulse as above (0.2 N*s)."""
+    _, impulse_ref, released_ref, reacting_ref = _baseline("residual-reflex")
+    experiment, impulse, released, reacting = _baseline(
+        "residual-reflex", SkippingClock(every=97, late=0.009))
+    assert experiment.result.loop_stats["missed_ticks"] >= 35 * 4
+    assert reacting == pytest.approx(reacting_ref, abs=0.010)
+    assert impulse == pytest.approx(impulse_ref, abs=0.2)
+    assert released < 0.2 and released_ref < 0.2
+
+
+def test_a_baseline_stop_with_skipped_ticks_holds_as_without():
+    """The stop holds the pose of detection and keeps pressing (its point: a stop keeps a clamped
+    hand clamped), so its impulse grows with the held force for the rest of the run; compare what
+    does not: the detection time, within one skip (10 ms), and the held force, within what the
+    command travels in that time (2.5 mm at 0.25 m/s on the 0.7 N/mm dummy: 1.75 N)."""
+    _, _, held_ref, reacting_ref = _baseline("residual-stop")
+    experiment, _, held, reacting = _baseline("residual-stop", SkippingClock(every=97, late=0.009))
+    assert experiment.result.loop_stats["missed_ticks"] >= 35 * 4
+    assert reacting == pytest.approx(reacting_ref, abs=0.010)
+    assert held_ref > 1.0 and held == pytest.approx(held_ref, abs=1.75)

@@ -53,6 +53,8 @@ class TangentialHold:
             raise ValueError(f"unknown compensation mode {mode!r}; known: {', '.join(MODES)}")
         self.mode = mode
         self.contact_n = float(contact_n)
+        self.dt = float(dt)
+        self.filter_hz = float(filter_hz)
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * filter_hz * dt)
         self.reset()
 
@@ -65,15 +67,20 @@ class TangentialHold:
         self.normal = np.zeros(3)
 
     def step(
-        self, compensation: np.ndarray, force: np.ndarray, approach: np.ndarray | None = None
+        self, compensation: np.ndarray, force: np.ndarray, approach: np.ndarray | None = None,
+        dt: float | None = None,
     ) -> np.ndarray:
         """Take the compensation block A would add (6,), N*s, the contact force (3,), N (the
         estimate F̂_ext or the sensor's, robot on environment) and the command's velocity (3,),
-        m/s; return what block A adds (6,)."""
+        m/s; return what block A adds (6,). dt: s since the previous step (default the period;
+        the force filter integrates over it, so a skipped tick does not slow it down)."""
         if self.mode == "all":
             return compensation
-        self._force += self._alpha * (force - self._force)
-        size = math.sqrt(self._force @ self._force)
+        alpha = (self._alpha if dt is None or dt == self.dt
+                 else 1.0 - math.exp(-2.0 * math.pi * self.filter_hz * dt))
+        filtered = self._force
+        filtered += alpha * (force - filtered)
+        size = math.sqrt(filtered @ filtered)
         if size > self.contact_n and not self.in_contact:
             speed = 0.0 if approach is None else math.sqrt(approach @ approach)
             # the direction the command approached the contact in (a clamp closes along it; the

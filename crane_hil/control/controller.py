@@ -39,16 +39,18 @@ article) tames encoder noise at the price of a lag.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from crane_hil.control.opspace import OperationalSpace
 from crane_hil.control.params import EXTERNAL_MOMENTUM_FORMS
 
+#: ndarray.all without its Python-level wrapper
+_all = np.logical_and.reduce
 
-@dataclass(frozen=True)
-class ControllerStep:
+
+class ControllerStep(NamedTuple):
     """One tick of block A. tau: τ_ref (7,), N*m; l_ref: L_ref (6,); v_ref: v_ref (6,), m/s, rad/s;
     tau_nullspace: the null-space posture part already contained in ``tau`` (zeros when off)."""
 
@@ -141,44 +143,69 @@ class MomentumController:
         else:
             alpha = (1.0 - np.exp(-2.0 * np.pi * self.derivative_filter_hz * dt)
                      if self.derivative_filter_hz > 0 else 1.0)
-        self.v_ref += dt * (self.kp * e + self.kd * e_dot + accel_rsp)
+        v_ref = self.v_ref
+        dp = tau = None  # the filtered derivative of p_ref and the torque, once computed
+        v_ref += dt * (self.kp * e + self.kd * e_dot + accel_rsp)
         coriolis_torque = coriolis.T @ dq  # Ĉᵀθ̇, once per tick (the share needs it too)
-        l_ref = ops.mass @ self.v_ref
-        p_ref = jacobian.T @ l_ref
+        jacobian_t = jacobian.T
+        l_ref = ops.mass @ v_ref
+        p_ref = jacobian_t @ l_ref
         if l_ext_hat is not None:
             if self.external_momentum == "literal":
                 l_ref += l_ext_hat
-                p_ref = jacobian.T @ l_ref
+                p_ref = jacobian_t @ l_ref
             else:
                 delta = l_ext_hat - self._l_ext_prev
-                dp_comp = jacobian.T @ delta
-                share = 1.0
-                if self.compensation_torque_limits is not None and self._p_prev is not None:
-                    share = self._compensation_share(p_ref + self._p_ext, dp_comp,
-                                                     coriolis_torque, gravity)
-                self._p_ext += share * dp_comp
+                dp_comp = jacobian_t @ delta
                 self._l_ext_prev = np.array(l_ext_hat, dtype=float)
-                self._l_ext_fed = self._l_ext_fed + share * delta  # the cut part is dropped
+                # first as if the whole increment fits (the common tick); the torque is checked
+                # against the headroom after, and only a tick beyond it computes its share
+                p_base = p_ref
+                p_ext = self._p_ext + dp_comp
+                p_ref = p_base + p_ext
+                if self.compensation_torque_limits is not None and self._p_prev is not None:
+                    dp = self._derivative(p_ref, dt, alpha)
+                    tau = dp - coriolis_torque + gravity
+                    if not _all(np.abs(tau) <= self.compensation_torque_limits):
+                        share = self._compensation_share(p_base + self._p_ext, dp_comp,
+                                                         coriolis_torque, gravity, dt, alpha)
+                        p_ext = self._p_ext + share * dp_comp
+                        p_ref = p_base + p_ext
+                        delta = share * delta  # the cut part is dropped, not owed
+                        dp = tau = None
+                self._p_ext = p_ext
+                self._l_ext_fed = self._l_ext_fed + delta
                 l_ref += self._l_ext_fed
-                p_ref = p_ref + self._p_ext
         if self._p_prev is not None:
-            self._dp += alpha * ((p_ref - self._p_prev) / dt - self._dp)
+            if dp is None:
+                dp = self._derivative(p_ref, dt, alpha)
+            self._dp = dp
         self._p_prev = p_ref
-        tau = self._dp - coriolis_torque + gravity
+        if tau is None:
+            tau = self._dp - coriolis_torque + gravity
         tau_null = self._zeros7
         if self.nullspace_enabled:
             tau_null = self._nullspace_torque(ops, jacobian, dq, q)
             tau += tau_null
-        return ControllerStep(tau, l_ref, self.v_ref.copy(), tau_null)
+        return ControllerStep(tau, l_ref, v_ref.copy(), tau_null)
+
+    def _derivative(self, p_ref: np.ndarray, dt: float, alpha: float) -> np.ndarray:
+        """d/dt p_ref by the backward difference over dt, low-passed with weight alpha (1: off)."""
+        rate = (p_ref - self._p_prev) / dt
+        if alpha == 1.0:
+            return rate
+        return self._dp + alpha * (rate - self._dp)
 
     def _compensation_share(self, p_base: np.ndarray, dp_comp: np.ndarray,
-                            coriolis_torque: np.ndarray, gravity: np.ndarray) -> float:
+                            coriolis_torque: np.ndarray, gravity: np.ndarray, dt: float,
+                            alpha: float) -> float:
         """The largest s in [0, 1] such that the torque with s times this tick's compensation
         increment stays within ``compensation_torque_limits`` on every joint (0 if the torque
-        without it is already beyond a limit in the increment's direction). coriolis_torque: Ĉᵀθ̇."""
-        rest = (self._dp + self._alpha * ((p_base - self._p_prev) / self.dt - self._dp)
+        without it is already beyond a limit in the increment's direction). coriolis_torque: Ĉᵀθ̇;
+        dt, alpha: this tick's interval and derivative-filter weight."""
+        rest = (self._dp + alpha * ((p_base - self._p_prev) / dt - self._dp)
                 - coriolis_torque + gravity)
-        push = self._alpha * dp_comp / self.dt
+        push = alpha * dp_comp / dt
         # room per joint: (±limit − rest)/push toward the limit push points at, inf where push is
         # 0 (or NaN); into preallocated buffers, without np.errstate (a third of the cost)
         room, bound = self._room, self._bound

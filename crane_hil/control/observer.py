@@ -18,7 +18,7 @@ any period; :func:`discrete_poles` lets configuration validation check that.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -73,8 +73,7 @@ def discrete_poles(k1: float, k2: float, dt: float, form: str = "article") -> np
     return np.linalg.eigvals(zoh(k1, k2, dt, form)[0]).astype(complex)
 
 
-@dataclass(frozen=True)
-class ObserverStep:
+class ObserverStep(NamedTuple):
     """One tick: l_hat L̂_ext[k] (6,), N*s; f_hat F̂_ext[k] by [14] (6,), N."""
 
     l_hat: np.ndarray
@@ -94,62 +93,59 @@ class MomentumObserver:
         self.k2 = np.broadcast_to(np.asarray(k2, dtype=float), (6,)).copy()
         self.dt = float(dt)
         self.form = form
-        self._discrete: dict[float, tuple[np.ndarray, ...]] = {}
-        (self._p00, self._p01, self._p10, self._p11, self._g0,
-         self._g1) = self._coefficients(self.dt)
-        self._feedthrough = self.k2 if form == "article" else np.zeros(6)
+        self._discrete: dict[float, np.ndarray] = {}
+        self._step_matrix = self._coefficients(self.dt)
+        # F̂ = K1·w − K2·L̂ + K2·L̃ (the article's feed-through; 0 in the earlier form) [14]
+        self._readout = np.stack([self.k1, -self.k2, self.k2 if form == "article" else np.zeros(6)])
+        self._products = np.empty((2, 3, 6))
         self.reset()
 
-    def _coefficients(self, dt: float) -> tuple[np.ndarray, ...]:
-        """(Φ00, Φ01, Φ10, Φ11, Γ0, Γ1), each (6,), of the ZOH discretisation over ``dt``; kept
-        per interval (intervals are whole periods, so a few entries cover every skip)."""
+    def _coefficients(self, dt: float) -> np.ndarray:
+        """The ZOH discretisation over ``dt`` as (2, 3, 6): [[Φ00, Φ01, Γ0], [Φ10, Φ11, Γ1]] per
+        axis, which carries the stacked state (w, L̂, held L̃) to the next (w, L̂). Kept per
+        interval (intervals are whole periods, so a few entries cover every skip)."""
         found = self._discrete.get(dt)
         if found is None:
-            phi = np.empty((6, 2, 2))
-            gamma = np.empty((6, 2))
+            found = np.empty((2, 3, 6))
             for axis in range(6):
-                phi[axis], gamma[axis] = zoh(self.k1[axis], self.k2[axis], dt, self.form)
-            found = (phi[:, 0, 0].copy(), phi[:, 0, 1].copy(), phi[:, 1, 0].copy(),
-                     phi[:, 1, 1].copy(), gamma[:, 0].copy(), gamma[:, 1].copy())
+                phi, gamma = zoh(self.k1[axis], self.k2[axis], dt, self.form)
+                found[:, :2, axis] = phi
+                found[:, 2, axis] = gamma
             if len(self._discrete) < 64:
                 self._discrete[dt] = found
         return found
 
     def reset(self) -> None:
         """L̂ = 0, ∫(L̃ − L̂) = 0."""
-        self._w = np.zeros(6)
-        self._l_hat = np.zeros(6)
-        self._held = np.zeros(6)
+        self._state = np.zeros((3, 6))  # rows: w = ∫(L̃ − L̂), L̂, the held input L̃
 
     @property
     def l_hat(self) -> np.ndarray:
         """The estimate L̂_ext of the last step (a copy), N*s, (6,)."""
-        return self._l_hat.copy()
+        return self._state[1].copy()
 
     def step(self, l_tilde: np.ndarray, dt: float | None = None) -> ObserverStep:
-        """Take L̃[k] (6,) and return L̂[k] and F̂[k].
+        """Take L̃[k] (6,) and return L̂[k] and F̂[k] (fresh arrays).
 
         dt: seconds since the previous step (default the period). The state is first carried
         from k − 1 to k by the exact ZOH over that interval with L̃[k − 1] held (the input did
         stay at L̃[k − 1] until this tick, however long that took), then read out. At a constant
         period this is the same arithmetic as advancing right after each output.
         """
-        if dt is None or dt == self.dt:
-            p00, p01, p10, p11, g0, g1 = (self._p00, self._p01, self._p10, self._p11, self._g0,
-                                          self._g1)
-        else:
-            p00, p01, p10, p11, g0, g1 = self._coefficients(float(dt))
-        w, l_hat, held = self._w, self._l_hat, self._held
-        w, l_hat = p00 * w + p01 * l_hat + g0 * held, p10 * w + p11 * l_hat + g1 * held
-        self._w, self._l_hat = w, l_hat
-        self._held = np.asarray(l_tilde, dtype=float)  # the caller's fresh array, never written
-        f_hat = self.k1 * w - self.k2 * l_hat + self._feedthrough * self._held
-        return ObserverStep(l_hat, f_hat)  # no copy: the state arrays are replaced, never written
+        step = (self._step_matrix if dt is None or dt == self.dt
+                else self._coefficients(float(dt)))
+        state, products = self._state, self._products
+        np.multiply(step, state, out=products)
+        np.add.reduce(products, axis=1, out=state[:2])  # (w, L̂) ← Φ (w, L̂) + Γ L̃[k − 1]
+        state[2] = l_tilde
+        f_hat = np.add.reduce(self._readout * state, axis=0)
+        return ObserverStep(state[1].copy(), f_hat)
 
     def frequency_response(self, frequency_hz: np.ndarray | float) -> np.ndarray:
         """Discrete transfer L̂/L̃ at e^{jωdt}, complex, shape (..., 6)."""
         f = np.asarray(frequency_hz, dtype=float)[..., None]
         z = np.exp(1j * 2.0 * np.pi * f * self.dt)
         # H(z) = c (zI − Φ)⁻¹ Γ with c = (0, 1), written out for the 2x2 case.
-        det = (z - self._p00) * (z - self._p11) - self._p01 * self._p10
-        return (self._p10 * self._g0 + (z - self._p00) * self._g1) / det
+        (p00, p01, g0), (p10, p11, g1) = self._step_matrix
+        det = (z - p00) * (z - p11) - p01 * p10
+        return (p10 * g0 + (z - p00) * g1) / det

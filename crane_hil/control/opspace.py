@@ -8,7 +8,7 @@ printed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,8 +37,7 @@ _IDENTITY6 = np.eye(6)
 _IDENTITY6.setflags(write=False)
 
 
-@dataclass(frozen=True)
-class OperationalSpace:
+class OperationalSpace(NamedTuple):
     """ΣM̂_inv and ΣM̂ at one posture, plus M̂⁻¹Jᵀ (reused by the null-space projector).
 
     inverse: ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6).
@@ -59,10 +58,15 @@ def inverse_operational_mass(jacobian: np.ndarray,
                              mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6), and M̂⁻¹Jᵀ, (7, 6); M̂⁻¹ is applied by a solve."""
     mass_inv_jt = _solve(mass, jacobian.T)
-    inverse = jacobian @ mass_inv_jt
-    inverse += inverse.T  # numpy buffers the overlapping operands: the symmetric sum, in place
-    inverse *= 0.5
-    return inverse, mass_inv_jt
+    return _symmetric_part(jacobian @ mass_inv_jt), mass_inv_jt
+
+
+def _symmetric_part(matrix: np.ndarray) -> np.ndarray:
+    """(A + Aᵀ)/2 as a new array (into its own buffer: an in-place A += Aᵀ makes numpy buffer the
+    overlapping operands, at twice the cost)."""
+    result = np.add(matrix, matrix.T)
+    result *= 0.5
+    return result
 
 
 def regularised_operational_mass(inverse: np.ndarray, mu: float) -> tuple[np.ndarray, float, bool]:
@@ -73,10 +77,7 @@ def regularised_operational_mass(inverse: np.ndarray, mu: float) -> tuple[np.nda
     det = _det(inverse)
     regularised = det < mu
     matrix = inverse + (mu - det) * _IDENTITY6 if regularised else inverse
-    operational = _inv(matrix)
-    operational += operational.T
-    operational *= 0.5
-    return operational, det, regularised
+    return _symmetric_part(_inv(matrix)), det, regularised
 
 
 def operational_space(jacobian: np.ndarray, mass: np.ndarray, mu: float) -> OperationalSpace:

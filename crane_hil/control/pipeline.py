@@ -31,12 +31,12 @@ the momentum increment divided by dt. That torque was held for the whole interva
 a tick whose interval is longer than the previous one's delivered ΔL_ref[k−1]·dt[k]/dt[k−1], not
 ΔL_ref[k−1]: the difference is kept as the offset between L_ref and the momentum the arm was
 given, and L̃ is taken against that (otherwise the observer would read every skip as a contact).
-The baselines' contact reaction (control/strategies.py) still steps at the nominal period.
+The baselines' contact reaction (control/strategies.py) and the tangential hold integrate over dt too.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,9 +58,12 @@ from crane_hil.control.strategies import ContactReaction, resolve_strategy
 from crane_hil.control.trajectory import TaskCommand
 from crane_hil.model.terms import RobotTerms
 
+#: ndarray.any/all without their Python-level wrappers
+_any = np.logical_or.reduce
+_all = np.logical_and.reduce
 
-@dataclass(frozen=True)
-class ControlOutput:
+
+class ControlOutput(NamedTuple):
     """Everything one tick computed; base frame; N*s for momenta, N for forces, m and rad for poses.
 
     tau (7,) N*m; x (3,) and rotation (3, 3): the measured TCP pose; x_cmd (3,), x_rsp (3,),
@@ -150,6 +153,7 @@ class SafetyController:
         self._l_ref_step = np.zeros(6)  # L_ref[k−1] − L_ref[k−2]
         self._dt_prev = self.dt
         self._delivered_offset = np.zeros(6)  # delivered momentum − L_ref, from skipped ticks
+        self._corrected = False  # _delivered_offset or _undelivered has become non-zero
         self.reaction: ContactReaction | None = None
         if self.strategy.detector is not None and baseline is not None:
             self.reaction = ContactReaction(
@@ -177,6 +181,7 @@ class SafetyController:
         self._l_ref_step = np.zeros(6)
         self._dt_prev = self.dt
         self._delivered_offset = np.zeros(6)
+        self._corrected = False  # _delivered_offset or _undelivered has become non-zero
         self.controller.reset(dx, posture=q, joint_momentum=terms.jacobian.T @ self._l_ref_prev)
         self.observer.reset()
         self.tangential_hold.reset()
@@ -205,43 +210,51 @@ class SafetyController:
         if dt != self._dt_prev:
             self._delivered_offset = (self._delivered_offset
                                       + self._l_ref_step * (dt / self._dt_prev - 1.0))
+            self._corrected = True
         if self._undelivered_rate is not None:  # the clamped torque, held over the interval
             self._undelivered += self._undelivered_rate * dt
             self._undelivered_rate = None
-        l_tilde = self._l_ref_prev + self._delivered_offset - self._undelivered - ops.mass @ dx
+            self._corrected = True
+        if self._corrected:
+            l_tilde = (self._l_ref_prev + self._delivered_offset - self._undelivered
+                       - ops.mass @ dx)
+        else:  # both corrections still zero: the same numbers, two operations fewer
+            l_tilde = self._l_ref_prev - ops.mass @ dx
         observed = self.observer.step(l_tilde, dt)
+        l_hat, f_hat = observed
 
         x_rsp, rotation_rsp = command.position, command.rotation
         velocity_rsp, accel_rsp = command.velocity, command.acceleration
         l_adj, offset, gate, active = self._zeros6, self._zeros6, self._closed, False
         f_filtered = self._zeros6
         capped = self._closed
-        compensation = observed.l_hat
+        compensation = l_hat
         if self._reshape:
-            capped = self._over_cap(observed.f_hat, f_measured)
+            capped = self._over_cap(f_hat, f_measured)
             judged = f_gate = None
             if self.reshaper.law == "budget":
                 sensed = f_measured is not None and self._use_sensor_impulse
                 if sensed:
-                    self._l_sensor += dt * np.asarray(f_measured, dtype=float)
-                judged = predicted_impulse(observed.l_hat, observed.f_hat, self.predict_s,
-                                           self._l_sensor if sensed else None,
-                                           f_measured if sensed else None)
-                if sensed:
-                    f_gate = observed.f_hat.copy()
+                    self._l_sensor += dt * f_measured
+                    judged = predicted_impulse(l_hat, f_hat, self.predict_s, self._l_sensor,
+                                               f_measured)
+                    f_gate = f_hat.copy()
                     f_gate[:3] = f_measured
-            rs = self.reshaper.step(observed.l_hat, observed.f_hat, ops.inverse, capped,
-                                    command.velocity, judged, f_gate, dt)
-            l_adj, offset, gate, active, f_filtered = (rs.l_adj, rs.offset, rs.gate, rs.any_active,
-                                                       rs.f_filtered)
-            compensation = rs.compensation
-            x_rsp = command.position - offset[:3]
-            if offset[3:].any():
-                rotation_rsp = rotate_by_vector(-offset[3:], command.rotation)
-            velocity_rsp = command.velocity - rs.velocity
-            accel_rsp = command.acceleration + rs.acceleration
+                else:
+                    judged = predicted_impulse(l_hat, f_hat, self.predict_s)
+            rs = self.reshaper.step(l_hat, f_hat, ops.inverse, capped, command.velocity, judged,
+                                    f_gate, dt)
+            offset, gate, f_filtered = rs.offset, rs.gate, rs.f_filtered
+            active = bool(_any(rs.active))
+            l_adj, compensation = rs.l_adj, rs.compensation
+            if active or _any(offset):
+                x_rsp = command.position - offset[:3]
+                if _any(offset[3:]):
+                    rotation_rsp = rotate_by_vector(-offset[3:], command.rotation)
+                velocity_rsp = command.velocity - rs.velocity
+                accel_rsp = command.acceleration + rs.acceleration
         elif self.reaction is not None:
-            target = self.reaction.step(terms, dq, command, f_measured)
+            target = self.reaction.step(terms, dq, command, f_measured, dt)
             if self.reaction.detected:
                 active = True
                 x_rsp, rotation_rsp = target.position, target.rotation
@@ -252,31 +265,28 @@ class SafetyController:
 
         if self._feed_observer:
             compensation = self.tangential_hold.step(
-                compensation, observed.f_hat[:3] if f_measured is None else f_measured,
-                command.velocity[:3])
+                compensation, f_hat[:3] if f_measured is None else f_measured,
+                command.velocity[:3], dt)
         e = pose_error(x_rsp, rotation_rsp, terms.position, terms.rotation)
         e_dot = velocity_rsp - dx
         ctrl = self.controller.step(e, e_dot, accel_rsp, ops, jacobian, terms.coriolis,
                                     terms.gravity, dq,
                                     compensation if self._feed_observer else None, q, dt)
-        self._l_ref_step = ctrl.l_ref - self._l_ref_prev
-        self._l_ref_prev = ctrl.l_ref
+        tau, l_ref = ctrl.tau, ctrl.l_ref
+        self._l_ref_step = l_ref - self._l_ref_prev
+        self._l_ref_prev = l_ref
         self._dt_prev = dt
         if self.reaction is not None:
-            self.reaction.held(ctrl.tau)
-        if self.torque_limits is not None:
-            # np.minimum(np.maximum()) is np.clip without its wrapper's cost
-            excess = ctrl.tau - np.minimum(np.maximum(ctrl.tau, self._torque_lows),
-                                           self.torque_limits)
-            if excess.any():  # task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
-                self._undelivered_rate = ops.mass @ (ops.mass_inv_jt.T @ excess)
+            self.reaction.held(tau)
+        if self.torque_limits is not None and not _all(
+                np.abs(tau) <= self.torque_limits):
+            # the task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
+            excess = tau - np.minimum(np.maximum(tau, self._torque_lows), self.torque_limits)
+            self._undelivered_rate = ops.mass @ (ops.mass_inv_jt.T @ excess)
         return ControlOutput(
-            tau=ctrl.tau, x=terms.position, rotation=terms.rotation, x_cmd=command.position,
-            x_rsp=x_rsp, rotation_rsp=rotation_rsp, e=e, dx=dx, L_ref=ctrl.l_ref, L_tilde=l_tilde,
-            L_hat=observed.l_hat, F_hat=observed.f_hat, F_hat_filtered=f_filtered, L_adj=l_adj,
-            offset=offset, reshaping_active=active, gate=gate, v_ref=ctrl.v_ref,
-            det_inverse_mass=ops.det_inverse, regularised=ops.regularised,
-            tau_nullspace=ctrl.tau_nullspace, force_capped=capped)
+            tau, terms.position, terms.rotation, command.position, x_rsp, rotation_rsp, e, dx,
+            l_ref, l_tilde, l_hat, f_hat, f_filtered, l_adj, offset, active, gate, ctrl.v_ref,
+            ops.det_inverse, ops.regularised, ctrl.tau_nullspace, capped)
 
     def _over_cap(self, f_hat: np.ndarray, f_measured: np.ndarray | None) -> np.ndarray:
         """Translational axes whose contact force magnitude exceeds the force cap (6 bools)."""
@@ -288,9 +298,12 @@ class SafetyController:
         if source == "measured":
             if f_measured is None:
                 return self._closed
-            force = np.asarray(f_measured, dtype=float)
+            force = f_measured
         else:
             force = f_hat[:3]
+        above = np.abs(force) > self.force_cap
+        if not _any(above):  # the common tick
+            return self._closed
         over = np.zeros(6, dtype=bool)
-        over[:3] = np.abs(force) > self.force_cap
+        over[:3] = above
         return over

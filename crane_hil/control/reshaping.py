@@ -77,7 +77,7 @@ keeps the press off the motors' limits is in :class:`~crane_hil.control.controll
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -105,8 +105,7 @@ def excess_momentum(l_hat: np.ndarray, l_index: np.ndarray) -> np.ndarray:
     return np.sign(l_hat) * np.maximum(np.abs(l_hat) - l_index, 0.0)
 
 
-@dataclass(frozen=True)
-class ReshapingStep:
+class ReshapingStep(NamedTuple):
     """One tick of block C.
 
     l_adj: L_adj that entered [17] this tick (zero on closed-gate axes), (6,), N*s.
@@ -176,6 +175,7 @@ class MotionReshaper:
         self._capped = np.zeros(6, dtype=bool)
         self._latched = np.zeros(6, dtype=bool)
         self._compensation_cap = np.full(6, np.inf)
+        self._froze = False  # budget law: a limit has acted, the compensation has a cap
 
 
     def step(self, l_hat: np.ndarray, f_hat: np.ndarray, inverse_mass: np.ndarray,
@@ -198,24 +198,32 @@ class MotionReshaper:
             dt, alpha = self.dt, self._alpha
         else:
             alpha = 1.0 - np.exp(-2.0 * np.pi * self.force_filter_hz * dt)
-        over = self._no_cap if force_over_cap is None else np.asarray(force_over_cap, dtype=bool)
-        self._capped |= over
-        self._f_filtered += alpha * ((f_hat if f_gate is None else f_gate) - self._f_filtered)
-        l_index = np.where(self._capped, 0.0, self.l_index) if _any(self._capped) else self.l_index
+        over = self._no_cap if force_over_cap is None else force_over_cap
+        capped = self._capped
+        capped |= over
+        filtered = self._f_filtered
+        filtered += alpha * ((f_hat if f_gate is None else f_gate) - filtered)
+        any_capped = _any(capped)
+        l_index = np.where(capped, 0.0, self.l_index) if any_capped else self.l_index
         judged = l_hat if l_trigger is None else l_trigger
-        excess = excess_momentum(judged, l_index)
+        direction = np.sign(judged)
+        beyond = np.abs(judged) - l_index  # > 0: [16] acts on the axis
         if self.stop == "force-gate":
-            pushing = np.sign(judged) * self._f_filtered
+            pushing = direction * filtered
             close = self._gate_close if f_gate is None else self._sensor_close
-            self._gate = ((self._gate | (pushing >= self.hysteresis_n) | over)
-                          & ((pushing > close) | over))
-            self._capped &= self._gate
+            if any_capped or _any(over):
+                self._gate = ((self._gate | (pushing >= self.hysteresis_n) | over)
+                              & ((pushing > close) | over))
+                capped &= self._gate
+            else:  # the common tick: the same rule without the force cap's terms
+                self._gate = (self._gate | (pushing >= self.hysteresis_n)) & (pushing > close)
         if self.law == "budget":
-            return self._budget_step(l_hat, judged, excess, inverse_mass, command_velocity, dt)
+            return self._budget_step(l_hat, direction, beyond, inverse_mass, command_velocity, dt)
+        excess = direction * np.maximum(beyond, 0.0)  # excess_momentum(judged, l_index)
         active = self._gate & (excess != 0.0)
         if not _any(active):  # the common tick: nothing to reshape, the offset holds
             return ReshapingStep(np.zeros(6), self._offset.copy(), np.zeros(6), np.zeros(6),
-                                 self._gate.copy(), active, self._f_filtered.copy(), l_hat)
+                                 self._gate.copy(), active, filtered.copy(), l_hat)
         l_adj = np.where(active, excess, 0.0)
         velocity = inverse_mass @ l_adj
         acceleration = -(inverse_mass @ np.where(active, f_hat, 0.0))
@@ -228,22 +236,29 @@ class MotionReshaper:
                 acceleration[part] = 0.0  # at the cap the retreat moves at constant speed
         self._offset += dt * velocity
         return ReshapingStep(l_adj, self._offset.copy(), velocity, acceleration, self._gate.copy(),
-                             active, self._f_filtered.copy(), l_hat)
+                             active, filtered.copy(), l_hat)
 
-    def _budget_step(self, l_hat: np.ndarray, judged: np.ndarray, excess: np.ndarray,
+    def _budget_step(self, l_hat: np.ndarray, direction: np.ndarray, beyond: np.ndarray,
                      inverse_mass: np.ndarray,
                      command_velocity: np.ndarray | None, dt: float) -> ReshapingStep:
-        """The budget law (module docstring): latch on the judged impulse, freeze the
-        compensation, retreat at the capped speed while the gate is open."""
-        self._latched = (self._latched | (excess != 0.0)) & self._gate
-        active = self._latched
+        """The budget law (module docstring): latch on the judged impulse (its sign
+        ``direction`` and its margin over the limit ``beyond``), freeze the compensation, retreat
+        at the capped speed while the gate is open."""
+        active = (self._latched | (beyond > 0.0)) & self._gate
+        self._latched = active
+        if not (self._froze or _any(active)):  # the common tick: no limit has acted yet
+            return ReshapingStep(np.zeros(6), self._offset.copy(), np.zeros(6), np.zeros(6),
+                                 self._gate.copy(), active, self._f_filtered.copy(), l_hat)
+        self._froze = True
         size = np.abs(l_hat)
         # the cap falls to |L̂| on the latched axes, in place (the array is this reshaper's own)
         np.minimum(self._compensation_cap, size, out=self._compensation_cap, where=active)
         compensation = np.sign(l_hat) * np.minimum(size, self._compensation_cap)
         velocity = np.zeros(6)
-        if active.any():
-            away = inverse_mass @ np.where(active, np.sign(judged), 0.0)
+        l_adj = np.zeros(6)
+        if _any(active):
+            np.multiply(direction, np.maximum(beyond, 0.0), out=l_adj, where=active)  # [16]
+            away = inverse_mass @ np.where(active, direction, 0.0)
             for part, limit in ((slice(0, 3), self.max_speed),
                                 (slice(3, 6), self.max_angular_speed)):
                 if command_velocity is not None:
@@ -252,9 +267,8 @@ class MotionReshaper:
                 if size > 0.0:
                     velocity[part] = away[part] * (limit / size)
             self._offset += dt * velocity
-        return ReshapingStep(np.where(active, excess, 0.0), self._offset.copy(), velocity,
-                             np.zeros(6), self._gate.copy(), active.copy(),
-                             self._f_filtered.copy(), compensation)
+        return ReshapingStep(l_adj, self._offset.copy(), velocity, np.zeros(6), self._gate.copy(),
+                             active, self._f_filtered.copy(), compensation)
 
 
 def predicted_impulse(l_hat: np.ndarray, f_hat: np.ndarray, horizon_s: float,
@@ -270,5 +284,6 @@ def predicted_impulse(l_hat: np.ndarray, f_hat: np.ndarray, horizon_s: float,
     judged = l_hat + horizon_s * f_hat
     if l_sensor is not None and f_sensor is not None:
         sensed = l_sensor + horizon_s * f_sensor
-        judged[:3] = np.where(np.abs(sensed) > np.abs(judged[:3]), sensed, judged[:3])
+        estimated = judged[:3]  # a view: the sensor's prediction is copied in where it is larger
+        np.copyto(estimated, sensed, where=np.abs(sensed) > np.abs(estimated))
     return judged

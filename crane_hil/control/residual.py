@@ -50,10 +50,14 @@ class MomentumResidual:
         self._beta = np.zeros(7)
         self.r = np.zeros(7)
 
-    def step(self, mass: np.ndarray, coriolis: np.ndarray, gravity: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """r[k] from M(q) (7, 7), C(q, q̇) (7, 7), g(q) (7,) and q̇ (7,) at this tick; a copy."""
+    def step(self, mass: np.ndarray, coriolis: np.ndarray, gravity: np.ndarray, dq: np.ndarray,
+             dt: float | None = None) -> np.ndarray:
+        """r[k] from M(q) (7, 7), C(q, q̇) (7, 7), g(q) (7,) and q̇ (7,) at this tick; a copy.
+
+        dt: s since the previous step (default the period): the terms held since then are
+        integrated over the real interval, so skipped ticks leave r what it would have been."""
         if self._pending is not None:
-            self._integral += self._pending * self.dt
+            self._integral += self._pending * (self.dt if dt is None else dt)
             self._pending = None
         self.r = self.gain * (mass @ dq - self._p0 - self._integral)
         self._beta = coriolis.T @ dq - gravity

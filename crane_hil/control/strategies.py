@@ -88,7 +88,7 @@ class ContactReaction:
 
     def reset_state(self) -> None:
         self.detected = False
-        self.detected_ticks = 0
+        self.since_detection = 0.0  # s of reaction, over the real intervals
         self._hold: TaskCommand | None = None
         self._direction = np.zeros(3)
 
@@ -98,21 +98,26 @@ class ContactReaction:
         self.reset_state()
 
     def step(
-        self, terms: RobotTerms, dq: np.ndarray, command: TaskCommand, f_measured: np.ndarray | None
+        self, terms: RobotTerms, dq: np.ndarray, command: TaskCommand, f_measured: np.ndarray | None,
+        dt: float | None = None,
     ) -> TaskCommand:
         """Update the detector at this tick's state; return the command to track (``command``
-        itself until detection). f_measured: sensor force (3,), N, base frame, or None."""
-        r = self.residual.step(terms.mass, terms.coriolis, terms.gravity, dq)
+        itself until detection). f_measured: sensor force (3,), N, base frame, or None. dt: s
+        since the previous step (default the period): the residual and the retreat integrate
+        over it, so skipped ticks neither slow the retreat down nor bias the residual."""
+        if dt is None:
+            dt = self.dt
+        r = self.residual.step(terms.mass, terms.coriolis, terms.gravity, dq, dt)
         if not self.detected and self._tripped(r, f_measured):
             self.detected = True
             self._hold = TaskCommand(terms.position.copy(), terms.rotation.copy(), self._zeros6, self._zeros6)
             self._direction = self._away_from_contact(terms, r, command)
         if not self.detected:
             return command
-        self.detected_ticks += 1
+        self.since_detection += dt  # the first reaction tick counts one interval, as before
         if self.strategy.reaction == "hold":
             return self._hold
-        travelled = min(self.retreat_speed * self.detected_ticks * self.dt, self.retreat_distance)
+        travelled = min(self.retreat_speed * self.since_detection, self.retreat_distance)
         moving = travelled < self.retreat_distance
         velocity = np.zeros(6)
         if moving:

@@ -10,13 +10,12 @@ acceleration; 5 m/s² adds 50 ms of ramp at each end.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class TaskCommand:
+class TaskCommand(NamedTuple):
     """The task-space command at one instant, base frame.
 
     position: (3,), m. rotation: (3, 3). velocity: twist (6,), m/s then rad/s.

@@ -77,6 +77,7 @@ class RobotModel:
         self.q_upper = _readonly(model.upperPositionLimit)
         self.velocity_limit = _readonly(velocity_limit)
         self.effort_limit = _readonly(effort_limit)
+        self._full_mass = _fills_whole_mass(model, self.data)
 
     @classmethod
     def from_mjcf(cls, path: str | Path | None = None, mass_scale: float = 1.0) -> RobotModel:
@@ -149,21 +150,19 @@ class RobotModel:
         dq = np.asarray(dq, dtype=float)
         pin.computeAllTerms(model, data, q, dq)
         # getFrameJacobian and computeCoriolisMatrix return fresh arrays: made read-only, not
-        # copied; the placement and g are views into ``data``, so those are copied
+        # copied; the placement, M and g are views into ``data``, so those are copied
         jacobian = pin.getFrameJacobian(model, data, self.tcp_frame_id, _LOCAL_WORLD_ALIGNED)
-        jacobian.flags.writeable = False
-        tcp = data.oMf[self.tcp_frame_id]
-        mass = _symmetric_from_upper(data.M)
+        jacobian.setflags(write=False)
+        tcp = pin.updateFramePlacement(model, data, self.tcp_frame_id)
+        mass = data.M.copy() if self._full_mass else _symmetric_from_upper(data.M)
+        mass.setflags(write=False)
         coriolis = pin.computeCoriolisMatrix(model, data, q, dq)
-        coriolis.flags.writeable = False
-        return RobotTerms(
-            position=_readonly(tcp.translation),
-            rotation=_readonly(tcp.rotation),
-            jacobian=jacobian,
-            mass=mass,
-            coriolis=coriolis,
-            gravity=_readonly(data.g),
-        )
+        coriolis.setflags(write=False)
+        position, rotation, gravity = tcp.translation.copy(), tcp.rotation.copy(), data.g.copy()
+        position.setflags(write=False)
+        rotation.setflags(write=False)
+        gravity.setflags(write=False)
+        return RobotTerms(position, rotation, jacobian, mass, coriolis, gravity)
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """TCP pose at q (rad, (7,)): (position m (3,), rotation (3, 3)), base frame."""
@@ -228,10 +227,20 @@ _UPPER = np.triu(np.ones((N_JOINTS, N_JOINTS), dtype=bool))
 
 
 def _symmetric_from_upper(upper: np.ndarray) -> np.ndarray:
-    """Pinocchio fills the upper triangle of M only; return a read-only symmetric copy."""
-    mass = np.where(_UPPER, upper, upper.T)  # one pass, a new array (half the cost of a copy+fill)
-    mass.setflags(write=False)
-    return mass
+    """The symmetric M from its upper triangle (what Pinocchio 2 and 3 fill), a new array."""
+    return np.where(_UPPER, upper, upper.T)  # one pass (half the cost of a copy and a fill)
+
+
+def _fills_whole_mass(model: pin.Model, data: pin.Data) -> bool:
+    """Whether this Pinocchio's computeAllTerms leaves the whole symmetric M in ``data.M`` (4.x
+    does), so a tick copies it instead of mirroring the upper triangle; checked at a posture
+    whose M has no zero below the diagonal, on a scratch Data."""
+    scratch = model.createData()
+    q = np.linspace(0.3, 0.9, model.nq)
+    pin.computeAllTerms(model, scratch, q, np.zeros(model.nv))
+    mass = scratch.M
+    lower = np.tril_indices(model.nv, -1)
+    return bool(np.all(mass[lower] != 0.0) and np.array_equal(mass, mass.T))
 
 
 def _is_descendant(mj: mujoco.MjModel, body: int, ancestor: int) -> bool:

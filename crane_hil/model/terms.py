@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class RobotTerms:
+class RobotTerms(NamedTuple):
     """Model terms at one state (q, dq). Base frame throughout; TCP = the impactor tip site.
 
     position: TCP position, m, (3,).

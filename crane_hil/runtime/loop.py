@@ -23,14 +23,14 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from crane_hil.clock import Clock
 
 
-@dataclass(frozen=True)
-class TickTiming:
+class TickTiming(NamedTuple):
     """Timing of one tick.
 
     tick: index k; deadline: t0 + k*period (clock s); lateness_s: start - deadline (>= 0, less
