@@ -420,17 +420,28 @@ class Recorder:
         start = self._encoded
         if stop <= start:
             return
-        add = self._add
+        publish, zero_ns = self._publish, self.zero_ns
+        last_t, stamp = None, 0
         for topic, t, data in encode_rows(self.rows.batch(start, stop)):
-            add(topic, t, data)
+            if t != last_t:  # a row's messages share its time
+                last_t, stamp = t, time_ns(t, zero_ns)
+            publish(topic, stamp, data)
         self._encoded = stop
 
     def _add(self, topic: str, t: float, data: bytes) -> None:
+        self._publish(topic, time_ns(t, self.zero_ns), data)
+
+    def _publish(self, topic: str, stamp: int, data: bytes) -> None:
         if self._closed:
             raise RecordingError(f"recording {self.path} is closed; cannot write {topic}")
         if topic not in self._channels:
             self._register(topic)
-        stamp = time_ns(t, self.zero_ns)
+        if len(self._sinks) == 1:  # the file alone (the common case): no loop, one handler
+            try:
+                self._file.publish(topic, stamp, data)
+            except OSError as exc:
+                raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
+            return
         for sink in self._sinks:
             try:
                 sink.publish(topic, stamp, data)
