@@ -150,9 +150,10 @@ class MujocoClampPlant(Plant):
         self._sensor_xpos = data.site_xpos[self._sensor_site]
         self._sensor_rotation_t = data.site_xmat[self._sensor_site].reshape(3, 3).T
         self._contact_buffer = np.zeros(6)
-        self._step_impulse = np.zeros(3)
-        self._contact_force = np.zeros(3)
-        self._impulse = np.zeros(3)
+        # the last step's contact force and the impulse as Python floats: per step, three float
+        # products and sums (the same IEEE operations as on arrays, without their call cost)
+        self._contact_force = [0.0, 0.0, 0.0]
+        self._impulse = [0.0, 0.0, 0.0]
         self._next_law = 0.0
         self.reset(np.zeros(7))
         # a sensor welded to the world with the world's axes: R^T v is v itself (finite v; the
@@ -185,8 +186,8 @@ class MujocoClampPlant(Plant):
         self.data.qpos[self.dummy_qpos_adr] = 0.0
         mujoco.mj_forward(self.model, self.data)
         self._next_law = 0.0
-        self._impulse[:] = 0.0
-        self._contact_force[:] = self.data.sensordata[self._contact_adr]
+        self._impulse = [0.0, 0.0, 0.0]
+        self._contact_force = self._contact_view.tolist()
 
     def set_torque_law(self, law, period: float = 0.001) -> None:
         super().set_torque_law(law, period)
@@ -208,18 +209,24 @@ class MujocoClampPlant(Plant):
         """Step until ``time >= t - 1e-12``; the impulse is updated every step."""
         model, data = self.model, self.data
         dt = model.opt.timestep
-        force, contact = self._contact_force, self._contact_view
-        impulse, step_impulse = self._impulse, self._step_impulse
+        contact = self._contact_view
+        i0, i1, i2 = self._impulse
+        force = self._contact_force
         law = self.torque_law
         step = mujoco.mj_step
-        while data.time < t - 1e-12:
-            if law is not None and data.time >= self._next_law - 1e-12:
-                self.apply_joint_torques(law(self.joint_positions(), self.joint_velocities()))
-                self._next_law = data.time + self.torque_law_period
-            step(model, data)
-            force[:] = contact
-            np.multiply(force, dt, out=step_impulse)
-            impulse += step_impulse
+        try:
+            while data.time < t - 1e-12:
+                if law is not None and data.time >= self._next_law - 1e-12:
+                    self.apply_joint_torques(law(self.joint_positions(), self.joint_velocities()))
+                    self._next_law = data.time + self.torque_law_period
+                step(model, data)
+                force = contact.tolist()
+                i0 += force[0] * dt
+                i1 += force[1] * dt
+                i2 += force[2] * dt
+        finally:  # the steps taken count, also when a torque law raised
+            self._impulse = [i0, i1, i2]
+            self._contact_force = force
 
     def joint_positions(self) -> np.ndarray:
         return self.data.qpos[self._arm_qpos].copy()
@@ -235,11 +242,11 @@ class MujocoClampPlant(Plant):
     def contact_force(self) -> np.ndarray:
         """Force of the impactor on the dummy during the last step, N, (3,), base frame
         (pressing down: negative z)."""
-        return self._contact_force.copy()
+        return np.array(self._contact_force)
 
     def contact_impulse(self) -> np.ndarray:
         """Sum of ``contact_force`` x timestep over every step since reset, N*s, (3,)."""
-        return self._impulse.copy()
+        return np.array(self._impulse)
 
     def sensor_wrench(self) -> np.ndarray:
         """The six-axis sensor's reading, (6,) = (F [N], M [N*m]) in its frame (z up, origin at the
