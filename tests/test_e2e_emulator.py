@@ -318,6 +318,23 @@ def test_a_400_ms_freeze_of_the_driver_is_a_safety_stop(tmp_path):
     assert last["current"] == [0.0] * 7
 
 
+def test_a_run_without_a_force_sensor_completes(tmp_path):
+    """``--ft-port`` is optional: without a sensor no record can be late (the force cap uses F̂),
+    so the run goes past the 80 ms sensor-age limit and completes."""
+    run_path = tmp_path / "run.mcap"
+    emu = Emulator("--lockstep", "--no-ft")
+    try:
+        run = subprocess.run(CLI + ["run", "--port", emu.paths["arm"], "--log", str(run_path),
+                                    "--duration", "1", "--lockstep"],
+                             capture_output=True, text=True, timeout=300)
+    finally:
+        emu.stop()
+    assert run.returncode == 0, run.stderr
+    driver = read_log(run_path)
+    assert driver.messages("/joint_state")[-1]["t"] >= 0.99
+    assert not _events(driver, "fault")
+
+
 def test_fault_times_count_from_the_run_start(tmp_path):
     """``--fault voltage:v=9.0,at=1.0``: the driver sees 9 V about 1 s into its own run, however
     long the emulator had been waiting before (the supervisor stops it, torque off)."""

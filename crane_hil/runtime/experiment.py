@@ -88,7 +88,8 @@ class ClampExperiment:
         self.period = cfg.loop.period
         self.controller = safety_controller(cfg, session.arm_profile)
         self.supervisor = Supervisor(
-            session.supervisor_config, session.arm_profile, self.period, session.model
+            session.supervisor_config, session.arm_profile, self.period, session.model,
+            has_sensor=session.sensor is not None,
         )
         self.L_meas = np.zeros(3)
         self.last_sample: WrenchSample | None = None

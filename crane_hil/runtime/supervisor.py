@@ -89,6 +89,9 @@ class Supervisor:
     arm_profile: ArmProfile
     period: float
     model: RobotModel
+    #: whether the run reads a force sensor; without one (a real arm without --ft-port) there is
+    #: no record to be late, and the force cap uses F̂ throughout
+    has_sensor: bool = True
     state: State = State.INITIALISING
     reaction: Reaction | None = None
     detected_at: float | None = None
@@ -181,7 +184,8 @@ class Supervisor:
                 f"goal current saturated for {cfg.saturation_streak} ticks on {', '.join(joints)}",
                 RELEASE,
             )
-        self._check_sensor(snap, sensor_failed)
+        if self.has_sensor:
+            self._check_sensor(snap, sensor_failed)
 
     def check_state_age(self, t: float, age: float, force_n: float, bus_answers: bool = False) -> None:
         """The timing policy's stop: ``age`` (s) is how old the newest valid arm state is, on the
