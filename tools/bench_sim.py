@@ -6,7 +6,10 @@ frame Jacobian and the Coriolis matrix on ``sim/crane_x7.xml``, plus two 1 ms Mu
 them. Prints, from one run:
 
 * tick compute (the loop's own measure: read -> model -> control -> supervisor -> write ->
-  record), median and p99, and their ratio to the floor's median and p99;
+  record), median and p99, and their ratio to the floor's median and p99. The simulated run is
+  deterministic, so tick k does the same work in every repeat: each tick's figure is its best
+  over the ``--repeat`` runs, and the floor's each posture's best over as many passes (a shared
+  machine only ever adds time to a tick; the best of a few is what the code costs);
 * the real-time factor (simulated s per wall s) with and without the recorder, the recorder's
   file closed and its summary computed from memory inside the wall time;
 * the targets of issue #12 next to each figure.
@@ -35,8 +38,8 @@ from crane_hil.runtime.experiment import ClampExperiment
 from crane_hil.runtime.session import sim_session
 
 
-def run_once(duration: float, record: bool) -> tuple[float, dict]:
-    """Wall seconds of one run of ``duration`` simulated seconds, and its loop statistics."""
+def run_once(duration: float, record: bool) -> tuple[float, np.ndarray]:
+    """Wall seconds of one run of ``duration`` simulated seconds, and its ticks' compute (s)."""
     cfg = load_config(None, overrides={"experiment.duration": duration})
     session = sim_session(cfg)
     with tempfile.TemporaryDirectory() as tmp:
@@ -51,11 +54,12 @@ def run_once(duration: float, record: bool) -> tuple[float, dict]:
             recorder.close()
             summarize_recorder(recorder)
         wall = time.perf_counter() - wall
-    return wall, experiment.result.loop_stats
+    return wall, experiment.result.compute_s
 
 
-def floor_per_tick(n: int = 4000) -> np.ndarray:
-    """Seconds per tick of the bare library calls (see the module docstring)."""
+def floor_per_tick(repeat: int, n: int = 4000) -> np.ndarray:
+    """Seconds per tick of the bare library calls, each posture's best of ``repeat`` passes (see
+    the module docstring)."""
     model = pin.buildModelFromMJCF(str(data_file("sim", "crane_x7.xml")))
     data = model.createData()
     frame = model.getFrameId("tcp")
@@ -66,16 +70,17 @@ def floor_per_tick(n: int = 4000) -> np.ndarray:
     rng = np.random.default_rng(0)
     qs = start_posture_rad(load_config(None)) + rng.normal(0, 0.05, (n, 7))
     dqs = rng.normal(0, 0.2, (n, 7))
-    times = np.empty(n)
-    for i in range(n):
-        q, dq = qs[i], dqs[i]
-        start = time.perf_counter()
-        pin.computeAllTerms(model, data, q, dq)
-        pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
-        pin.computeCoriolisMatrix(model, data, q, dq)
-        mujoco.mj_step(scene, sim)
-        mujoco.mj_step(scene, sim)
-        times[i] = time.perf_counter() - start
+    times = np.full(n, np.inf)
+    for _ in range(repeat):
+        for i in range(n):
+            q, dq = qs[i], dqs[i]
+            start = time.perf_counter()
+            pin.computeAllTerms(model, data, q, dq)
+            pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
+            pin.computeCoriolisMatrix(model, data, q, dq)
+            mujoco.mj_step(scene, sim)
+            mujoco.mj_step(scene, sim)
+            times[i] = min(times[i], time.perf_counter() - start)
     return times
 
 
@@ -84,16 +89,16 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=8.0)
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    floor = floor_per_tick()
+    floor = floor_per_tick(args.repeat)
     bare = [run_once(args.duration, record=False) for _ in range(args.repeat)]
     recorded = [run_once(args.duration, record=True) for _ in range(args.repeat)]
     wall_bare = min(wall for wall, _ in bare)
-    wall_rec, stats = min(recorded, key=lambda item: item[0])
-    median = float(np.median([s["compute_median_ms"] for _, s in recorded])) * 1e-3
-    p99 = float(np.median([s["compute_p99_ms"] for _, s in recorded])) * 1e-3
+    wall_rec = min(wall for wall, _ in recorded)
+    ticks = np.min(np.stack([compute for _, compute in recorded]), axis=0)  # each tick's best
+    median, p99 = float(np.median(ticks)), float(np.percentile(ticks, 99))
     f_med, f_p99 = float(np.median(floor)), float(np.percentile(floor, 99))
     us = 1e6
-    period_ms = stats["period_s"] * 1e3
+    period_ms = load_config(None).loop.period * 1e3
     print(f"simulated {args.duration:.1f} s at period {period_ms:.1f} ms, best of {args.repeat}")
     print(
         f"  real-time factor, recording    {args.duration / wall_rec:6.1f} x  ({wall_rec:.2f} s wall)"

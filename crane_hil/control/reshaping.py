@@ -165,6 +165,8 @@ class MotionReshaper:
         self.max_speed = float(max_speed)
         self.max_angular_speed = float(max_angular_speed)
         self._no_cap = np.zeros(6, dtype=bool)
+        self._zeros = np.zeros(6)  # a tick's l_adj, velocity, acceleration when there is none
+        self._zeros.setflags(write=False)
         self.reset()
 
     def reset(self) -> None:
@@ -172,6 +174,7 @@ class MotionReshaper:
         self._offset = np.zeros(6)
         self._f_filtered = np.zeros(6)
         self._gate = np.full(6, self.stop == "literal")
+        self._gate.setflags(write=False)  # replaced each tick, never written: handed out as is
         self._capped = np.zeros(6, dtype=bool)
         self._latched = np.zeros(6, dtype=bool)
         self._compensation_cap = np.full(6, np.inf)
@@ -222,8 +225,9 @@ class MotionReshaper:
         excess = direction * np.maximum(beyond, 0.0)  # excess_momentum(judged, l_index)
         active = self._gate & (excess != 0.0)
         if not _any(active):  # the common tick: nothing to reshape, the offset holds
-            return ReshapingStep(np.zeros(6), self._offset.copy(), np.zeros(6), np.zeros(6),
-                                 self._gate.copy(), active, filtered.copy(), l_hat)
+            zeros = self._zeros
+            return ReshapingStep(zeros, self._offset.copy(), zeros, zeros, self._gate, active,
+                                 filtered.copy(), l_hat)
         l_adj = np.where(active, excess, 0.0)
         velocity = inverse_mass @ l_adj
         acceleration = -(inverse_mass @ np.where(active, f_hat, 0.0))
@@ -235,7 +239,7 @@ class MotionReshaper:
                 velocity[part] *= limit / speed
                 acceleration[part] = 0.0  # at the cap the retreat moves at constant speed
         self._offset += dt * velocity
-        return ReshapingStep(l_adj, self._offset.copy(), velocity, acceleration, self._gate.copy(),
+        return ReshapingStep(l_adj, self._offset.copy(), velocity, acceleration, self._gate,
                              active, filtered.copy(), l_hat)
 
     def _budget_step(self, l_hat: np.ndarray, direction: np.ndarray, beyond: np.ndarray,
@@ -247,8 +251,9 @@ class MotionReshaper:
         active = (self._latched | (beyond > 0.0)) & self._gate
         self._latched = active
         if not (self._froze or _any(active)):  # the common tick: no limit has acted yet
-            return ReshapingStep(np.zeros(6), self._offset.copy(), np.zeros(6), np.zeros(6),
-                                 self._gate.copy(), active, self._f_filtered.copy(), l_hat)
+            zeros = self._zeros
+            return ReshapingStep(zeros, self._offset.copy(), zeros, zeros, self._gate, active,
+                                 self._f_filtered.copy(), l_hat)
         self._froze = True
         size = np.abs(l_hat)
         # the cap falls to |L̂| on the latched axes, in place (the array is this reshaper's own)
@@ -267,7 +272,7 @@ class MotionReshaper:
                 if size > 0.0:
                     velocity[part] = away[part] * (limit / size)
             self._offset += dt * velocity
-        return ReshapingStep(l_adj, self._offset.copy(), velocity, np.zeros(6), self._gate.copy(),
+        return ReshapingStep(l_adj, self._offset.copy(), velocity, self._zeros, self._gate,
                              active, self._f_filtered.copy(), compensation)
 
 

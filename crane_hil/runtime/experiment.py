@@ -61,6 +61,8 @@ class RunResult:
     reaction: Reaction | None = None
     interrupted: bool = False
     stop: StopReport | None = None
+    #: wall seconds of each tick's work, in tick order (benchmarks take per-tick statistics)
+    compute_s: np.ndarray | None = None
 
 
 def safety_controller(config: Config, arm_profile: ArmProfile | None = None) -> SafetyController:
@@ -180,6 +182,7 @@ class ClampExperiment:
                 reaction=reaction,
                 interrupted=interrupted,
                 stop=self.stop_report,
+                compute_s=loop.stats.compute_times(),
             )
             if s.recorder is not None:
                 s.recorder.commit()

@@ -76,6 +76,10 @@ class LoopStats:
         else:
             self._streak = 0
 
+    def compute_times(self) -> np.ndarray:
+        """Wall seconds of every tick's work, in tick order (a copy)."""
+        return np.array(self._compute)
+
     @property
     def overrun_streak(self) -> int:
         """Consecutive overruns up to the latest tick."""
