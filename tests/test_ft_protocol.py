@@ -19,6 +19,7 @@ from crane_hil.transport.dynpick.protocol import (
     encode_sensitivity_reply,
     parse_sensitivity_reply,
     wrench_to_counts,
+    wrench_to_record,
 )
 
 # The frame the facts' pty check received from a DynPick-shaped emulator (facts 4).
@@ -180,6 +181,33 @@ def test_counts_round_trip_within_half_a_count(profile):
 def test_counts_clip_to_the_14_bit_range(profile):
     counts = wrench_to_counts([1e4, -1e4, 0, 0, 0, 0], profile, [8192] * 6)
     assert counts[0] == profile.max_count and counts[1] == 0
+
+
+def test_python_float_paths_match_the_array_operations_bit_for_bit(profile):
+    """The record path (wrench_to_record, sample() of a tuple) gives exactly what the array
+    operations give: round(offset + S F + noise) with half to even, clipping, then (c - zero) / S."""
+    rng = np.random.default_rng(7)
+    converter = WrenchConverter(profile)
+    converter.set_zero(np.full(6, 8190.37))
+    for k in range(500):
+        wrench = rng.normal(0.0, 10.0 ** rng.uniform(-3, 3.5), 6)  # up to far beyond the range
+        offset = 8192.0 + rng.integers(-400, 400, 6) + (0.5 if k % 4 == 0 else 0.0)
+        axis = k % 6  # a wrench that lands exactly on half a count
+        wrench[axis] = (np.rint(wrench[axis] * profile.sensitivity[axis]) + 0.5) / profile.sensitivity[axis]
+        seed, noise = int(rng.integers(1 << 30)), 0.0 if k % 3 == 0 else 1.0
+        raw = offset + profile.sensitivity * wrench
+        if noise:
+            raw = raw + np.random.default_rng(seed).normal(0.0, noise, 6)
+        expected = np.minimum(np.maximum(np.rint(raw), 0.0), profile.max_count).astype(np.int64)
+        record = wrench_to_record(wrench, profile, offset, np.random.default_rng(seed), noise)
+        assert all(type(c) is int for c in record) and list(record) == expected.tolist()
+        counts = wrench_to_counts(wrench, profile, offset, np.random.default_rng(seed), noise)
+        assert np.array_equal(counts, expected)
+        from_array, from_record = converter.sample(0.0, expected), converter.sample(0.0, record)
+        for name in ("force", "torque"):
+            a, b = getattr(from_array, name), getattr(from_record, name)
+            assert np.array_equal(a.view(np.int64), b.view(np.int64))
+        assert from_array.saturated == from_record.saturated and from_array.raw == from_record.raw
 
 
 def test_noise_has_the_requested_spread(profile):

@@ -50,7 +50,7 @@ from crane_hil.transport.base import (
     PositionHold,
     WrenchSample,
 )
-from crane_hil.transport.dynpick.protocol import WrenchConverter, wrench_to_counts
+from crane_hil.transport.dynpick.protocol import WrenchConverter, wrench_to_record
 
 
 @dataclass
@@ -435,15 +435,21 @@ class SimForceSensor(ForceSensor):
 
     def raw_counts(self) -> np.ndarray:
         """One raw record's counts (6,) as the sensor would send them now."""
+        return np.array(self._record(), dtype=np.int64)
+
+    def _record(self) -> tuple[int, ...]:
+        """One raw record's six counts (Python ints) as the sensor would send them now."""
         with self.plant.lock:
             self.plant.advance_to(self.clock.now())
             wrench = self.plant.sensor_wrench()
-        counts = wrench_to_counts(
+        counts = wrench_to_record(
             wrench, self.profile, self._offset, rng=self._rng, noise_counts=self.noise_counts
         )
         saturate = self.faults.sensor_saturate
         if saturate is not None and self.clock.now() >= saturate[0]:
-            counts[saturate[1]] = self.profile.max_count
+            pinned = list(counts)
+            pinned[saturate[1]] = self.profile.max_count
+            counts = tuple(pinned)
         return counts
 
     def _tare(self, samples: int) -> None:
@@ -459,6 +465,6 @@ class SimForceSensor(ForceSensor):
         if self.faults._on(self.faults.sensor_frozen_from, t) and self._last is not None:
             # the newest record stays the old one: its timestamp stops advancing
             return self._last
-        sample = self._converter.sample(t, self.raw_counts())
+        sample = self._converter.sample(t, self._record())
         self._last = sample
         return sample

@@ -12,6 +12,7 @@ Counts are 14-bit (0..16383) with the nominal zero at 8192; SI values are [facts
 
 from __future__ import annotations
 
+import math
 import re
 import struct
 from dataclasses import dataclass
@@ -123,17 +124,41 @@ def wrench_to_counts(
     (needs ``rng``). sensitivity: (6,) LSB per unit, default ``profile.sensitivity``.
     Returns (6,) ints, quantised and clipped to 0..max_count.
     """
+    return np.array(wrench_to_record(wrench, profile, offset, rng, noise_counts, sensitivity), dtype=np.int64)
+
+
+def wrench_to_record(
+    wrench,
+    profile: DynPickProfile,
+    offset,
+    rng: np.random.Generator | None = None,
+    noise_counts: float = 0.0,
+    sensitivity=None,
+) -> tuple[int, ...]:
+    """:func:`wrench_to_counts` as the tuple of six ints a record carries (the same numbers).
+
+    Six-long vectors cost less on Python floats than as arrays: per axis round(offset + S * F +
+    noise) (round and np.rint both round half to even), clipped to 0..max_count; a non-finite
+    count takes the array operations, whatever they make of it.
+    """
     sens = profile.sensitivity if sensitivity is None else np.asarray(sensitivity, dtype=float)
-    raw = np.multiply(sens, wrench, dtype=float)
-    raw += offset  # offset + S * wrench (one new array, then in place)
+    base = np.asarray(offset, dtype=float).tolist()
+    gains = sens.tolist()
+    load = np.asarray(wrench, dtype=float).tolist()
     if noise_counts > 0.0:
         if rng is None:
             raise ValueError("noise_counts > 0 needs an rng (np.random.default_rng(seed))")
-        raw += rng.normal(0.0, noise_counts, 6)
-    # np.minimum(np.maximum()) is np.clip without its wrapper's cost
-    np.rint(raw, out=raw)
-    np.maximum(raw, 0.0, out=raw)
-    return np.minimum(raw, profile.max_count, out=raw).astype(np.int64)
+        noise = rng.normal(0.0, noise_counts, 6).tolist()
+        raw = [o + s * f + n for o, s, f, n in zip(base, gains, load, noise, strict=True)]
+    else:
+        raw = [o + s * f for o, s, f in zip(base, gains, load, strict=True)]
+    top = profile.max_count
+    if not math.isfinite(sum(raw)):
+        # np.minimum(np.maximum()) is np.clip without its wrapper's cost
+        return tuple(np.minimum(np.maximum(np.rint(raw), 0.0), top).astype(np.int64).tolist())
+    if min(raw) >= 0.0 and max(raw) <= top:  # nothing to clip (the common case)
+        return tuple(map(round, raw))
+    return tuple([min(max(round(x), 0), top) for x in raw])
 
 
 def counts_to_wrench(counts, zero, profile: DynPickProfile, sensitivity=None) -> np.ndarray:
@@ -224,7 +249,15 @@ class WrenchConverter:
         return tuple(bool(c <= low or c >= high) for c in values)
 
     def sample(self, t: float, counts) -> WrenchSample:
-        """The sample of one record's six raw counts (a sequence or an int array)."""
+        """The sample of one record's six raw counts (a sequence or an int array; a tuple of
+        Python ints, as records carry them, is converted on Python floats: the same numbers)."""
+        if isinstance(counts, tuple) and self._identity and not self._has_offset:
+            wrench = [
+                (c - z) / s
+                for c, z, s in zip(counts, self.zero.tolist(), self.sensitivity.tolist(), strict=True)
+            ]
+            force, torque = np.array(wrench[:3]), np.array(wrench[3:])
+            return WrenchSample.trusted(float(t), force, torque, self.saturated(counts), counts)
         counts = np.asarray(counts)
         if counts.dtype.kind != "i":  # whole numbers in another type: raw stays ints
             counts = counts.astype(np.int64)
