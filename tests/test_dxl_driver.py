@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from contract_arm_bus import ArmBusContract, BackendHandle
 from test_dxl_plant import DecoupledPlant
+from waits import REPLY_WAIT_MS, REPLY_WAIT_S, SILENCE_WAIT_MS
 
 from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
 from crane_hil.errors import MotorModelMismatchError, PortError, StaleStateError
@@ -17,8 +18,10 @@ from crane_hil.transport import create_arm_bus
 from crane_hil.transport.dynamixel.bus import DynamixelArmBus, WatchdogTrippedError
 
 ARM = load_arm_profile("crane_x7")
-# the emulator thread shares the GIL with the SDK's busy-wait; generous margins keep tests stable
-LOOSE = {"timeout_margin_ms": 25.0, "period": 0.08}
+#: the emulator answers from a thread of this process: every transaction waits as long as a late
+#: reply can take (tests/waits.py), and the period holds the driver's two read attempts
+LOOSE = {"timeout_margin_ms": REPLY_WAIT_MS, "config_timeout_ms": REPLY_WAIT_MS,
+         "period": 2.4 * REPLY_WAIT_S}
 
 
 def _truth(emulator):
@@ -121,8 +124,10 @@ def test_stuffed_fast_sync_read_is_decoded():
         assert emu.stats["dropped"] == 0
 
 
+@pytest.mark.realtime  # the policy: an Alert is seen within 50 ms on the bus (20 ms polls)
 def test_alert_is_seen_within_50_ms(emulator):
-    with DynamixelArmBus(emulator.path, period=0.002, timeout_margin_ms=25.0) as bus:
+    with DynamixelArmBus(emulator.path, period=0.002, timeout_margin_ms=REPLY_WAIT_MS,
+                         config_timeout_ms=REPLY_WAIT_MS) as bus:
         bus.read_state()
         bus.enable_torque()
         emulator.inject("hwerror", dxl_id=5, bits=0x20)
@@ -171,7 +176,7 @@ def test_stale_error_class(emulator):
 
 
 def test_close_survives_a_vanished_device(emulator):
-    bus = DynamixelArmBus(emulator.path, config_timeout_ms=5.0, **LOOSE)
+    bus = DynamixelArmBus(emulator.path, **{**LOOSE, "config_timeout_ms": SILENCE_WAIT_MS})
     bus.open()
     emulator.inject("drop", count=float("inf"))
     with warnings.catch_warnings():

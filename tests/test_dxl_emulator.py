@@ -8,15 +8,13 @@ import dynamixel_sdk as sdk
 import numpy as np
 import pytest
 from test_dxl_plant import DecoupledPlant
+from waits import REPLY_WAIT_MS, REPLY_WAIT_S, SILENCE_WAIT_MS
 
 from crane_hil.emulator.dxl_bus import DynamixelBusEmulator, Fault, parse_fault
 from crane_hil.errors import ConfigError
 from crane_hil.transport.dynamixel.bus import BoundedPortHandler
 
 IDS = (2, 3, 4, 5, 6, 7, 8)
-#: the SDK's own reply margin (2 x LATENCY_TIMER + 2 ms); BoundedPortHandler waits for it in
-#: select instead of spinning, so the emulator thread in this process gets the interpreter
-SDK_MARGIN_MS = 34.0
 OK = sdk.COMM_SUCCESS
 
 
@@ -28,7 +26,9 @@ def emu_factory():
         plant = options.pop("plant", None) or DecoupledPlant()
         emulator = DynamixelBusEmulator(plant, **options)
         path = emulator.start()
-        port = BoundedPortHandler(path, margin_ms=SDK_MARGIN_MS)
+        # the emulator answers from a thread of this process; BoundedPortHandler waits in select,
+        # leaving it the interpreter, and for as long as a late reply can take (tests/waits.py)
+        port = BoundedPortHandler(path, margin_ms=REPLY_WAIT_MS)
         assert port.openPort() and port.setBaudRate(3_000_000)
         made.append((emulator, port))
         return emulator, port, sdk.PacketHandler(2.0)
@@ -49,7 +49,8 @@ def test_ping_models_and_firmware(emu):
     emulator, port, ph = emu
     models = {i: ph.ping(port, i)[:2] for i in IDS}
     assert models == {2: (1020, OK), 3: (1120, OK), **{i: (1020, OK) for i in IDS[2:]}}
-    assert ph.ping(port, 1)[1] == sdk.COMM_RX_TIMEOUT
+    with port.margin(SILENCE_WAIT_MS):
+        assert ph.ping(port, 1)[1] == sdk.COMM_RX_TIMEOUT
     assert ph.read1ByteTxRx(port, 3, 6) == (48, OK, 0)
 
 
@@ -112,19 +113,25 @@ def test_status_return_level(emu):
     emulator, port, ph = emu
     ph.write1ByteTxOnly(port, 4, 68, 1)                           # SRL 1: ping and read only
     assert ph.read1ByteTxRx(port, 4, 68) == (1, OK, 0)
-    assert ph.write1ByteTxRx(port, 4, 65, 1)[0] == sdk.COMM_RX_TIMEOUT
+    with port.margin(SILENCE_WAIT_MS):
+        assert ph.write1ByteTxRx(port, 4, 65, 1)[0] == sdk.COMM_RX_TIMEOUT
     assert ph.read1ByteTxRx(port, 4, 65)[0] == 1                  # the write was applied
     ph.write1ByteTxOnly(port, 4, 68, 0)
-    assert ph.read1ByteTxRx(port, 4, 68)[1] == sdk.COMM_RX_TIMEOUT
+    with port.margin(SILENCE_WAIT_MS):
+        assert ph.read1ByteTxRx(port, 4, 68)[1] == sdk.COMM_RX_TIMEOUT
     assert ph.ping(port, 4)[1] == OK                              # ping is always answered
 
 
 def test_realtime_tick_counts_ms_and_wraps(emu):
     emulator, port, ph = emu
+    before = time.monotonic()
     t1, _, _ = ph.read2ByteTxRx(port, 2, 120)
     time.sleep(0.05)
     t2, _, _ = ph.read2ByteTxRx(port, 2, 120)
-    assert 40 <= (t2 - t1) % 32768 <= 200
+    after = time.monotonic()
+    # the motor clock runs on the wall clock: at least the 50 ms between the two requests (less
+    # a count of rounding each), at most the time from sending the first to getting the second
+    assert 48 <= (t2 - t1) % 32768 <= (after - before) * 1e3 + 2
     motor = emulator.motors[2]
     motor.update_clock(motor.tick_origin + 32.768 + 0.005)
     assert motor.value("realtime_tick") == 5
@@ -267,8 +274,9 @@ def test_faults_drop_corrupt_delay(emu):
     emulator, port, ph = emu
     emulator.inject("drop", dxl_id=3, count=2)
     assert ph.ping(port, 2)[1] == OK
-    assert ph.ping(port, 3)[1] == sdk.COMM_RX_TIMEOUT
-    assert ph.ping(port, 3)[1] == sdk.COMM_RX_TIMEOUT
+    with port.margin(SILENCE_WAIT_MS):
+        assert ph.ping(port, 3)[1] == sdk.COMM_RX_TIMEOUT
+        assert ph.ping(port, 3)[1] == sdk.COMM_RX_TIMEOUT
     assert ph.ping(port, 3)[1] == OK
     emulator.inject(Fault("corrupt", dxl_id=4))
     assert ph.ping(port, 4)[1] == sdk.COMM_RX_CORRUPT
@@ -280,23 +288,31 @@ def test_faults_drop_corrupt_delay(emu):
     assert emulator.stats["dropped"] == 2 and emulator.stats["corrupted"] == 1
 
 
-def test_fault_time_counts_from_the_first_torque_enable(emu):
+def test_fault_time_counts_from_the_first_torque_enable(emu_factory):
     """``at=`` is on the run clock: a fault never fires before torque comes on, and fires ``at``
-    seconds after the first Torque Enable = 1 (not after the emulator started)."""
-    emulator, port, ph = emu
+    seconds after the first Torque Enable = 1 (not after the emulator started). Stepped: in
+    lock-step the emulator clock is plant time, one period per Goal Current write, so every
+    instant here is exact whatever the host does."""
+    emulator, port, ph = emu_factory(lockstep=True, period=0.002)
     emulator.inject("drop", at=0.05)
-    time.sleep(0.08)
-    assert emulator.run_time() is None
+    write = sdk.GroupSyncWrite(port, ph, 102, 2)
+    for i in IDS:
+        write.addParam(i, [0, 0])
+    for _ in range(40):                                              # 80 ms before the run
+        assert write.txPacket() == OK
     assert ph.ping(port, 2)[1] == OK                                # torque never came on
+    assert emulator.now() == pytest.approx(0.08)  # the ping's round trip: the writes are in
+    assert emulator.run_time() is None
     assert ph.write1ByteTxRx(port, 4, 64, 1) == (OK, 0)              # the run starts here
-    enabled = time.monotonic()
-    assert ph.ping(port, 2)[1] == OK
-    while time.monotonic() - enabled < 0.045:
+    for _ in range(24):                                              # 48 ms into the run
+        assert write.txPacket() == OK
         assert ph.ping(port, 2)[1] == OK
-    time.sleep(0.01)
-    assert ph.ping(port, 2)[1] == sdk.COMM_RX_TIMEOUT
+    for _ in range(2):                                               # 52 ms
+        assert write.txPacket() == OK
+    with port.margin(SILENCE_WAIT_MS):
+        assert ph.ping(port, 2)[1] == sdk.COMM_RX_TIMEOUT
     fired = [e for e in emulator.events if e[1] == "fault"]
-    assert len(fired) == 1 and 0.05 <= fired[0][0] < 0.07
+    assert len(fired) == 1 and 0.05 - 1e-9 <= fired[0][0] <= 0.052 + 1e-9
     assert [e[1] for e in emulator.events][0] == "start"
 
 
@@ -318,7 +334,8 @@ def test_wire_time_delays_replies(emu_factory):
     assert ph.ping(port, 2)[1] == OK
     elapsed = time.perf_counter() - t
     wire = (10 + 14) * 10 / 57600 + 500e-6            # request + reply + RDT
-    assert wire <= elapsed < wire + 0.03
+    assert elapsed >= wire                             # 4.7 ms; a pty alone answers in ~0.3
+    assert elapsed < wire + REPLY_WAIT_S               # and the reply is not lost on the way
 
 
 def test_parse_fault_grammar():
@@ -335,7 +352,7 @@ def test_client_closing_its_port_does_not_kill_the_emulator(emu):
     emulator, port, ph = emu
     port.closePort()
     time.sleep(0.02)
-    again = BoundedPortHandler(emulator.path, margin_ms=SDK_MARGIN_MS)
+    again = BoundedPortHandler(emulator.path, margin_ms=REPLY_WAIT_MS)
     assert again.openPort()
     assert ph.ping(again, 2)[1] == OK
     again.closePort()
@@ -367,10 +384,19 @@ def test_plant_held_until_the_first_torque_enable_then_sampled_every_period(emu_
     time.sleep(0.05)
     assert ph.ping(port, 2)[1] == OK
     assert emulator.plant.time == 0.0 and sink.samples == []
+    before = time.monotonic()
     _torque_on(port, ph, (3,))
     time.sleep(0.05)
     assert ph.ping(port, 2)[1] == OK
-    assert 0.05 <= emulator.plant.time < 0.2
+    # the physics catches up after a read's reply has gone out; the next packet is handled
+    # after it, so once it is answered the plant has reached the first ping's arrival
+    assert ph.ping(port, 2)[1] == OK
+    after = time.monotonic()
+    with emulator.plant.lock:
+        elapsed = emulator.plant.time
+    # on the wall clock from the torque enable: at least the 50 ms slept, at most the time from
+    # sending the enable to the last reply (plus the physics step that may be under way)
+    assert 0.05 <= elapsed <= after - before + emulator.plant.timestep
     ticks = [s.tick for s in sink.samples]
     assert ticks == list(range(len(ticks))) and len(ticks) >= 25
     assert [s.t for s in sink.samples] == pytest.approx([0.002 * k for k in ticks])

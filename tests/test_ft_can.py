@@ -9,14 +9,15 @@ import can
 import numpy as np
 import pytest
 from fakes import WrenchPlant
+from waits import REPLY_WAIT_S
 
 from crane_hil.emulator.dynpick_can import DynPickCanEmulator
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
 from crane_hil.transport.dynpick.can import DynPickCanSensor, parse_channel_spec
 from crane_hil.transport.registry import create_force_sensor
 
-PERIOD = 0.02  # s; deadline = 2 periods
-SLACK = 0.02  # s of scheduling slack
+PERIOD = 0.02  # s; deadline = 2 periods (the timeout test)
+SLACK = 0.02  # s of scheduling slack (realtime tests only)
 
 
 @pytest.fixture
@@ -34,7 +35,9 @@ def emulator(plant):
 
 @pytest.fixture
 def sensor(emulator):
-    s = DynPickCanSensor(emulator.channel_spec, timeout=2 * PERIOD)
+    # the emulator answers from a thread of this process: a functional read waits as long as a
+    # late frame can take (tests/waits.py); the timeout test sets its own
+    s = DynPickCanSensor(emulator.channel_spec, timeout=REPLY_WAIT_S)
     s.open()
     yield s
     s.close()
@@ -52,7 +55,7 @@ def test_tared_unloaded_reading_is_within_the_noise(sensor, emulator):
 def test_counts_convert_to_the_plant_wrench_within_one_count(plant):
     with (
         DynPickCanEmulator(plant, channel=uuid.uuid4().hex, noise_counts=0.0) as emu,
-        DynPickCanSensor(emu.channel_spec, timeout=2 * PERIOD) as sensor,
+        DynPickCanSensor(emu.channel_spec, timeout=REPLY_WAIT_S) as sensor,
     ):
         sensor.tare(5)
         plant.wrench[:] = [-3.0, 0.4, -25.0, 0.2, 0.05, -0.3]
@@ -63,7 +66,9 @@ def test_counts_convert_to_the_plant_wrench_within_one_count(plant):
         assert sample.t <= time.monotonic()
 
 
+@pytest.mark.realtime  # the deadline of a read is two loop periods of wall time
 def test_silent_sensor_times_out_within_two_periods(sensor, emulator):
+    sensor.timeout = 2 * PERIOD
     sensor.read()
     emulator.inject("silent")
     start = time.monotonic()
@@ -131,7 +136,7 @@ def test_unopenable_bus_is_a_port_error_naming_it():
 
 def test_registered_as_dynpick_can(emulator):
     sensor = create_force_sensor(
-        "dynpick-can", channel_spec=emulator.channel_spec, timeout=2 * PERIOD
+        "dynpick-can", channel_spec=emulator.channel_spec, timeout=REPLY_WAIT_S
     )
     with sensor:
         assert sensor.name == "dynpick-can"

@@ -8,10 +8,15 @@ import uuid
 
 import numpy as np
 import pytest
+from waits import REPLY_WAIT_S
 
 from crane_hil.cli import main
 from crane_hil.emulator.dynpick_can import DynPickCanEmulator
 from crane_hil.emulator.dynpick_serial import DynPickSerialEmulator
+
+#: the emulators answer from a thread of this process: a functional read waits as long as a late
+#: record can take (tests/waits.py) instead of the CLI's 50 ms default
+WAIT = ["--timeout", str(REPLY_WAIT_S)]
 
 SENSITIVITY = [25.0, 25.0, 25.0, 1650.0, 1650.0, 1650.0]
 OFFSETS = [8342, 8230, 8055, 8134, 8192, 8436]  # KobeKosen's measured no-load offsets
@@ -44,7 +49,7 @@ def _rows(stdout: str) -> np.ndarray:
 
 
 def test_ft_read_prints_tared_samples(emulator, load):
-    result = _run("ft", "read", "--port", emulator.path, "--n", "4", "--tare", "20")
+    result = _run("ft", "read", "--port", emulator.path, "--n", "4", "--tare", "20", *WAIT)
     assert result.returncode == 0, result.stderr
     rows, lines = _rows(result.stdout)
     assert rows.shape == (4, 7)
@@ -59,7 +64,7 @@ def test_ft_read_without_tare_shows_the_load_and_saturation(emulator, load):
     emulator.element.offset[:] = 8192  # nominal zero, so the untared reading is the load
     emulator.inject("saturate", axis=3, level="high")
     result = _run(
-        "ft", "read", "--port", emulator.path, "--n", "3", "--tare", "0", "--mode", "stream"
+        "ft", "read", "--port", emulator.path, "--n", "3", "--tare", "0", "--mode", "stream", *WAIT
     )
     assert result.returncode == 0, result.stderr
     rows, lines = _rows(result.stdout)
@@ -68,7 +73,7 @@ def test_ft_read_without_tare_shows_the_load_and_saturation(emulator, load):
 
 
 def test_ft_info_reports_version_sensitivities_and_raw_zero(emulator):
-    result = _run("ft", "info", "--port", emulator.path, "--samples", "10")
+    result = _run("ft", "info", "--port", emulator.path, "--samples", "10", *WAIT)
     assert result.returncode == 0, result.stderr
     out = result.stdout
     assert "version: DynPick WEF-6A200-4-RCD" in out
@@ -80,7 +85,7 @@ def test_ft_info_reports_version_sensitivities_and_raw_zero(emulator):
 
 def test_ft_info_says_when_the_profile_placeholder_is_used(load):
     with DynPickSerialEmulator(lambda: load, sensitivities_reply=False) as emu:
-        result = _run("ft", "info", "--port", emu.path, "--samples", "5")
+        result = _run("ft", "info", "--port", emu.path, "--samples", "5", *WAIT)
     assert result.returncode == 0, result.stderr
     assert "sensitivity source: profile dynpick_wef6a200" in result.stdout
     assert "PLACEHOLDER" in result.stdout
@@ -121,9 +126,9 @@ def test_bad_arguments_exit_2_with_one_line(args):
 def test_ft_read_and_info_over_can(load, capsys):
     # python-can's virtual bus is in-process only, so the CLI runs in this process here
     with DynPickCanEmulator(lambda: load, channel=uuid.uuid4().hex, noise_counts=0.0) as emu:
-        assert main(["ft", "read", "--can", emu.channel_spec, "--n", "3", "--tare", "10"]) == 0
+        assert main(["ft", "read", "--can", emu.channel_spec, "--n", "3", "--tare", "10", *WAIT]) == 0
         rows, _ = _rows(capsys.readouterr().out)
         assert rows.shape == (3, 7) and np.all(np.abs(rows[:, 1:]) < 1e-3)
-        assert main(["ft", "info", "--can", emu.channel_spec, "--samples", "5"]) == 0
+        assert main(["ft", "info", "--can", emu.channel_spec, "--samples", "5", *WAIT]) == 0
         out = capsys.readouterr().out
         assert f"bus: {emu.channel_spec}" in out and "PLACEHOLDER" in out

@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 from fakes import WrenchPlant
+from waits import REPLY_WAIT_S
 
 from crane_hil.emulator.dynpick_serial import DynPickSerialEmulator
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
@@ -14,8 +15,8 @@ from crane_hil.profiles.dynpick import load_dynpick_profile
 from crane_hil.transport.dynpick.serial import DynPickSerialSensor
 from crane_hil.transport.registry import create_force_sensor
 
-PERIOD = 0.02  # s: the loop period these tests pretend to run at; deadline = 2 periods
-SLACK = 0.02  # s: scheduling slack on a shared 2-core machine
+PERIOD = 0.02  # s: the loop period the timeout tests pretend to run at; deadline = 2 periods
+SLACK = 0.02  # s: scheduling slack on a shared 2-core machine (realtime tests only)
 EMULATED_SENSITIVITY = [30.0, 31.0, 32.0, 1600.0, 1610.0, 1620.0]  # differs from the profile
 
 
@@ -33,7 +34,9 @@ def emulator(plant):
 
 
 def _sensor(emulator, **options):
-    options.setdefault("timeout", 2 * PERIOD)
+    # the emulator answers from a thread of this process: a functional read waits as long as a
+    # late record can take (tests/waits.py); the timeout tests pass their own
+    options.setdefault("timeout", REPLY_WAIT_S)
     sensor = DynPickSerialSensor(emulator.path, **options)
     sensor.open()
     return sensor
@@ -52,7 +55,7 @@ def test_version_and_sensitivities_come_from_the_sensor(emulator):
 
 def test_model_without_p_falls_back_to_the_profile(plant):
     with DynPickSerialEmulator(plant, sensitivities_reply=False) as emu:
-        sensor = DynPickSerialSensor(emu.path, timeout=2 * PERIOD, setup_timeout=0.05)
+        sensor = DynPickSerialSensor(emu.path, timeout=REPLY_WAIT_S, setup_timeout=0.05)
         with sensor:
             assert sensor.sensitivity_source == "profile"
             assert np.array_equal(sensor.sensitivity, load_dynpick_profile().sensitivity)
@@ -109,9 +112,10 @@ def test_mounting_rotates_into_the_base_frame(plant):
         assert sample.torque == pytest.approx([0.0, 0.1, 0.0], abs=1e-3)
 
 
+@pytest.mark.realtime  # the deadline of a read is two loop periods of wall time
 @pytest.mark.parametrize("mode", MODES)
 def test_silent_sensor_times_out_within_two_periods(emulator, mode):
-    with _sensor(emulator, mode=mode) as sensor:
+    with _sensor(emulator, mode=mode, timeout=2 * PERIOD) as sensor:
         sensor.read()
         emulator.inject("silent")
         with pytest.raises(SensorTimeoutError, match=emulator.path):
@@ -216,7 +220,7 @@ def test_bad_configuration_says_what_is_allowed(options, message):
 
 
 def test_registered_as_dynpick_serial(emulator):
-    sensor = create_force_sensor("dynpick-serial", port=emulator.path, timeout=2 * PERIOD)
+    sensor = create_force_sensor("dynpick-serial", port=emulator.path, timeout=REPLY_WAIT_S)
     assert isinstance(sensor, DynPickSerialSensor) and sensor.name == "dynpick-serial"
     with sensor:
         sensor.read()

@@ -1,5 +1,6 @@
 """``crane-hil park status|rest|off --port P`` as a user runs it (subprocess), against the byte-level
-emulator serving in this process; the emulator's registers are the ground truth."""
+emulator serving in a process of its own (tests/emulator_process.py: as ``crane-hil emulate`` serves,
+so it answers whatever else the host does); the emulator's registers are the ground truth."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import sys
 
 import numpy as np
 import pytest
+from emulator_process import EmulatorProcess
 
-from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
 from crane_hil.profiles.motors import load_arm_profile
 
 CLI = [sys.executable, "-m", "crane_hil", "park"]
@@ -24,17 +25,16 @@ def _park(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
 
 @pytest.fixture
 def emulator():
-    from crane_hil.sim.plant import MujocoClampPlant
-
-    emu = DynamixelBusEmulator(MujocoClampPlant())  # at the start posture until torque comes on
-    emu.start()
+    """The emulated arm as a finished run leaves it: held at the start posture."""
+    emu = EmulatorProcess(_held_at_start)
     yield emu
-    emu.stop()
-    assert emu.error is None
+    assert emu.stop()["error"] is None
 
 
-def _hold_at_start(emu) -> None:
+def _held_at_start(emu, started: bool) -> None:
     """Leave the emulated arm as a finished run does: mode 5, torque on, goal = present."""
+    if not started:
+        return
     for motor in emu.motors.values():
         regs = motor.profile.registers
         motor.write(regs["operating_mode"].address, bytes((5,)))
@@ -46,37 +46,36 @@ def _hold_at_start(emu) -> None:
 
 
 def test_status_prints_one_row_per_motor_and_changes_nothing(emulator):
-    _hold_at_start(emulator)
     result = _park("status", "--port", emulator.path)
     assert result.returncode == 0, result.stderr
     rows = result.stdout.strip().splitlines()[1:]
     assert [r.split()[0] for r in rows] == [j.name for j in ARM.joints]
     assert all("current-pos" in r and " on " in r for r in rows)
-    assert all(m.torque_on and m.operating_mode == 5 for m in emulator.motors.values())
+    now = emulator.snapshot()
+    assert all(now["torque_on"]) and now["operating_mode"] == [5] * 7
 
 
 def test_off_needs_yes_and_then_leaves_every_motor_torque_off(emulator):
-    _hold_at_start(emulator)
     refused = _park("off", "--port", emulator.path)
     assert refused.returncode == 2 and "falls" in refused.stderr and "--yes" in refused.stderr
-    assert all(m.torque_on for m in emulator.motors.values())
+    assert all(emulator.snapshot()["torque_on"])
     done = _park("off", "--yes", "--port", emulator.path)
     assert done.returncode == 0, done.stderr
     assert "falls" in done.stderr
-    assert not any(m.torque_on for m in emulator.motors.values())
+    assert not any(emulator.snapshot()["torque_on"])
     assert _park("status", "--port", emulator.path).returncode == 0
 
 
+@pytest.mark.realtime  # ~10 s of servo motion on the wall clock: a park process silent for longer
+# than the Bus Watchdog (100 ms, README "Stops") stops the move by design, and so does a VM freeze
 def test_rest_moves_slowly_to_the_rest_posture_then_switches_torque_off(emulator):
-    _hold_at_start(emulator)
     result = _park("rest", "--port", emulator.path, timeout=180.0)
-    assert result.returncode == 0, result.stderr
-    with emulator.plant.lock:
-        q = emulator.plant.joint_positions()
-    assert np.rad2deg(np.abs(q)).max() < 2.0  # the default rest posture: upright, all zeros
-    assert not any(m.torque_on for m in emulator.motors.values())
+    now = emulator.snapshot()
+    assert result.returncode == 0, (result.stderr, now)
+    assert np.rad2deg(np.abs(now["q"])).max() < 2.0  # the default rest posture: upright, all zeros
+    assert not any(now["torque_on"])
     # the servos carried it at the configured cap (10 deg/s): Profile Velocity was set to it
-    speed = {m.value("profile_velocity") for m in emulator.motors.values()}
+    speed = set(now["profile_velocity"])
     unit = ARM.joints[0].motor.velocity_unit_rad_s
     assert speed == {round(np.deg2rad(10.0) / unit)}
 
@@ -92,17 +91,15 @@ def test_no_arm_is_a_one_line_error():
     assert result.stderr.count("\n") == 1 and "no arm" in result.stderr
 
 
-def test_wrong_ids_are_a_one_line_error():
-    from crane_hil.sim.plant import MujocoClampPlant
+def _j4_answers_as_15(emu, started: bool) -> None:
+    if not started:
+        emu.motors[15] = emu.motors.pop(5)  # J4's motor answers as ID 15, not 5
+        emu._index[15] = emu._index.pop(5)
 
-    emu = DynamixelBusEmulator(MujocoClampPlant())
-    emu.motors[15] = emu.motors.pop(5)  # J4's motor answers as ID 15, not 5
-    emu._index[15] = emu._index.pop(5)
-    emu.start()
-    try:
+
+def test_wrong_ids_are_a_one_line_error():
+    with EmulatorProcess(_j4_answers_as_15) as emu:
         result = _park("status", "--port", emu.path)
-    finally:
-        emu.stop()
     assert result.returncode == 1
     assert result.stderr.count("\n") == 1 and "wrong motors" in result.stderr
     assert "J4=5" in result.stderr

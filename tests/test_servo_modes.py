@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from waits import REPLY_WAIT_MS, REPLY_WAIT_S
 
 from crane_hil.config import load_config
 from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
@@ -17,6 +18,10 @@ from crane_hil.sim.servo import FULL_PWM, Drive, PositionRegisters, PositionServ
 from crane_hil.transport.dynamixel.bus import DynamixelArmBus
 
 ARM = load_arm_profile("crane_x7")
+#: the emulator answers from a thread of this process: every transaction waits as long as a late
+#: reply can take (tests/waits.py), and the period holds the driver's two read attempts
+WAITS = {"timeout_margin_ms": REPLY_WAIT_MS, "config_timeout_ms": REPLY_WAIT_MS,
+         "period": 2.4 * REPLY_WAIT_S}
 XM430 = load_motor_profile("xm430_w350")
 
 
@@ -131,7 +136,7 @@ def _gravity_hold(bus, model):
 
 def test_hand_over_is_one_burst_of_writes_and_the_arm_stays_held_after_the_driver(lockstep):
     emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, period=0.08, timeout_margin_ms=25.0)
+    bus = DynamixelArmBus(emu.path, **WAITS)
     bus.open()
     state = _gravity_hold(bus, model)
     q_before = emu.plant.joint_positions()
@@ -167,7 +172,7 @@ def test_hand_over_is_one_burst_of_writes_and_the_arm_stays_held_after_the_drive
     assert np.linalg.norm(emu.plant.contact_force()) < 1.0
 
     # the next run finds the arm held and takes it back to current mode without a drop
-    bus2 = DynamixelArmBus(emu.path, period=0.08, timeout_margin_ms=25.0)
+    bus2 = DynamixelArmBus(emu.path, **WAITS)
     bus2.open()
     assert bus2.held and all(m.torque_on for m in emu.motors.values())
     state = bus2.read_state()
@@ -188,7 +193,7 @@ def test_a_hold_far_from_the_present_posture_needs_a_profile_velocity(lockstep):
     from crane_hil.errors import TransportError
 
     emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, period=0.08, timeout_margin_ms=25.0)
+    bus = DynamixelArmBus(emu.path, **WAITS)
     bus.open()
     state = _gravity_hold(bus, model)
     with pytest.raises(TransportError, match="without a profile velocity"):

@@ -4,6 +4,8 @@
   (off, armed ms, TRIPPED), hardware error. Changes nothing.
 * ``rest``: the servos' own position control carries the arm to ``stop.rest_posture_deg`` at
   ``stop.rest_speed_deg_s`` (Profile Velocity), then torque off (IEC 60204-1 stop category 1).
+  While it waits for the arm, park polls it with the run's real-time hygiene (``--no-rt`` skips
+  it): the Bus Watchdog stays armed, and a host silent for longer stops the move halfway.
 * ``off``: torque off now (category 0). The CRANE-X7's gears are back-drivable: unless the arm rests
   on something, **it falls**. Needs ``--yes``.
 """
@@ -43,6 +45,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--yes", action="store_true", help="off: confirm that the arm may fall")
     parser.add_argument(
         "--config", type=Path, help="TOML file with a [stop] section (default: config/default.toml)"
+    )
+    parser.add_argument(
+        "--no-rt",
+        action="store_true",
+        dest="no_rt",
+        help="rest: poll the arm at normal priority (no SCHED_FIFO, CPU pin or memory lock)",
     )
     parser.set_defaults(func=run)
 
@@ -92,7 +100,6 @@ def _print_status(rows) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from crane_hil.clock import MonotonicClock
     from crane_hil.config import load_config
 
     if args.action == "off" and not args.yes:
@@ -112,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
             _print_status(bus.status())
             return 0
         from crane_hil.model.robot import RobotModel
+        from crane_hil.runtime.realtime import enter_realtime, leave_realtime, loop_clock
         from crane_hil.runtime.stopping import move_held
 
         q_rest = np.deg2rad(np.asarray(cfg.stop.rest_posture_deg, dtype=float))
@@ -122,9 +130,16 @@ def run(args: argparse.Namespace) -> int:
             f"{cfg.stop.rest_speed_deg_s:g} deg/s",
             file=sys.stderr,
         )
-        move_held(
-            bus, model, bus.arm, MonotonicClock(), cfg.stop, q_rest, np.deg2rad(cfg.stop.rest_speed_deg_s)
-        )
+        # the servos move on the wall clock and their Bus Watchdog stops them if this process is
+        # silent for longer than it: poll as the run's loop does (README "Timing policy")
+        rt = enter_realtime(enabled=not args.no_rt)
+        print(f"crane-hil park: {rt.line()}", file=sys.stderr)
+        try:
+            move_held(
+                bus, model, bus.arm, loop_clock(rt), cfg.stop, q_rest, np.deg2rad(cfg.stop.rest_speed_deg_s)
+            )
+        finally:
+            leave_realtime(rt)
         bus.disable_torque()
         _print_status(bus.status())
         return 0
