@@ -159,7 +159,8 @@ def snapshot(tick: int, force=(0.0, 0.0, -1.0), saturated=(False,) * 6, raw=None
 def test_sensor_samples_non_finite_or_saturated_release():
     sup = supervisor()
     sup.observe(snapshot(1))
-    sup.observe(snapshot(2, force=(1e200, 0.0, 0.0)))  # finite, its square overflows: fine
+    with np.errstate(over="ignore"):  # |F| itself overflows to inf (a limit, not a trip)
+        sup.observe(snapshot(2, force=(1e308, 1e308, 0.0)))  # finite; the quick sum overflows
     fault = trip(lambda: sup.observe(snapshot(3, force=(0.0, math.nan, 0.0))))
     assert sup.reaction is Reaction.RELEASE and "non-finite force sensor sample" in str(fault)
     sup = supervisor()

@@ -157,6 +157,9 @@ def _slices(topic: str, *names: str) -> tuple[slice, ...]:
 _P_JS, _P_CMD, _P_TASK, _P_OBS, _P_RSP, _P_SENSOR, _P_LOOP = (
     LAYOUT.present[topic] for topic in (JOINT_STATE, COMMAND, TASK, OBSERVER, RESHAPING, SENSOR, LOOP)
 )
+#: the presence flags of the controller's three topics (one slice where they are adjacent)
+_ADJACENT = (_P_OBS, _P_RSP) == (_P_TASK + 1, _P_TASK + 2)
+_P_OUTPUT = slice(_P_TASK, _P_RSP + 1) if _ADJACENT else [_P_TASK, _P_OBS, _P_RSP]
 _JS_Q, _JS_DQ, _JS_CURRENT, _JS_HW = _slices(JOINT_STATE, "q", "dq", "current", "hardware_error")
 _CMD_TAU, _CMD_CURRENT, _CMD_SATURATED = _slices(COMMAND, "tau", "current", "saturated")
 _TASK_X, _TASK_ROTATION, _TASK_X_CMD, _TASK_X_RSP, _TASK_E = _slices(
@@ -191,7 +194,7 @@ def put_tick(row: np.ndarray, state, tau, amps, saturated, output, sample, l_mea
         row[_CMD_CURRENT] = amps if amps is not None else 0.0
         row[_CMD_SATURATED] = saturated if saturated is not None else 0.0
     if output is not None:
-        row[_P_TASK] = row[_P_OBS] = row[_P_RSP] = 1.0
+        row[_P_OUTPUT] = 1.0
         row[_TASK_X] = output.x
         row[_TASK_ROTATION] = output.rotation.ravel()
         row[_TASK_X_CMD] = output.x_cmd

@@ -121,6 +121,8 @@ class Supervisor:
         self._box_high = np.asarray(self.config.workspace_max_m, dtype=float)
         self._box = tuple(zip(self._box_low.tolist(), self._box_high.tolist(), strict=True))
         self._box_finite = bool(_all(np.isfinite(self._box_low)) and _all(np.isfinite(self._box_high)))
+        # below this squared distance (1e-9 relative under the limit) the retreat is clear
+        self._retreat_clear_sq = (self.config.max_retreat_m * (1.0 - 1e-9)) ** 2
         self._last_raw: tuple[int, ...] | None = None
         # a read-only reading that passed is not checked again (a backend that reports the same
         # constant reading every tick, like the simulated bus, hands over the same array)
@@ -135,22 +137,26 @@ class Supervisor:
     ) -> None:
         """Checks that must run *before* the command is written (a bad command is never sent)."""
         self.state = State.RUNNING
-        if not (_finite(np.asarray(output.tau)) and _finite(np.asarray(current))):
+        tau, current = np.asarray(output.tau), np.asarray(current)
+        # one sum for both: finite exactly when every entry is (or it overflowed: then the
+        # entry-wise checks decide)
+        if not math.isfinite(sum(tau.tolist()) + sum(current.tolist())) and not (
+            _all(np.isfinite(tau)) and _all(np.isfinite(current))
+        ):
             self._trip(t, "non-finite command (NaN/inf in the model output or torque)", TORQUE_OFF)
         x_rsp = np.asarray(output.x_rsp)
+        x0, x1, x2 = x_rsp.tolist()
+        (l0, h0), (l1, h1), (l2, h2) = self._box
         # inside a finite box implies finite; the entry-wise check only when outside
-        inside = all(lo <= x <= hi for (lo, hi), x in zip(self._box, x_rsp.tolist(), strict=True))
+        inside = l0 <= x0 <= h0 and l1 <= x1 <= h1 and l2 <= x2 <= h2
         if not (inside and self._box_finite) and not _all(np.isfinite(x_rsp)):
             self._trip(t, "non-finite reshaped command", TORQUE_OFF)
-        away = x_rsp - np.asarray(output.x_cmd)
-        retreat = math.sqrt(away @ away)  # np.linalg.norm's sqrt(x.x), without its wrapper
-        if retreat > self.config.max_retreat_m:
-            self._trip(
-                t,
-                f"reshaped command {retreat * 1e3:.0f} mm away from the command "
-                f"(limit {self.config.max_retreat_m * 1e3:.0f} mm)",
-                HOLD,
-            )
+        c0, c1, c2 = np.asarray(output.x_cmd).tolist()
+        d0, d1, d2 = x0 - c0, x1 - c1, x2 - c2
+        # the retreat on Python floats is within a few ulp of the array form: well inside the
+        # limit it decides alone; near it (or NaN) the array form below decides, as before
+        if not d0 * d0 + d1 * d1 + d2 * d2 < self._retreat_clear_sq:
+            self._check_retreat(t, x_rsp, output.x_cmd)
         low, high = self._box_low, self._box_high
         if not inside:
             self._trip(
@@ -160,19 +166,31 @@ class Supervisor:
                 HOLD,
             )
 
+    def _check_retreat(self, t: float, x_rsp: np.ndarray, x_cmd) -> None:
+        away = x_rsp - np.asarray(x_cmd)
+        retreat = math.sqrt(away @ away)  # np.linalg.norm's sqrt(x.x), without its wrapper
+        if retreat > self.config.max_retreat_m:
+            self._trip(
+                t,
+                f"reshaped command {retreat * 1e3:.0f} mm away from the command "
+                f"(limit {self.config.max_retreat_m * 1e3:.0f} mm)",
+                HOLD,
+            )
+
     def observe(self, snap: TickSnapshot) -> None:
         """Called once per tick after it ran (also when it failed); raises SafetyFault."""
         cfg = self.config
         self.fault_log.append(snap)
-        if snap.error is not None and not isinstance(snap.error, (TransportError, SafetyFault)):
-            raise snap.error
-        if isinstance(snap.error, SafetyFault):
-            raise snap.error
+        if snap.error is not None:
+            if not isinstance(snap.error, (TransportError, SafetyFault)):
+                raise snap.error
+            if isinstance(snap.error, SafetyFault):
+                raise snap.error
+            if isinstance(snap.error, TRANSIENT_BUS_ERRORS):
+                self.stale_ticks += 1  # nothing was written; check_state_age bounds how long
+            else:
+                self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
         sensor_failed = snap.sensor_error is not None
-        if isinstance(snap.error, TRANSIENT_BUS_ERRORS):
-            self.stale_ticks += 1  # nothing was written; check_state_age bounds how long
-        elif isinstance(snap.error, TransportError):
-            self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
         if (
             snap.saturated is not None
             and self._saturation.step(True in np.asarray(snap.saturated).tolist())

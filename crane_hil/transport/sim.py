@@ -458,11 +458,13 @@ class SimForceSensor(ForceSensor):
     def read(self) -> WrenchSample:
         self._require_open()
         t = self.clock.now()
-        if self.faults._on(self.faults.sensor_silent_from, t):
+        faults = self.faults
+        if faults.sensor_silent_from is not None and t >= faults.sensor_silent_from:
             raise SensorTimeoutError(
                 f"sim force sensor: no record within {self.timeout * 1e3:.1f} ms (injected: silent)"
             )
-        if self.faults._on(self.faults.sensor_frozen_from, t) and self._last is not None:
+        frozen = faults.sensor_frozen_from
+        if frozen is not None and t >= frozen and self._last is not None:
             # the newest record stays the old one: its timestamp stops advancing
             return self._last
         sample = self._converter.sample(t, self._record())
