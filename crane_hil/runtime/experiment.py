@@ -41,6 +41,7 @@ from crane_hil.runtime.stopping import (
     ControlledStop,
     StopReport,
     move_held,
+    read_state,
 )
 from crane_hil.runtime.supervisor import TRANSIENT_BUS_ERRORS, Supervisor, TickSnapshot
 from crane_hil.transport.base import ArmState, WrenchSample
@@ -207,7 +208,9 @@ class ClampExperiment:
         """Check the start posture, tare, hold the pose with torque still off, then enable torque."""
         s, cfg = self.s, self.s.config
         self._t0 = s.clock.now()
-        state = s.bus.read_state()
+        # before the loop there is no deadline (torque off, or the servos hold the arm): a late
+        # reply is worth another try, as in a stop
+        state = read_state(s.bus)
         q_start = start_posture_rad(cfg)
         worst = int(np.argmax(np.abs(state.q - q_start)))
         off = abs(state.q[worst] - q_start[worst])
@@ -217,7 +220,7 @@ class ClampExperiment:
                         q=_vec(state.q))
             move_held(s.bus, s.model, s.arm_profile, s.clock, cfg.stop, q_start,
                       np.deg2rad(cfg.stop.start_speed_deg_s), poll_s=self.period)
-            state = s.bus.read_state()
+            state = read_state(s.bus)
             worst = int(np.argmax(np.abs(state.q - q_start)))
             off = abs(state.q[worst] - q_start[worst])
         if off > s.start_tolerance_rad:

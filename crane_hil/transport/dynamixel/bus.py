@@ -68,6 +68,7 @@ from crane_hil.errors import (
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile, motor_by_model_number
 from crane_hil.profiles.registers import Register
 from crane_hil.transport.base import ArmBus, ArmState, MotorStatus, PositionHold
+from crane_hil.transport.dynamixel.modes import READ_ATTEMPTS as SETUP_ATTEMPTS
 from crane_hil.transport.dynamixel.modes import ModeSwitcher
 
 log = logging.getLogger(__name__)
@@ -383,7 +384,10 @@ class DynamixelArmBus(ArmBus):
 
     def _check_models(self) -> None:
         for joint in self.arm.joints:
-            model, comm, _ = self._guard(self._ph.ping, joint.dxl_id)
+            for _ in range(SETUP_ATTEMPTS):  # set-up: a late reply is worth another try
+                model, comm, _ = self._guard(self._ph.ping, joint.dxl_id)
+                if comm == sdk.COMM_SUCCESS:
+                    break
             if comm != sdk.COMM_SUCCESS:
                 raise _comm_error(self.port_name, f"motor ID {joint.dxl_id} ({joint.name}) "
                                   f"does not answer ping", self._ph, comm)

@@ -17,8 +17,9 @@ from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.transport.base import ForceSensor, WrenchSample
 from crane_hil.transport.dynpick.protocol import WrenchConverter
 
-#: per-record wait while taring at rest (not the loop's deadline), s
-TARE_TIMEOUT_S = 0.1
+#: per-record wait while taring at rest (not the loop's deadline), s: a loaded host can hold an
+#: emulator's record back by 100 ms and more (seen in the suite with a core kept busy)
+TARE_TIMEOUT_S = 0.5
 
 
 def load_profile(profile: str | DynPickProfile) -> DynPickProfile:
