@@ -291,7 +291,10 @@ class Supervisor:
         sample = snap.sensor
         stale = False
         if sample is not None:
-            if not (_finite(sample.force) and _finite(sample.torque)):
+            if not (
+                math.isfinite(sum(sample.force.tolist()) + sum(sample.torque.tolist()))
+                or (_finite(sample.force) and _finite(sample.torque))
+            ):
                 self._trip(snap.t, "non-finite force sensor sample", RELEASE)
             if any(sample.saturated):
                 axes = [

@@ -297,13 +297,15 @@ class SimArmBus(ArmBus):
 
     # -- per tick --------------------------------------------------------------------------------
     def read_state(self) -> ArmState:
-        self._require_open()
+        if not self._opened:
+            self._require_open()
         t = self.clock.now()
         faults = self.faults
-        if faults._on(faults.bus_dead_from, t):
+        if faults.bus_dead_from is not None and t >= faults.bus_dead_from:
             self._stale = True
             raise BusTimeoutError("sim bus: no status packet (injected: bus dead)")
-        if faults._drop(t) and faults._drop(t):  # the retry within the period is lost too
+        # the retry within the period is lost too
+        if faults.bus_drop_reads is not None and faults._drop(t) and faults._drop(t):
             self._stale = True
             raise BusTimeoutError(
                 "sim bus: no status packet, also on the retry (injected: dropped replies)"
@@ -334,7 +336,7 @@ class SimArmBus(ArmBus):
         joints = self.profile.quantise_joints(self._joints)
         joints.flags.writeable = False
         q, dq = joints
-        if faults._on(faults.nan_state_from, t):
+        if faults.nan_state_from is not None and t >= faults.nan_state_from:
             q = np.full(N_JOINTS, np.nan)
         voltage = self._voltage_reading
         if faults.input_voltage is not None and t >= faults.input_voltage[0]:
@@ -416,6 +418,8 @@ class SimForceSensor(ForceSensor):
             # a real WEF-6A200 rests anywhere in 8192 +- 655 counts (facts: dynpick section 1.4)
             offset_counts = self.profile.zero_count + self._rng.integers(-400, 400, size=6)
         self._offset = np.asarray(offset_counts, dtype=float)
+        self._offset_list = self._offset.tolist()
+        self._gains_list = self.profile.sensitivity.tolist()
         # tare, saturation flags and mounting: the same code the DynPick drivers use
         self._converter = WrenchConverter(self.profile, rotation=mounting_rotation)
         self.faults = faults or SimFaults()
@@ -443,7 +447,7 @@ class SimForceSensor(ForceSensor):
             self.plant.advance_to(self.clock.now())
             wrench = self.plant.sensor_wrench()
         counts = wrench_to_record(
-            wrench, self.profile, self._offset, rng=self._rng, noise_counts=self.noise_counts
+            wrench, self.profile, self._offset_list, self._rng, self.noise_counts, self._gains_list
         )
         saturate = self.faults.sensor_saturate
         if saturate is not None and self.clock.now() >= saturate[0]:

@@ -141,10 +141,9 @@ def wrench_to_record(
     noise) (round and np.rint both round half to even), clipped to 0..max_count; a non-finite
     count takes the array operations, whatever they make of it.
     """
-    sens = profile.sensitivity if sensitivity is None else np.asarray(sensitivity, dtype=float)
-    base = np.asarray(offset, dtype=float).tolist()
-    gains = sens.tolist()
-    load = np.asarray(wrench, dtype=float).tolist()
+    base = _floats(offset)
+    gains = _floats(profile.sensitivity if sensitivity is None else sensitivity)
+    load = _floats(wrench)
     if noise_counts > 0.0:
         if rng is None:
             raise ValueError("noise_counts > 0 needs an rng (np.random.default_rng(seed))")
@@ -224,9 +223,10 @@ class WrenchConverter:
         self, profile: DynPickProfile, sensitivity=None, rotation=None, offset=None
     ) -> None:
         self.profile = profile
-        self.sensitivity = _readonly(
+        self._sensitivity = _readonly(
             profile.sensitivity if sensitivity is None else sensitivity, (6,)
         )
+        self._sensitivity_list = self._sensitivity.tolist()
         self.rotation = _rotation(np.eye(3) if rotation is None else rotation)
         self.offset = _readonly(
             (0.0, 0.0, 0.0) if offset is None else offset, (3,), "mounting_offset"
@@ -234,11 +234,22 @@ class WrenchConverter:
         self._has_offset = bool(np.any(self.offset))
         # R v is v itself for the identity mounting (finite v), so sample() skips the products
         self._identity = bool(np.array_equal(self.rotation, np.eye(3)))
-        self.zero = _readonly(np.full(6, float(profile.zero_count)), (6,))
+        self.set_zero(np.full(6, float(profile.zero_count)))
+
+    @property
+    def sensitivity(self) -> np.ndarray:
+        """LSB/N x3, LSB/(N*m) x3 (6,), read-only."""
+        return self._sensitivity
+
+    @property
+    def zero(self) -> np.ndarray:
+        """The raw counts that read as zero wrench (6,), read-only (:meth:`set_zero` sets it)."""
+        return self._zero
 
     def set_zero(self, zero) -> None:
         """Raw counts that read as zero wrench from now on, (6,)."""
-        self.zero = _readonly(zero, (6,))
+        self._zero = _readonly(zero, (6,))
+        self._zero_list = self._zero.tolist()
 
     def saturated(self, counts) -> tuple[bool, ...]:
         """Per axis, whether the raw count sits at a saturation threshold (<= low or >= high)."""
@@ -254,7 +265,7 @@ class WrenchConverter:
         if isinstance(counts, tuple) and self._identity and not self._has_offset:
             wrench = [
                 (c - z) / s
-                for c, z, s in zip(counts, self.zero.tolist(), self.sensitivity.tolist(), strict=True)
+                for c, z, s in zip(counts, self._zero_list, self._sensitivity_list, strict=True)
             ]
             force, torque = np.array(wrench[:3]), np.array(wrench[3:])
             return WrenchSample.trusted(float(t), force, torque, self.saturated(counts), counts)
@@ -275,6 +286,11 @@ class WrenchConverter:
 
 
 _NONE_SATURATED = (False,) * 6
+
+
+def _floats(values) -> list[float]:
+    """A vector as a list of Python floats (a list is taken as one already)."""
+    return values if type(values) is list else np.asarray(values, dtype=float).tolist()
 
 
 def _readonly(values, shape: tuple[int, ...], name: str = "value") -> np.ndarray:
