@@ -14,9 +14,12 @@ from crane_hil.recording.log import read_log
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_stops_the_run_and_keeps_the_recording(sig, code, tmp_path):
     log = tmp_path / "run.mcap"
+    # a run far longer than the test: on a loaded host the loop skips deadlines and the log grows
+    # slowly, and a run of the default length once ended before the signal came (exit 0); so
+    # long a run also shows that reserving its rows does not let the arm fall before the start
     proc = subprocess.Popen([sys.executable, "-m", "crane_hil", "run", "--sim", "--realtime",
-                             "--log", str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=tmp_path)
+                             "--duration", "600", "--log", str(log)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     deadline = time.monotonic() + 60
     while not (log.exists() and log.stat().st_size > 200_000):  # ~0.3 s of ticks recorded
         assert proc.poll() is None, proc.communicate()[1]

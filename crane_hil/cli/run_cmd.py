@@ -360,9 +360,6 @@ def run(args: argparse.Namespace) -> int:
 
             try:
                 gc.freeze()  # start-up heap out of full GC passes (10-30 ms stalls at 2 ms)
-                restart = getattr(session.clock, "restart", None)  # --sim --realtime: t = 0 now
-                if restart is not None:
-                    restart()
                 wall_clock_loop = backend == "dynamixel" and not args.lockstep
                 experiment.run(on_open=on_open if wall_clock_loop else None)
             except SafetyFault as fault:

@@ -136,8 +136,14 @@ class ClampExperiment:
                 loop.clock = s.clock
             if s.recorder is not None:
                 s.recorder.rows.reserve(n_ticks + self._reaction_ticks() + self._backoff_ticks())
-                if not isinstance(s.clock, SimulatedClock):
-                    s.recorder.start_writer(s.clock.now)  # encodes while the loop sleeps
+            # a simulated plant on the wall clock (--sim --realtime) starts at t = 0 here: the
+            # set-up (the row store: seconds for a long run; any stall of a loaded host) must not
+            # pass on it, where the arm, torque off, would fall away from the start posture
+            restart = getattr(s.clock, "restart", None)
+            if restart is not None:
+                restart()
+            if s.recorder is not None and not isinstance(s.clock, SimulatedClock):
+                s.recorder.start_writer(s.clock.now)  # encodes while the loop sleeps
             self._start()
             category = CATEGORY_2
             loop.run(self._tick, max_ticks=n_ticks, on_timing=self._on_timing)
