@@ -318,6 +318,31 @@ def test_a_400_ms_freeze_of_the_driver_is_a_safety_stop(tmp_path):
     assert last["current"] == [0.0] * 7
 
 
+def test_a_1_khz_run_limits_the_impulse_and_releases_the_hand(tmp_path):
+    """``--period 0.001`` stepped: the whole hardware path (Dynamixel driver, DynPick, emulator)
+    at 1 kHz. Short: it ends 0.3 s after the release (the reshaping acts at ~3.9 s)."""
+    truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
+    emu = Emulator("--lockstep", "--period", "0.001", "--log", str(truth_path))
+    try:
+        run = subprocess.run(
+            _run_args(emu, run_path, "--lockstep", "--period", "0.001", "--duration", "4.3"),
+            capture_output=True, text=True, timeout=300)
+    finally:
+        emu.stop()
+    assert run.returncode == 0, run.stderr
+    truth, driver = read_log(truth_path), read_log(run_path)
+    assert driver.meta["period"] == 0.001 and truth.meta["period"] == 0.001
+    ticks = driver.messages("/joint_state")
+    assert 4.29 <= ticks[-1]["t"] <= 4.31 and len(ticks) >= 4300
+    t, impulse = _series(truth, "/sensor", "L")
+    _, force = _series(truth, "/sensor", "F")
+    in_run = t <= 4.31
+    assert 9.0 <= np.max(np.abs(impulse[in_run, 2])) <= 11.0      # the limit acted, and held
+    assert _events(driver, "reshaping-started")
+    released = in_run & (t >= 4.1)
+    assert np.max(np.linalg.norm(force[released], axis=1)) < 0.2  # the hand is free
+
+
 def test_a_run_without_a_force_sensor_completes(tmp_path):
     """``--ft-port`` is optional: without a sensor no record can be late (the force cap uses F̂),
     so the run goes past the 80 ms sensor-age limit and completes."""

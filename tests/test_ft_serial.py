@@ -129,6 +129,46 @@ def test_silent_sensor_times_out_within_two_periods(emulator, mode):
         sensor.read()  # it recovers once the sensor talks again
 
 
+def _newest_within(sensor, seconds: float = 2.0):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        sample = sensor.read_newest()
+        if sample is not None:
+            return sample
+        time.sleep(0.001)
+    raise AssertionError(f"no record within {seconds} s")
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_the_loop_read_takes_the_newest_record_and_never_waits_for_one(emulator, mode):
+    """read_newest (once per tick): the newest record since the previous call, or None while none
+    has come; a silent sensor gives None, where read() would have waited and raised."""
+    with _sensor(emulator, mode=mode) as sensor:
+        assert _newest_within(sensor).force.shape == (3,)
+        emulator.inject("silent")
+        time.sleep(3 * PERIOD)
+        sensor.read_newest()  # what was in flight before the silence
+        requests = emulator.received["R"]
+        assert sensor.read_newest() is None
+        time.sleep(2 * sensor.timeout)
+        assert sensor.read_newest() is None
+        if mode == "pipelined":  # the unanswered request is counted and asked again
+            assert sensor.timeouts >= 1
+            end = time.monotonic() + 2.0
+            while emulator.received["R"] <= requests and time.monotonic() < end:
+                time.sleep(0.001)
+            assert emulator.received["R"] > requests
+        emulator.clear_faults()
+        assert _newest_within(sensor) is not None
+        if mode == "stream":  # records pile up between two calls: only the newest is taken
+            skipped, received = sensor.skipped_records, sensor.records_received
+            end = time.monotonic() + 2.0
+            while sensor.records_received < received + 3 and time.monotonic() < end:
+                time.sleep(emulator.stream_period)
+            newest = sensor.read_newest()
+            assert newest is not None and sensor.skipped_records >= skipped + 2
+
+
 @pytest.mark.parametrize("mode", MODES)
 def test_saturated_axis_is_flagged(emulator, mode):
     with _sensor(emulator, mode=mode) as sensor:

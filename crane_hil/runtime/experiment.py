@@ -46,6 +46,11 @@ from crane_hil.runtime.stopping import (
 from crane_hil.runtime.supervisor import TRANSIENT_BUS_ERRORS, Supervisor, TickSnapshot
 from crane_hil.transport.base import ArmState, WrenchSample
 
+#: a tick without a new force record hands the controller the newest one while it is at most
+#: this many periods old (a record that is simply not due yet, at the sensor's own rate); older,
+#: the force cap and the sensor impulse fall back to F̂ (README "Timing policy")
+HELD_SAMPLE_PERIODS = 2
+
 
 class StartPostureError(CraneHilError):
     """The arm is too far from the experiment's start posture to start safely."""
@@ -294,11 +299,12 @@ class ClampExperiment:
             self._last_state_at = read_at
             self.supervisor.check_state(t, state)  # a bad state never reaches the model
             if s.sensor is not None:
-                # read before the control step: the force cap needs it; a late record costs the
-                # cap one tick, never the arm its command
+                # read before the control step: the force cap needs it. The read never waits:
+                # None means no record arrived since the previous tick (the sensor keeps its own
+                # rate); the supervisor bounds how old the newest may get
                 try:
-                    sample = s.sensor.read()
-                except TransportError as exc:  # timeout, or the sensor's port went away
+                    sample = s.sensor.read_newest()
+                except TransportError as exc:  # a garbled record, or the sensor's port went away
                     sensor_error = exc
                 if sample is not None:
                     # over the interval since the previous sample (longer after a skip or a miss)
@@ -313,11 +319,14 @@ class ClampExperiment:
             # the real interval since the control blocks last ran (ticks skipped or without state)
             dt = (self.period * (tick - self._last_control_tick) if self._last_control_tick >= 0
                   else self.period)
+            measured = sample
+            if measured is None and tick - self._last_sample_tick <= HELD_SAMPLE_PERIODS:
+                measured = self.last_sample  # not due yet: the newest record still stands
             out = self.controller.step(
                 terms,
                 state.dq,
                 command,
-                f_measured=sample.force if sample is not None else None,
+                f_measured=measured.force if measured is not None else None,
                 dt=dt,
             )
             self._last_control_tick = tick
@@ -420,7 +429,7 @@ class ClampExperiment:
                 sample = None
                 if s.sensor is not None:
                     with contextlib.suppress(TransportError):  # the reaction does not need it
-                        sample = s.sensor.read()
+                        sample = s.sensor.read_newest()
                 if sample is not None:
                     self.L_meas = self.L_meas + sample.force * self.period
                     self.last_sample = sample

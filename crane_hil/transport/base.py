@@ -336,6 +336,14 @@ class ForceSensor(Device):
         Raises :class:`~crane_hil.errors.SensorTimeoutError` if none arrives within the deadline.
         """
 
+    def read_newest(self) -> WrenchSample | None:
+        """What the loop calls once per tick: the newest sample that arrived since the previous
+        call, or None when none has yet, without waiting for one. A sensor that streams (or
+        answers a pipelined request) at its own rate need not keep step with the loop; the
+        supervisor judges how old the newest sample may be (the timing policy). This default
+        suits a backend whose :meth:`read` always has a sample at once (the simulated one)."""
+        return self.read()
+
     def tare(self, samples: int = 100) -> None:
         """Average ``samples`` readings at rest and subtract them from then on."""
         if samples < 1:

@@ -16,6 +16,13 @@ off the port. Two modes:
 
 Unlike every public driver, a read that gets no new complete record within ``timeout`` raises
 :class:`~crane_hil.errors.SensorTimeoutError` naming the port instead of spinning forever.
+
+The loop does not wait for a record (:meth:`DynPickSerialSensor.read_newest`): a tick takes the
+newest record that arrived since the previous tick, or none; the sensor keeps its own rate and the
+supervisor bounds how old the newest record may get (the timing policy). Waiting up to two periods
+for a record that is not due yet made every such tick miss its deadline at 1 kHz. In pipelined mode
+a request that has gone unanswered for ``timeout`` is counted (``timeouts``) and sent again. Only
+the request mode (stepped runs) waits for its own reply, which belongs to the tick that asked.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ import serial
 
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
 from crane_hil.profiles.dynpick import DynPickProfile
+from crane_hil.transport.base import WrenchSample
 from crane_hil.transport.dynpick.base import DynPickSensor, load_profile
 from crane_hil.transport.dynpick.protocol import RecordParser, parse_sensitivity_reply
 
@@ -79,9 +87,7 @@ class DynPickSerialSensor(DynPickSensor):
             allowed = ", ".join(map(str, self.profile.other_bauds))
             raise ConfigError(f"DynPick baud {self.baud}; allowed: {allowed}")
         if not timeout > 0 or not setup_timeout > 0:
-            raise ConfigError(
-                f"timeout ({timeout}) and setup_timeout ({setup_timeout}) must be > 0 s"
-            )
+            raise ConfigError(f"timeout ({timeout}) and setup_timeout ({setup_timeout}) must be > 0 s")
         if filter_points is not None and filter_points not in self.profile.filter_points:
             allowed = ", ".join(map(str, self.profile.filter_points))
             raise ConfigError(f"DynPick filter_points {filter_points}; allowed: {allowed}")
@@ -101,6 +107,7 @@ class DynPickSerialSensor(DynPickSensor):
         self._consumed = 0
         self._discard_before = 0.0
         self._request_lost = False
+        self._requested_at = 0.0  # time.monotonic() of the last R sent (pipelined mode)
         self._error: BaseException | None = None
         self.version = ""
         self.filter_points: int | None = None
@@ -160,12 +167,12 @@ class DynPickSerialSensor(DynPickSensor):
             self.filter_points = int(reply[:1])
         port.timeout = _READER_POLL
         self._stop.clear()
-        self._thread = threading.Thread(
-            target=self._reader, name=f"dynpick-reader {self.port}", daemon=True
-        )
+        self._thread = threading.Thread(target=self._reader, name=f"dynpick-reader {self.port}", daemon=True)
         self._thread.start()
-        if self.mode != "request":
-            self._write(b"S" if self.mode == "stream" else b"R")
+        if self.mode == "stream":
+            self._write(b"S")
+        elif self.mode == "pipelined":
+            self._request()
 
     def _disconnect(self) -> None:
         """Stop the reader, send ``E`` in stream mode, release the port. Never raises for a port
@@ -209,7 +216,7 @@ class DynPickSerialSensor(DynPickSensor):
         if self.mode == "request":
             with self._cond:
                 self._consumed = self._seq  # a late reply to an earlier request is not this one's
-            self._write(b"R")
+            self._request()
         with self._cond:
             while True:
                 if self._error is not None:
@@ -223,7 +230,7 @@ class DynPickSerialSensor(DynPickSensor):
                     self._request_lost = True  # predates a hardware zero: ask again
                 if self._request_lost and self.mode == "pipelined":
                     self._request_lost = False
-                    self._write(b"R")
+                    self._request()
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     self.timeouts += 1
@@ -234,8 +241,41 @@ class DynPickSerialSensor(DynPickSensor):
                     )
                 self._cond.wait(remaining)
         if self.mode == "pipelined":
-            self._write(b"R")  # keep one request outstanding
+            self._request()  # keep one request outstanding
         return t, counts
+
+    def read_newest(self) -> WrenchSample | None:
+        """The newest record that arrived since the previous read, tared, in the base frame, or
+        None if none has yet; never waits (see the module docstring). The request mode waits for
+        its own reply, as :meth:`read` does."""
+        if self.mode == "request":
+            return self.read()
+        self._require_open()
+        fresh = None
+        with self._cond:
+            if self._error is not None:
+                raise PortError(f"DynPick port {self.port} failed: {self._error}")
+            if self._seq > self._consumed:
+                t, counts = self._newest  # type: ignore[misc]
+                self.skipped_records += self._seq - self._consumed - 1
+                self._consumed = self._seq
+                if t >= self._discard_before:
+                    fresh = (t, counts)
+                else:
+                    self._request_lost = True  # predates a hardware zero: ask again
+        if self.mode == "pipelined":
+            overdue = time.monotonic() - self._requested_at > self.timeout
+            if fresh is not None or self._request_lost or overdue:
+                if fresh is None and overdue:
+                    self.timeouts += 1  # the outstanding request went unanswered: ask again
+                self._request_lost = False
+                self._request()
+        return None if fresh is None else self._converter.sample(*fresh)
+
+    def _request(self) -> None:
+        """Send ``R`` (pipelined and request modes) and note when."""
+        self._requested_at = time.monotonic()
+        self._write(b"R")
 
     def _reader(self) -> None:
         port = self._serial
