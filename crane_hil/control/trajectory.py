@@ -56,6 +56,11 @@ class ClampTrajectory:
         self.cruise_s = (self.distance - peak * self.ramp_s) / peak if peak > 0 else 0.0
         self.end_s = self.hold_s + 2.0 * self.ramp_s + self.cruise_s
         self._zero6 = _read_only(np.zeros(6))
+        # the two holds are one command each (read-only arrays): built once, handed out per tick
+        end = self.start_position.copy()
+        end[2] += self.direction * self.distance
+        self._holds = (TaskCommand(self.start_position, self.rotation, self._zero6, self._zero6),
+                       TaskCommand(_read_only(end), self.rotation, self._zero6, self._zero6))
 
     def _profile(self, tau: float) -> tuple[float, float, float]:
         """Distance (m), speed (m/s) and acceleration (m/s²) along the move, tau s after start."""
@@ -73,7 +78,12 @@ class ClampTrajectory:
 
     def sample(self, t: float) -> TaskCommand:
         """The command at time t (s since the start of the run)."""
-        s, v, acc = self._profile(t - self.hold_s)
+        tau = t - self.hold_s
+        if tau <= 0.0:
+            return self._holds[0]
+        if tau >= 2.0 * self.ramp_s + self.cruise_s:
+            return self._holds[1]
+        s, v, acc = self._profile(tau)
         position = self.start_position.copy()
         position[2] += self.direction * s
         if v == 0.0 and acc == 0.0:

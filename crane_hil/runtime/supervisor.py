@@ -20,7 +20,7 @@ import enum
 import math
 from dataclasses import dataclass, field
 from operator import le
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -56,8 +56,7 @@ class State(enum.Enum):
     STOPPED = "stopped"
 
 
-@dataclass
-class TickSnapshot:
+class TickSnapshot(NamedTuple):
     """What one tick saw and did; any field may be None when the tick failed before it."""
 
     t: float
