@@ -8,7 +8,9 @@ busy-wait) and prints one line per figure:
   dynamixel-sdk doing the same packets in the same run, interleaved in blocks (target <= 1.15x);
 * the loop rate with the emulator's wire-time emulation at 3 Mbps against what the wire allows;
 * ``crane-hil run --port ... --period 0.001`` (pattern III, 8 s, with the emulated DynPick):
-  whether it completed, its missed deadlines (overruns) and lateness, and the tick compute.
+  whether it completed, the missed ticks at 1 kHz on the emulator (skipped deadlines), the ticks
+  without state or without a new force record, the tick compute, and the emulator's ground truth
+  (peak contact impulse, force over 6-8 s) and reply latency.
 
 Usage: ``python tools/bench_bus.py [--cycles N] [--no-khz]``.
 """
@@ -28,6 +30,7 @@ from pathlib import Path
 import dynamixel_sdk as sdk
 import numpy as np
 
+from crane_hil.recording.log import read_log
 from crane_hil.transport.dynamixel.bus import DynamixelArmBus
 
 IDS = (2, 3, 4, 5, 6, 7, 8)
@@ -47,43 +50,68 @@ def emulator(*options: str, ft: bool = False):
 
 
 def khz_run() -> str:
-    """One pattern-III run at 1 kHz against the emulator (arm and DynPick): a one-line verdict."""
-    with emulator(ft=True) as paths, tempfile.TemporaryDirectory() as tmp:
+    """One pattern-III run at 1 kHz against ``crane-hil emulate`` (arm and DynPick, wall clock):
+    a one-line verdict with the missed ticks, the ticks without state, and the emulator's own
+    figures: its ground truth (peak contact impulse, force over 6-8 s) and its reply latency."""
+    with tempfile.TemporaryDirectory() as tmp:
+        truth_path = Path(tmp) / "truth.mcap"
         log, summary_path = Path(tmp) / "khz.mcap", Path(tmp) / "khz.json"
-        proc = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "crane_hil",
-                "run",
-                "--port",
-                paths["arm"],
-                "--ft-port",
-                paths["ft"],
-                "--period",
-                "0.001",
-                "--log",
-                str(log),
-                "--summary",
-                str(summary_path),
-            ],
-            capture_output=True,
+        emu = subprocess.Popen(
+            [sys.executable, "-m", "crane_hil", "emulate", "--log", str(truth_path)],
+            stdout=subprocess.PIPE,
             text=True,
-            timeout=300,
         )
+        try:
+            paths = json.loads(emu.stdout.readline())
+            proc = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "crane_hil",
+                    "run",
+                    "--port",
+                    paths["arm"],
+                    "--ft-port",
+                    paths["ft"],
+                    "--pattern",
+                    "III",
+                    "--period",
+                    "0.001",
+                    "--log",
+                    str(log),
+                    "--summary",
+                    str(summary_path),
+                ],
+                capture_output=True,
+                text=True,
+                timeout=300,
+            )
+        finally:
+            emu.send_signal(signal.SIGINT)
+            out, _ = emu.communicate(timeout=30)
         if not summary_path.exists():
             return f"did not run (exit {proc.returncode}): {proc.stderr.strip()[-300:]}"
         summary = json.loads(summary_path.read_text())
+        latency = json.loads(out.splitlines()[-1])["reply_latency_us"]
+        truth = read_log(truth_path).messages("/sensor")
+    t = np.array([m["t"] for m in truth])
+    impulse = np.array([m["L"] for m in truth])[:, 2]
+    force = np.linalg.norm(np.array([m["F"] for m in truth]), axis=1)
+    in_run = t <= summary["ended_at_t"] + 0.01
+    late = in_run & (t >= 6.0)
     loop = summary["loop"]
-    ended = "completed" if proc.returncode == 0 else f"stopped (exit {proc.returncode}): {summary['fault']}"
-    released = summary.get("final_abs_F_meas_z")
+    deadlines = summary["ticks"] + loop["missed_ticks"]
+    ended = "completed" if proc.returncode == 0 else f"stopped (exit {proc.returncode}): {summary['faults']}"
     return (
-        f"{ended}; {loop['ticks']} ticks, missed deadlines {loop['overruns']} "
-        f"({100.0 * loop['overruns'] / max(loop['ticks'], 1):.2f} %), longest streak "
-        f"{loop['longest_overrun_streak']}, lateness p99 {loop['lateness_p99_ms']:.3f} ms, "
-        f"tick compute median {loop['compute_median_ms']:.3f} ms p99 {loop['compute_p99_ms']:.3f} ms; "
-        f"max |L_meas_z| {summary.get('max_abs_L_meas_z') or float('nan'):.2f} N*s, final |F_z| "
-        f"{released if released is not None else float('nan'):.2f} N"
+        f"{ended}; missed ticks at 1 kHz on the emulator {loop['missed_ticks']} of {deadlines} "
+        f"deadlines ({100.0 * loop['missed_ticks'] / max(deadlines, 1):.1f} %, longest skip "
+        f"{loop['longest_miss']}), ticks without state {loop['stale_ticks']}, without a new force "
+        f"record {loop['stale_sensor_ticks']}; tick compute median "
+        f"{summary['compute_median'] * 1e3:.2f} ms p99 {summary['compute_p99'] * 1e3:.2f} ms; "
+        f"ground truth: max |L_z| {np.max(np.abs(impulse[in_run])):.2f} N*s, max |F| over 6-8 s "
+        + (f"{np.max(force[late]):.2f} N" if late.any() else "- (ended before 6 s)")
+        + f"; emulator reply p50 {latency['p50']:.0f} us p99 {latency['p99']:.0f} us max "
+        f"{latency['max'] / 1e3:.1f} ms"
     )
 
 
@@ -171,7 +199,7 @@ def main() -> int:
                 f"{allowed:.0f} Hz, ratio {(1 / cycle) / allowed:.2f}"
             )
     if not args.no_khz:
-        print(f"1 kHz pattern III on the emulator: {khz_run()}")
+        print(f"1 kHz pattern III on the emulator: {khz_run()}", flush=True)
     return 0
 
 
