@@ -174,6 +174,12 @@ _LOOP_COMPUTE, _LOOP_LATENESS, _LOOP_OVERRUN = (
 )
 
 
+#: the usual values of the two tuple fields (no error, no axis saturated) as arrays
+_ZEROS_7 = np.zeros(_JS_HW.stop - _JS_HW.start)
+_ZEROS_6 = np.zeros(_SENSOR_SATURATED.stop - _SENSOR_SATURATED.start)
+_ZEROS_7.flags.writeable = _ZEROS_6.flags.writeable = False
+
+
 def put_tick(row: np.ndarray, state, tau, amps, saturated, output, sample, l_meas) -> None:
     """Copy one tick into ``row`` (of :data:`LAYOUT`): the real-time path's whole recording work.
 
@@ -187,7 +193,8 @@ def put_tick(row: np.ndarray, state, tau, amps, saturated, output, sample, l_mea
         row[_JS_Q] = state.q
         row[_JS_DQ] = state.dq
         row[_JS_CURRENT] = state.current
-        row[_JS_HW] = state.hardware_error
+        errors = state.hardware_error
+        row[_JS_HW] = _ZEROS_7 if not any(errors) else errors  # a tuple costs a conversion
     if tau is not None:
         row[_P_CMD] = 1.0
         row[_CMD_TAU] = tau
@@ -211,7 +218,7 @@ def put_tick(row: np.ndarray, state, tau, amps, saturated, output, sample, l_mea
         row[_SENSOR_F] = sample.force
         row[_SENSOR_M] = sample.torque
         row[_SENSOR_L] = l_meas
-        row[_SENSOR_SATURATED] = sample.saturated
+        row[_SENSOR_SATURATED] = sample.saturated if True in sample.saturated else _ZEROS_6
 
 
 def put_timing(store: TickRows, timing) -> None:

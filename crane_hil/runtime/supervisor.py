@@ -192,8 +192,7 @@ class Supervisor:
         sensor_failed = snap.sensor_error is not None
         if (
             snap.saturated is not None
-            and self._saturation.step(True in np.asarray(snap.saturated).tolist())
-            >= cfg.saturation_streak
+            and self._saturation.step(True in np.asarray(snap.saturated).tolist()) >= cfg.saturation_streak
         ):
             joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
             self._trip(

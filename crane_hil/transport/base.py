@@ -93,8 +93,13 @@ class ArmState:
         # a frozen dataclass's fields live in its __dict__: one update instead of seven
         # object.__setattr__ calls
         state.__dict__.update(
-            t=t, q=q, dq=dq, current=current, hardware_error=hardware_error,
-            input_voltage=input_voltage, temperature=temperature,
+            t=t,
+            q=q,
+            dq=dq,
+            current=current,
+            hardware_error=hardware_error,
+            input_voltage=input_voltage,
+            temperature=temperature,
         )
         return state
 

@@ -264,8 +264,7 @@ class WrenchConverter:
         Python ints, as records carry them, is converted on Python floats: the same numbers)."""
         if isinstance(counts, tuple) and self._identity and not self._has_offset:
             wrench = [
-                (c - z) / s
-                for c, z, s in zip(counts, self._zero_list, self._sensitivity_list, strict=True)
+                (c - z) / s for c, z, s in zip(counts, self._zero_list, self._sensitivity_list, strict=True)
             ]
             force, torque = np.array(wrench[:3]), np.array(wrench[3:])
             return WrenchSample.trusted(float(t), force, torque, self.saturated(counts), counts)
