@@ -350,12 +350,15 @@ class SimArmBus(ArmBus):
         )
 
     def write_currents(self, current: np.ndarray) -> None:
-        self._require_open()
+        if not self._opened:
+            self._require_open()
         if self.held:
             raise TransportError("sim bus: the arm is held in position mode; "
                                  "start_current_control() first")
-        self._require_fresh_state()
-        if self.faults._on(self.faults.bus_dead_from, self.clock.now()):
+        if self._stale:
+            self._require_fresh_state()
+        dead = self.faults.bus_dead_from
+        if dead is not None and self.clock.now() >= dead:
             raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
         current = np.asarray(current, dtype=float)
         # the sum is finite when every entry is (NaN and inf carry through); the entry-wise
