@@ -251,30 +251,22 @@ def encode_rows(batch: np.ndarray, layout: RowLayout = LAYOUT) -> Iterator[tuple
         return
     times = batch[:, layout.T].tolist()
     ticks = batch[:, layout.TICK].astype(np.int64).tolist()
-    per_topic = []  # (topic, the JSON of each row's message, None where the row has none)
+    per_topic = []
     for topic in layout.topics:
-        present = batch[:, layout.present[topic]] == 1.0
-        rows = np.flatnonzero(present).tolist()
-        if not rows:
+        present = (batch[:, layout.present[topic]] == 1.0).tolist()
+        if not any(present):
             continue
-        part = batch if len(rows) == len(batch) else batch[present]
-        names = ("t", "tick", *(item.name for item in layout.fields[topic]))
-        columns = [[times[i] for i in rows], [ticks[i] for i in rows]]
-        columns += [_field_values(part, item) for item in layout.fields[topic]]
-        # one dict per message in field order (as the schema lists them), encoded in one pass
-        messages = [dict(zip(names, values, strict=True)) for values in zip(*columns, strict=True)]
-        encoded = list(map(orjson.dumps, messages))
-        if len(rows) < len(batch):
-            full: list[bytes | None] = [None] * len(batch)
-            for i, data in zip(rows, encoded, strict=True):
-                full[i] = data
-            encoded = full
-        per_topic.append((topic, encoded))
+        values = [(item.name, _field_values(batch, item)) for item in layout.fields[topic]]
+        per_topic.append((topic, present, values))
+    dumps = orjson.dumps
     for i, t in enumerate(times):
-        for topic, encoded in per_topic:
-            data = encoded[i]
-            if data is not None:
-                yield topic, t, data
+        tick = ticks[i]
+        for topic, present, values in per_topic:
+            if present[i]:
+                message = {"t": t, "tick": tick}
+                for name, column in values:
+                    message[name] = column[i]
+                yield topic, t, dumps(message)
 
 
 def rows_to_table(
