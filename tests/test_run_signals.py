@@ -14,9 +14,8 @@ from crane_hil.recording.log import read_log
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_stops_the_run_and_keeps_the_recording(sig, code, tmp_path):
     log = tmp_path / "run.mcap"
-    # a run far longer than the test: on a loaded host the loop skips deadlines and the log grows
-    # slowly, and a run of the default length once ended before the signal came (exit 0); so
-    # long a run also shows that reserving its rows does not let the arm fall before the start
+    # a run far longer than the test, so the signal lands mid-run however slow the host; so long
+    # a run also shows that reserving its rows does not let the arm fall before the start
     proc = subprocess.Popen([sys.executable, "-m", "crane_hil", "run", "--sim", "--realtime",
                              "--duration", "600", "--log", str(log)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=tmp_path)
