@@ -219,15 +219,9 @@ class DynPickSerialSensor(DynPickSensor):
             self._request()
         with self._cond:
             while True:
-                if self._error is not None:
-                    raise PortError(f"DynPick port {self.port} failed: {self._error}")
-                if self._seq > self._consumed:
-                    t, counts = self._newest  # type: ignore[misc]
-                    self.skipped_records += self._seq - self._consumed - 1
-                    self._consumed = self._seq
-                    if t >= self._discard_before:
-                        break
-                    self._request_lost = True  # predates a hardware zero: ask again
+                arrived = self._take_arrived()
+                if arrived is not None:
+                    break
                 if self._request_lost and self.mode == "pipelined":
                     self._request_lost = False
                     self._request()
@@ -242,7 +236,23 @@ class DynPickSerialSensor(DynPickSensor):
                 self._cond.wait(remaining)
         if self.mode == "pipelined":
             self._request()  # keep one request outstanding
-        return t, counts
+        return arrived
+
+    def _take_arrived(self) -> tuple[float, tuple[int, ...]] | None:
+        """With ``_cond`` held: the newest record that arrived since the last one taken, or None
+        (none, or it predates a hardware zero: then a new request is due). Raises the reader's
+        port failure."""
+        if self._error is not None:
+            raise PortError(f"DynPick port {self.port} failed: {self._error}")
+        if self._seq <= self._consumed:
+            return None
+        t, counts = self._newest  # type: ignore[misc]
+        self.skipped_records += self._seq - self._consumed - 1
+        self._consumed = self._seq
+        if t >= self._discard_before:
+            return t, counts
+        self._request_lost = True  # predates a hardware zero: ask again
+        return None
 
     def read_newest(self) -> WrenchSample | None:
         """The newest record that arrived since the previous read, tared, in the base frame, or
@@ -251,18 +261,8 @@ class DynPickSerialSensor(DynPickSensor):
         if self.mode == "request":
             return self.read()
         self._require_open()
-        fresh = None
         with self._cond:
-            if self._error is not None:
-                raise PortError(f"DynPick port {self.port} failed: {self._error}")
-            if self._seq > self._consumed:
-                t, counts = self._newest  # type: ignore[misc]
-                self.skipped_records += self._seq - self._consumed - 1
-                self._consumed = self._seq
-                if t >= self._discard_before:
-                    fresh = (t, counts)
-                else:
-                    self._request_lost = True  # predates a hardware zero: ask again
+            fresh = self._take_arrived()
         if self.mode == "pipelined":
             overdue = time.monotonic() - self._requested_at > self.timeout
             if fresh is not None or self._request_lost or overdue:
