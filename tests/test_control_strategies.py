@@ -14,15 +14,24 @@ from crane_hil.runtime.session import sim_session
 DT = 0.002
 
 
-def test_residual_is_the_sampled_first_order_lag_of_the_external_torque():
-    # a free body per joint (M = diag(m), no Coriolis, no gravity), the controller's torque tau and an
-    # external torque tau_ext: r[k] = tau_ext (1 - (1 - K dt)^k) exactly, whatever tau is
-    gain, m = 50.0, np.array([0.5, 1.0, 2.0, 0.1, 0.3, 0.7, 0.05])
-    tau_ext = np.array([1.0, -2.0, 0.5, 0.0, 3.0, -0.1, 0.2])
-    tau = np.array([0.3, 0.0, -1.0, 2.0, 0.0, 0.5, -0.2])
-    residual = MomentumResidual(gain, DT)
+# a free body per joint (M = diag(M_FREE), no Coriolis, no gravity) at rest, driven by the
+# controller's torque TAU and an external torque TAU_EXT; the residual's gain K_O
+GAIN, M_FREE = 50.0, np.array([0.5, 1.0, 2.0, 0.1, 0.3, 0.7, 0.05])
+TAU_EXT = np.array([1.0, -2.0, 0.5, 0.0, 3.0, -0.1, 0.2])
+TAU = np.array([0.3, 0.0, -1.0, 2.0, 0.0, 0.5, -0.2])
+
+
+def _free_bodies_at_rest() -> tuple[MomentumResidual, np.ndarray]:
+    residual = MomentumResidual(GAIN, DT)
     dq = np.zeros(7)
-    residual.reset(m * dq)
+    residual.reset(M_FREE * dq)
+    return residual, dq
+
+
+def test_residual_is_the_sampled_first_order_lag_of_the_external_torque():
+    # r[k] = tau_ext (1 - (1 - K dt)^k) exactly, whatever tau is
+    gain, m, tau_ext, tau = GAIN, M_FREE, TAU_EXT, TAU
+    residual, dq = _free_bodies_at_rest()
     zeros = np.zeros((7, 7))
     for k in range(200):
         r = residual.step(np.diag(m), zeros, np.zeros(7), dq)
@@ -36,12 +45,8 @@ def test_residual_over_a_skipped_interval_integrates_what_was_held():
     # the same free bodies; every 10th step comes 3 periods late (2 skipped deadlines). With the
     # real intervals passed, r stays the lag of tau_ext and settles on it; integrating the held
     # terms over one nominal period instead would read the missed momentum as an external torque
-    gain, m = 50.0, np.array([0.5, 1.0, 2.0, 0.1, 0.3, 0.7, 0.05])
-    tau_ext = np.array([1.0, -2.0, 0.5, 0.0, 3.0, -0.1, 0.2])
-    tau = np.array([0.3, 0.0, -1.0, 2.0, 0.0, 0.5, -0.2])
-    residual = MomentumResidual(gain, DT)
-    dq = np.zeros(7)
-    residual.reset(m * dq)
+    m, tau_ext, tau = M_FREE, TAU_EXT, TAU
+    residual, dq = _free_bodies_at_rest()
     zeros = np.zeros((7, 7))
     interval = DT
     for k in range(400):
