@@ -30,10 +30,12 @@ from pathlib import Path
 import dynamixel_sdk as sdk
 import numpy as np
 
+from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.recording.log import read_log
 from crane_hil.transport.dynamixel.bus import DynamixelArmBus
 
-IDS = (2, 3, 4, 5, 6, 7, 8)
+ARM = load_arm_profile("crane_x7")
+IDS = tuple(ARM.ids)
 BAUD = 3_000_000
 
 
@@ -116,7 +118,8 @@ def khz_run() -> str:
 
 
 def driver_cycles(path: str, n: int, fast: bool) -> np.ndarray:
-    bus = DynamixelArmBus(path, baud=BAUD, fast_sync_read=fast, timeout_margin_ms=30.0, period=0.1)
+    bus = DynamixelArmBus(path, baud=BAUD, watchdog_ms=ARM.watchdog_ms, fast_sync_read=fast,
+                          timeout_margin_ms=30.0, period=0.1)
     out = np.empty(n)
     with bus:
         bus.read_state()
@@ -131,12 +134,21 @@ def driver_cycles(path: str, n: int, fast: bool) -> np.ndarray:
 
 
 def sdk_cycles(path: str, n: int, fast: bool) -> np.ndarray:
+    """The same cycle with bare dynamixel-sdk: a GroupSyncWrite of Goal Current and a
+    GroupSyncRead of current/velocity/position, against the motors in the state the driver's
+    cycles see (current mode, Bus Watchdog armed, torque on), so the emulator does the same work
+    per packet for both (torque on and an armed watchdog cost it about 15 us per cycle here)."""
+    regs = ARM.registers
     port = sdk.PortHandler(path)
     port.openPort()
     port.setBaudRate(BAUD)
     ph = sdk.PacketHandler(2.0)
-    write = sdk.GroupSyncWrite(port, ph, 102, 2)
-    read = sdk.GroupSyncRead(port, ph, 126, 10)
+    for i in IDS:  # what DynamixelArmBus.open() + enable_torque() leave
+        ph.write1ByteTxRx(port, i, regs.operating_mode.address, 0)
+        ph.write1ByteTxRx(port, i, regs.bus_watchdog.address, ARM.watchdog_counts)
+        ph.write1ByteTxRx(port, i, regs.torque_enable.address, 1)
+    write = sdk.GroupSyncWrite(port, ph, regs.goal_current.address, regs.goal_current.size)
+    read = sdk.GroupSyncRead(port, ph, regs.state.address, regs.state.length)
     for i in IDS:
         write.addParam(i, [0, 0])
         read.addParam(i)
@@ -152,6 +164,9 @@ def sdk_cycles(path: str, n: int, fast: bool) -> np.ndarray:
             out[k] = np.nan
             BARE_FAILURES[0] += 1
             port.clearPort()
+    for i in IDS:  # what DynamixelArmBus.close() leaves
+        ph.write1ByteTxRx(port, i, regs.torque_enable.address, 0)
+        ph.write1ByteTxRx(port, i, regs.bus_watchdog.address, 0)
     port.closePort()
     return out
 
