@@ -57,8 +57,9 @@ class ArmBusContract:
             assert state.q.shape == state.dq.shape == state.current.shape == (7,)
             assert np.abs(state.q - backend.q_true()).max() < 0.01
             assert state.hardware_error == (0,) * 7
-            with pytest.raises(ValueError):
-                state.q[0] = 1.0
+            for values in (state.q, state.dq, state.current, state.input_voltage):
+                with pytest.raises(ValueError):  # a state is a snapshot: nobody writes into it
+                    values[0] = 1.0
         finally:
             bus.close()
 

@@ -316,7 +316,7 @@ class DynamixelArmBus(ArmBus):
         self._polls = (regs.status, regs.supply, regs.status, regs.watchdog)
         self._goal_consts = tuple(zip(self._ids, self._dir, self._cur_unit,
                                       arm.current_limit_counts.tolist(), strict=True))
-        self._nan = np.full(n, np.nan)  # ArmState copies it: never handed out itself
+        self._nan = np.full(n, np.nan)  # read-only: every state without a poll shares it
         self._nan.setflags(write=False)
         # Fast Sync Read reply after its 8-byte header: per ID ERR ID DATA CRC(2)
         self._fast_state = struct.Struct("<" + ("BB" + self._state.format + "H") * n)
@@ -598,17 +598,16 @@ class DynamixelArmBus(ArmBus):
             polled = self._poll(now)
             if polled is not None:
                 voltage, temperature = polled
-        # ArmProfile.counts_to_q / _dq / _current in scalar form
-        return ArmState(
-            t=t,
-            q=[d * (p - z) * u for d, z, u, p in zip(self._dir, self._zero, self._pos_unit, pos,
-                                                     strict=True)],
-            dq=[d * v * u for d, u, v in zip(self._dir, self._vel_unit, vel, strict=True)],
-            current=[d * c * u for d, u, c in zip(self._dir, self._cur_unit, cur, strict=True)],
-            hardware_error=tuple(self._hw_error),
-            input_voltage=voltage,
-            temperature=temperature,
-        )
+        # ArmProfile.counts_to_q / _dq / _current in scalar form, into one fresh (3, 7) array
+        # whose rows the state takes: this driver is the boundary that built them (7 finite
+        # floats each, from integer counts), so ArmState.trusted skips the copies and checks
+        q, dq, current = np.array((
+            [d * (p - z) * u for d, z, u, p in zip(self._dir, self._zero, self._pos_unit, pos,
+                                                   strict=True)],
+            [d * v * u for d, u, v in zip(self._dir, self._vel_unit, vel, strict=True)],
+            [d * c * u for d, u, c in zip(self._dir, self._cur_unit, cur, strict=True)],
+        ))
+        return ArmState.trusted(t, q, dq, current, tuple(self._hw_error), voltage, temperature)
 
     def _poll(self, now: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The error-poll transaction due at ``now`` (the bus's clock); returns (voltage,
