@@ -88,3 +88,28 @@ def test_literal_form_never_stops():
 def test_unknown_stop_is_rejected():
     with pytest.raises(ValueError, match="force-gate"):
         MotionReshaper(L_INDEX, DT, "sometimes")
+
+
+@pytest.mark.parametrize("law", ["article", "budget"])
+def test_moved_and_turned_say_whether_the_offset_has_left_zero(law):
+    """The pipeline applies the offset only when ``moved``, and rotates the command only when
+    ``turned``: both must follow the offset itself, and a reset clears them."""
+    reshaper = MotionReshaper(L_INDEX, DT, "force-gate", max_speed=0.25, max_angular_speed=1.0,
+                              law=law)
+    quiet = reshaper.step(np.zeros(6), np.zeros(6), INVERSE_MASS)
+    assert not (quiet.moved or quiet.turned or quiet.any_active)
+    pressing = np.array([0, 0, -11.0, 0, 0, 0.0])
+    for _ in range(100):
+        out = reshaper.step(pressing, np.array([0, 0, -4.0, 0, 0, 0]), INVERSE_MASS)
+    assert out.any_active and out.moved and out.offset[2] < 0
+    assert not out.turned and np.all(out.offset[3:] == 0)
+    twisting = np.array([0, 0, 0, 0, 0, 11.0])
+    for _ in range(100):
+        out = reshaper.step(twisting, np.array([0, 0, 0, 0, 0, 4.0]), INVERSE_MASS)
+    assert out.turned and out.offset[5] != 0
+    for _ in range(300):  # the contact let go: the offset holds, and so do the flags
+        out = reshaper.step(np.zeros(6), np.zeros(6), INVERSE_MASS)
+    assert out.moved and out.turned and not out.any_active and np.any(out.offset != 0)
+    reshaper.reset()
+    out = reshaper.step(np.zeros(6), np.zeros(6), INVERSE_MASS)
+    assert not (out.moved or out.turned) and np.all(out.offset == 0)

@@ -242,14 +242,15 @@ class SafetyController:
                     f_gate[:3] = f_measured
                 else:
                     judged = predicted_impulse(l_hat, f_hat, self.predict_s)
-            rs = self.reshaper.step(l_hat, f_hat, ops.inverse, capped, command.velocity, judged,
-                                    f_gate, dt)
+            rs = self.reshaper.step(l_hat, f_hat, ops.inverse,
+                                    None if capped is self._closed else capped,
+                                    command.velocity, judged, f_gate, dt)
             offset, gate, f_filtered = rs.offset, rs.gate, rs.f_filtered
-            active = bool(_any(rs.active))
+            active = rs.any_active
             l_adj, compensation = rs.l_adj, rs.compensation
-            if active or _any(offset):
+            if active or rs.moved:
                 x_rsp = command.position - offset[:3]
-                if _any(offset[3:]):
+                if rs.turned:
                     rotation_rsp = rotate_by_vector(-offset[3:], command.rotation)
                 velocity_rsp = command.velocity - rs.velocity
                 accel_rsp = command.acceleration + rs.acceleration

@@ -117,6 +117,9 @@ class ReshapingStep(NamedTuple):
     f_filtered: the low-pass-filtered F̂ the gate looks at, (6,), N.
     compensation: the L̂_ext that block A adds to L_ref [18] this tick, (6,), N*s: L̂_ext itself
         under the article's law; under the budget law frozen on an axis once the limit acted.
+    any_active: some axis is reshaping (``active.any()``).
+    moved: the offset is not zero (some axis has reshaped since the reset).
+    turned: the offset's rotational part is not zero.
     """
 
     l_adj: np.ndarray
@@ -127,10 +130,9 @@ class ReshapingStep(NamedTuple):
     active: np.ndarray
     f_filtered: np.ndarray
     compensation: np.ndarray
-
-    @property
-    def any_active(self) -> bool:
-        return bool(self.active.any())
+    any_active: bool
+    moved: bool
+    turned: bool
 
 
 class MotionReshaper:
@@ -176,9 +178,12 @@ class MotionReshaper:
         self._gate = np.full(6, self.stop == "literal")
         self._gate.setflags(write=False)  # replaced each tick, never written: handed out as is
         self._capped = np.zeros(6, dtype=bool)
+        self._any_capped = False  # _capped.any(), kept
         self._latched = np.zeros(6, dtype=bool)
         self._compensation_cap = np.full(6, np.inf)
         self._froze = False  # budget law: a limit has acted, the compensation has a cap
+        self._moved = False  # the offset has left zero
+        self._turned = False  # its rotational part has
 
 
     def step(self, l_hat: np.ndarray, f_hat: np.ndarray, inverse_mass: np.ndarray,
@@ -188,7 +193,7 @@ class MotionReshaper:
              f_gate: np.ndarray | None = None,
              dt: float | None = None) -> ReshapingStep:
         """Advance one tick with L̂_ext (6,), F̂_ext (6,), ΣM̂_inv (6, 6), the axes over the
-        force cap (6 bools, optional) and ẋ_cmd (6,, optional: the speed caps then bound the
+        force cap (6 bools; None: no axis is) and ẋ_cmd (6,, optional: the speed caps then bound the
         reshaped command's own speed, so a retreat during the approach does reverse it).
 
         l_trigger: the impulse [16] compares with L_index (6,), N*s; default L̂_ext. The budget
@@ -201,12 +206,17 @@ class MotionReshaper:
             dt, alpha = self.dt, self._alpha
         else:
             alpha = 1.0 - np.exp(-2.0 * np.pi * self.force_filter_hz * dt)
-        over = self._no_cap if force_over_cap is None else force_over_cap
+        if force_over_cap is None:  # the common tick: no axis over the cap
+            over, any_over = self._no_cap, False
+        else:
+            over = force_over_cap
+            any_over = bool(_any(over))
         capped = self._capped
-        capped |= over
+        if any_over:
+            capped |= over
+        any_capped = self._any_capped or any_over
         filtered = self._f_filtered
         filtered += alpha * ((f_hat if f_gate is None else f_gate) - filtered)
-        any_capped = _any(capped)
         l_index = np.where(capped, 0.0, self.l_index) if any_capped else self.l_index
         judged = l_hat if l_trigger is None else l_trigger
         direction = np.sign(judged)
@@ -214,20 +224,23 @@ class MotionReshaper:
         if self.stop == "force-gate":
             pushing = direction * filtered
             close = self._gate_close if f_gate is None else self._sensor_close
-            if any_capped or _any(over):
+            if any_capped:
                 self._gate = ((self._gate | (pushing >= self.hysteresis_n) | over)
                               & ((pushing > close) | over))
                 capped &= self._gate
+                self._any_capped = bool(_any(capped))
             else:  # the common tick: the same rule without the force cap's terms
                 self._gate = (self._gate | (pushing >= self.hysteresis_n)) & (pushing > close)
+        elif any_over:
+            self._any_capped = True
         if self.law == "budget":
             return self._budget_step(l_hat, direction, beyond, inverse_mass, command_velocity, dt)
         excess = direction * np.maximum(beyond, 0.0)  # excess_momentum(judged, l_index)
         active = self._gate & (excess != 0.0)
         if not _any(active):  # the common tick: nothing to reshape, the offset holds
             zeros = self._zeros
-            return ReshapingStep(zeros, self._offset.copy(), zeros, zeros, self._gate, active,
-                                 filtered.copy(), l_hat)
+            return ReshapingStep(zeros, self._held_offset(), zeros, zeros, self._gate, active,
+                                 filtered.copy(), l_hat, False, self._moved, self._turned)
         l_adj = np.where(active, excess, 0.0)
         velocity = inverse_mass @ l_adj
         acceleration = -(inverse_mass @ np.where(active, f_hat, 0.0))
@@ -238,9 +251,21 @@ class MotionReshaper:
             if speed > limit:
                 velocity[part] *= limit / speed
                 acceleration[part] = 0.0  # at the cap the retreat moves at constant speed
-        self._offset += dt * velocity
+        self._integrate(dt, velocity)
         return ReshapingStep(l_adj, self._offset.copy(), velocity, acceleration, self._gate,
-                             active, filtered.copy(), l_hat)
+                             active, filtered.copy(), l_hat, True, self._moved, self._turned)
+
+    def _integrate(self, dt: float, velocity: np.ndarray) -> None:
+        """offset += dt·velocity, and the flags that say whether it has left zero."""
+        self._offset += dt * velocity
+        if not self._turned:
+            self._turned = bool(_any(self._offset[3:]))
+        if not self._moved:
+            self._moved = self._turned or bool(_any(self._offset[:3]))
+
+    def _held_offset(self) -> np.ndarray:
+        """The offset of a tick that does not move it (a copy; the shared zeros until it moved)."""
+        return self._offset.copy() if self._moved else self._zeros
 
     def _budget_step(self, l_hat: np.ndarray, direction: np.ndarray, beyond: np.ndarray,
                      inverse_mass: np.ndarray,
@@ -250,10 +275,11 @@ class MotionReshaper:
         at the capped speed while the gate is open."""
         active = (self._latched | (beyond > 0.0)) & self._gate
         self._latched = active
-        if not (self._froze or _any(active)):  # the common tick: no limit has acted yet
+        any_active = bool(_any(active))
+        if not (self._froze or any_active):  # the common tick: no limit has acted yet
             zeros = self._zeros
-            return ReshapingStep(zeros, self._offset.copy(), zeros, zeros, self._gate, active,
-                                 self._f_filtered.copy(), l_hat)
+            return ReshapingStep(zeros, self._held_offset(), zeros, zeros, self._gate, active,
+                                 self._f_filtered.copy(), l_hat, False, self._moved, self._turned)
         self._froze = True
         size = np.abs(l_hat)
         # the cap falls to |L̂| on the latched axes, in place (the array is this reshaper's own)
@@ -261,7 +287,7 @@ class MotionReshaper:
         compensation = np.sign(l_hat) * np.minimum(size, self._compensation_cap)
         velocity = np.zeros(6)
         l_adj = np.zeros(6)
-        if _any(active):
+        if any_active:
             np.multiply(direction, np.maximum(beyond, 0.0), out=l_adj, where=active)  # [16]
             away = inverse_mass @ np.where(active, direction, 0.0)
             for part, limit in ((slice(0, 3), self.max_speed),
@@ -271,9 +297,10 @@ class MotionReshaper:
                 size = _norm(away[part])
                 if size > 0.0:
                     velocity[part] = away[part] * (limit / size)
-            self._offset += dt * velocity
-        return ReshapingStep(l_adj, self._offset.copy(), velocity, self._zeros, self._gate,
-                             active, self._f_filtered.copy(), compensation)
+            self._integrate(dt, velocity)
+        return ReshapingStep(l_adj, self._held_offset(), velocity, self._zeros, self._gate,
+                             active, self._f_filtered.copy(), compensation, any_active,
+                             self._moved, self._turned)
 
 
 def predicted_impulse(l_hat: np.ndarray, f_hat: np.ndarray, horizon_s: float,
