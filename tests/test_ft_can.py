@@ -141,3 +141,89 @@ def test_registered_as_dynpick_can(emulator):
     with sensor:
         assert sensor.name == "dynpick-can"
         sensor.read()
+
+
+def _newest_within(sensor, wait_s: float):
+    """Call read_newest (as the loop does, once per tick) until it gives a sample or wait_s."""
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline:
+        sample = sensor.read_newest()
+        if sample is not None:
+            return sample
+        time.sleep(0.0005)
+    return None
+
+
+def test_read_newest_never_waits_and_keeps_one_request_outstanding(sensor, emulator):
+    """The loop's read: the first call only asks (None); the reply is taken by a later call,
+    which asks again at once, so each sample costs the device exactly one request."""
+    sensor.tare(5)
+    before = emulator.requests
+    assert sensor.read_newest() is None  # asked now; the reply cannot be in yet
+    for k in range(1, 6):
+        sample = _newest_within(sensor, REPLY_WAIT_S)
+        assert sample is not None
+        assert np.all(np.abs(sample.force) < 5.0 / sensor.sensitivity[:3])
+        # the one answered, plus the next (counted once the emulator's thread has taken it)
+        assert _wait_for(lambda k=k: emulator.requests - before >= k + 1)
+        assert emulator.requests - before == k + 1
+    assert sensor.timeouts == 0
+
+
+def test_read_newest_takes_the_reply_to_the_previous_request(sensor, emulator, plant):
+    """A tick takes what the device measured when the previous tick asked, not later."""
+    sensor.tare(5)
+    sniffer = can.Bus(interface="virtual", channel=emulator.channel, ignore_config=True)
+    try:
+        assert sensor.read_newest() is None  # asks
+        responses = set()
+        deadline = time.monotonic() + REPLY_WAIT_S
+        while responses != {0x001, 0x002} and time.monotonic() < deadline:
+            frame = sniffer.recv(0.01)
+            if frame is not None and frame.arbitration_id != 0x064:
+                responses.add(frame.arbitration_id)
+        assert responses == {0x001, 0x002}  # the reply is on the bus, unloaded
+    finally:
+        sniffer.shutdown()
+    plant.wrench[:] = [0.0, 0.0, -20.0, 0.0, 0.0, 0.0]
+    sample = _newest_within(sensor, REPLY_WAIT_S)
+    assert sample is not None and abs(sample.force[2]) < 1.0
+    loaded = _newest_within(sensor, REPLY_WAIT_S)  # asked after the load came
+    assert loaded is not None and abs(loaded.force[2] + 20.0) < 1.0
+
+
+def test_read_newest_asks_again_after_an_unanswered_request(sensor, emulator):
+    sensor.timeout = 2 * PERIOD
+    sensor.tare(5)
+    emulator.inject("silent")
+    before = emulator.requests  # the tare's, all answered
+    assert sensor.read_newest() is None
+    assert _wait_for(lambda: emulator.requests == before + 1)
+    time.sleep(2 * PERIOD + 0.005)  # longer than the timeout: that request is overdue
+    assert sensor.read_newest() is None
+    assert sensor.timeouts == 1
+    assert _wait_for(lambda: emulator.requests == before + 2)  # and asked again
+    emulator.clear_faults()
+    assert _newest_within(sensor, REPLY_WAIT_S + 2 * PERIOD) is not None
+
+
+def _wait_for(condition, wait_s: float = REPLY_WAIT_S) -> bool:
+    deadline = time.monotonic() + wait_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.001)
+    return True
+
+
+def test_request_mode_read_newest_waits_for_its_own_reply(emulator, plant):
+    with DynPickCanSensor(emulator.channel_spec, timeout=REPLY_WAIT_S, mode="request") as sensor:
+        sensor.tare(5)
+        plant.wrench[:] = [0.0, 0.0, -20.0, 0.0, 0.0, 0.0]
+        sample = sensor.read_newest()  # the stepped runs' read: never None
+        assert sample is not None and abs(sample.force[2] + 20.0) < 1.0
+
+
+def test_unknown_mode_names_the_allowed_ones():
+    with pytest.raises(ConfigError, match="allowed: pipelined, request"):
+        DynPickCanSensor("virtual:x", mode="stream")

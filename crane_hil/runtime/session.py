@@ -156,7 +156,12 @@ def bus_session(
             mode="request" if lockstep else "pipelined",
         )
     elif ft_can:
-        sensor = create_force_sensor("dynpick-can", channel_spec=ft_can, timeout=sensor_timeout)
+        sensor = create_force_sensor(
+            "dynpick-can",
+            channel_spec=ft_can,
+            timeout=sensor_timeout,
+            mode="request" if lockstep else "pipelined",
+        )
     return Session(
         config=cfg,
         bus=bus,
