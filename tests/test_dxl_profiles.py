@@ -137,3 +137,15 @@ def test_quantise_joints_is_quantise_q_and_quantise_dq_bit_for_bit():
             assert np.array_equal(np.isnan(row), np.isnan(expected))
             finite = ~np.isnan(row)
             assert np.array_equal(row[finite].view(np.int64), expected[finite].view(np.int64))
+
+
+def test_quantise_current_is_current_to_counts_and_back_bit_for_bit():
+    arm = load_arm_profile("crane_x7")
+    rng = np.random.default_rng(4)
+    for k in range(300):
+        amps = rng.normal(0.0, 10.0 ** rng.uniform(-4, 1.5), 7)  # beyond the limits too
+        amps[k % 7] = (np.rint(amps[k % 7] / arm.current_units[k % 7]) + 0.5) * arm.current_units[k % 7]
+        amps[(k + 1) % 7] = -0.0
+        counts, goal = arm.quantise_current(amps)
+        assert counts.dtype == np.int64 and np.array_equal(counts, arm.current_to_counts(amps))
+        assert np.array_equal(goal.view(np.int64), arm.counts_to_current(counts).view(np.int64))

@@ -179,3 +179,13 @@ def test_contact_force_sensor_equals_mj_contact_force_sum(robot):
     assert forces[:, 2].min() < -4.0  # contact happened, pressing down is negative z
     assert np.all(forces[:, 2] <= 1e-12)  # the dummy never pulls the impactor
     np.testing.assert_allclose(np.array(differences), 0.0, atol=1e-9)
+
+
+def test_sensor_wrench_values_are_the_sensor_wrench_bit_for_bit(robot):
+    plant = MujocoClampPlant()
+    plant.reset(START_POSTURE)
+    for force_z in (-2.0, -8.0):
+        press(plant, robot, force_z, duration=0.3)
+        values = plant.sensor_wrench_values()
+        assert all(type(v) is float for v in values)
+        assert np.array_equal(np.array(values).view(np.int64), plant.sensor_wrench().view(np.int64))

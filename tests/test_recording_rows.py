@@ -207,3 +207,55 @@ def test_sigkilled_loop_loses_at_most_the_last_100_ms(tmp_path):
     ticks = [m["tick"] for m in log.messages(rec.JOINT_STATE)]
     assert ticks == list(range(len(ticks)))
     assert len(ticks) >= max(due) + 1
+
+
+def test_put_tick_of_a_whole_tick_fills_what_each_field_would():
+    """put_tick copies a tick that has every field in one go; the row equals the one filled field
+    by field (bit for bit, NaN where nothing belongs), with and without errors and saturation."""
+    from types import SimpleNamespace
+
+    from crane_hil.transport.base import ArmState, WrenchSample
+
+    assert rows._WHOLE_TICK is not None  # the layout keeps a whole tick in one run: the one copy
+    for k in range(8):
+        values = {topic: random_values(topic) for topic in LAYOUT.topics if topic != rec.LOOP}
+        js, cmd, task = values[rec.JOINT_STATE], values[rec.COMMAND], values[rec.TASK]
+        obs, rsp, sens = values[rec.OBSERVER], values[rec.RESHAPING], values[rec.SENSOR]
+        if k % 2:
+            js["hardware_error"] = np.zeros(7, dtype=np.int64)
+            sens["saturated"] = np.zeros(6, dtype=bool)
+        rsp["active"] = bool(k % 4 < 2)
+        state = ArmState.trusted(
+            0.1,
+            js["q"],
+            js["dq"],
+            js["current"],
+            tuple(js["hardware_error"].tolist()),
+            np.full(7, 12.0),
+            np.full(7, 35.0),
+        )
+        output = SimpleNamespace(
+            x=task["x"],
+            rotation=task["rotation"].reshape(3, 3),
+            x_cmd=task["x_cmd"],
+            x_rsp=task["x_rsp"],
+            e=task["e"],
+            L_ref=obs["L_ref"],
+            L_hat=obs["L_hat"],
+            F_hat=obs["F_hat"],
+            L_adj=rsp["L_adj"],
+            reshaping_active=rsp["active"],
+            gate=rsp["gate"],
+        )
+        sample = WrenchSample.trusted(
+            0.1, sens["F"].copy(), sens["M"].copy(), tuple(sens["saturated"].tolist()), (8192,) * 6
+        )
+        store = rows.TickRows(block_rows=4)
+        got = store.next_row(0.1, k)
+        rows.put_tick(got, state, cmd["tau"], cmd["current"], cmd["saturated"], output, sample, sens["L"])
+        expected = store.next_row(0.1, k)
+        for topic, topic_values in values.items():
+            fill(expected, topic, topic_values)
+        filled = ~np.isnan(expected)
+        assert np.array_equal(np.isnan(got), ~filled)
+        assert np.array_equal(got[filled].view(np.int64), expected[filled].view(np.int64))

@@ -99,3 +99,63 @@ def test_injected_sensor_faults(plant):
         clock.sleep_until(0.1)
         with pytest.raises(SensorTimeoutError):
             sensor.read()
+
+
+def test_noise_blocks_are_the_per_record_draws_of_the_same_generator():
+    """NoiseBlocks hands out what rng.normal(0, sigma, 6) gives record by record, across block
+    boundaries and a change of sigma (then the rest of the block is rescaled, nothing skipped)."""
+    from crane_hil.transport.sim import NoiseBlocks
+
+    blocks, reference = NoiseBlocks(np.random.default_rng(11), block=7), np.random.default_rng(11)
+    for k in range(40):
+        sigma = 1.0 if k < 17 else 0.37
+        expected = reference.normal(0.0, sigma, 6)
+        got = blocks.take(sigma)
+        assert all(type(x) is float for x in got)
+        assert np.array_equal(np.array(got).view(np.int64), expected.view(np.int64))
+
+
+def test_sensor_records_are_those_of_per_record_draws(plant):
+    """The sensor's records (noise drawn in blocks) are the counts of the plant's wrench with
+    rng.normal(0, noise, 6) drawn per record from the same seeded generator, after the offset."""
+    from crane_hil.transport.dynpick.protocol import wrench_to_counts
+
+    clock = SimulatedClock()
+    sensor = create_force_sensor("sim", plant=plant, clock=clock, noise_counts=1.3, seed=5)
+    reference = np.random.default_rng(5)
+    offset = sensor.profile.zero_count + reference.integers(-400, 400, size=6)
+    with sensor:
+        for k in range(1200):  # more than two blocks of the sensor's draws
+            clock.sleep_until(0.002 * k)
+            got = sensor.raw_counts()
+            expected = wrench_to_counts(plant.sensor_wrench(), sensor.profile, offset, reference, 1.3)
+            assert got.tolist() == expected.tolist()
+
+
+def test_faults_armed_follows_the_fields():
+    faults = SimFaults()
+    assert not faults.armed
+    faults.bus_dead_from = 1.0
+    assert faults.armed
+    faults.bus_dead_from = None
+    assert not faults.armed
+    faults.drop_next_reads(2)
+    assert faults.armed and SimFaults(weak_motors=(0.0, 0.5)).armed
+
+
+def test_goal_current_with_a_motor_in_error_cuts_that_motor_only(plant):
+    clock = SimulatedClock()
+    faults = SimFaults(hardware_error=(0.01, 2, 0x20))
+    bus = SimArmBus(plant, clock, faults=faults)
+    with bus:
+        bus.enable_torque()
+        amps = np.array([0.5, 1.0, -0.5, 0.2, 0.0, 0.1, -0.1])
+        bus.write_currents(amps)
+        assert np.all(plant.data.ctrl[:7] != 0.0) == (amps != 0.0).all()
+        clock.sleep_until(0.02)
+        state = bus.read_state()
+        assert state.hardware_error[2] == 0x20 and state.current[2] == 0.0
+        bus.write_currents(amps)
+        expected = ARM.counts_to_current(ARM.current_to_counts(amps)) * ARM.torque_constants
+        expected[2] = 0.0
+        assert plant.data.ctrl[:7].tolist() == expected.tolist()

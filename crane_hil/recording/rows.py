@@ -174,10 +174,39 @@ _LOOP_COMPUTE, _LOOP_LATENESS, _LOOP_OVERRUN = (
 )
 
 
-#: the usual values of the two tuple fields (no error, no axis saturated) as arrays
+#: the usual values of the two tuple fields (no error, no axis saturated) as arrays, and the
+#: reshaping flag's two values as one-long arrays
 _ZEROS_7 = np.zeros(_JS_HW.stop - _JS_HW.start)
 _ZEROS_6 = np.zeros(_SENSOR_SATURATED.stop - _SENSOR_SATURATED.start)
+_ACTIVE = {False: np.zeros(1), True: np.ones(1)}
 _ZEROS_7.flags.writeable = _ZEROS_6.flags.writeable = False
+_ACTIVE[False].flags.writeable = _ACTIVE[True].flags.writeable = False
+
+#: a whole tick's fields in the order :func:`put_tick` lists them for one copy: from the joint
+#: state's q to the sensor's saturation flags
+_WHOLE_TICK_FIELDS = (
+    (JOINT_STATE, ("q", "dq", "current", "hardware_error")),
+    (COMMAND, ("tau", "current", "saturated")),
+    (TASK, ("x", "rotation", "x_cmd", "x_rsp", "e")),
+    (OBSERVER, ("L_ref", "L_hat", "F_hat")),
+    (RESHAPING, ("L_adj", "active", "gate")),
+    (SENSOR, ("F", "M", "L", "saturated")),
+)
+
+
+def _whole_tick_columns() -> tuple[slice, slice] | None:
+    """The presence flags and the columns of a whole tick when each is one run in the layout
+    (then one assignment and one concatenate fill the row), else None (field by field)."""
+    flags = [LAYOUT.present[topic] for topic, _ in _WHOLE_TICK_FIELDS]
+    parts = [LAYOUT.slice(topic, name) for topic, names in _WHOLE_TICK_FIELDS for name in names]
+    if flags != list(range(flags[0], flags[0] + len(flags))):
+        return None
+    if any(a.stop != b.start for a, b in zip(parts, parts[1:], strict=False)):
+        return None
+    return slice(flags[0], flags[-1] + 1), slice(parts[0].start, parts[-1].stop)
+
+
+_WHOLE_TICK = _whole_tick_columns()
 
 
 def put_tick(row: np.ndarray, state, tau, amps, saturated, output, sample, l_meas) -> None:
@@ -188,6 +217,47 @@ def put_tick(row: np.ndarray, state, tau, amps, saturated, output, sample, l_mea
     ``WrenchSample`` or None; l_meas: the running impulse of the sensor force (3,), N*s. Commands
     without amps/saturated (the tick failed between them) record 0 / False, as before.
     """
+    if (
+        _WHOLE_TICK is not None
+        and state is not None
+        and tau is not None
+        and amps is not None
+        and saturated is not None
+        and output is not None
+        and sample is not None
+    ):
+        # the usual tick has every field: one copy of them all (the same values as below)
+        flags, columns = _WHOLE_TICK
+        row[flags] = 1.0
+        errors = state.hardware_error
+        np.concatenate(
+            (
+                state.q,
+                state.dq,
+                state.current,
+                _ZEROS_7 if not any(errors) else errors,
+                tau,
+                amps,
+                saturated,
+                output.x,
+                output.rotation.ravel(),
+                output.x_cmd,
+                output.x_rsp,
+                output.e,
+                output.L_ref,
+                output.L_hat,
+                output.F_hat,
+                output.L_adj,
+                _ACTIVE[bool(output.reshaping_active)],
+                output.gate,
+                sample.force,
+                sample.torque,
+                l_meas,
+                sample.saturated if True in sample.saturated else _ZEROS_6,
+            ),
+            out=row[columns],
+        )
+        return
     if state is not None:
         row[_P_JS] = 1.0
         row[_JS_Q] = state.q

@@ -86,3 +86,8 @@ class Plant(abc.ABC):
     def sensor_wrench(self) -> np.ndarray:
         """What the six-axis sensor under the dummy measures, (6,) = (F [N], M [N*m]), in the
         sensor frame (its z axis up, origin at its top plate), without offset or noise."""
+
+    def sensor_wrench_values(self) -> list[float]:
+        """:meth:`sensor_wrench` as six Python floats (the per-tick read of the simulated sensor;
+        a plant may give them without the array)."""
+        return np.asarray(self.sensor_wrench(), dtype=float).tolist()

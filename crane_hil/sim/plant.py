@@ -82,6 +82,7 @@ class MujocoClampPlant(Plant):
         self.data = mujoco.MjData(self.model)
         model = self.model
         model.opt.timestep = timestep
+        self._opt = model.opt  # the options struct of this model (read per advance: its timestep)
 
         joints = [model.joint(name) for name in ARM_JOINTS]
         self.arm_qpos_adr = np.array([int(j.qposadr[0]) for j in joints])
@@ -208,7 +209,9 @@ class MujocoClampPlant(Plant):
     def advance_to(self, t: float) -> None:
         """Step until ``time >= t - 1e-12``; the impulse is updated every step."""
         model, data = self.model, self.data
-        dt = model.opt.timestep
+        if data.time >= t - 1e-12:  # already there (the sensor's read right after the bus's)
+            return
+        dt = self._opt.timestep
         contact = self._contact_view
         i0, i1, i2 = self._impulse
         force = self._contact_force
@@ -267,6 +270,28 @@ class MujocoClampPlant(Plant):
         out[:3] = rotation_t @ force_on_sensor
         out[3:] = rotation_t @ moment
         return out
+
+    def sensor_wrench_values(self) -> list[float]:
+        """:meth:`sensor_wrench` as six Python floats, the same numbers: the per-tick read of the
+        simulated sensor, on floats where the sensor has the world's axes (a cross product and a
+        few differences of three-vectors cost less than the array operations)."""
+        if not self._sensor_in_world_axes:
+            return self.sensor_wrench().tolist()
+        f0, f1, f2 = self._force_view.tolist()
+        f0, f1, f2 = -f0, -f1, -f2  # force_on_sensor
+        s0, s1, s2 = self._support_xpos.tolist()
+        p0, p1, p2 = self._sensor_xpos.tolist()
+        l0, l1, l2 = s0 - p0, s1 - p1, s2 - p2  # lever
+        t0, t1, t2 = self._torque_view.tolist()
+        # lever x force_on_sensor - torque: cross3's products, then the same subtraction
+        return [
+            f0,
+            f1,
+            f2,
+            (l1 * f2 - l2 * f1) - t0,
+            (l2 * f0 - l0 * f2) - t1,
+            (l0 * f1 - l1 * f0) - t2,
+        ]
 
     # --- extras for tests and tools ------------------------------------------------------------
 

@@ -139,8 +139,10 @@ class WrenchSample:
     ) -> WrenchSample:
         """A sample from converter code that already made fresh float64 (3,) arrays and a tuple of
         6 bools: no copy, no check; the arrays are made read-only."""
-        force.flags.writeable = False
-        torque.flags.writeable = False
+        if force.flags.writeable:
+            force.setflags(write=False)
+        if torque.flags.writeable:
+            torque.setflags(write=False)
         sample = object.__new__(cls)
         sample.__dict__.update(t=t, force=force, torque=torque, saturated=saturated, raw=raw)
         return sample

@@ -24,7 +24,7 @@ Injected faults (see :class:`SimFaults`) reproduce bus and sensor failures in-pr
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -91,6 +91,14 @@ class SimFaults:
     weak_motors: tuple[float, float] | None = None
     _dropped: int = field(default=0, repr=False)
     _frozen: bool = field(default=False, repr=False)
+    #: whether any fault field is set (kept by ``__setattr__``; not a dataclass field)
+    armed = False
+
+    def __setattr__(self, name: str, value) -> None:
+        object.__setattr__(self, name, value)
+        if name in _FAULT_FIELDS:
+            # the per-tick reads look at this one flag; the fields only when a fault is set
+            object.__setattr__(self, "armed", any(getattr(self, f, None) is not None for f in _FAULT_FIELDS))
 
     def drop_next_reads(self, n: int) -> None:
         """From now on, the next ``n`` read attempts get no reply."""
@@ -108,6 +116,10 @@ class SimFaults:
     @staticmethod
     def _on(start: float | None, t: float) -> bool:
         return start is not None and t >= start
+
+
+#: the fault fields of :class:`SimFaults` (``armed`` is True while any of them is set)
+_FAULT_FIELDS = frozenset(f.name for f in fields(SimFaults) if not f.name.startswith("_"))
 
 
 class SimArmBus(ArmBus):
@@ -301,6 +313,42 @@ class SimArmBus(ArmBus):
             self._require_open()
         t = self.clock.now()
         faults = self.faults
+        if faults.armed:
+            t = self._faults_before_read(t)
+        plant = self.plant
+        with plant.lock:
+            plant.advance_to(t)
+            plant.read_joints(self._q_raw, self._dq_raw)
+        if faults.armed:
+            self._faults_on_joints(t)
+        # a new read-only (2, 7) array each read: the state's q and dq are its rows
+        joints = self.profile.quantise_joints(self._joints)
+        joints.setflags(write=False)
+        q = joints[0]
+        voltage = self._voltage_reading
+        if faults.armed:
+            if faults.nan_state_from is not None and t >= faults.nan_state_from:
+                q = np.full(N_JOINTS, np.nan)
+            if faults.input_voltage is not None and t >= faults.input_voltage[0]:
+                voltage = _constant(faults.input_voltage[1])
+        self._stale = False
+        # the backend is the boundary: its arrays are fresh float64 (7,) (currents and readings
+        # read-only and replaced, never written), so the state takes them without a copy
+        currents = self._held_currents() if self.held else self._motor_currents
+        return ArmState.trusted(
+            float(t),
+            q,
+            joints[1],
+            currents,
+            self._hw_error_tuple,
+            voltage,
+            self._temperature_reading,
+        )
+
+    def _faults_before_read(self, t: float) -> float:
+        """The injected faults that act before the reply: no reply (raises), or a read that
+        takes clock time (returns the time after it)."""
+        faults = self.faults
         if faults.bus_dead_from is not None and t >= faults.bus_dead_from:
             self._stale = True
             raise BusTimeoutError("sim bus: no status packet (injected: bus dead)")
@@ -318,10 +366,11 @@ class SimArmBus(ArmBus):
             faults._frozen = True
             self.clock.advance(faults.freeze[1])
             t = self.clock.now()
-        plant = self.plant
-        with plant.lock:
-            plant.advance_to(t)
-            plant.read_joints(self._q_raw, self._dq_raw)
+        return t
+
+    def _faults_on_joints(self, t: float) -> None:
+        """The injected faults on the raw joint readings and the motors' error bits."""
+        faults = self.faults
         if faults.encoder_offset is not None and t >= faults.encoder_offset[0]:
             self._q_raw[faults.encoder_offset[1]] += faults.encoder_offset[2]
         if faults.velocity_spike is not None and t >= faults.velocity_spike[0]:
@@ -332,22 +381,6 @@ class SimArmBus(ArmBus):
                 self._hw_error[joint] = int(bits)
                 self._hw_error_tuple = tuple(self._hw_error)
                 self._apply()  # a shutdown error cuts that motor's torque
-        # a new read-only (2, 7) array each read: the state's q and dq are its rows
-        joints = self.profile.quantise_joints(self._joints)
-        joints.flags.writeable = False
-        q, dq = joints
-        if faults.nan_state_from is not None and t >= faults.nan_state_from:
-            q = np.full(N_JOINTS, np.nan)
-        voltage = self._voltage_reading
-        if faults.input_voltage is not None and t >= faults.input_voltage[0]:
-            voltage = _constant(faults.input_voltage[1])
-        self._stale = False
-        # the backend is the boundary: its arrays are fresh float64 (7,) (currents and readings
-        # read-only and replaced, never written), so the state takes them without a copy
-        currents = self._held_currents() if self.held else self._motor_currents
-        return ArmState.trusted(
-            float(t), q, dq, currents, self._hw_error_tuple, voltage, self._temperature_reading,
-        )
 
     def write_currents(self, current: np.ndarray) -> None:
         if not self._opened:
@@ -357,9 +390,11 @@ class SimArmBus(ArmBus):
                                  "start_current_control() first")
         if self._stale:
             self._require_fresh_state()
-        dead = self.faults.bus_dead_from
-        if dead is not None and self.clock.now() >= dead:
-            raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
+        faults = self.faults
+        if faults.armed:
+            dead = faults.bus_dead_from
+            if dead is not None and self.clock.now() >= dead:
+                raise BusTimeoutError("sim bus: write failed (injected: bus dead)")
         current = np.asarray(current, dtype=float)
         # the sum is finite when every entry is (NaN and inf carry through); the entry-wise
         # check only when it is not (a sum can also overflow)
@@ -367,22 +402,27 @@ class SimArmBus(ArmBus):
             not math.isfinite(sum(current.tolist())) and not np.isfinite(current).all()
         ):
             raise ValueError(f"goal currents must be 7 finite values in A, got {current.tolist()}")
-        self._goal_counts = self.profile.current_to_counts(current)
-        self._apply()
+        self._goal_counts, goal = self.profile.quantise_current(current)
+        # with torque on and no motor in error, the motors drive the goal (else _currents_now)
+        self._apply(goal if self._torque_on and not any(self._hw_error) else None)
 
     # -- internals -------------------------------------------------------------------------------
-    def _apply(self) -> None:
+    def _apply(self, currents: np.ndarray | None = None) -> None:
         """Motor torque = goal current (quantised, clamped) x true torque constant, if torque on
-        (held, the position loop sets the torques instead)."""
+        (held, the position loop sets the torques instead). ``currents``: what the motors drive
+        now, if the caller has it (a fresh array, A (7,)), else from the registers."""
         if self.held:
             return
-        currents = self._currents_now()
-        currents.flags.writeable = False
+        if currents is None:
+            currents = self._currents_now()
+        currents.setflags(write=False)
         self._motor_currents = currents
         torque = currents * self._kt_true
-        weak = self.faults.weak_motors
-        if weak is not None and self.clock.now() >= weak[0]:
-            torque *= weak[1]
+        faults = self.faults
+        if faults.armed:
+            weak = faults.weak_motors
+            if weak is not None and self.clock.now() >= weak[0]:
+                torque *= weak[1]
         with self.plant.lock:
             # finite float64 (7,): counts (clamped) x units x the true torque constants
             self.plant.apply_checked_torques(torque)
@@ -393,6 +433,39 @@ def _constant(value: float) -> np.ndarray:
     reading = np.full(N_JOINTS, float(value))
     reading.flags.writeable = False
     return reading
+
+
+class NoiseBlocks:
+    """What ``rng.normal(0.0, sigma, width)`` gives record after record, drawn ``block`` records
+    ahead: the same numbers in the same order, one draw per block instead of one per record.
+
+    numpy's Generator draws normal(loc, scale) as loc + scale * its standard normal, value by
+    value and independent of how many are drawn at once, so a block of standard normals scaled by
+    sigma (+ 0.0, the loc) is the stream of per-record draws; a changed sigma rescales what is
+    left of the block.
+    """
+
+    def __init__(self, rng: np.random.Generator, width: int = 6, block: int = 512) -> None:
+        self._rng = rng
+        self._width = int(width)
+        self._size = self._width * int(block)
+        self._standard = np.empty(0)
+        self._values: list[float] = []
+        self._sigma: float | None = None
+        self._next = 0
+
+    def take(self, sigma: float) -> list[float]:
+        """The next record's ``width`` draws of N(0, sigma^2), as Python floats."""
+        i = self._next
+        if i >= len(self._standard):
+            self._standard = self._rng.standard_normal(self._size)
+            self._sigma = None
+            i = 0
+        if sigma != self._sigma:
+            self._values = (self._standard * sigma + 0.0).tolist()
+            self._sigma = sigma
+        self._next = i + self._width
+        return self._values[i : i + self._width]
 
 
 class SimForceSensor(ForceSensor):
@@ -421,6 +494,7 @@ class SimForceSensor(ForceSensor):
             # a real WEF-6A200 rests anywhere in 8192 +- 655 counts (facts: dynpick section 1.4)
             offset_counts = self.profile.zero_count + self._rng.integers(-400, 400, size=6)
         self._offset = np.asarray(offset_counts, dtype=float)
+        self._noise = NoiseBlocks(self._rng)
         self._offset_list = self._offset.tolist()
         self._gains_list = self.profile.sensitivity.tolist()
         # tare, saturation flags and mounting: the same code the DynPick drivers use
@@ -446,13 +520,19 @@ class SimForceSensor(ForceSensor):
 
     def _record(self) -> tuple[int, ...]:
         """One raw record's six counts (Python ints) as the sensor would send them now."""
-        with self.plant.lock:
-            self.plant.advance_to(self.clock.now())
-            wrench = self.plant.sensor_wrench()
+        plant = self.plant
+        with plant.lock:
+            plant.advance_to(self.clock.now())
+            wrench = plant.sensor_wrench_values()
+        noise_counts = self.noise_counts
         counts = wrench_to_record(
-            wrench, self.profile, self._offset_list, self._rng, self.noise_counts, self._gains_list
+            wrench,
+            self.profile,
+            self._offset_list,
+            sensitivity=self._gains_list,
+            noise=self._noise.take(noise_counts) if noise_counts > 0.0 else None,
         )
-        saturate = self.faults.sensor_saturate
+        saturate = self.faults.sensor_saturate if self.faults.armed else None
         if saturate is not None and self.clock.now() >= saturate[0]:
             pinned = list(counts)
             pinned[saturate[1]] = self.profile.max_count
@@ -463,17 +543,19 @@ class SimForceSensor(ForceSensor):
         self._converter.set_zero(np.mean([self.raw_counts() for _ in range(samples)], axis=0))
 
     def read(self) -> WrenchSample:
-        self._require_open()
+        if not self._opened:
+            self._require_open()
         t = self.clock.now()
         faults = self.faults
-        if faults.sensor_silent_from is not None and t >= faults.sensor_silent_from:
-            raise SensorTimeoutError(
-                f"sim force sensor: no record within {self.timeout * 1e3:.1f} ms (injected: silent)"
-            )
-        frozen = faults.sensor_frozen_from
-        if frozen is not None and t >= frozen and self._last is not None:
-            # the newest record stays the old one: its timestamp stops advancing
-            return self._last
+        if faults.armed:
+            if faults.sensor_silent_from is not None and t >= faults.sensor_silent_from:
+                raise SensorTimeoutError(
+                    f"sim force sensor: no record within {self.timeout * 1e3:.1f} ms (injected: silent)"
+                )
+            frozen = faults.sensor_frozen_from
+            if frozen is not None and t >= frozen and self._last is not None:
+                # the newest record stays the old one: its timestamp stops advancing
+                return self._last
         sample = self._converter.sample(t, self._record())
         self._last = sample
         return sample

@@ -134,20 +134,25 @@ def wrench_to_record(
     rng: np.random.Generator | None = None,
     noise_counts: float = 0.0,
     sensitivity=None,
+    *,
+    noise: list[float] | None = None,
 ) -> tuple[int, ...]:
     """:func:`wrench_to_counts` as the tuple of six ints a record carries (the same numbers).
 
     Six-long vectors cost less on Python floats than as arrays: per axis round(offset + S * F +
     noise) (round and np.rint both round half to even), clipped to 0..max_count; a non-finite
-    count takes the array operations, whatever they make of it.
+    count takes the array operations, whatever they make of it. ``noise``: the six noise values
+    (counts) already drawn, in place of ``rng`` and ``noise_counts`` (a caller that draws
+    ``rng.normal(0, noise_counts, 6)`` for many records at once).
     """
     base = _floats(offset)
     gains = _floats(profile.sensitivity if sensitivity is None else sensitivity)
     load = _floats(wrench)
-    if noise_counts > 0.0:
+    if noise is None and noise_counts > 0.0:
         if rng is None:
             raise ValueError("noise_counts > 0 needs an rng (np.random.default_rng(seed))")
         noise = rng.normal(0.0, noise_counts, 6).tolist()
+    if noise is not None:
         raw = [o + s * f + n for o, s, f, n in zip(base, gains, load, noise, strict=True)]
     else:
         raw = [o + s * f for o, s, f in zip(base, gains, load, strict=True)]
@@ -263,11 +268,12 @@ class WrenchConverter:
         """The sample of one record's six raw counts (a sequence or an int array; a tuple of
         Python ints, as records carry them, is converted on Python floats: the same numbers)."""
         if isinstance(counts, tuple) and self._identity and not self._has_offset:
-            wrench = [
-                (c - z) / s for c, z, s in zip(counts, self._zero_list, self._sensitivity_list, strict=True)
-            ]
-            force, torque = np.array(wrench[:3]), np.array(wrench[3:])
-            return WrenchSample.trusted(float(t), force, torque, self.saturated(counts), counts)
+            wrench = np.array(
+                [(c - z) / s for c, z, s in zip(counts, self._zero_list, self._sensitivity_list, strict=True)]
+            )
+            # one read-only array: force and torque are its halves (read-only views)
+            wrench.setflags(write=False)
+            return WrenchSample.trusted(float(t), wrench[:3], wrench[3:], self.saturated(counts), counts)
         counts = np.asarray(counts)
         if counts.dtype.kind != "i":  # whole numbers in another type: raw stays ints
             counts = counts.astype(np.int64)
