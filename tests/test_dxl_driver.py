@@ -276,3 +276,53 @@ def test_short_status_packet_is_a_corrupt_reply_not_a_crash(emulator):
             bus._ph.readRx = real
         assert rows is None and comm != 0
         bus.read_state()  # the next read is whole again
+
+
+
+class _AnsweringSerial:
+    """A serial port whose device answers every Fast Sync Read at once with ``reply``."""
+
+    def __init__(self, reply: bytes) -> None:
+        self.reply, self.buffer, self.is_open = reply, b"", True
+
+    def read(self, n: int) -> bytes:
+        out, self.buffer = self.buffer[:n], self.buffer[n:]
+        return out
+
+    def write(self, packet) -> int:
+        if len(packet) > 7 and packet[7] == 0x8A:  # Fast Sync Read
+            self.buffer = self.reply
+        return len(packet)
+
+    def reset_input_buffer(self) -> None:
+        self.buffer = b""
+
+    def close(self) -> None:
+        self.is_open = False
+
+
+def test_state_is_the_profiles_conversion_of_the_reply_bit_for_bit():
+    """read_state converts the counts on its own (one array operation per tick); the numbers must
+    be ArmProfile's counts_to_q / _dq / _current of the reply's counts, exactly."""
+    import struct
+
+    from crane_hil.emulator.protocol2 import build_fast_sync_status
+    from crane_hil.transport.dynamixel.bus import BoundedPortHandler
+
+    arm = load_arm_profile("crane_x7")
+    rng = np.random.default_rng(3)
+    pos, vel, cur = (rng.integers(lo, hi, 7).tolist() for lo, hi in
+                     ((0, 4096), (-300, 300), (-1200, 1200)))
+    reply = build_fast_sync_status(
+        [(i, 0, struct.pack("<hii", c, v, p)) for i, c, v, p in
+         zip(arm.ids, cur, vel, pos, strict=True)],
+        stuff=True)
+    bus = DynamixelArmBus("answering", fast_sync_read=True)
+    port = BoundedPortHandler("answering", margin_ms=REPLY_WAIT_MS)
+    port.ser, port.is_open = _AnsweringSerial(reply), True
+    port.tx_time_per_byte = 10_000.0 / bus.baud
+    bus._port, bus._opened, bus._fast, bus._next_poll = port, True, True, float("inf")
+    state = bus.read_state()
+    np.testing.assert_array_equal(state.q, arm.counts_to_q(pos))
+    np.testing.assert_array_equal(state.dq, arm.counts_to_dq(vel))
+    np.testing.assert_array_equal(state.current, arm.counts_to_current(cur))

@@ -293,17 +293,20 @@ class DynamixelArmBus(ArmBus):
         self.modes = ModeSwitcher(self)
         self.stats = {"reads": 0, "read_retries": 0, "read_failures": 0, "writes": 0, "polls": 0,
                       "poll_failures": 0}
-        # per-tick constants: plain floats/ints, so the 7-element conversions below are scalar
-        # Python math (cheaper than numpy at this size) and bit-identical to ArmProfile's
-        # vectorised counts_to_* / current_to_counts (same IEEE operations in the same order)
+        # per-tick constants. The goal current is converted in scalar Python math (cheaper than
+        # numpy for 7 values with a range check each), the state by two numpy operations on the
+        # (3, 7) counts; both bit-identical to ArmProfile's counts_to_* / current_to_counts
+        # (direction is +-1, so d * (c - z) * u == (c - z) * (d u) exactly)
         arm, n = self.arm, len(self._ids)
         self._shape = (n,)
         self._ids_tuple = tuple(self._ids)
         self._dir = tuple(arm.directions.tolist())
-        self._zero = tuple(arm.zero_counts.tolist())
-        self._pos_unit = tuple(arm.position_units.tolist())
-        self._vel_unit = tuple(arm.velocity_units.tolist())
         self._cur_unit = tuple(arm.current_units.tolist())
+        # rows: position, velocity, current
+        self._count_zeros = np.array([arm.zero_counts, np.zeros(n), np.zeros(n)], dtype=float)
+        self._count_units = np.array([arm.directions * arm.position_units,
+                                      arm.directions * arm.velocity_units,
+                                      arm.directions * arm.current_units])
         # the registers, resolved once from the profiles: the per-tick state read (current,
         # velocity, position), the goal, and the error polls in round-robin order
         regs = arm.registers
@@ -598,15 +601,13 @@ class DynamixelArmBus(ArmBus):
             polled = self._poll(now)
             if polled is not None:
                 voltage, temperature = polled
-        # ArmProfile.counts_to_q / _dq / _current in scalar form, into one fresh (3, 7) array
-        # whose rows the state takes: this driver is the boundary that built them (7 finite
-        # floats each, from integer counts), so ArmState.trusted skips the copies and checks
-        q, dq, current = np.array((
-            [d * (p - z) * u for d, z, u, p in zip(self._dir, self._zero, self._pos_unit, pos,
-                                                   strict=True)],
-            [d * v * u for d, u, v in zip(self._dir, self._vel_unit, vel, strict=True)],
-            [d * c * u for d, u, c in zip(self._dir, self._cur_unit, cur, strict=True)],
-        ))
+        # ArmProfile.counts_to_q / _dq / _current at once, into one fresh (3, 7) array whose rows
+        # the state takes: this driver is the boundary that built them (7 finite floats each,
+        # from integer counts), so ArmState.trusted skips the copies and checks
+        counts = np.array((pos, vel, cur), dtype=float)
+        counts -= self._count_zeros
+        counts *= self._count_units
+        q, dq, current = counts
         return ArmState.trusted(t, q, dq, current, tuple(self._hw_error), voltage, temperature)
 
     def _poll(self, now: float) -> tuple[np.ndarray, np.ndarray] | None:
