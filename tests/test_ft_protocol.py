@@ -270,3 +270,14 @@ def test_converter_saturation_flags(profile):
         profile.max_count,
     ]
     assert conv.sample(0.0, counts).saturated == (True, True, False, False, True, True)
+
+
+def test_a_non_finite_wrench_gives_what_the_array_operations_make_of_it(profile):
+    offset = [8192.0] * 6
+    for bad in (np.nan, np.inf, -np.inf, 1e308):
+        wrench = np.array([1.0, bad, 0.0, 0.0, bad, 0.0])
+        with np.errstate(invalid="ignore", over="ignore"):
+            raw = offset + profile.sensitivity * wrench
+            expected = np.minimum(np.maximum(np.rint(raw), 0.0), profile.max_count).astype(np.int64)
+            record = wrench_to_record(wrench, profile, offset)
+        assert list(record) == expected.tolist()

@@ -194,11 +194,12 @@ class ArmProfile:
     def torque_to_current(self, tau) -> tuple[np.ndarray, np.ndarray]:
         """Joint torque (N*m, (7,)) -> goal current (A, (7,)) = tau / Kt, clamped at each motor's
         Current Limit; returns (amps, saturated), saturated[i] True where joint i was clamped."""
-        amps = np.asarray(tau, dtype=float) / self.torque_constants
+        amps = np.divide(tau, self.torque_constants)
         limits = self.current_limits
         saturated = np.abs(amps) > limits
-        # np.minimum(np.maximum()) is np.clip without its wrapper's cost
-        return np.minimum(np.maximum(amps, self._negative_current_limits), limits), saturated
+        # np.minimum(np.maximum()) is np.clip without its wrapper's cost; in place on the new array
+        np.maximum(amps, self._negative_current_limits, out=amps)
+        return np.minimum(amps, limits, out=amps), saturated
 
     def current_to_torque(self, amps) -> np.ndarray:
         """Current (A, (7,)) -> joint torque (N*m, (7,)) = Kt * I."""

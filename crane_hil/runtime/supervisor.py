@@ -56,6 +56,10 @@ class State(enum.Enum):
     STOPPED = "stopped"
 
 
+#: the state every tick's checks set (a module constant: the class attribute lookup costs more)
+_RUNNING = State.RUNNING
+
+
 class TickSnapshot(NamedTuple):
     """What one tick saw and did; any field may be None when the tick failed before it."""
 
@@ -69,15 +73,6 @@ class TickSnapshot(NamedTuple):
     timing: TickTiming | None
     error: Exception | None = None
     sensor_error: Exception | None = None
-
-
-@dataclass
-class _Counter:
-    streak: int = 0
-
-    def step(self, bad: bool) -> int:
-        self.streak = self.streak + 1 if bad else 0
-        return self.streak
 
 
 @dataclass
@@ -102,7 +97,7 @@ class Supervisor:
         self._sensor_ok_t: float | None = None  # tick time of the newest good force record
         self._sensor_force = 0.0  # N, its |F|
         self.stale_samples = 0
-        self._saturation = _Counter()
+        self._saturated_streak = 0  # ticks in a row with a goal current at its limit
         self.stale_ticks = 0
         # seconds; the session resolves "auto" against the watchdog it arms (default 100 ms)
         self.max_state_age = resolve_max_state_age(self.config.max_state_age, self.period,
@@ -113,7 +108,7 @@ class Supervisor:
         # the quick path's bounds as Python floats (7-long comparisons are faster on lists)
         self._q_low_list, self._q_high_list = self._q_low.tolist(), self._q_high.tolist()
         self._dq_max_list, self._dq_min_list = self._dq_max.tolist(), (-self._dq_max).tolist()
-        self._frozen = _Counter()
+        self._frozen_streak = 0  # records in a row identical to the one before
         self._last_sample_t: float | None = None
         self._last_sample: WrenchSample | None = None
         self._box_low = np.asarray(self.config.workspace_min_m, dtype=float)
@@ -135,7 +130,7 @@ class Supervisor:
         saturated: np.ndarray,
     ) -> None:
         """Checks that must run *before* the command is written (a bad command is never sent)."""
-        self.state = State.RUNNING
+        self.state = _RUNNING
         tau, current = np.asarray(output.tau), np.asarray(current)
         # one sum for both: finite exactly when every entry is (or it overflowed: then the
         # entry-wise checks decide)
@@ -190,16 +185,18 @@ class Supervisor:
             else:
                 self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
         sensor_failed = snap.sensor_error is not None
-        if (
-            snap.saturated is not None
-            and self._saturation.step(True in np.asarray(snap.saturated).tolist()) >= cfg.saturation_streak
-        ):
-            joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
-            self._trip(
-                snap.t,
-                f"goal current saturated for {cfg.saturation_streak} ticks on {', '.join(joints)}",
-                RELEASE,
-            )
+        if snap.saturated is not None:
+            if True not in np.asarray(snap.saturated).tolist():
+                self._saturated_streak = 0
+            else:
+                self._saturated_streak += 1
+                if self._saturated_streak >= cfg.saturation_streak:
+                    joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
+                    self._trip(
+                        snap.t,
+                        f"goal current saturated for {cfg.saturation_streak} ticks on {', '.join(joints)}",
+                        RELEASE,
+                    )
         if self.has_sensor:
             self._check_sensor(snap, sensor_failed)
 
@@ -226,7 +223,7 @@ class Supervisor:
         """Checks on a fresh read, before the model sees it: NaN, hardware errors, joint limits,
         joint speed, supply voltage, temperature."""
         cfg = self.config
-        self.state = State.RUNNING
+        self.state = _RUNNING
         # the common case in a few operations: q inside its band and -dq_max <= dq <= dq_max
         # (false for NaN), finite currents, no hardware error, readings already checked; anything
         # else goes through every rule below, in order, for its verdict and its message
@@ -316,7 +313,8 @@ class Supervisor:
             if sample.raw:
                 same = sample.raw == self._last_raw
                 self._last_raw = sample.raw
-                if self._frozen.step(same) >= cfg.sensor_frozen_ticks:
+                self._frozen_streak = self._frozen_streak + 1 if same else 0
+                if same and self._frozen_streak >= cfg.sensor_frozen_ticks:
                     self._trip(
                         snap.t,
                         f"force sensor frozen: {cfg.sensor_frozen_ticks} identical "

@@ -144,6 +144,8 @@ class MujocoClampPlant(Plant):
         self._arm_dof = _as_slice(self.arm_dof_adr)
         self._arm_ctrl = _as_slice(self._arm_actuators)
         self._ctrl_view = data.ctrl[self._arm_ctrl] if isinstance(self._arm_ctrl, slice) else None
+        contiguous = isinstance(self._arm_qpos, slice) and isinstance(self._arm_dof, slice)
+        self._joint_views = (data.qpos[self._arm_qpos], data.qvel[self._arm_dof]) if contiguous else None
         self._contact_view = data.sensordata[self._contact_adr]
         self._force_view = data.sensordata[self._force_adr]
         self._torque_view = data.sensordata[self._torque_adr]
@@ -199,12 +201,14 @@ class MujocoClampPlant(Plant):
         self.apply_checked_torques(_joint_vector(tau, "tau"))
 
     def apply_checked_torques(self, tau: np.ndarray) -> None:
-        # np.minimum(np.maximum()) is np.clip without its wrapper's cost
+        # np.minimum(np.maximum()) is np.clip without its wrapper's cost; in place in MjData's ctrl
+        ctrl = self._ctrl_view
+        if ctrl is not None:  # (numpy's ufuncs handle a tau that overlaps ctrl)
+            np.maximum(tau, self._ctrl_low, out=ctrl)
+            np.minimum(ctrl, self._ctrl_high, out=ctrl)
+            return
         clamped = np.maximum(tau, self._ctrl_low)
-        if self._ctrl_view is not None:
-            np.minimum(clamped, self._ctrl_high, out=self._ctrl_view)
-        else:
-            self.data.ctrl[self._arm_ctrl] = np.minimum(clamped, self._ctrl_high)
+        self.data.ctrl[self._arm_ctrl] = np.minimum(clamped, self._ctrl_high)
 
     def advance_to(self, t: float) -> None:
         """Step until ``time >= t - 1e-12``; the impulse is updated every step."""
@@ -238,6 +242,10 @@ class MujocoClampPlant(Plant):
         return self.data.qvel[self._arm_dof].copy()
 
     def read_joints(self, q_out: np.ndarray, dq_out: np.ndarray) -> None:
+        views = self._joint_views
+        if views is not None:
+            q_out[:], dq_out[:] = views
+            return
         data = self.data
         q_out[:] = data.qpos[self._arm_qpos]
         dq_out[:] = data.qvel[self._arm_dof]

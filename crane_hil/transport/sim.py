@@ -532,7 +532,9 @@ class SimForceSensor(ForceSensor):
             sensitivity=self._gains_list,
             noise=self._noise.take(noise_counts) if noise_counts > 0.0 else None,
         )
-        saturate = self.faults.sensor_saturate if self.faults.armed else None
+        if not self.faults.armed:
+            return counts
+        saturate = self.faults.sensor_saturate
         if saturate is not None and self.clock.now() >= saturate[0]:
             pinned = list(counts)
             pinned[saturate[1]] = self.profile.max_count

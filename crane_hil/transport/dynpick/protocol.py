@@ -12,7 +12,6 @@ Counts are 14-bit (0..16383) with the nominal zero at 8192; SI values are [facts
 
 from __future__ import annotations
 
-import math
 import re
 import struct
 from dataclasses import dataclass
@@ -141,9 +140,9 @@ def wrench_to_record(
 
     Six-long vectors cost less on Python floats than as arrays: per axis round(offset + S * F +
     noise) (round and np.rint both round half to even), clipped to 0..max_count; a non-finite
-    count takes the array operations, whatever they make of it. ``noise``: the six noise values
-    (counts) already drawn, in place of ``rng`` and ``noise_counts`` (a caller that draws
-    ``rng.normal(0, noise_counts, 6)`` for many records at once).
+    count (round refuses it) takes the array operations, whatever they make of it. ``noise``: the
+    six noise values (counts) already drawn, in place of ``rng`` and ``noise_counts`` (a caller
+    that draws ``rng.normal(0, noise_counts, 6)`` for many records at once).
     """
     base = _floats(offset)
     gains = _floats(profile.sensitivity if sensitivity is None else sensitivity)
@@ -152,17 +151,23 @@ def wrench_to_record(
         if rng is None:
             raise ValueError("noise_counts > 0 needs an rng (np.random.default_rng(seed))")
         noise = rng.normal(0.0, noise_counts, 6).tolist()
-    if noise is not None:
-        raw = [o + s * f + n for o, s, f, n in zip(base, gains, load, noise, strict=True)]
-    else:
-        raw = [o + s * f for o, s, f in zip(base, gains, load, strict=True)]
     top = profile.max_count
-    if not math.isfinite(sum(raw)):
+    try:
+        if noise is not None:
+            counts = tuple(
+                [round(o + s * f + n) for o, s, f, n in zip(base, gains, load, noise, strict=True)]
+            )
+        else:
+            counts = tuple([round(o + s * f) for o, s, f in zip(base, gains, load, strict=True)])
+    except (ValueError, OverflowError):  # NaN or an infinity
+        raw = np.add(np.multiply(gains, load), base)
+        if noise is not None:
+            raw += noise
         # np.minimum(np.maximum()) is np.clip without its wrapper's cost
         return tuple(np.minimum(np.maximum(np.rint(raw), 0.0), top).astype(np.int64).tolist())
-    if min(raw) >= 0.0 and max(raw) <= top:  # nothing to clip (the common case)
-        return tuple(map(round, raw))
-    return tuple([min(max(round(x), 0), top) for x in raw])
+    if min(counts) >= 0 and max(counts) <= top:  # nothing to clip (the common case)
+        return counts
+    return tuple([min(max(c, 0), top) for c in counts])
 
 
 def counts_to_wrench(counts, zero, profile: DynPickProfile, sensitivity=None) -> np.ndarray:
@@ -228,6 +233,7 @@ class WrenchConverter:
         self, profile: DynPickProfile, sensitivity=None, rotation=None, offset=None
     ) -> None:
         self.profile = profile
+        self._saturation = (profile.saturation_low, profile.saturation_high)
         self._sensitivity = _readonly(
             profile.sensitivity if sensitivity is None else sensitivity, (6,)
         )
@@ -259,7 +265,7 @@ class WrenchConverter:
     def saturated(self, counts) -> tuple[bool, ...]:
         """Per axis, whether the raw count sits at a saturation threshold (<= low or >= high)."""
         values = counts if isinstance(counts, tuple) else np.asarray(counts).tolist()
-        low, high = self.profile.saturation_low, self.profile.saturation_high
+        low, high = self._saturation
         if low < min(values) and max(values) < high and len(values) == 6:  # the common case
             return _NONE_SATURATED
         return tuple(bool(c <= low or c >= high) for c in values)
