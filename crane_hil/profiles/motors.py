@@ -255,14 +255,10 @@ class ArmProfile:
         return self._rounded_current_counts(amps).astype(np.int64)
 
     def quantise_current(self, amps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(current_to_counts(amps), counts_to_current of those counts) from one rounding: the
-        Goal Current counts (int64 (7,)) and the current they stand for, A (a new float64 (7,)),
-        bit for bit: the rounded counts are whole floats, and + 0.0 makes a -0.0 (rounded from
-        a small negative current) the 0.0 that the integer count stands for."""
-        c = self._rounded_current_counts(amps)
-        counts = c.astype(np.int64)
-        np.add(c, 0.0, out=c)
-        return counts, np.multiply(c, self._signed_current_units, out=c)
+        """(current_to_counts(amps), counts_to_current of those counts): the Goal Current counts
+        (int64 (7,)) and the current they stand for, A (a new float64 (7,)), from one rounding."""
+        counts = self._rounded_current_counts(amps).astype(np.int64)
+        return counts, np.multiply(counts, self._signed_current_units)
 
     def _rounded_current_counts(self, amps) -> np.ndarray:
         """A -> Goal Current counts as whole float64 values (a new array)."""

@@ -420,12 +420,27 @@ class Recorder:
         start = self._encoded
         if stop <= start:
             return
-        publish, zero_ns = self._publish, self.zero_ns
+        zero_ns = self.zero_ns
         last_t, stamp = None, 0
-        for topic, t, data in encode_rows(self.rows.batch(start, stop)):
-            if t != last_t:  # a row's messages share its time
-                last_t, stamp = t, time_ns(t, zero_ns)
-            publish(topic, stamp, data)
+        messages = encode_rows(self.rows.batch(start, stop))
+        if len(self._sinks) == 1 and not self._closed:
+            # the file alone (the common case): straight to its writer, _publish's checks once
+            channels, register, publish = self._channels, self._register, self._file.publish
+            try:
+                for topic, t, data in messages:
+                    if t != last_t:  # a row's messages share its time
+                        last_t, stamp = t, time_ns(t, zero_ns)
+                    if topic not in channels:
+                        register(topic)
+                    publish(topic, stamp, data)
+            except OSError as exc:
+                raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
+        else:
+            publish = self._publish
+            for topic, t, data in messages:
+                if t != last_t:
+                    last_t, stamp = t, time_ns(t, zero_ns)
+                publish(topic, stamp, data)
         self._encoded = stop
 
     def _add(self, topic: str, t: float, data: bytes) -> None:

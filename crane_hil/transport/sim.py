@@ -50,7 +50,7 @@ from crane_hil.transport.base import (
     PositionHold,
     WrenchSample,
 )
-from crane_hil.transport.dynpick.protocol import WrenchConverter, wrench_to_record
+from crane_hil.transport.dynpick.protocol import WrenchConverter, record_counts
 
 
 @dataclass
@@ -497,6 +497,7 @@ class SimForceSensor(ForceSensor):
         self._noise = NoiseBlocks(self._rng)
         self._offset_list = self._offset.tolist()
         self._gains_list = self.profile.sensitivity.tolist()
+        self._max_count = self.profile.max_count
         # tare, saturation flags and mounting: the same code the DynPick drivers use
         self._converter = WrenchConverter(self.profile, rotation=mounting_rotation)
         self.faults = faults or SimFaults()
@@ -516,26 +517,23 @@ class SimForceSensor(ForceSensor):
 
     def raw_counts(self) -> np.ndarray:
         """One raw record's counts (6,) as the sensor would send them now."""
-        return np.array(self._record(), dtype=np.int64)
+        return np.array(self._record(self.clock.now()), dtype=np.int64)
 
-    def _record(self) -> tuple[int, ...]:
-        """One raw record's six counts (Python ints) as the sensor would send them now."""
+    def _record(self, t: float) -> tuple[int, ...]:
+        """One raw record's six counts (Python ints) as the sensor would send them at ``t``
+        (the clock's now)."""
         plant = self.plant
         with plant.lock:
-            plant.advance_to(self.clock.now())
+            plant.advance_to(t)
             wrench = plant.sensor_wrench_values()
         noise_counts = self.noise_counts
-        counts = wrench_to_record(
-            wrench,
-            self.profile,
-            self._offset_list,
-            sensitivity=self._gains_list,
-            noise=self._noise.take(noise_counts) if noise_counts > 0.0 else None,
-        )
+        noise = self._noise.take(noise_counts) if noise_counts > 0.0 else None
+        # wrench_to_record's counts, from the lists this sensor keeps
+        counts = record_counts(wrench, self._offset_list, self._gains_list, noise, self._max_count)
         if not self.faults.armed:
             return counts
         saturate = self.faults.sensor_saturate
-        if saturate is not None and self.clock.now() >= saturate[0]:
+        if saturate is not None and t >= saturate[0]:
             pinned = list(counts)
             pinned[saturate[1]] = self.profile.max_count
             counts = tuple(pinned)
@@ -558,6 +556,6 @@ class SimForceSensor(ForceSensor):
             if frozen is not None and t >= frozen and self._last is not None:
                 # the newest record stays the old one: its timestamp stops advancing
                 return self._last
-        sample = self._converter.sample(t, self._record())
+        sample = self._converter.sample_record(t, self._record(t))
         self._last = sample
         return sample

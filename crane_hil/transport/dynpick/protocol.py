@@ -146,21 +146,27 @@ def wrench_to_record(
     """
     base = _floats(offset)
     gains = _floats(profile.sensitivity if sensitivity is None else sensitivity)
-    load = _floats(wrench)
     if noise is None and noise_counts > 0.0:
         if rng is None:
             raise ValueError("noise_counts > 0 needs an rng (np.random.default_rng(seed))")
         noise = rng.normal(0.0, noise_counts, 6).tolist()
-    top = profile.max_count
+    return record_counts(_floats(wrench), base, gains, noise, profile.max_count)
+
+
+def record_counts(
+    load: list[float], offset: list[float], gains: list[float], noise: list[float] | None, top: int
+) -> tuple[int, ...]:
+    """The counts of one record, the formula of :func:`wrench_to_record` on its own: six Python
+    floats each of the wrench, the offset, the sensitivity and the noise (or None), the largest
+    count. For a caller that holds them so (the simulated sensor, every tick)."""
     try:
         if noise is not None:
-            counts = tuple(
-                [round(o + s * f + n) for o, s, f, n in zip(base, gains, load, noise, strict=True)]
-            )
+            terms = zip(offset, gains, load, noise, strict=True)
+            counts = tuple([round(o + s * f + n) for o, s, f, n in terms])
         else:
-            counts = tuple([round(o + s * f) for o, s, f in zip(base, gains, load, strict=True)])
+            counts = tuple([round(o + s * f) for o, s, f in zip(offset, gains, load, strict=True)])
     except (ValueError, OverflowError):  # NaN or an infinity
-        raw = np.add(np.multiply(gains, load), base)
+        raw = np.add(np.multiply(gains, load), offset)
         if noise is not None:
             raw += noise
         # np.minimum(np.maximum()) is np.clip without its wrapper's cost
@@ -245,6 +251,7 @@ class WrenchConverter:
         self._has_offset = bool(np.any(self.offset))
         # R v is v itself for the identity mounting (finite v), so sample() skips the products
         self._identity = bool(np.array_equal(self.rotation, np.eye(3)))
+        self._plain = self._identity and not self._has_offset  # a sample is the tared counts
         self.set_zero(np.full(6, float(profile.zero_count)))
 
     @property
@@ -272,14 +279,25 @@ class WrenchConverter:
 
     def sample(self, t: float, counts) -> WrenchSample:
         """The sample of one record's six raw counts (a sequence or an int array; a tuple of
-        Python ints, as records carry them, is converted on Python floats: the same numbers)."""
-        if isinstance(counts, tuple) and self._identity and not self._has_offset:
-            wrench = np.array(
-                [(c - z) / s for c, z, s in zip(counts, self._zero_list, self._sensitivity_list, strict=True)]
-            )
-            # one read-only array: force and torque are its halves (read-only views)
-            wrench.setflags(write=False)
-            return WrenchSample.trusted(float(t), wrench[:3], wrench[3:], self.saturated(counts), counts)
+        Python ints, as records carry them, goes to :meth:`sample_record`: the same numbers)."""
+        if isinstance(counts, tuple):
+            return self.sample_record(t, counts)
+        return self._sample_array(t, counts)
+
+    def sample_record(self, t: float, counts: tuple[int, ...]) -> WrenchSample:
+        """The sample of a record's six counts as a tuple of Python ints; with the identity
+        mounting on Python floats ((c - zero) / S, the array operations' numbers)."""
+        if not self._plain:
+            return self._sample_array(t, counts)
+        terms = zip(counts, self._zero_list, self._sensitivity_list, strict=True)
+        wrench = np.array([(c - z) / s for c, z, s in terms])
+        # one read-only array: force and torque are its halves (read-only views)
+        wrench.setflags(write=False)
+        low, high = self._saturation
+        saturated = _NONE_SATURATED if low < min(counts) and max(counts) < high else self.saturated(counts)
+        return WrenchSample.trusted(float(t), wrench[:3], wrench[3:], saturated, counts)
+
+    def _sample_array(self, t: float, counts) -> WrenchSample:
         counts = np.asarray(counts)
         if counts.dtype.kind != "i":  # whole numbers in another type: raw stays ints
             counts = counts.astype(np.int64)
