@@ -47,8 +47,21 @@ def emulator(*options: str, ft: bool = False):
         paths = json.loads(proc.stdout.readline())
         yield paths if ft else paths["arm"]
     finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=20)
+        stop_emulator(proc)
+
+
+def stop_emulator(proc: subprocess.Popen, grace_s: float = 20.0) -> str:
+    """SIGINT, then SIGKILL if it is still there after ``grace_s``: a benchmark never leaves an
+    emulator behind at real-time priority. Returns what the emulator printed on stdout since."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        print(f"bench_bus: the emulator did not stop within {grace_s:g} s of SIGINT; killed",
+              file=sys.stderr)
+    return out or ""
 
 
 def khz_run() -> str:
@@ -89,12 +102,12 @@ def khz_run() -> str:
                 timeout=300,
             )
         finally:
-            emu.send_signal(signal.SIGINT)
-            out, _ = emu.communicate(timeout=30)
+            out = stop_emulator(emu, grace_s=30.0)
         if not summary_path.exists():
             return f"did not run (exit {proc.returncode}): {proc.stderr.strip()[-300:]}"
         summary = json.loads(summary_path.read_text())
-        latency = json.loads(out.splitlines()[-1])["reply_latency_us"]
+        last = out.strip().splitlines()[-1:] or ["{}"]
+        latency = json.loads(last[0]).get("reply_latency_us")  # None: the emulator was killed
         truth = read_log(truth_path).messages("/sensor")
     t = np.array([m["t"] for m in truth])
     impulse = np.array([m["L"] for m in truth])[:, 2]
@@ -112,8 +125,12 @@ def khz_run() -> str:
         f"{summary['compute_median'] * 1e3:.2f} ms p99 {summary['compute_p99'] * 1e3:.2f} ms; "
         f"ground truth: max |L_z| {np.max(np.abs(impulse[in_run])):.2f} N*s, max |F| over 6-8 s "
         + (f"{np.max(force[late]):.2f} N" if late.any() else "- (ended before 6 s)")
-        + f"; emulator reply p50 {latency['p50']:.0f} us p99 {latency['p99']:.0f} us max "
-        f"{latency['max'] / 1e3:.1f} ms"
+        + (
+            f"; emulator reply p50 {latency['p50']:.0f} us p99 {latency['p99']:.0f} us max "
+            f"{latency['max'] / 1e3:.1f} ms"
+            if latency
+            else "; emulator reply latency unknown (it had to be killed)"
+        )
     )
 
 
