@@ -42,6 +42,8 @@ class OperationalSpace(NamedTuple):
 
     inverse: ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6).
     mass: ΣM̂ [21], (6, 6), symmetric positive definite also at a singular posture.
+    Both are symmetric to rounding (a few ulps), as computed: mirroring them exactly took two
+    numpy calls per tick that nothing downstream needs.
     det_inverse: det(ΣM̂_inv), the quantity [21] compares with μ.
     regularised: True when det(ΣM̂_inv) < μ and the regularised branch of [21] was used.
     mass_inv_jt: M̂⁻¹ Jᵀ, (7, 6).
@@ -58,15 +60,7 @@ def inverse_operational_mass(jacobian: np.ndarray,
                              mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6), and M̂⁻¹Jᵀ, (7, 6); M̂⁻¹ is applied by a solve."""
     mass_inv_jt = _solve(mass, jacobian.T)
-    return _symmetric_part(jacobian @ mass_inv_jt), mass_inv_jt
-
-
-def _symmetric_part(matrix: np.ndarray) -> np.ndarray:
-    """(A + Aᵀ)/2 as a new array (into its own buffer: an in-place A += Aᵀ makes numpy buffer the
-    overlapping operands, at twice the cost)."""
-    result = np.add(matrix, matrix.T)
-    result *= 0.5
-    return result
+    return jacobian @ mass_inv_jt, mass_inv_jt
 
 
 def regularised_operational_mass(inverse: np.ndarray, mu: float) -> tuple[np.ndarray, float, bool]:
@@ -77,7 +71,7 @@ def regularised_operational_mass(inverse: np.ndarray, mu: float) -> tuple[np.nda
     det = _det(inverse)
     regularised = det < mu
     matrix = inverse + (mu - det) * _IDENTITY6 if regularised else inverse
-    return _symmetric_part(_inv(matrix)), det, regularised
+    return _inv(matrix), det, regularised
 
 
 def operational_space(jacobian: np.ndarray, mass: np.ndarray, mu: float) -> OperationalSpace:
