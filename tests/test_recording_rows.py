@@ -259,3 +259,20 @@ def test_put_tick_of_a_whole_tick_fills_what_each_field_would():
         filled = ~np.isnan(expected)
         assert np.array_equal(np.isnan(got), ~filled)
         assert np.array_equal(got[filled].view(np.int64), expected[filled].view(np.int64))
+
+
+def test_a_write_error_in_the_batch_is_a_recording_error_naming_the_file(tmp_path):
+    import errno
+
+    path = tmp_path / "full.mcap"
+    recorder = rec.Recorder(path, {"backend": "sim", "period": 0.002})
+    row = recorder.rows.next_row(0.002, 1)
+    fill(row, rec.SENSOR, random_values(rec.SENSOR))
+    recorder.commit()
+
+    def disk_full(topic, stamp, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    recorder._file.publish = disk_full
+    with pytest.raises(rec.RecordingError, match=f"cannot write recording {path}: No space left on device"):
+        recorder.close()
