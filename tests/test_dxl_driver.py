@@ -185,6 +185,18 @@ def test_close_survives_a_vanished_device(emulator):
     assert not bus.is_open
 
 
+def test_a_device_that_goes_away_mid_run_is_a_port_error(emulator):
+    """The far end of the port closes (a USB adapter pulled; here the emulator's pty): the next
+    read is a PortError naming the port, not a timeout retried until the state is too old."""
+    port = emulator.path
+    bus = DynamixelArmBus(port, **LOOSE)
+    with bus:
+        bus.read_state()
+        emulator.stop()
+        with pytest.raises(PortError, match=port):
+            bus.read_state()
+
+
 def test_return_delay_time_failure_only_warns(emulator):
     emulator.motors[4].write(64, b"\x01")     # torque on: EEPROM locked ...
     emulator.motors[4].write(9, b"\x00")

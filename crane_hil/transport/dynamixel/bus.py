@@ -112,17 +112,15 @@ class BoundedPortHandler(sdk.PortHandler):
         self.margin_ms = margin_ms
 
     def readPort(self, length):  # noqa: N802 - SDK API
-        data = self.ser.read(length)
+        fd = getattr(self.ser, "fd", None)
+        if fd is None:  # not a POSIX serial port (a pyserial URL handler): its own read, polled
+            return self.ser.read(length)
+        data = _read_now(fd, length)
         if data:
             return data
         remaining_ms = self.packet_timeout - self.getTimeSinceStart()
-        if remaining_ms > 0:
-            try:
-                fd = self.ser.fileno()
-            except (AttributeError, OSError, ValueError):  # not a file-backed port: poll as before
-                return data
-            select.select([fd], [], [], remaining_ms / 1000.0 + 5e-5)
-            data = self.ser.read(length)
+        if remaining_ms > 0 and select.select([fd], [], [], remaining_ms / 1000.0 + 5e-5)[0]:
+            data = _read_now(fd, length, ready=True)
         return data
 
     def setPacketTimeout(self, packet_length):  # noqa: N802 - SDK API
@@ -141,6 +139,21 @@ class BoundedPortHandler(sdk.PortHandler):
             yield
         finally:
             self.margin_ms = saved
+
+
+def _read_now(fd: int, length: int, ready: bool = False) -> bytes:
+    """Up to ``length`` bytes that have arrived on pyserial's descriptor (non-blocking, VMIN 0:
+    b"" when none has), as ``Serial.read`` with timeout 0 does, without its per-call set-up (a
+    third of a bus cycle's own Python time). ``ready``: select said the port is readable, so
+    nothing to read is a vanished device, as pyserial reports it."""
+    try:
+        data = os.read(fd, length)
+    except BlockingIOError:
+        data = b""
+    if not data and ready:
+        raise serial.SerialException("device reports readiness to read but returned no data "
+                                     "(device disconnected or multiple access on port?)")
+    return data
 
 
 def usb_latency_timer_ms(port: str) -> int | None:
