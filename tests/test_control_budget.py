@@ -124,11 +124,30 @@ def test_observer_counts_only_the_torque_the_motors_deliver():
         np.zeros(7),
     )
     command = TaskCommand(np.array([0.3, 0.0, 0.14]), np.eye(3), np.zeros(6), np.zeros(6))
-    control = ControlConfig(pattern="I")
     reshaping = ReshapingConfig()
-    for limits, grows in ((np.zeros(7), False), (None, True)):
-        controller = SafetyController(control, DT, reshaping, NullspaceConfig(), torque_limits=limits)
-        controller.reset(terms, np.zeros(7))
-        for _ in range(100):
-            out = controller.step(terms, np.zeros(7), command)
-        assert (abs(out.L_hat[2]) > 0.1) == grows
+    # pattern III: block A checks its torque against the compensation headroom first, and the
+    # check of the motors' limits is skipped only for a torque that passed it
+    for pattern in ("I", "III"):
+        control = ControlConfig(pattern=pattern)
+        for limits, grows in ((np.zeros(7), False), (np.full(7, 1e-3), False), (None, True)):
+            controller = SafetyController(control, DT, reshaping, NullspaceConfig(),
+                                          torque_limits=limits)
+            controller.reset(terms, np.zeros(7))
+            for _ in range(100):
+                out = controller.step(terms, np.zeros(7), command)
+            assert (abs(out.L_hat[2]) > 0.1) == grows, (pattern, limits)
+
+
+def test_within_headroom_says_the_torque_was_checked_against_the_compensation_limits():
+    jacobian = np.hstack([np.eye(6), np.zeros((6, 1))])
+    ops = operational_space(jacobian, np.diag([0.7] * 3 + [0.01] * 4), 0.01)
+    zeros, coriolis, gravity, dq = np.zeros(6), np.zeros((7, 7)), np.zeros(7), np.zeros(7)
+    for nullspace, expected in ((False, [True, False]), (True, [False, False])):
+        ctrl = MomentumController(np.zeros(6), np.zeros(6), DT, nullspace_enabled=nullspace,
+                                  nullspace_damping=1.0,
+                                  compensation_torque_limits=np.full(7, 5.0))
+        ctrl.reset(np.zeros(6), joint_momentum=np.zeros(7))
+        small = ctrl.step(zeros, zeros, zeros, ops, jacobian, coriolis, gravity, dq, -1e-3 * Z)
+        cut = ctrl.step(zeros, zeros, zeros, ops, jacobian, coriolis, gravity, dq, -0.2 * Z)
+        assert [small.within_headroom, cut.within_headroom] == expected
+        assert np.all(np.abs(small.tau) <= 5.0)

@@ -65,6 +65,7 @@ class TangentialHold:
         self._force = np.zeros(3)
         self.in_contact = False
         self.normal = np.zeros(3)
+        self._projector = np.zeros((3, 3))  # n nᵀ: the part of an increment along n
 
     def step(
         self, compensation: np.ndarray, force: np.ndarray, approach: np.ndarray | None = None,
@@ -87,10 +88,11 @@ class TangentialHold:
             # force's own direction is tilted by the friction the impact already built up), or
             # the force's direction when the command stood still
             self.normal = approach / speed if speed > 1e-3 else self._force / size
+            self._projector = np.outer(self.normal, self.normal)
         self.in_contact = size > self.contact_n
         delta = compensation - self._previous
         self._previous = np.array(compensation, dtype=float)
         if self.in_contact:
-            delta[:3] = self.normal * (self.normal @ delta[:3])
+            delta[:3] = self._projector @ delta[:3]
         self._fed += delta
         return self._fed.copy()

@@ -52,12 +52,14 @@ _all = np.logical_and.reduce
 
 class ControllerStep(NamedTuple):
     """One tick of block A. tau: τ_ref (7,), N*m; l_ref: L_ref (6,); v_ref: v_ref (6,), m/s, rad/s;
-    tau_nullspace: the null-space posture part already contained in ``tau`` (zeros when off)."""
+    tau_nullspace: the null-space posture part already contained in ``tau`` (zeros when off);
+    within_headroom: ``tau`` was checked within ``compensation_torque_limits`` on every joint."""
 
     tau: np.ndarray
     l_ref: np.ndarray
     v_ref: np.ndarray
     tau_nullspace: np.ndarray
+    within_headroom: bool = False
 
 
 #: how L̂_ext enters the joint momentum reference p_ref whose time derivative is the torque [10]
@@ -145,6 +147,7 @@ class MomentumController:
                      if self.derivative_filter_hz > 0 else 1.0)
         v_ref = self.v_ref
         dp = tau = None  # the filtered derivative of p_ref and the torque, once computed
+        within = False  # tau checked within the compensation limits
         v_ref += dt * (self.kp * e + self.kd * e_dot + accel_rsp)
         coriolis_torque = coriolis.T @ dq  # Ĉᵀθ̇, once per tick (the share needs it too)
         jacobian_t = jacobian.T
@@ -166,7 +169,8 @@ class MomentumController:
                 if self.compensation_torque_limits is not None and self._p_prev is not None:
                     dp = self._derivative(p_ref, dt, alpha)
                     tau = dp - coriolis_torque + gravity
-                    if not _all(np.abs(tau) <= self.compensation_torque_limits):
+                    within = bool(_all(np.abs(tau) <= self.compensation_torque_limits))
+                    if not within:
                         share = self._compensation_share(p_base + self._p_ext, dp_comp,
                                                          coriolis_torque, gravity, dt, alpha)
                         p_ext = self._p_ext + share * dp_comp
@@ -187,7 +191,8 @@ class MomentumController:
         if self.nullspace_enabled:
             tau_null = self._nullspace_torque(ops, jacobian, dq, q)
             tau += tau_null
-        return ControllerStep(tau, l_ref, v_ref.copy(), tau_null)
+            within = False  # the posture term was not part of the check
+        return ControllerStep(tau, l_ref, v_ref.copy(), tau_null, within)
 
     def _derivative(self, p_ref: np.ndarray, dt: float, alpha: float) -> np.ndarray:
         """d/dt p_ref by the backward difference over dt, low-passed with weight alpha (1: off)."""

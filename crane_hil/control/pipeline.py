@@ -150,7 +150,7 @@ class SafetyController:
         self._closed = np.zeros(6, dtype=bool)
         self._closed.setflags(write=False)
         self._l_ref_prev = np.zeros(6)
-        self._l_ref_step = np.zeros(6)  # L_ref[k−1] − L_ref[k−2]
+        self._l_ref_before = self._l_ref_prev  # L_ref[k−2]
         self._dt_prev = self.dt
         self._delivered_offset = np.zeros(6)  # delivered momentum − L_ref, from skipped ticks
         self._corrected = False  # _delivered_offset or _undelivered has become non-zero
@@ -165,6 +165,12 @@ class SafetyController:
         self.torque_limits = (None if torque_limits is None or not config.observer_applied_torque
                               else np.asarray(torque_limits, dtype=float).reshape(7))
         self._torque_lows = None if self.torque_limits is None else -self.torque_limits
+        # a torque block A checked within its compensation headroom is within these limits too
+        # when the headroom is a part of them (the common tick then skips a second check)
+        headroom_limits = self.controller.compensation_torque_limits
+        self._headroom_within_limits = bool(
+            self.torque_limits is not None and headroom_limits is not None
+            and np.all(headroom_limits <= self.torque_limits))
         self._undelivered = np.zeros(6)
         self._undelivered_rate: np.ndarray | None = None  # N*s/s of clamped torque, this tick
 
@@ -178,7 +184,7 @@ class SafetyController:
         ops = operational_space(terms.jacobian, terms.mass, self.mu)
         dx = terms.jacobian @ dq
         self._l_ref_prev = ops.mass @ dx
-        self._l_ref_step = np.zeros(6)
+        self._l_ref_before = self._l_ref_prev
         self._dt_prev = self.dt
         self._delivered_offset = np.zeros(6)
         self._corrected = False  # _delivered_offset or _undelivered has become non-zero
@@ -208,8 +214,9 @@ class SafetyController:
         ops = operational_space(jacobian, terms.mass, self.mu)
         dx = jacobian @ dq
         if dt != self._dt_prev:
+            l_ref_step = self._l_ref_prev - self._l_ref_before  # L_ref[k−1] − L_ref[k−2]
             self._delivered_offset = (self._delivered_offset
-                                      + self._l_ref_step * (dt / self._dt_prev - 1.0))
+                                      + l_ref_step * (dt / self._dt_prev - 1.0))
             self._corrected = True
         if self._undelivered_rate is not None:  # the clamped torque, held over the interval
             self._undelivered += self._undelivered_rate * dt
@@ -274,12 +281,13 @@ class SafetyController:
                                     terms.gravity, dq,
                                     compensation if self._feed_observer else None, q, dt)
         tau, l_ref = ctrl.tau, ctrl.l_ref
-        self._l_ref_step = l_ref - self._l_ref_prev
+        self._l_ref_before = self._l_ref_prev
         self._l_ref_prev = l_ref
         self._dt_prev = dt
         if self.reaction is not None:
             self.reaction.held(tau)
-        if self.torque_limits is not None and not _all(
+        if self.torque_limits is not None and not (
+                ctrl.within_headroom and self._headroom_within_limits) and not _all(
                 np.abs(tau) <= self.torque_limits):
             # the task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
             excess = tau - np.minimum(np.maximum(tau, self._torque_lows), self.torque_limits)
