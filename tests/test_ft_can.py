@@ -9,7 +9,7 @@ import can
 import numpy as np
 import pytest
 from fakes import WrenchPlant
-from waits import REPLY_WAIT_S
+from waits import REPLY_WAIT_S, newest_within
 
 from crane_hil.emulator.dynpick_can import DynPickCanEmulator
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
@@ -143,17 +143,6 @@ def test_registered_as_dynpick_can(emulator):
         sensor.read()
 
 
-def _newest_within(sensor, wait_s: float):
-    """Call read_newest (as the loop does, once per tick) until it gives a sample or wait_s."""
-    deadline = time.monotonic() + wait_s
-    while time.monotonic() < deadline:
-        sample = sensor.read_newest()
-        if sample is not None:
-            return sample
-        time.sleep(0.0005)
-    return None
-
-
 def test_read_newest_never_waits_and_keeps_one_request_outstanding(sensor, emulator):
     """The loop's read: the first call only asks (None); the reply is taken by a later call,
     which asks again at once, so each sample costs the device exactly one request."""
@@ -161,8 +150,7 @@ def test_read_newest_never_waits_and_keeps_one_request_outstanding(sensor, emula
     before = emulator.requests
     assert sensor.read_newest() is None  # asked now; the reply cannot be in yet
     for k in range(1, 6):
-        sample = _newest_within(sensor, REPLY_WAIT_S)
-        assert sample is not None
+        sample = newest_within(sensor, REPLY_WAIT_S)
         assert np.all(np.abs(sample.force) < 5.0 / sensor.sensitivity[:3])
         # the one answered, plus the next (counted once the emulator's thread has taken it)
         assert _wait_for(lambda k=k: emulator.requests - before >= k + 1)
@@ -186,9 +174,9 @@ def test_read_newest_takes_the_reply_to_the_previous_request(sensor, emulator, p
     finally:
         sniffer.shutdown()
     plant.wrench[:] = [0.0, 0.0, -20.0, 0.0, 0.0, 0.0]
-    sample = _newest_within(sensor, REPLY_WAIT_S)
+    sample = newest_within(sensor, REPLY_WAIT_S)
     assert sample is not None and abs(sample.force[2]) < 1.0
-    loaded = _newest_within(sensor, REPLY_WAIT_S)  # asked after the load came
+    loaded = newest_within(sensor, REPLY_WAIT_S)  # asked after the load came
     assert loaded is not None and abs(loaded.force[2] + 20.0) < 1.0
 
 
@@ -204,7 +192,7 @@ def test_read_newest_asks_again_after_an_unanswered_request(sensor, emulator):
     assert sensor.timeouts == 1
     assert _wait_for(lambda: emulator.requests == before + 2)  # and asked again
     emulator.clear_faults()
-    assert _newest_within(sensor, REPLY_WAIT_S + 2 * PERIOD) is not None
+    newest_within(sensor, REPLY_WAIT_S + 2 * PERIOD)
 
 
 def _wait_for(condition, wait_s: float = REPLY_WAIT_S) -> bool:

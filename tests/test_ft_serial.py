@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 from fakes import WrenchPlant
-from waits import REPLY_WAIT_S
+from waits import REPLY_WAIT_S, newest_within
 
 from crane_hil.emulator.dynpick_serial import DynPickSerialEmulator
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
@@ -129,22 +129,12 @@ def test_silent_sensor_times_out_within_two_periods(emulator, mode):
         sensor.read()  # it recovers once the sensor talks again
 
 
-def _newest_within(sensor, seconds: float = 2.0):
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        sample = sensor.read_newest()
-        if sample is not None:
-            return sample
-        time.sleep(0.001)
-    raise AssertionError(f"no record within {seconds} s")
-
-
 @pytest.mark.parametrize("mode", MODES)
 def test_the_loop_read_takes_the_newest_record_and_never_waits_for_one(emulator, mode):
     """read_newest (once per tick): the newest record since the previous call, or None while none
     has come; a silent sensor gives None, where read() would have waited and raised."""
     with _sensor(emulator, mode=mode) as sensor:
-        assert _newest_within(sensor).force.shape == (3,)
+        assert newest_within(sensor, 2.0).force.shape == (3,)
         emulator.inject("silent")
         time.sleep(3 * PERIOD)
         sensor.read_newest()  # what was in flight before the silence
@@ -159,7 +149,7 @@ def test_the_loop_read_takes_the_newest_record_and_never_waits_for_one(emulator,
                 time.sleep(0.001)
             assert emulator.received["R"] > requests
         emulator.clear_faults()
-        assert _newest_within(sensor) is not None
+        assert newest_within(sensor, 2.0) is not None
         if mode == "stream":  # records pile up between two calls: only the newest is taken
             skipped, received = sensor.skipped_records, sensor.records_received
             end = time.monotonic() + 2.0

@@ -27,3 +27,17 @@ REPLY_WAIT_MS = REPLY_WAIT_S * 1e3
 #: the wait of a transaction that is expected to get no reply, s
 SILENCE_WAIT_S = 0.02
 SILENCE_WAIT_MS = SILENCE_WAIT_S * 1e3
+
+
+def newest_within(sensor, wait_s: float = REPLY_WAIT_S):
+    """Call ``sensor.read_newest()`` (as the loop does, once per tick) until it gives a sample;
+    AssertionError if none has come within ``wait_s``."""
+    import time
+
+    end = time.monotonic() + wait_s
+    while time.monotonic() < end:
+        sample = sensor.read_newest()
+        if sample is not None:
+            return sample
+        time.sleep(0.0005)
+    raise AssertionError(f"no record within {wait_s} s")
