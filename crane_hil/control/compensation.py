@@ -35,6 +35,7 @@ import math
 import numpy as np
 
 from crane_hil.control.params import COMPENSATION_MODES
+from crane_hil.control.smallops import constant
 
 MODES = COMPENSATION_MODES
 
@@ -55,7 +56,7 @@ class TangentialHold:
         self.contact_n = float(contact_n)
         self.dt = float(dt)
         self.filter_hz = float(filter_hz)
-        self._alpha = 1.0 - math.exp(-2.0 * math.pi * filter_hz * dt)
+        self._alpha = constant(1.0 - math.exp(-2.0 * math.pi * filter_hz * dt))
         self.reset()
 
     def reset(self) -> None:

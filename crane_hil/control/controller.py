@@ -45,9 +45,7 @@ import numpy as np
 
 from crane_hil.control.opspace import OperationalSpace
 from crane_hil.control.params import EXTERNAL_MOMENTUM_FORMS
-
-#: ndarray.all without its Python-level wrapper
-_all = np.logical_and.reduce
+from crane_hil.control.smallops import all_true, constant
 
 
 class ControllerStep(NamedTuple):
@@ -88,6 +86,7 @@ class MomentumController:
         self.kp = np.array(kp, dtype=float).reshape(6)
         self.kd = np.array(kd, dtype=float).reshape(6)
         self.dt = float(dt)
+        self._dt = constant(dt)  # the period as the ufuncs' scalar operand
         self.derivative_filter_hz = float(derivative_filter_hz)
         self._alpha = (1.0 - np.exp(-2.0 * np.pi * derivative_filter_hz * dt)
                        if derivative_filter_hz > 0 else 1.0)
@@ -141,7 +140,7 @@ class MomentumController:
         keeps its size instead of delivering the whole interval's increment in one period.
         """
         if dt is None or dt == self.dt:
-            dt, alpha = self.dt, self._alpha
+            dt, alpha = self._dt, self._alpha
         else:
             alpha = (1.0 - np.exp(-2.0 * np.pi * self.derivative_filter_hz * dt)
                      if self.derivative_filter_hz > 0 else 1.0)
@@ -169,7 +168,7 @@ class MomentumController:
                 if self.compensation_torque_limits is not None and self._p_prev is not None:
                     dp = self._derivative(p_ref, dt, alpha)
                     tau = dp - coriolis_torque + gravity
-                    within = bool(_all(np.abs(tau) <= self.compensation_torque_limits))
+                    within = all_true(np.abs(tau) <= self.compensation_torque_limits)
                     if not within:
                         share = self._compensation_share(p_base + self._p_ext, dp_comp,
                                                          coriolis_torque, gravity, dt, alpha)

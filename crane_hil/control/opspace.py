@@ -75,7 +75,12 @@ def regularised_operational_mass(inverse: np.ndarray, mu: float) -> tuple[np.nda
 
 
 def operational_space(jacobian: np.ndarray, mass: np.ndarray, mu: float) -> OperationalSpace:
-    """[20] and [21] in one call: see :class:`OperationalSpace`."""
-    inverse, mass_inv_jt = inverse_operational_mass(jacobian, mass)
-    operational, det, regularised = regularised_operational_mass(inverse, mu)
+    """[20] and [21] in one call: see :class:`OperationalSpace`. The same arithmetic as
+    :func:`inverse_operational_mass` then :func:`regularised_operational_mass`, written out (this
+    runs every tick, and the five calls between them cost more than a copy of six lines)."""
+    mass_inv_jt = _solve(mass, jacobian.T)
+    inverse = jacobian @ mass_inv_jt
+    det = _det(inverse)
+    regularised = det < mu
+    operational = _inv(inverse + (mu - det) * _IDENTITY6 if regularised else inverse)
     return OperationalSpace(inverse, operational, det, regularised, mass_inv_jt)

@@ -52,15 +52,12 @@ from crane_hil.control.params import (
     NullspaceParams,
     ReshapingParams,
 )
-from crane_hil.control.pose import pose_error, rotate_by_vector
+from crane_hil.control.pose import pose_error, rotation_of_vector
 from crane_hil.control.reshaping import MotionReshaper, predicted_impulse
+from crane_hil.control.smallops import all_true, any_true, constant
 from crane_hil.control.strategies import ContactReaction, resolve_strategy
 from crane_hil.control.trajectory import TaskCommand
 from crane_hil.model.terms import RobotTerms
-
-#: ndarray.any/all without their Python-level wrappers
-_any = np.logical_or.reduce
-_all = np.logical_and.reduce
 
 
 class ControlOutput(NamedTuple):
@@ -122,6 +119,7 @@ class SafetyController:
             raise ValueError(f"strategy {self.strategy.name!r} needs its baseline parameters")
         self.pattern = config.pattern
         self.dt = float(dt)
+        self._dt = constant(dt)  # the period as the ufuncs' scalar operand
         self.mu = float(config.mu)
         self._feed_observer = config.pattern in ("II", "III")
         self._reshape = config.pattern == "III"
@@ -140,6 +138,8 @@ class SafetyController:
                                        reshaping.max_speed, reshaping.max_angular_speed,
                                        reshaping.law)
         self.predict_s = float(reshaping.predict_s) if reshaping.law == "budget" else 0.0
+        self._predict = constant(self.predict_s)
+        self._budget = reshaping.law == "budget"
         self._use_sensor_impulse = reshaping.law == "budget" and reshaping.impulse_source == "auto"
         # the force cap (not in the article) acts through the reshaping, so only in pattern III
         self.force_cap = (float(safety.force_cap) if safety is not None and self.strategy.force_cap
@@ -173,6 +173,7 @@ class SafetyController:
             and np.all(headroom_limits <= self.torque_limits))
         self._undelivered = np.zeros(6)
         self._undelivered_rate: np.ndarray | None = None  # N*s/s of clamped torque, this tick
+        self._forget_turn()
 
     def reset(self, terms: RobotTerms, dq: np.ndarray, q: np.ndarray | None = None) -> None:
         """Start a run at the state of ``terms`` with joint velocities dq (rad/s, (7,); at rest: 0).
@@ -197,6 +198,27 @@ class SafetyController:
         self._l_sensor = np.zeros(3)
         self._undelivered = np.zeros(6)
         self._undelivered_rate: np.ndarray | None = None  # N*s/s of clamped torque, this tick
+        self._forget_turn()
+
+    def _forget_turn(self) -> None:
+        """Empty the cache of the reshaped rotation (:meth:`_turned_rotation`)."""
+        self._turn_offset = self._turn_rotation = self._turn = self._turned = None
+
+    def _turned_rotation(self, offset: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """R_rsp = exp(−[φ]×)·R_cmd for the offset's rotational part φ (read-only, (3, 3)).
+
+        The reshaper replaces its offset when it moves and never writes it, and a trajectory
+        hands out one rotation array while it holds, so most ticks of a reshaped run find both
+        arrays as they were and reuse the last result (the same numbers: nothing else enters).
+        """
+        if offset is not self._turn_offset:
+            self._turn = rotation_of_vector(-offset[3:])
+            self._turn_offset, self._turn_rotation = offset, None
+        if rotation is not self._turn_rotation:
+            turned = self._turn @ rotation
+            turned.setflags(write=False)
+            self._turn_rotation, self._turned = rotation, turned
+        return self._turned
 
     def step(self, terms: RobotTerms, dq: np.ndarray, command: TaskCommand,
              q: np.ndarray | None = None, f_measured: np.ndarray | None = None,
@@ -208,8 +230,10 @@ class SafetyController:
         when no sensor is read. dt: s since the previous tick (default the period; see the
         module docstring for skipped ticks).
         """
-        if dt is None:
-            dt = self.dt
+        if dt is None or dt == self.dt:  # the blocks take None as "my period" (their constants)
+            dt, block_dt, dt_operand = self.dt, None, self._dt
+        else:
+            block_dt = dt_operand = dt
         jacobian = terms.jacobian
         ops = operational_space(jacobian, terms.mass, self.mu)
         dx = jacobian @ dq
@@ -219,7 +243,7 @@ class SafetyController:
                                       + l_ref_step * (dt / self._dt_prev - 1.0))
             self._corrected = True
         if self._undelivered_rate is not None:  # the clamped torque, held over the interval
-            self._undelivered += self._undelivered_rate * dt
+            self._undelivered += self._undelivered_rate * dt_operand
             self._undelivered_rate = None
             self._corrected = True
         if self._corrected:
@@ -227,8 +251,7 @@ class SafetyController:
                        - ops.mass @ dx)
         else:  # both corrections still zero: the same numbers, two operations fewer
             l_tilde = self._l_ref_prev - ops.mass @ dx
-        observed = self.observer.step(l_tilde, dt)
-        l_hat, f_hat = observed
+        l_hat, f_hat = self.observer.step(l_tilde, block_dt)
 
         x_rsp, rotation_rsp = command.position, command.rotation
         velocity_rsp, accel_rsp = command.velocity, command.acceleration
@@ -239,28 +262,28 @@ class SafetyController:
         if self._reshape:
             capped = self._over_cap(f_hat, f_measured)
             judged = f_gate = None
-            if self.reshaper.law == "budget":
-                sensed = f_measured is not None and self._use_sensor_impulse
-                if sensed:
-                    self._l_sensor += dt * f_measured
-                    judged = predicted_impulse(l_hat, f_hat, self.predict_s, self._l_sensor,
+            if self._budget:
+                if f_measured is not None and self._use_sensor_impulse:
+                    self._l_sensor += dt_operand * f_measured
+                    judged = predicted_impulse(l_hat, f_hat, self._predict, self._l_sensor,
                                                f_measured)
                     f_gate = f_hat.copy()
                     f_gate[:3] = f_measured
                 else:
-                    judged = predicted_impulse(l_hat, f_hat, self.predict_s)
+                    judged = predicted_impulse(l_hat, f_hat, self._predict)
             rs = self.reshaper.step(l_hat, f_hat, ops.inverse,
                                     None if capped is self._closed else capped,
-                                    command.velocity, judged, f_gate, dt)
+                                    command.velocity, judged, f_gate, block_dt)
             offset, gate, f_filtered = rs.offset, rs.gate, rs.f_filtered
             active = rs.any_active
             l_adj, compensation = rs.l_adj, rs.compensation
             if active or rs.moved:
                 x_rsp = command.position - offset[:3]
                 if rs.turned:
-                    rotation_rsp = rotate_by_vector(-offset[3:], command.rotation)
-                velocity_rsp = command.velocity - rs.velocity
-                accel_rsp = command.acceleration + rs.acceleration
+                    rotation_rsp = self._turned_rotation(offset, command.rotation)
+                if active:  # otherwise the reshaping's velocity and acceleration are zero
+                    velocity_rsp = command.velocity - rs.velocity
+                    accel_rsp = command.acceleration + rs.acceleration
         elif self.reaction is not None:
             target = self.reaction.step(terms, dq, command, f_measured, dt)
             if self.reaction.detected:
@@ -274,12 +297,12 @@ class SafetyController:
         if self._feed_observer:
             compensation = self.tangential_hold.step(
                 compensation, f_hat[:3] if f_measured is None else f_measured,
-                command.velocity[:3], dt)
+                command.velocity[:3], block_dt)
         e = pose_error(x_rsp, rotation_rsp, terms.position, terms.rotation)
         e_dot = velocity_rsp - dx
         ctrl = self.controller.step(e, e_dot, accel_rsp, ops, jacobian, terms.coriolis,
                                     terms.gravity, dq,
-                                    compensation if self._feed_observer else None, q, dt)
+                                    compensation if self._feed_observer else None, q, block_dt)
         tau, l_ref = ctrl.tau, ctrl.l_ref
         self._l_ref_before = self._l_ref_prev
         self._l_ref_prev = l_ref
@@ -287,7 +310,7 @@ class SafetyController:
         if self.reaction is not None:
             self.reaction.held(tau)
         if self.torque_limits is not None and not (
-                ctrl.within_headroom and self._headroom_within_limits) and not _all(
+                ctrl.within_headroom and self._headroom_within_limits) and not all_true(
                 np.abs(tau) <= self.torque_limits):
             # the task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
             excess = tau - np.minimum(np.maximum(tau, self._torque_lows), self.torque_limits)
@@ -310,8 +333,10 @@ class SafetyController:
             force = f_measured
         else:
             force = f_hat[:3]
+        if max(map(abs, force.tolist())) <= self.force_cap:  # the common tick, in Python floats
+            return self._closed
         above = np.abs(force) > self.force_cap
-        if not _any(above):  # the common tick
+        if not any_true(above):  # a NaN force: never over the cap
             return self._closed
         over = np.zeros(6, dtype=bool)
         over[:3] = above

@@ -24,12 +24,14 @@ def rotation_error(rotation_ref: np.ndarray, rotation: np.ndarray) -> np.ndarray
 def pose_error(position_ref: np.ndarray, rotation_ref: np.ndarray, position: np.ndarray,
                rotation: np.ndarray) -> np.ndarray:
     """e = x_ref − x [19]: position difference (m) and :func:`rotation_error` (rad), (6,)."""
-    error = np.empty(6)
-    error[:3] = position_ref - position
-    error[3:] = rotation_error(rotation_ref, rotation)
-    return error
+    return np.concatenate((position_ref - position, rotation_error(rotation_ref, rotation)))
+
+
+def rotation_of_vector(rotation_vector: np.ndarray) -> np.ndarray:
+    """exp([φ]×): the rotation about the base-frame rotation vector φ (rad, (3,)), (3, 3)."""
+    return pin.exp3(rotation_vector)
 
 
 def rotate_by_vector(rotation_vector: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """exp([φ]×) R: R rotated about the base-frame rotation vector φ (rad, (3,)), (3, 3)."""
-    return pin.exp3(rotation_vector) @ rotation
+    return rotation_of_vector(rotation_vector) @ rotation

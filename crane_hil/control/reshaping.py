@@ -82,6 +82,7 @@ from typing import NamedTuple
 import numpy as np
 
 from crane_hil.control.params import RESHAPING_LAWS, RESHAPING_STOPS
+from crane_hil.control.smallops import any_true, constant
 
 STOPS = RESHAPING_STOPS
 #: "article": [16]-[17] as printed (with the stop condition and speed cap above); "budget": the
@@ -89,10 +90,6 @@ STOPS = RESHAPING_STOPS
 LAWS = RESHAPING_LAWS
 #: budget law: a sensor's push below this is no push (a few counts of a WEF-6A200's noise), N
 SENSOR_RELEASE_N = 0.05
-
-#: logical "all"/"any" of a small array: the ufunc reductions that ndarray.all/any reach through a
-#: Python-level wrapper, called directly (a third of the cost)
-_any = np.logical_or.reduce
 
 
 def _norm(vector: np.ndarray) -> float:
@@ -156,25 +153,29 @@ class MotionReshaper:
                              "must be finite")
         self.law = law
         # the gate closes at a push of 0 N (article law), or as the module docstring says
-        self._gate_close = 0.5 * float(hysteresis_n) if law == "budget" else 0.0
-        self._sensor_close = np.array([SENSOR_RELEASE_N] * 3 + [self._gate_close] * 3)
+        self._gate_close = constant(0.5 * float(hysteresis_n) if law == "budget" else 0.0)
+        self._sensor_close = np.array([SENSOR_RELEASE_N] * 3 + [float(self._gate_close)] * 3)
         self.l_index = np.broadcast_to(np.asarray(l_index, dtype=float), (6,)).copy()
         self.dt = float(dt)
         self.stop = stop
         self.force_filter_hz = float(force_filter_hz)
-        self._alpha = 1.0 - np.exp(-2.0 * np.pi * force_filter_hz * dt)
+        self._alpha = constant(1.0 - np.exp(-2.0 * np.pi * force_filter_hz * dt))
         self.hysteresis_n = float(hysteresis_n)
+        self._hysteresis = constant(hysteresis_n)
         self.max_speed = float(max_speed)
         self.max_angular_speed = float(max_angular_speed)
         self._no_cap = np.zeros(6, dtype=bool)
         self._zeros = np.zeros(6)  # a tick's l_adj, velocity, acceleration when there is none
         self._zeros.setflags(write=False)
+        self._dt = constant(dt)  # the period as the ufuncs' scalar operand
         self.reset()
 
     def reset(self) -> None:
         """Offset 0, filter 0, gates closed (open, for ``stop="literal"``)."""
-        self._offset = np.zeros(6)
-        self._f_filtered = np.zeros(6)
+        # the offset and the filtered force are replaced each time they change, never written:
+        # a tick hands them out as they are (read-only), without a copy
+        self._offset = self._zeros
+        self._f_filtered = self._zeros
         self._gate = np.full(6, self.stop == "literal")
         self._gate.setflags(write=False)  # replaced each tick, never written: handed out as is
         self._capped = np.zeros(6, dtype=bool)
@@ -203,20 +204,22 @@ class MotionReshaper:
         dt: s since the previous tick (default the period): the filter and the offset integrate
         over it."""
         if dt is None or dt == self.dt:
-            dt, alpha = self.dt, self._alpha
+            dt, alpha = self._dt, self._alpha
         else:
             alpha = 1.0 - np.exp(-2.0 * np.pi * self.force_filter_hz * dt)
         if force_over_cap is None:  # the common tick: no axis over the cap
             over, any_over = self._no_cap, False
         else:
             over = force_over_cap
-            any_over = bool(_any(over))
+            any_over = any_true(over)
         capped = self._capped
         if any_over:
             capped |= over
         any_capped = self._any_capped or any_over
         filtered = self._f_filtered
-        filtered += alpha * ((f_hat if f_gate is None else f_gate) - filtered)
+        filtered = filtered + alpha * ((f_hat if f_gate is None else f_gate) - filtered)
+        filtered.setflags(write=False)
+        self._f_filtered = filtered
         l_index = np.where(capped, 0.0, self.l_index) if any_capped else self.l_index
         judged = l_hat if l_trigger is None else l_trigger
         direction = np.sign(judged)
@@ -225,22 +228,22 @@ class MotionReshaper:
             pushing = direction * filtered
             close = self._gate_close if f_gate is None else self._sensor_close
             if any_capped:
-                self._gate = ((self._gate | (pushing >= self.hysteresis_n) | over)
+                self._gate = ((self._gate | (pushing >= self._hysteresis) | over)
                               & ((pushing > close) | over))
                 capped &= self._gate
-                self._any_capped = bool(_any(capped))
+                self._any_capped = any_true(capped)
             else:  # the common tick: the same rule without the force cap's terms
-                self._gate = (self._gate | (pushing >= self.hysteresis_n)) & (pushing > close)
+                self._gate = (self._gate | (pushing >= self._hysteresis)) & (pushing > close)
         elif any_over:
             self._any_capped = True
         if self.law == "budget":
             return self._budget_step(l_hat, direction, beyond, inverse_mass, command_velocity, dt)
         excess = direction * np.maximum(beyond, 0.0)  # excess_momentum(judged, l_index)
-        active = self._gate & (excess != 0.0)
-        if not _any(active):  # the common tick: nothing to reshape, the offset holds
+        active = self._gate & (excess != self._zeros)
+        if not any_true(active):  # the common tick: nothing to reshape, the offset holds
             zeros = self._zeros
-            return ReshapingStep(zeros, self._held_offset(), zeros, zeros, self._gate, active,
-                                 filtered.copy(), l_hat, False, self._moved, self._turned)
+            return ReshapingStep(zeros, self._offset, zeros, zeros, self._gate, active,
+                                 filtered, l_hat, False, self._moved, self._turned)
         l_adj = np.where(active, excess, 0.0)
         velocity = inverse_mass @ l_adj
         acceleration = -(inverse_mass @ np.where(active, f_hat, 0.0))
@@ -252,20 +255,19 @@ class MotionReshaper:
                 velocity[part] *= limit / speed
                 acceleration[part] = 0.0  # at the cap the retreat moves at constant speed
         self._integrate(dt, velocity)
-        return ReshapingStep(l_adj, self._offset.copy(), velocity, acceleration, self._gate,
-                             active, filtered.copy(), l_hat, True, self._moved, self._turned)
+        return ReshapingStep(l_adj, self._offset, velocity, acceleration, self._gate,
+                             active, filtered, l_hat, True, self._moved, self._turned)
 
     def _integrate(self, dt: float, velocity: np.ndarray) -> None:
-        """offset += dt·velocity, and the flags that say whether it has left zero."""
-        self._offset += dt * velocity
+        """offset += dt·velocity (a new read-only array), and the flags that say whether it has
+        left zero."""
+        offset = self._offset + dt * velocity
+        offset.setflags(write=False)
+        self._offset = offset
         if not self._turned:
-            self._turned = bool(_any(self._offset[3:]))
+            self._turned = any_true(offset[3:])
         if not self._moved:
-            self._moved = self._turned or bool(_any(self._offset[:3]))
-
-    def _held_offset(self) -> np.ndarray:
-        """The offset of a tick that does not move it (a copy; the shared zeros until it moved)."""
-        return self._offset.copy() if self._moved else self._zeros
+            self._moved = self._turned or any_true(offset[:3])
 
     def _budget_step(self, l_hat: np.ndarray, direction: np.ndarray, beyond: np.ndarray,
                      inverse_mass: np.ndarray,
@@ -273,21 +275,25 @@ class MotionReshaper:
         """The budget law (module docstring): latch on the judged impulse (its sign
         ``direction`` and its margin over the limit ``beyond``), freeze the compensation, retreat
         at the capped speed while the gate is open."""
-        active = (self._latched | (beyond > 0.0)) & self._gate
+        zeros = self._zeros
+        active = (self._latched | (beyond > zeros)) & self._gate
         self._latched = active
-        any_active = bool(_any(active))
+        any_active = any_true(active)
         if not (self._froze or any_active):  # the common tick: no limit has acted yet
-            zeros = self._zeros
-            return ReshapingStep(zeros, self._held_offset(), zeros, zeros, self._gate, active,
-                                 self._f_filtered.copy(), l_hat, False, self._moved, self._turned)
+            return ReshapingStep(zeros, self._offset, zeros, zeros, self._gate, active,
+                                 self._f_filtered, l_hat, False, self._moved, self._turned)
         self._froze = True
         size = np.abs(l_hat)
-        # the cap falls to |L̂| on the latched axes, in place (the array is this reshaper's own)
-        np.minimum(self._compensation_cap, size, out=self._compensation_cap, where=active)
-        compensation = np.sign(l_hat) * np.minimum(size, self._compensation_cap)
-        velocity = np.zeros(6)
-        l_adj = np.zeros(6)
         if any_active:
+            # the cap falls to |L̂| on the latched axes, in place (the array is this reshaper's own)
+            np.minimum(self._compensation_cap, size, out=self._compensation_cap, where=active)
+        # sign(L̂)·min(|L̂|, cap): copysign gives the same numbers in one call (min(|L̂|, cap) is 0
+        # where L̂ is, and NaN where L̂ is)
+        compensation = np.copysign(np.minimum(size, self._compensation_cap), l_hat)
+        velocity = l_adj = zeros
+        if any_active:
+            velocity = np.zeros(6)
+            l_adj = np.zeros(6)
             np.multiply(direction, np.maximum(beyond, 0.0), out=l_adj, where=active)  # [16]
             away = inverse_mass @ np.where(active, direction, 0.0)
             for part, limit in ((slice(0, 3), self.max_speed),
@@ -298,8 +304,8 @@ class MotionReshaper:
                 if size > 0.0:
                     velocity[part] = away[part] * (limit / size)
             self._integrate(dt, velocity)
-        return ReshapingStep(l_adj, self._held_offset(), velocity, self._zeros, self._gate,
-                             active, self._f_filtered.copy(), compensation, any_active,
+        return ReshapingStep(l_adj, self._offset, velocity, zeros, self._gate,
+                             active, self._f_filtered, compensation, any_active,
                              self._moved, self._turned)
 
 
@@ -315,7 +321,11 @@ def predicted_impulse(l_hat: np.ndarray, f_hat: np.ndarray, horizon_s: float,
     """
     judged = l_hat + horizon_s * f_hat
     if l_sensor is not None and f_sensor is not None:
-        sensed = l_sensor + horizon_s * f_sensor
-        estimated = judged[:3]  # a view: the sensor's prediction is copied in where it is larger
-        np.copyto(estimated, sensed, where=np.abs(sensed) > np.abs(estimated))
+        # three axes in Python floats (the same IEEE arithmetic, a third of five numpy calls)
+        horizon = float(horizon_s)
+        for axis, (impulse, force, estimated) in enumerate(
+                zip(l_sensor.tolist(), f_sensor.tolist(), judged.tolist()[:3], strict=True)):
+            sensed = impulse + horizon * force
+            if abs(sensed) > abs(estimated):
+                judged[axis] = sensed
     return judged

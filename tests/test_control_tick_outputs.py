@@ -1,0 +1,78 @@
+"""What one tick hands out: arrays that later ticks never change, and a reshaped rotation that is
+exp(−[φ]×)·R_cmd on every tick, also where the pipeline reuses the previous tick's result."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from crane_hil.config.schema import ControlConfig, NullspaceConfig, ReshapingConfig
+from crane_hil.control.pipeline import SafetyController
+from crane_hil.control.pose import rotate_by_vector
+from crane_hil.control.smallops import all_true, any_true, constant
+from crane_hil.control.trajectory import TaskCommand
+from crane_hil.model.terms import RobotTerms
+
+DT = 0.002
+POSITION = np.array([0.3, 0.0, 0.15])
+# an arm held still (dq = 0 every tick): the torque toward a tilted command is all external
+# momentum to the observer, so L̂ passes the (small) rotational L_index and the command turns
+TERMS = RobotTerms(POSITION, np.eye(3), np.hstack([np.eye(6), np.zeros((6, 1))]),
+                   np.diag([0.7] * 3 + [0.01] * 4), np.zeros((7, 7)), np.zeros(7))
+L_INDEX = np.array([10.0, 10.0, 10.0, 0.05, 0.05, 0.05])
+
+
+def _held_run(rotations, f_measured=None):
+    controller = SafetyController(ControlConfig(pattern="III", l_index=L_INDEX), DT,
+                                  ReshapingConfig(), NullspaceConfig())
+    controller.reset(TERMS, np.zeros(7))
+    for rotation in rotations:
+        command = TaskCommand(POSITION, rotation, np.zeros(6), np.zeros(6))
+        yield command, controller.step(TERMS, np.zeros(7), command, f_measured=f_measured)
+
+
+def _rotations(ticks):
+    """One array per stretch of 40 ticks (a trajectory's hold), a new one with the same values
+    at tick 120, and a different value from tick 200 on."""
+    tilted = pin.exp3(np.array([0.0, 0.0, 0.05]))
+    other = pin.exp3(np.array([0.0, 0.02, 0.05]))
+    rotation = tilted
+    for k in range(ticks):
+        if k % 40 == 0:
+            rotation = (other if k >= 200 else tilted).copy()
+        if k == 120:
+            rotation = tilted.copy()
+        yield rotation
+
+
+def test_reshaped_rotation_is_the_offset_applied_to_the_command_on_every_tick():
+    turned = 0
+    for command, out in _held_run(_rotations(400)):
+        if np.any(out.offset[3:]):
+            turned += 1
+            expected = rotate_by_vector(-out.offset[3:], command.rotation)
+            np.testing.assert_array_equal(out.rotation_rsp, expected)
+        else:
+            assert out.rotation_rsp is command.rotation
+    assert turned > 200  # the command did turn, and kept turning after the tilt changed
+
+
+@pytest.mark.parametrize("f_measured", [None, np.array([0.0, 0.0, -2.0])])
+def test_arrays_handed_out_are_never_changed_by_later_ticks(f_measured):
+    kept = []
+    for _, out in _held_run(_rotations(300), f_measured):
+        kept.append((out, [np.array(value, copy=True) for value in out]))
+    for out, values in kept:
+        for name, now, then in zip(out._fields, out, values, strict=True):
+            np.testing.assert_array_equal(now, then, err_msg=name)
+
+
+def test_small_reductions_and_constants_agree_with_numpy():
+    for values in (np.array([False] * 6), np.array([False, True, False]),
+                   np.array([True] * 7), np.zeros(3), np.array([0.0, -0.0, 1e-300]),
+                   np.array([0.0, np.nan]), np.array([1.0, 2.0, 3.0])):
+        assert any_true(values) == bool(values.any())
+        assert all_true(values) == bool(values.all())
+    half = constant(0.5)
+    vector = np.array([1.0, -3.0, 7.0])
+    np.testing.assert_array_equal(vector * half, vector * 0.5)
+    assert half.ndim == 0 and not half.flags.writeable
