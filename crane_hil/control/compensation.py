@@ -82,9 +82,9 @@ class TangentialHold:
                  else 1.0 - math.exp(-2.0 * math.pi * self.filter_hz * dt))
         filtered = self._force
         filtered += alpha * (force - filtered)
-        size = math.sqrt(filtered @ filtered)
+        size = math.sqrt(filtered.dot(filtered))
         if size > self.contact_n and not self.in_contact:
-            speed = 0.0 if approach is None else math.sqrt(approach @ approach)
+            speed = 0.0 if approach is None else math.sqrt(approach.dot(approach))
             # the direction the command approached the contact in (a clamp closes along it; the
             # force's own direction is tilted by the friction the impact already built up), or
             # the force's direction when the command stood still
@@ -94,6 +94,6 @@ class TangentialHold:
         delta = compensation - self._previous
         self._previous = np.array(compensation, dtype=float)
         if self.in_contact:
-            delta[:3] = self._projector @ delta[:3]
+            delta[:3] = self._projector.dot(delta[:3])
         self._fed += delta
         return self._fed.copy()

@@ -148,17 +148,17 @@ class MomentumController:
         dp = tau = None  # the filtered derivative of p_ref and the torque, once computed
         within = False  # tau checked within the compensation limits
         v_ref += dt * (self.kp * e + self.kd * e_dot + accel_rsp)
-        coriolis_torque = coriolis.T @ dq  # Ĉᵀθ̇, once per tick (the share needs it too)
+        coriolis_torque = coriolis.T.dot(dq)  # Ĉᵀθ̇, once per tick (the share needs it too)
         jacobian_t = jacobian.T
-        l_ref = ops.mass @ v_ref
-        p_ref = jacobian_t @ l_ref
+        l_ref = ops.mass.dot(v_ref)
+        p_ref = jacobian_t.dot(l_ref)
         if l_ext_hat is not None:
             if self.external_momentum == "literal":
                 l_ref += l_ext_hat
-                p_ref = jacobian_t @ l_ref
+                p_ref = jacobian_t.dot(l_ref)
             else:
                 delta = l_ext_hat - self._l_ext_prev
-                dp_comp = jacobian_t @ delta
+                dp_comp = jacobian_t.dot(delta)
                 self._l_ext_prev = np.array(l_ext_hat, dtype=float)
                 # first as if the whole increment fits (the common tick); the torque is checked
                 # against the headroom after, and only a tick beyond it computes its share
@@ -227,4 +227,4 @@ class MomentumController:
                 raise ValueError("null-space stiffness needs joint angles q and a reset posture")
             tau0 -= self.nullspace_stiffness * (q - self._posture)
         # Nᵀτ₀ = τ₀ − Jᵀ ΣM̂ (J M̂⁻¹ τ₀); J M̂⁻¹ = (M̂⁻¹Jᵀ)ᵀ because M̂ is symmetric.
-        return tau0 - jacobian.T @ (ops.mass @ (ops.mass_inv_jt.T @ tau0))
+        return tau0 - jacobian.T.dot(ops.mass.dot(ops.mass_inv_jt.T.dot(tau0)))

@@ -60,7 +60,7 @@ def inverse_operational_mass(jacobian: np.ndarray,
                              mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6), and M̂⁻¹Jᵀ, (7, 6); M̂⁻¹ is applied by a solve."""
     mass_inv_jt = _solve(mass, jacobian.T)
-    return jacobian @ mass_inv_jt, mass_inv_jt
+    return jacobian.dot(mass_inv_jt), mass_inv_jt
 
 
 def regularised_operational_mass(inverse: np.ndarray, mu: float) -> tuple[np.ndarray, float, bool]:
@@ -79,7 +79,7 @@ def operational_space(jacobian: np.ndarray, mass: np.ndarray, mu: float) -> Oper
     :func:`inverse_operational_mass` then :func:`regularised_operational_mass`, written out (this
     runs every tick, and the five calls between them cost more than a copy of six lines)."""
     mass_inv_jt = _solve(mass, jacobian.T)
-    inverse = jacobian @ mass_inv_jt
+    inverse = jacobian.dot(mass_inv_jt)
     det = _det(inverse)
     regularised = det < mu
     operational = _inv(inverse + (mu - det) * _IDENTITY6 if regularised else inverse)

@@ -215,7 +215,7 @@ class SafetyController:
             self._turn = rotation_of_vector(-offset[3:])
             self._turn_offset, self._turn_rotation = offset, None
         if rotation is not self._turn_rotation:
-            turned = self._turn @ rotation
+            turned = self._turn.dot(rotation)
             turned.setflags(write=False)
             self._turn_rotation, self._turned = rotation, turned
         return self._turned
@@ -236,7 +236,7 @@ class SafetyController:
             block_dt = dt_operand = dt
         jacobian = terms.jacobian
         ops = operational_space(jacobian, terms.mass, self.mu)
-        dx = jacobian @ dq
+        dx = jacobian.dot(dq)
         if dt != self._dt_prev:
             l_ref_step = self._l_ref_prev - self._l_ref_before  # L_ref[k−1] − L_ref[k−2]
             self._delivered_offset = (self._delivered_offset
@@ -248,9 +248,9 @@ class SafetyController:
             self._corrected = True
         if self._corrected:
             l_tilde = (self._l_ref_prev + self._delivered_offset - self._undelivered
-                       - ops.mass @ dx)
+                       - ops.mass.dot(dx))
         else:  # both corrections still zero: the same numbers, two operations fewer
-            l_tilde = self._l_ref_prev - ops.mass @ dx
+            l_tilde = self._l_ref_prev - ops.mass.dot(dx)
         l_hat, f_hat = self.observer.step(l_tilde, block_dt)
 
         x_rsp, rotation_rsp = command.position, command.rotation
@@ -314,7 +314,7 @@ class SafetyController:
                 np.abs(tau) <= self.torque_limits):
             # the task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
             excess = tau - np.minimum(np.maximum(tau, self._torque_lows), self.torque_limits)
-            self._undelivered_rate = ops.mass @ (ops.mass_inv_jt.T @ excess)
+            self._undelivered_rate = ops.mass.dot(ops.mass_inv_jt.T.dot(excess))
         return ControlOutput(
             tau, terms.position, terms.rotation, command.position, x_rsp, rotation_rsp, e, dx,
             l_ref, l_tilde, l_hat, f_hat, f_filtered, l_adj, offset, active, gate, ctrl.v_ref,

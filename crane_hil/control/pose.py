@@ -18,7 +18,7 @@ import pinocchio as pin
 
 def rotation_error(rotation_ref: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """log(R_ref Rᵀ) as a base-frame rotation vector, rad, (3,). Both inputs (3, 3)."""
-    return pin.log3(rotation_ref @ rotation.T)
+    return pin.log3(rotation_ref.dot(rotation.T))
 
 
 def pose_error(position_ref: np.ndarray, rotation_ref: np.ndarray, position: np.ndarray,
@@ -34,4 +34,4 @@ def rotation_of_vector(rotation_vector: np.ndarray) -> np.ndarray:
 
 def rotate_by_vector(rotation_vector: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """exp([φ]×) R: R rotated about the base-frame rotation vector φ (rad, (3,)), (3, 3)."""
-    return rotation_of_vector(rotation_vector) @ rotation
+    return rotation_of_vector(rotation_vector).dot(rotation)

@@ -94,7 +94,7 @@ SENSOR_RELEASE_N = 0.05
 
 def _norm(vector: np.ndarray) -> float:
     """Euclidean norm of a small vector: np.linalg.norm's sqrt(x·x), without its overhead."""
-    return math.sqrt(vector @ vector)
+    return math.sqrt(vector.dot(vector))
 
 
 def excess_momentum(l_hat: np.ndarray, l_index: np.ndarray) -> np.ndarray:
@@ -245,8 +245,8 @@ class MotionReshaper:
             return ReshapingStep(zeros, self._offset, zeros, zeros, self._gate, active,
                                  filtered, l_hat, False, self._moved, self._turned)
         l_adj = np.where(active, excess, 0.0)
-        velocity = inverse_mass @ l_adj
-        acceleration = -(inverse_mass @ np.where(active, f_hat, 0.0))
+        velocity = inverse_mass.dot(l_adj)
+        acceleration = -inverse_mass.dot(np.where(active, f_hat, 0.0))
         for part, limit in ((slice(0, 3), self.max_speed), (slice(3, 6), self.max_angular_speed)):
             if command_velocity is not None:
                 limit = limit + _norm(command_velocity[part])
@@ -295,7 +295,7 @@ class MotionReshaper:
             velocity = np.zeros(6)
             l_adj = np.zeros(6)
             np.multiply(direction, np.maximum(beyond, 0.0), out=l_adj, where=active)  # [16]
-            away = inverse_mass @ np.where(active, direction, 0.0)
+            away = inverse_mass.dot(np.where(active, direction, 0.0))
             for part, limit in ((slice(0, 3), self.max_speed),
                                 (slice(3, 6), self.max_angular_speed)):
                 if command_velocity is not None:

@@ -59,8 +59,8 @@ class MomentumResidual:
         if self._pending is not None:
             self._integral += self._pending * (self.dt if dt is None else dt)
             self._pending = None
-        self.r = self.gain * (mass @ dq - self._p0 - self._integral)
-        self._beta = coriolis.T @ dq - gravity
+        self.r = self.gain * (mass.dot(dq) - self._p0 - self._integral)
+        self._beta = coriolis.T.dot(dq) - gravity
         return self.r.copy()
 
     def held(self, tau: np.ndarray) -> None:

@@ -1,7 +1,11 @@
-"""Cheaper spellings of three numpy operations on the controller's 3- to 7-vectors: same numbers.
+"""Cheaper spellings of numpy operations on the controller's 3- to 7-vectors: the same numbers.
 
-On arrays this small a numpy call costs its dispatch, not its arithmetic, and two kinds of call cost
-more than they need to (measured on the 2-core VM, numpy 2):
+On arrays this small a numpy call costs its dispatch, not its arithmetic, and three kinds of call
+cost more than they need to (measured on the 2-core VM, numpy 2):
+
+- a matrix product with ``@`` (the matmul gufunc, 0.6-0.9 us): ``a.dot(b)`` reaches the same BLAS
+  call (gemv, gemm, dot) with the same operands in 0.33-0.5 us, so the tick's products are written
+  ``a.dot(b)``;
 
 - a reduction to one bool (``ndarray.any``/``all``, ``np.logical_or.reduce``): 0.7-0.9 us. The same
   answer from the 1-D array's ``tolist()`` and Python's ``any``/``all`` takes 0.1 us;

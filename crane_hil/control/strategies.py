@@ -136,7 +136,7 @@ class ContactReaction:
         if f_measured is None:
             return False
         f = np.asarray(f_measured, dtype=float)  # |F| as np.linalg.norm's sqrt(F.F), unwrapped
-        return math.sqrt(f @ f) > self.force_threshold
+        return math.sqrt(f.dot(f)) > self.force_threshold
 
     @staticmethod
     def _away_from_contact(terms: RobotTerms, r: np.ndarray, command: TaskCommand) -> np.ndarray:
