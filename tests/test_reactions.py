@@ -52,3 +52,31 @@ def test_fault_log_keeps_the_last_ticks_and_converts_them_on_demand():
     assert rows[0]["goal_current"] == [0.2] * 7 and rows[-1]["error"] == "boom"
     assert "error" not in rows[0] and "q" not in rows[0]
     json.dumps(rows)
+
+
+def test_fault_log_copies_a_whole_tick_and_keeps_nothing_of_it():
+    from types import SimpleNamespace
+
+    from crane_hil.transport.base import ArmState, WrenchSample
+
+    state = ArmState(t=0.0, q=np.arange(7.0), dq=-np.arange(7.0), current=np.full(7, 0.5))
+    output = SimpleNamespace(tau=np.linspace(0, 1, 7), x=np.array([0.3, 0.0, 0.2]))
+    amps = np.full(7, 0.25)
+    sample = WrenchSample(t=0.0, force=np.array([0.0, 0.0, -2.0]), torque=np.zeros(3))
+    log = FaultLog(2)
+    log.add(0.002, 1, state, output, amps, sample)
+    amps[:] = 9.0  # the log holds a copy
+    log.add(0.004, 2, None, None, None, None, RuntimeError("no status packet"))
+    first, second = log.as_json()
+    assert first == {
+        "t": 0.002,
+        "tick": 1,
+        "q": state.q.tolist(),
+        "dq": state.dq.tolist(),
+        "current": [0.5] * 7,
+        "tau": output.tau.tolist(),
+        "x": [0.3, 0.0, 0.2],
+        "goal_current": [0.25] * 7,
+        "F": [0.0, 0.0, -2.0],
+    }
+    assert second == {"t": 0.004, "tick": 2, "error": "no status packet"}

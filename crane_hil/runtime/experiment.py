@@ -43,7 +43,7 @@ from crane_hil.runtime.stopping import (
     move_held,
     read_state,
 )
-from crane_hil.runtime.supervisor import TRANSIENT_BUS_ERRORS, Supervisor, TickSnapshot
+from crane_hil.runtime.supervisor import TRANSIENT_BUS_ERRORS, Supervisor
 from crane_hil.transport.base import ArmState, WrenchSample
 
 #: a tick without a new force record hands the controller the newest one while it is at most
@@ -104,7 +104,6 @@ class ClampExperiment:
         self.trajectory: ClampTrajectory | None = None
         self._t0 = 0.0
         self._reshaping_reported = False
-        self._last_timing: TickTiming | None = None
         self._last_tick = -1
         self._last_control_tick = -1  # the tick the control blocks last ran
         self._last_sample_tick = -1  # the tick that read the last force sample
@@ -339,18 +338,6 @@ class ClampExperiment:
             self._last_output = out
         except CraneHilError as exc:
             error = exc
-        snapshot = TickSnapshot(
-            t=t,
-            tick=tick,
-            state=state,
-            output=out,
-            current=amps,
-            saturated=saturated,
-            sensor=sample,
-            timing=self._last_timing,
-            error=error,
-            sensor_error=sensor_error,
-        )
         if state is not None and out is not None:
             self._record_tick(t, tick, state, out.tau, amps, saturated, out, sample)
         else:
@@ -358,11 +345,10 @@ class ClampExperiment:
         # raises SafetyFault when a condition trips; a failure below its streak bound (a single
         # late sensor record) is tolerated: the controller does not need the sensor, and a failed
         # bus read never reached the write, so no stale command went out
-        self.supervisor.observe(snapshot)
+        self.supervisor.observe_tick(t, tick, state, out, amps, saturated, sample, error, sensor_error)
         return True
 
     def _on_timing(self, timing: TickTiming) -> None:
-        self._last_timing = timing
         rec = self.s.recorder
         if rec is not None:
             rows.put_timing(rec.rows, timing)

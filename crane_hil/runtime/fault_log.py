@@ -1,52 +1,116 @@
 """The last ticks before a fault, as libfranka attaches its log to a control exception.
 
-The supervisor appends every tick's snapshot by reference (its arrays are read-only or fresh each
-tick); the conversion to JSON-ready values happens only when a fault is written into the recording.
+Each tick's values are copied into a preallocated ring (one float64 row per tick, no reference
+kept to the tick's objects): holding the whole of the last ``length`` ticks' states, outputs and
+samples alive (500 ticks, about 1 MB) would make every tick allocate from memory that has left the
+cache. The conversion to JSON-ready values happens only when a fault is written into the recording.
 """
 
 from __future__ import annotations
 
-from collections import deque
-from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 if TYPE_CHECKING:
+    from crane_hil.control.pipeline import ControlOutput
     from crane_hil.runtime.supervisor import TickSnapshot
+    from crane_hil.transport.base import ArmState, WrenchSample
+
+#: a row's columns: q, dq, current (the state), tau, x (the output), goal_current, F (the sample)
+_Q, _DQ, _CURRENT, _TAU, _X, _GOAL, _F = (
+    slice(0, 7),
+    slice(7, 14),
+    slice(14, 21),
+    slice(21, 28),
+    slice(28, 31),
+    slice(31, 38),
+    slice(38, 41),
+)
+_WIDTH = 41
+#: which parts a row holds (bit flags)
+_STATE, _OUTPUT, _GOAL_CURRENT, _SENSOR = 1, 2, 4, 8
+_ALL = _STATE | _OUTPUT | _GOAL_CURRENT | _SENSOR
 
 
 class FaultLog:
-    """A ring buffer of the last ``length`` tick snapshots."""
+    """A ring of the last ``length`` ticks: t, tick, and where the tick had them the joint state
+    (q, dq, current), the output's tau and x, the goal current, the sensor's force, the error."""
 
     def __init__(self, length: int) -> None:
-        self._ticks: deque[TickSnapshot] = deque(maxlen=length)
+        self._length = int(length)
+        self._values = np.full((self._length, _WIDTH), np.nan)
+        self._t = [0.0] * self._length
+        self._tick = [0] * self._length
+        self._parts = [0] * self._length
+        self._errors: list[Exception | None] = [None] * self._length
+        self._next = 0  # the row the next tick goes into
+        self._count = 0
+
+    def add(
+        self,
+        t: float,
+        tick: int,
+        state: ArmState | None,
+        output: ControlOutput | None,
+        current: np.ndarray | None,
+        sensor: WrenchSample | None,
+        error: Exception | None = None,
+    ) -> None:
+        """Copy one tick's values (any of them None where the tick failed before it)."""
+        i = self._next
+        row = self._values[i]
+        if state is not None and output is not None and current is not None and sensor is not None:
+            np.concatenate(
+                (state.q, state.dq, state.current, output.tau, output.x, current, sensor.force), out=row
+            )
+            parts = _ALL
+        else:
+            parts = 0
+            if state is not None:
+                row[_Q], row[_DQ], row[_CURRENT] = state.q, state.dq, state.current
+                parts |= _STATE
+            if output is not None:
+                row[_TAU], row[_X] = output.tau, output.x
+                parts |= _OUTPUT
+            if current is not None:
+                row[_GOAL] = current
+                parts |= _GOAL_CURRENT
+            if sensor is not None:
+                row[_F] = sensor.force
+                parts |= _SENSOR
+        self._t[i] = t
+        self._tick[i] = tick
+        self._parts[i] = parts
+        self._errors[i] = error
+        self._next = i + 1 if i + 1 < self._length else 0
+        if self._count < self._length:
+            self._count += 1
 
     def append(self, snap: TickSnapshot) -> None:
-        self._ticks.append(snap)
+        """:meth:`add` of a :class:`~crane_hil.runtime.supervisor.TickSnapshot`."""
+        self.add(snap.t, snap.tick, snap.state, snap.output, snap.current, snap.sensor, snap.error)
 
     def __len__(self) -> int:
-        return len(self._ticks)
-
-    def __iter__(self) -> Iterator[TickSnapshot]:
-        return iter(self._ticks)
+        return self._count
 
     def as_json(self) -> list[dict[str, Any]]:
-        """The ticks as plain JSON-ready dicts (t, tick, q, dq, current, tau, x, goal_current, F,
-        error); a key is left out where the tick failed before it had the value."""
-        return [_as_json(snap) for snap in self._ticks]
+        """The ticks, oldest first, as plain JSON-ready dicts (t, tick, q, dq, current, tau, x,
+        goal_current, F, error); a key is left out where the tick failed before it had the value."""
+        first = (self._next - self._count) % self._length
+        return [self._as_json((first + k) % self._length) for k in range(self._count)]
 
-
-def _as_json(snap: TickSnapshot) -> dict[str, Any]:
-    item: dict[str, Any] = {"t": snap.t, "tick": snap.tick}
-    if snap.state is not None:
-        item.update(q=snap.state.q.tolist(), dq=snap.state.dq.tolist(), current=snap.state.current.tolist())
-    if snap.output is not None:
-        item.update(tau=np.asarray(snap.output.tau).tolist(), x=np.asarray(snap.output.x).tolist())
-    if snap.current is not None:
-        item["goal_current"] = np.asarray(snap.current).tolist()
-    if snap.sensor is not None:
-        item["F"] = snap.sensor.force.tolist()
-    if snap.error is not None:
-        item["error"] = str(snap.error)
-    return item
+    def _as_json(self, i: int) -> dict[str, Any]:
+        row, parts = self._values[i], self._parts[i]
+        item: dict[str, Any] = {"t": self._t[i], "tick": self._tick[i]}
+        if parts & _STATE:
+            item.update(q=row[_Q].tolist(), dq=row[_DQ].tolist(), current=row[_CURRENT].tolist())
+        if parts & _OUTPUT:
+            item.update(tau=row[_TAU].tolist(), x=row[_X].tolist())
+        if parts & _GOAL_CURRENT:
+            item["goal_current"] = row[_GOAL].tolist()
+        if parts & _SENSOR:
+            item["F"] = row[_F].tolist()
+        if self._errors[i] is not None:
+            item["error"] = str(self._errors[i])
+        return item

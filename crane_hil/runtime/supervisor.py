@@ -173,32 +173,48 @@ class Supervisor:
 
     def observe(self, snap: TickSnapshot) -> None:
         """Called once per tick after it ran (also when it failed); raises SafetyFault."""
+        self.observe_tick(snap.t, snap.tick, snap.state, snap.output, snap.current, snap.saturated,
+                          snap.sensor, snap.error, snap.sensor_error)
+
+    def observe_tick(
+        self,
+        t: float,
+        tick: int,
+        state: ArmState | None,
+        output: ControlOutput | None,
+        current: np.ndarray | None,
+        saturated: np.ndarray | None,
+        sensor: WrenchSample | None,
+        error: Exception | None = None,
+        sensor_error: Exception | None = None,
+    ) -> None:
+        """:meth:`observe` of the tick's values as they are (the loop's call: no snapshot is
+        built); the fields of :class:`TickSnapshot`, its ``timing`` left out (no check needs it)."""
         cfg = self.config
-        self.fault_log.append(snap)
-        if snap.error is not None:
-            if not isinstance(snap.error, (TransportError, SafetyFault)):
-                raise snap.error
-            if isinstance(snap.error, SafetyFault):
-                raise snap.error
-            if isinstance(snap.error, TRANSIENT_BUS_ERRORS):
+        self.fault_log.add(t, tick, state, output, current, sensor, error)
+        if error is not None:
+            if not isinstance(error, (TransportError, SafetyFault)):
+                raise error
+            if isinstance(error, SafetyFault):
+                raise error
+            if isinstance(error, TRANSIENT_BUS_ERRORS):
                 self.stale_ticks += 1  # nothing was written; check_state_age bounds how long
             else:
-                self._trip(snap.t, f"arm bus failure: {snap.error}", TORQUE_OFF)
-        sensor_failed = snap.sensor_error is not None
-        if snap.saturated is not None:
-            if True not in np.asarray(snap.saturated).tolist():
+                self._trip(t, f"arm bus failure: {error}", TORQUE_OFF)
+        if saturated is not None:
+            if True not in np.asarray(saturated).tolist():
                 self._saturated_streak = 0
             else:
                 self._saturated_streak += 1
                 if self._saturated_streak >= cfg.saturation_streak:
-                    joints = [f"J{i + 1}" for i in np.flatnonzero(snap.saturated)]
+                    joints = [f"J{i + 1}" for i in np.flatnonzero(saturated)]
                     self._trip(
-                        snap.t,
+                        t,
                         f"goal current saturated for {cfg.saturation_streak} ticks on {', '.join(joints)}",
                         RELEASE,
                     )
         if self.has_sensor:
-            self._check_sensor(snap, sensor_failed)
+            self._check_sensor(t, sensor, sensor_error)
 
     def check_state_age(self, t: float, age: float, force_n: float, bus_answers: bool = False) -> None:
         """The timing policy's stop: ``age`` (s) is how old the newest valid arm state is, on the
@@ -281,16 +297,16 @@ class Supervisor:
                 )
             self._checked_temperature = _if_read_only(temperature)
 
-    def _check_sensor(self, snap: TickSnapshot, failed: bool) -> None:
+    def _check_sensor(self, t: float, sample: WrenchSample | None, error: Exception | None) -> None:
         cfg = self.config
-        sample = snap.sensor
+        failed = error is not None
         stale = False
         if sample is not None:
             if not (
                 math.isfinite(sum(sample.force.tolist()) + sum(sample.torque.tolist()))
                 or (_finite(sample.force) and _finite(sample.torque))
             ):
-                self._trip(snap.t, "non-finite force sensor sample", RELEASE)
+                self._trip(t, "non-finite force sensor sample", RELEASE)
             if any(sample.saturated):
                 axes = [
                     n
@@ -299,7 +315,7 @@ class Supervisor:
                     )
                     if s
                 ]
-                self._trip(snap.t, f"force sensor saturated on {', '.join(axes)}", RELEASE)
+                self._trip(t, f"force sensor saturated on {', '.join(axes)}", RELEASE)
             # the drivers never return a record twice (a read waits, at most its deadline of
             # two periods, for a newer one); a sample no newer than the last one is stale
             # (the same record again, or an older one; two records read at one instant of
@@ -316,7 +332,7 @@ class Supervisor:
                 self._frozen_streak = self._frozen_streak + 1 if same else 0
                 if same and self._frozen_streak >= cfg.sensor_frozen_ticks:
                     self._trip(
-                        snap.t,
+                        t,
                         f"force sensor frozen: {cfg.sensor_frozen_ticks} identical "
                         "records in a row",
                         RELEASE,
@@ -324,17 +340,17 @@ class Supervisor:
         # the timing policy for the force too: a late or missing record is ridden out (the force
         # cap falls back to F̂) until the newest good one is older than the state-age limit
         if sample is not None and not (failed or stale):
-            self._sensor_ok_t = snap.t
+            self._sensor_ok_t = t
             self._sensor_force = math.sqrt(sample.force @ sample.force)
             return
         self.stale_samples += 1
         if self._sensor_ok_t is None:
-            self._sensor_ok_t = snap.t - self.period  # the tare's records came just before
-        age = snap.t - self._sensor_ok_t
+            self._sensor_ok_t = t - self.period  # the tare's records came just before
+        age = t - self._sensor_ok_t
         limit = state_age_limit(self.max_state_age, cfg.max_blind_impulse, self._sensor_force)
         if age > limit + 1e-9:
-            why = snap.sensor_error if failed else "no new record since the previous tick"
-            self._trip(snap.t, f"force sensor stale or silent for {age * 1e3:.1f} ms (limit "
+            why = error if failed else "no new record since the previous tick"
+            self._trip(t, f"force sensor stale or silent for {age * 1e3:.1f} ms (limit "
                                f"{limit * 1e3:.1f} ms): {why}", RELEASE)
 
     def _trip(self, t: float, message: str, reaction: Reaction) -> None:
