@@ -17,7 +17,6 @@ guarantees *how*.
 from __future__ import annotations
 
 import contextlib
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -108,7 +107,6 @@ class ClampExperiment:
         self._last_control_tick = -1  # the tick the control blocks last ran
         self._last_sample_tick = -1  # the tick that read the last force sample
         self._last_state_at = 0.0  # loop-clock time of the newest valid arm state
-        self._present_force = 0.0  # N, |F| of the newest sample (or of F̂ without a sensor)
         #: how the run ended; set when run() returns or raises
         self.result: RunResult | None = None
         #: whether closing the bus confirmed goal current 0 and torque off (else the Bus Watchdog
@@ -289,12 +287,12 @@ class ClampExperiment:
             try:
                 state = s.bus.read_state()
             except TRANSIENT_BUS_ERRORS:
-                self.supervisor.check_state_age(
-                    self._t(), s.clock.now() - self._last_state_at, self._present_force)
+                now = s.clock.now()
+                self.supervisor.check_state_age(now - self._t0, now - self._last_state_at)
                 raise
             read_at = s.clock.now()
             self.supervisor.check_state_age(
-                self._t(), read_at - self._last_state_at, self._present_force, bus_answers=True)
+                read_at - self._t0, read_at - self._last_state_at, bus_answers=True)
             self._last_state_at = read_at
             self.supervisor.check_state(t, state)  # a bad state never reaches the model
             if s.sensor is not None:
@@ -311,8 +309,6 @@ class ClampExperiment:
                     self.L_meas = self.L_meas + sample.force * (self.period * gap)
                     self._last_sample_tick = tick
                     self.last_sample = sample
-                    force = sample.force  # |F| as np.linalg.norm's sqrt(F.F), without its wrapper
-                    self._present_force = math.sqrt(force @ force)
             terms = s.model.terms(state.q, state.dq)
             command = self.trajectory.sample(t)
             # the real interval since the control blocks last ran (ticks skipped or without state)
@@ -329,9 +325,6 @@ class ClampExperiment:
                 dt=dt,
             )
             self._last_control_tick = tick
-            if s.sensor is None:
-                f_hat = out.F_hat[:3]
-                self._present_force = math.sqrt(f_hat @ f_hat)
             amps, saturated = s.arm_profile.torque_to_current(out.tau)
             self.supervisor.check_command(t, state, out, amps, saturated)
             s.bus.write_currents(amps)

@@ -96,6 +96,9 @@ class Supervisor:
         self.fault_log = FaultLog(self.config.history_ticks)
         self._sensor_ok_t: float | None = None  # tick time of the newest good force record
         self._sensor_force = 0.0  # N, its |F|
+        #: N, |F| of the newest force sample (|F̂| of the newest output without a sensor): the
+        #: contact force the state-age bound of :meth:`check_state_age` uses by default
+        self.present_force = 0.0
         self.stale_samples = 0
         self._saturated_streak = 0  # ticks in a row with a goal current at its limit
         self.stale_ticks = 0
@@ -215,13 +218,21 @@ class Supervisor:
                     )
         if self.has_sensor:
             self._check_sensor(t, sensor, sensor_error)
+        elif output is not None:
+            f_hat = output.F_hat[:3]  # |F̂| as np.linalg.norm's sqrt(F.F), without its wrapper
+            self.present_force = math.sqrt(f_hat @ f_hat)
 
-    def check_state_age(self, t: float, age: float, force_n: float, bus_answers: bool = False) -> None:
+    def check_state_age(
+        self, t: float, age: float, force_n: float | None = None, bus_answers: bool = False
+    ) -> None:
         """The timing policy's stop: ``age`` (s) is how old the newest valid arm state is, on the
-        loop's clock; ``force_n`` (N) the present contact force (0 without contact). With
-        ``bus_answers`` (a fresh state came in after a blind interval: the host froze) the
-        reaction is a release; while the bus does not answer, torque off."""
+        loop's clock; ``force_n`` (N) the present contact force (0 without contact; default
+        :attr:`present_force`, from the ticks observed). With ``bus_answers`` (a fresh state came
+        in after a blind interval: the host froze) the reaction is a release; while the bus does
+        not answer, torque off."""
         cfg = self.config
+        if force_n is None:
+            force_n = self.present_force
         limit = state_age_limit(self.max_state_age, cfg.max_blind_impulse, force_n)
         if age > limit:
             why = (f"safety.max_state_age {self.max_state_age * 1e3:.1f} ms"
@@ -324,6 +335,8 @@ class Supervisor:
                 sample is self._last_sample or sample.t < self._last_sample_t
             ):
                 stale = True
+            # every new record's force counts, stale or not (np.linalg.norm's sqrt(F.F))
+            self.present_force = force = math.sqrt(sample.force @ sample.force)
             self._last_sample_t = sample.t
             self._last_sample = sample
             if sample.raw:
@@ -341,7 +354,7 @@ class Supervisor:
         # cap falls back to F̂) until the newest good one is older than the state-age limit
         if sample is not None and not (failed or stale):
             self._sensor_ok_t = t
-            self._sensor_force = math.sqrt(sample.force @ sample.force)
+            self._sensor_force = force
             return
         self.stale_samples += 1
         if self._sensor_ok_t is None:
