@@ -104,6 +104,7 @@ class TickRows:
         self.block_rows = int(block_rows)
         self._blocks: list[np.ndarray] = []
         self.count = 0  # rows handed out
+        self._last: np.ndarray | None = None  # the row handed out last
         self.committed = 0  # rows complete (readable by the encoder)
         self.reserve(reserve)
 
@@ -121,14 +122,12 @@ class TickRows:
         row[0] = t
         row[1] = tick
         self.count += 1
+        self._last = row
         return row
 
     def last_row(self) -> np.ndarray | None:
         """The row handed out last (None before the first)."""
-        if self.count == 0:
-            return None
-        block, index = divmod(self.count - 1, self.block_rows)
-        return self._blocks[block][index]
+        return self._last
 
     def commit(self) -> None:
         self.committed = self.count

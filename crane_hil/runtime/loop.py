@@ -139,31 +139,29 @@ class FixedRateLoop:
     ) -> LoopStats:
         """Run until ``step`` returns False or the tick index reaches ``max_ticks`` (skipped
         deadlines count towards it: the run keeps its length in time)."""
-        self.t0 = self.clock.now()
+        clock, period, wall_clock, stats = self.clock, self.period, self.wall_clock, self.stats
+        self.t0 = t0 = clock.now()
         tick = 0
         while max_ticks is None or tick < max_ticks:
-            deadline = self.deadline(tick)
-            self.clock.sleep_until(deadline)
-            started = self.clock.now()
-            missed = int(math.floor((started - deadline) / self.period + 1e-9))
+            deadline = t0 + tick * period  # self.deadline(tick)
+            clock.sleep_until(deadline)
+            started = clock.now()
+            missed = int(math.floor((started - deadline) / period + 1e-9))
             if missed > 0:  # whole periods late: run as the newest deadline that has passed
                 if max_ticks is not None and tick + missed >= max_ticks:
-                    self.stats.missed_ticks += max_ticks - tick
+                    stats.missed_ticks += max_ticks - tick
                     break
                 tick += missed
-                deadline = self.deadline(tick)
-            wall_start = self.wall_clock()
+                deadline = t0 + tick * period
+            else:
+                missed = 0
+            wall_start = wall_clock()
             keep_running = step(tick, deadline)
-            compute = self.wall_clock() - wall_start
-            timing = TickTiming(
-                tick=tick,
-                deadline=deadline,
-                lateness_s=max(0.0, started - deadline),
-                compute_s=compute,
-                overrun=self.clock.now() > deadline + self.period,
-                missed=max(missed, 0),
-            )
-            self.stats.add(timing)
+            compute = wall_clock() - wall_start
+            late = started - deadline  # the lateness is max(0.0, late), without the call
+            timing = TickTiming(tick, deadline, late if late > 0.0 else 0.0, compute,
+                                clock.now() > deadline + period, missed)
+            stats.add(timing)
             if on_timing is not None:
                 on_timing(timing)
             tick += 1

@@ -110,7 +110,7 @@ class Supervisor:
         self._dq_max = np.asarray(self.model.velocity_limit) * self.config.velocity_limit_scale
         # the quick path's bounds as Python floats (7-long comparisons are faster on lists)
         self._q_low_list, self._q_high_list = self._q_low.tolist(), self._q_high.tolist()
-        self._dq_max_list, self._dq_min_list = self._dq_max.tolist(), (-self._dq_max).tolist()
+        self._dq_max_list = self._dq_max.tolist()
         self._frozen_streak = 0  # records in a row identical to the one before
         self._last_sample_t: float | None = None
         self._last_sample: WrenchSample | None = None
@@ -251,15 +251,14 @@ class Supervisor:
         joint speed, supply voltage, temperature."""
         cfg = self.config
         self.state = _RUNNING
-        # the common case in a few operations: q inside its band and -dq_max <= dq <= dq_max
-        # (false for NaN), finite currents, no hardware error, readings already checked; anything
-        # else goes through every rule below, in order, for its verdict and its message
+        # the common case in a few operations: q inside its band and |dq| <= dq_max (the rule
+        # below; false for NaN), finite currents, no hardware error, readings already checked;
+        # anything else goes through every rule below, in order, for its verdict and its message
         q, dq = st.q.tolist(), st.dq.tolist()
         if (
             all(map(le, self._q_low_list, q))
             and all(map(le, q, self._q_high_list))
-            and all(map(le, self._dq_min_list, dq))
-            and all(map(le, dq, self._dq_max_list))
+            and all(map(le, map(abs, dq), self._dq_max_list))
             and _finite(st.current)
             and not any(st.hardware_error)
             and st.input_voltage is self._checked_voltage

@@ -89,6 +89,22 @@ class ArmState:
         for value in (q, dq, current, input_voltage, temperature):
             if value.flags.writeable:
                 value.flags.writeable = False
+        return cls.read_only(t, q, dq, current, hardware_error, input_voltage, temperature)
+
+    @classmethod
+    def read_only(
+        cls,
+        t: float,
+        q: np.ndarray,
+        dq: np.ndarray,
+        current: np.ndarray,
+        hardware_error: tuple[int, ...],
+        input_voltage: np.ndarray,
+        temperature: np.ndarray,
+    ) -> ArmState:
+        """:meth:`trusted` for a backend whose arrays are read-only already (the simulated bus:
+        its readings are read-only constants, its joints a read-only array): not even a flag is
+        looked at."""
         state = object.__new__(cls)
         # a frozen dataclass's fields live in its __dict__: one update instead of seven
         # object.__setattr__ calls

@@ -149,7 +149,7 @@ class SimArmBus(ArmBus):
         self._goal_counts = np.zeros(N_JOINTS, dtype=np.int64)
         self._hw_error = [0] * N_JOINTS
         self._stale = False
-        self._motor_currents = np.zeros(N_JOINTS)  # kept by _apply, the one place it changes
+        self._motor_currents = _constant(0.0)  # read-only; kept by _apply, the one place it changes
         self._voltage_reading = _constant(self._voltage)
         self._temperature_reading = _constant(self._temperature)
         self._mode = CURRENT_MODE
@@ -324,26 +324,21 @@ class SimArmBus(ArmBus):
         # a new read-only (2, 7) array each read: the state's q and dq are its rows
         joints = self.profile.quantise_joints(self._joints)
         joints.setflags(write=False)
-        q = joints[0]
-        voltage = self._voltage_reading
-        if faults.armed:
-            if faults.nan_state_from is not None and t >= faults.nan_state_from:
-                q = np.full(N_JOINTS, np.nan)
-            if faults.input_voltage is not None and t >= faults.input_voltage[0]:
-                voltage = _constant(faults.input_voltage[1])
         self._stale = False
         # the backend is the boundary: its arrays are fresh float64 (7,) (currents and readings
         # read-only and replaced, never written), so the state takes them without a copy
         currents = self._held_currents() if self.held else self._motor_currents
-        return ArmState.trusted(
-            float(t),
-            q,
-            joints[1],
-            currents,
-            self._hw_error_tuple,
-            voltage,
-            self._temperature_reading,
-        )
+        if faults.armed:
+            q, voltage = joints[0], self._voltage_reading
+            if faults.nan_state_from is not None and t >= faults.nan_state_from:
+                q = np.full(N_JOINTS, np.nan)
+            if faults.input_voltage is not None and t >= faults.input_voltage[0]:
+                voltage = _constant(faults.input_voltage[1])
+            return ArmState.trusted(float(t), q, joints[1], currents, self._hw_error_tuple, voltage,
+                                    self._temperature_reading)
+        # every array here is read-only: the joints' rows, the currents (_apply), the readings
+        return ArmState.read_only(float(t), joints[0], joints[1], currents, self._hw_error_tuple,
+                                  self._voltage_reading, self._temperature_reading)
 
     def _faults_before_read(self, t: float) -> float:
         """The injected faults that act before the reply: no reply (raises), or a read that
