@@ -76,3 +76,27 @@ def test_small_reductions_and_constants_agree_with_numpy():
     vector = np.array([1.0, -3.0, 7.0])
     np.testing.assert_array_equal(vector * half, vector * 0.5)
     assert half.ndim == 0 and not half.flags.writeable
+
+
+def test_the_tangential_hold_reads_the_reshaping_filter_as_if_it_filtered_itself():
+    """Pattern III with a sensor: the hold takes the gate's filtered force (same input, same
+    weight) instead of filtering again; a run that filters twice gives the same numbers, also
+    across skipped ticks (there each filter runs on its own)."""
+    runs = []
+    for shared in (True, False):
+        controller = SafetyController(ControlConfig(pattern="III"), DT, ReshapingConfig(),
+                                      NullspaceConfig())
+        assert controller._shared_force_filter
+        controller._shared_force_filter = shared
+        controller.reset(TERMS, np.zeros(7))
+        command = TaskCommand(POSITION - [0.0, 0.0, 0.01], np.eye(3), np.zeros(6), np.zeros(6))
+        outputs = []
+        for k in range(400):
+            force = np.array([0.3, -0.2, -8.0 * min(k, 150) / 150.0])
+            dt = 3 * DT if k % 37 == 0 else None
+            outputs.append(controller.step(TERMS, np.zeros(7), command, f_measured=force, dt=dt))
+        assert controller.tangential_hold.in_contact
+        runs.append(outputs)
+    for ours, theirs in zip(*runs, strict=True):
+        for name, a, b in zip(ours._fields, ours, theirs, strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=name)

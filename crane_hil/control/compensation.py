@@ -57,6 +57,8 @@ class TangentialHold:
         self.dt = float(dt)
         self.filter_hz = float(filter_hz)
         self._alpha = constant(1.0 - math.exp(-2.0 * math.pi * filter_hz * dt))
+        #: the filter's weight per period, 1 − exp(−2π·filter_hz·dt)
+        self.filter_weight = float(self._alpha)
         self.reset()
 
     def reset(self) -> None:
@@ -70,18 +72,23 @@ class TangentialHold:
 
     def step(
         self, compensation: np.ndarray, force: np.ndarray, approach: np.ndarray | None = None,
-        dt: float | None = None,
+        dt: float | None = None, filtered: np.ndarray | None = None,
     ) -> np.ndarray:
         """Take the compensation block A would add (6,), N*s, the contact force (3,), N (the
         estimate F̂_ext or the sensor's, robot on environment) and the command's velocity (3,),
         m/s; return what block A adds (6,). dt: s since the previous step (default the period;
-        the force filter integrates over it, so a skipped tick does not slow it down)."""
+        the force filter integrates over it, so a skipped tick does not slow it down).
+
+        filtered: ``force`` already through this low-pass (the same input since the reset, the
+        same ``filter_weight``: the reshaping's filter of the same force, in pattern III), (3,),
+        N; it then becomes this filter's state instead of the filter running a second time."""
         if self.mode == "all":
             return compensation
-        alpha = (self._alpha if dt is None or dt == self.dt
-                 else 1.0 - math.exp(-2.0 * math.pi * self.filter_hz * dt))
-        filtered = self._force
-        filtered += alpha * (force - filtered)
+        if filtered is None:
+            alpha = (self._alpha if dt is None or dt == self.dt
+                     else 1.0 - math.exp(-2.0 * math.pi * self.filter_hz * dt))
+            filtered = self._force + alpha * (force - self._force)
+        self._force = filtered
         size = math.sqrt(filtered.dot(filtered))
         if size > self.contact_n and not self.in_contact:
             speed = 0.0 if approach is None else math.sqrt(approach.dot(approach))

@@ -141,6 +141,12 @@ class SafetyController:
         self._predict = constant(self.predict_s)
         self._budget = reshaping.law == "budget"
         self._use_sensor_impulse = reshaping.law == "budget" and reshaping.impulse_source == "auto"
+        # the reshaping's gate then filters, on its translational axes, the force the tangential
+        # hold filters (the sensor's when one is read, else F̂), from the same reset: with the
+        # same weight the hold takes that filtered force instead of filtering it again
+        self._shared_force_filter = (
+            self._reshape and self._use_sensor_impulse
+            and self.reshaper.force_filter_weight == self.tangential_hold.filter_weight)
         # the force cap (not in the article) acts through the reshaping, so only in pattern III
         self.force_cap = (float(safety.force_cap) if safety is not None and self.strategy.force_cap
                           else 0.0)
@@ -297,7 +303,8 @@ class SafetyController:
         if self._feed_observer:
             compensation = self.tangential_hold.step(
                 compensation, f_hat[:3] if f_measured is None else f_measured,
-                command.velocity[:3], block_dt)
+                command.velocity[:3], block_dt,
+                f_filtered[:3] if self._shared_force_filter and block_dt is None else None)
         e = pose_error(x_rsp, rotation_rsp, terms.position, terms.rotation)
         e_dot = velocity_rsp - dx
         ctrl = self.controller.step(e, e_dot, accel_rsp, ops, jacobian, terms.coriolis,

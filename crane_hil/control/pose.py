@@ -24,7 +24,10 @@ def rotation_error(rotation_ref: np.ndarray, rotation: np.ndarray) -> np.ndarray
 def pose_error(position_ref: np.ndarray, rotation_ref: np.ndarray, position: np.ndarray,
                rotation: np.ndarray) -> np.ndarray:
     """e = x_ref − x [19]: position difference (m) and :func:`rotation_error` (rad), (6,)."""
-    return np.concatenate((position_ref - position, rotation_error(rotation_ref, rotation)))
+    error = np.empty(6)
+    np.subtract(position_ref, position, out=error[:3])
+    error[3:] = rotation_error(rotation_ref, rotation)
+    return error
 
 
 def rotation_of_vector(rotation_vector: np.ndarray) -> np.ndarray:

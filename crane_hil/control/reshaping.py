@@ -160,6 +160,8 @@ class MotionReshaper:
         self.stop = stop
         self.force_filter_hz = float(force_filter_hz)
         self._alpha = constant(1.0 - np.exp(-2.0 * np.pi * force_filter_hz * dt))
+        #: the force filter's weight per period, 1 − exp(−2π·force_filter_hz·dt)
+        self.force_filter_weight = float(self._alpha)
         self.hysteresis_n = float(hysteresis_n)
         self._hysteresis = constant(hysteresis_n)
         self.max_speed = float(max_speed)
@@ -223,7 +225,7 @@ class MotionReshaper:
         l_index = np.where(capped, 0.0, self.l_index) if any_capped else self.l_index
         judged = l_hat if l_trigger is None else l_trigger
         direction = np.sign(judged)
-        beyond = np.abs(judged) - l_index  # > 0: [16] acts on the axis
+        size = np.abs(judged)  # > l_index: [16] acts on the axis
         if self.stop == "force-gate":
             pushing = direction * filtered
             close = self._gate_close if f_gate is None else self._sensor_close
@@ -237,8 +239,9 @@ class MotionReshaper:
         elif any_over:
             self._any_capped = True
         if self.law == "budget":
-            return self._budget_step(l_hat, direction, beyond, inverse_mass, command_velocity, dt)
-        excess = direction * np.maximum(beyond, 0.0)  # excess_momentum(judged, l_index)
+            return self._budget_step(l_hat, direction, size, l_index, inverse_mass,
+                                     command_velocity, dt)
+        excess = direction * np.maximum(size - l_index, 0.0)  # excess_momentum(judged, l_index)
         active = self._gate & (excess != self._zeros)
         if not any_true(active):  # the common tick: nothing to reshape, the offset holds
             zeros = self._zeros
@@ -269,14 +272,15 @@ class MotionReshaper:
         if not self._moved:
             self._moved = self._turned or any_true(offset[:3])
 
-    def _budget_step(self, l_hat: np.ndarray, direction: np.ndarray, beyond: np.ndarray,
-                     inverse_mass: np.ndarray,
+    def _budget_step(self, l_hat: np.ndarray, direction: np.ndarray, judged_size: np.ndarray,
+                     l_index: np.ndarray, inverse_mass: np.ndarray,
                      command_velocity: np.ndarray | None, dt: float) -> ReshapingStep:
         """The budget law (module docstring): latch on the judged impulse (its sign
-        ``direction`` and its margin over the limit ``beyond``), freeze the compensation, retreat
-        at the capped speed while the gate is open."""
+        ``direction`` and its magnitude ``judged_size`` against ``l_index``: |L| > L_index is
+        |L| − L_index > 0, one operation fewer), freeze the compensation, retreat at the capped
+        speed while the gate is open."""
         zeros = self._zeros
-        active = (self._latched | (beyond > zeros)) & self._gate
+        active = (self._latched | (judged_size > l_index)) & self._gate
         self._latched = active
         any_active = any_true(active)
         if not (self._froze or any_active):  # the common tick: no limit has acted yet
@@ -294,7 +298,8 @@ class MotionReshaper:
         if any_active:
             velocity = np.zeros(6)
             l_adj = np.zeros(6)
-            np.multiply(direction, np.maximum(beyond, 0.0), out=l_adj, where=active)  # [16]
+            beyond = np.maximum(judged_size - l_index, 0.0)  # |L| − L_index > 0 where latched
+            np.multiply(direction, beyond, out=l_adj, where=active)  # [16]
             away = inverse_mass.dot(np.where(active, direction, 0.0))
             for part, limit in ((slice(0, 3), self.max_speed),
                                 (slice(3, 6), self.max_angular_speed)):

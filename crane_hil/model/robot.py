@@ -78,6 +78,10 @@ class RobotModel:
         self.velocity_limit = _readonly(velocity_limit)
         self.effort_limit = _readonly(effort_limit)
         self._full_mass = _fills_whole_mass(model, self.data)
+        # numpy views of data.M and data.g, taken once: Pinocchio writes M and g in place, and
+        # each attribute access builds a new view (0.2 us)
+        self._mass_view = self.data.M
+        self._gravity_view = self.data.g
 
     @classmethod
     def from_mjcf(cls, path: str | Path | None = None, mass_scale: float = 1.0) -> RobotModel:
@@ -143,26 +147,28 @@ class RobotModel:
         """All model terms at (q rad (7,), dq rad/s (7,)) in one pass (see :class:`RobotTerms`).
 
         One computeAllTerms (kinematics, joint Jacobians, M, nle, g) plus one Coriolis-matrix
-        pass; about 20 us per call here (the Pinocchio part is about 7 us).
+        pass; about 10 us per call here (the Pinocchio part is about 6 us).
         """
         model, data = self.model, self.data
         q = np.asarray(q, dtype=float)
         dq = np.asarray(dq, dtype=float)
         pin.computeAllTerms(model, data, q, dq)
-        # getFrameJacobian and computeCoriolisMatrix return fresh arrays: made read-only, not
-        # copied; the placement, M and g are views into ``data``, so those are copied
+        # getFrameJacobian, computeCoriolisMatrix and SE3.homogeneous return fresh arrays: made
+        # read-only, not copied (the TCP's position and rotation are views into its 4x4 pose:
+        # one array where SE3.translation and .rotation each cost a conversion and a copy); M
+        # and g are views into ``data``, so those are copied (from the views kept)
         jacobian = pin.getFrameJacobian(model, data, self.tcp_frame_id, _LOCAL_WORLD_ALIGNED)
         jacobian.setflags(write=False)
-        tcp = pin.updateFramePlacement(model, data, self.tcp_frame_id)
-        mass = data.M.copy() if self._full_mass else _symmetric_from_upper(data.M)
+        pose = pin.updateFramePlacement(model, data, self.tcp_frame_id).homogeneous
+        pose.setflags(write=False)
+        mass = (self._mass_view.copy() if self._full_mass
+                else _symmetric_from_upper(self._mass_view))
         mass.setflags(write=False)
         coriolis = pin.computeCoriolisMatrix(model, data, q, dq)
         coriolis.setflags(write=False)
-        position, rotation, gravity = tcp.translation.copy(), tcp.rotation.copy(), data.g.copy()
-        position.setflags(write=False)
-        rotation.setflags(write=False)
+        gravity = self._gravity_view.copy()
         gravity.setflags(write=False)
-        return RobotTerms(position, rotation, jacobian, mass, coriolis, gravity)
+        return RobotTerms(pose[:3, 3], pose[:3, :3], jacobian, mass, coriolis, gravity)
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """TCP pose at q (rad, (7,)): (position m (3,), rotation (3, 3)), base frame."""
