@@ -273,6 +273,6 @@ def test_a_write_error_in_the_batch_is_a_recording_error_naming_the_file(tmp_pat
     def disk_full(topic, stamp, data):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    recorder._file.publish = disk_full
+    recorder._out._file.publish = disk_full
     with pytest.raises(rec.RecordingError, match=f"cannot write recording {path}: No space left on device"):
         recorder.close()

@@ -11,7 +11,9 @@ them. Prints, from one run:
   over the ``--repeat`` runs, and the floor's each posture's best over as many passes (a shared
   machine only ever adds time to a tick; the best of a few is what the code costs);
 * the real-time factor (simulated s per wall s) with and without the recorder, the recorder's
-  file closed and its summary computed from memory inside the wall time;
+  file closed and its summary computed from memory inside the wall time. With the recorder two
+  ways: its rows encoded by a writer process on the other core (what ``run --sim`` does), and in
+  the run's own process in batches (what a run with a live view, or a sweep's cell, does);
 * the targets of issue #12 next to each figure.
 
 Run: ``.venv/bin/python tools/bench_sim.py [--duration 8] [--repeat 3]`` (the best of
@@ -38,15 +40,19 @@ from crane_hil.runtime.experiment import ClampExperiment
 from crane_hil.runtime.session import sim_session
 
 
-def run_once(duration: float, record: bool) -> tuple[float, np.ndarray]:
-    """Wall seconds of one run of ``duration`` simulated seconds, and its ticks' compute (s)."""
+def run_once(duration: float, record: str | None) -> tuple[float, np.ndarray]:
+    """Wall seconds of one run of ``duration`` simulated seconds, and its ticks' compute (s).
+
+    record: None (no recorder), "process" (a writer process) or "inline" (encoded in batches here).
+    """
     cfg = load_config(None, overrides={"experiment.duration": duration})
     session = sim_session(cfg)
     with tempfile.TemporaryDirectory() as tmp:
         wall = time.perf_counter()
         recorder = None
         if record:
-            recorder = Recorder(Path(tmp) / "bench.mcap", meta={"backend": "sim", "period": cfg.loop.period})
+            meta = {"backend": "sim", "period": cfg.loop.period}
+            recorder = Recorder(Path(tmp) / "bench.mcap", meta=meta, writer_process=record == "process")
         session.recorder = recorder
         experiment = ClampExperiment(session, duration)
         experiment.run()
@@ -90,10 +96,14 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     floor = floor_per_tick(args.repeat)
-    bare = [run_once(args.duration, record=False) for _ in range(args.repeat)]
-    recorded = [run_once(args.duration, record=True) for _ in range(args.repeat)]
+    bare, recorded, inline = [], [], []
+    for _ in range(args.repeat):  # interleaved: a change of the host's speed touches all three
+        bare.append(run_once(args.duration, record=None))
+        recorded.append(run_once(args.duration, record="process"))
+        inline.append(run_once(args.duration, record="inline"))
     wall_bare = min(wall for wall, _ in bare)
     wall_rec = min(wall for wall, _ in recorded)
+    wall_inline = min(wall for wall, _ in inline)
     ticks = np.min(np.stack([compute for _, compute in recorded]), axis=0)  # each tick's best
     median, p99 = float(np.median(ticks)), float(np.percentile(ticks, 99))
     f_med, f_p99 = float(np.median(floor)), float(np.percentile(floor, 99))
@@ -102,7 +112,11 @@ def main() -> None:
     print(f"simulated {args.duration:.1f} s at period {period_ms:.1f} ms, best of {args.repeat}")
     print(
         f"  real-time factor, recording    {args.duration / wall_rec:6.1f} x  ({wall_rec:.2f} s wall)"
-        "   target >= 10 x, aim 20 x"
+        "   target >= 10 x, aim 20 x  (writer process, as run --sim)"
+    )
+    print(
+        f"  real-time factor, recording    {args.duration / wall_inline:6.1f} x  ({wall_inline:.2f} s wall)"
+        "   encoded in the run's process"
     )
     print(f"  real-time factor, no recorder  {args.duration / wall_bare:6.1f} x  ({wall_bare:.2f} s wall)")
     print(

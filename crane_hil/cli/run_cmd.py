@@ -346,7 +346,11 @@ def run(args: argparse.Namespace) -> int:
     experiment = None
     recorder = None
     try:
-        with Recorder(log_path, meta=meta, sinks=(live,) if live else ()) as recorder:
+        # a simulated run computes flat out: its rows are encoded by a writer process on the other
+        # core (the live view is a sink in this process, so a run with one encodes here)
+        sinks = (live,) if live else ()
+        in_process = backend != "sim" or bool(sinks)
+        with Recorder(log_path, meta=meta, sinks=sinks, writer_process=not in_process) as recorder:
             session.recorder = recorder
             experiment = ClampExperiment(session, cfg.experiment.duration)
             rt = None

@@ -5,7 +5,10 @@ The loop never encodes: each tick it fills one fixed-layout row of :attr:`Record
 written beside the loop:
 
 * in simulated time (no writer thread) in batches, whenever :data:`BATCH_ROWS` rows are waiting
-  or ``flush_interval`` of wall time has passed;
+  or ``flush_interval`` of wall time has passed: in the loop's process, or, with
+  ``writer_process=True`` (``run --sim``), handed through a pipe to a writer process that encodes
+  them on another core (:mod:`crane_hil.recording.writer_process`; it finishes the file even
+  when the loop's process is SIGKILLed);
 * on hardware (:meth:`Recorder.start_writer`) by a writer thread (SCHED_OTHER, whatever the
   loop's scheduling) that drains the rows while the loop sleeps: the loop says until when it is
   idle (``commit(idle_until=...)``, the next deadline minus a guard) and the writer stops before
@@ -51,12 +54,10 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
-import foxglove
 import numpy as np
 import orjson
-from foxglove.mcap import MCAPWriteOptions
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
 from mcap.records import Channel, Footer, Message, Schema
@@ -64,7 +65,14 @@ from mcap.stream_reader import StreamReader
 
 from crane_hil import __version__
 from crane_hil.errors import CraneHilError
-from crane_hil.recording.rows import LAYOUT, TickRows, encode_rows
+from crane_hil.recording.rows import LAYOUT, TickRows
+from crane_hil.recording.sinks import (  # noqa: F401 - re-exported: the recording's names
+    McapFileSink,
+    RecordingError,
+    RecordSink,
+    Sinks,
+    time_ns,
+)
 from crane_hil.recording.topics import (  # noqa: F401 - re-exported: the recording's names
     BACKENDS,
     COMMAND,
@@ -84,6 +92,7 @@ from crane_hil.recording.topics import (  # noqa: F401 - re-exported: the record
     TASK,
     TOPICS,
 )
+from crane_hil.recording.writer_process import WriterProcess
 
 #: rows encoded per batch in simulated time
 BATCH_ROWS = 256
@@ -95,10 +104,6 @@ _SWITCH_INTERVAL_S = 2e-4
 #: MCAP file magic (8 bytes) at both ends of a finished file
 _MAGIC = b"\x89MCAP0\r\n"
 _RECORD_PREFIX = struct.Struct("<BQ")  # opcode, record length
-
-
-class RecordingError(CraneHilError):
-    """A recording cannot be created or written (exit code 1)."""
 
 
 class LogReadError(CraneHilError):
@@ -134,60 +139,6 @@ def unix_time_ns() -> int:
     return time.time_ns()
 
 
-def time_ns(t: float, zero_ns: int = 0) -> int:
-    """MCAP timestamp of run time ``t`` (s): ``zero_ns + int(t * 1e9)`` ns."""
-    if not t >= 0.0 or t == float("inf"):
-        raise ValueError(f"run time must be finite and >= 0 s, got {t!r}")
-    return zero_ns + int(t * 1e9)
-
-
-class RecordSink(Protocol):
-    """Where recorded messages go, called from the writer side (see the module docstring)."""
-
-    def add_channel(self, topic: str, schema_name: str, schema_json: bytes) -> None: ...
-
-    def publish(self, topic: str, log_time_ns: int, data: bytes) -> None: ...
-
-    def close(self) -> None: ...
-
-
-class McapFileSink:
-    """The MCAP file: foxglove-sdk's writer (Rust) on a private context, unchunked, uncompressed.
-
-    ``flush`` pushes everything written to the operating system.
-    """
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._context = foxglove.Context()
-        options = MCAPWriteOptions(compression=None, use_chunks=False, profile=PROFILE)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = foxglove.open_mcap(
-                path, allow_overwrite=True, context=self._context, writer_options=options
-            )
-        except OSError as exc:
-            reason = exc.strerror or str(exc)
-            raise RecordingError(f"cannot create recording {path}: {reason}") from exc
-        self._log: dict[str, Callable[[bytes, int], None]] = {}
-
-    def add_channel(self, topic: str, schema_name: str, schema_json: bytes) -> None:
-        schema = foxglove.Schema(name=schema_name, encoding=SCHEMA_ENCODING, data=schema_json)
-        channel = foxglove.Channel(
-            topic, schema=schema, message_encoding=MESSAGE_ENCODING, context=self._context
-        )
-        self._log[topic] = channel.base.log
-
-    def publish(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        self._log[topic](data, log_time_ns)
-
-    def flush(self) -> None:
-        self._writer.flush()
-
-    def close(self) -> None:
-        self._writer.close()
-
-
 class Recorder:
     """Writes one run to an MCAP file (and to any extra ``sinks``).
 
@@ -195,6 +146,8 @@ class Recorder:
     ``started_at`` (UTC, ISO-8601), ``log_time_zero_ns`` and ``command_line`` (``sys.argv``) are
     filled in when missing. ``backend`` is required (one of :data:`BACKENDS`), and so is
     ``period`` (s). ``reserve_ticks`` preallocates rows for a run of known length.
+    ``writer_process``: the rows and messages are encoded and written by a writer process (see
+    the module docstring; the file alone, no extra ``sinks``).
 
     The loop's thread fills :attr:`rows` and calls :meth:`commit`; :meth:`write` and
     :meth:`event` (any thread) record other messages at once. :attr:`faults` lists the fault
@@ -210,6 +163,7 @@ class Recorder:
         sinks: Iterable[RecordSink] = (),
         reserve_ticks: int = 0,
         schemas: Mapping[str, dict] | None = None,
+        writer_process: bool = False,
     ) -> None:
         if not flush_interval > 0:
             raise ValueError(f"flush_interval must be > 0 s, got {flush_interval!r}")
@@ -235,9 +189,15 @@ class Recorder:
         #: topic -> JSON schema: TOPICS, with ``schemas`` (e.g. the truth's) in place of its own
         self._schemas = {**TOPICS, **(schemas or {})}
         self.flush_interval = float(flush_interval)
-        self._file = McapFileSink(self.path)
-        self._sinks: list[RecordSink] = [self._file, *sinks]
-        self._channels: set[str] = set()
+        sinks = tuple(sinks)
+        self._out: Sinks | WriterProcess
+        if writer_process:
+            if sinks:
+                raise ValueError("a writer process writes the file alone: a recording with extra "
+                                 "sinks (a live view) needs writer_process=False")
+            self._out = WriterProcess(self.path, self._schemas, self.zero_ns, self.flush_interval)
+        else:
+            self._out = Sinks(self.path, self._schemas, self.zero_ns, sinks)
         self._lock = threading.RLock()
         self._closed = False
         self._last_flush = time.monotonic()
@@ -277,14 +237,7 @@ class Recorder:
                 self._drain(self.rows.count)
         finally:
             self._closed = True
-            for sink in self._sinks:
-                try:
-                    sink.close()
-                except OSError as exc:
-                    if sink is self._file:
-                        raise RecordingError(f"cannot finish recording {self.path}: {exc.strerror}") from exc
-                except Exception as exc:  # another sink's trouble does not lose the file
-                    print(f"crane-hil: recording sink {sink!r} failed on close: {exc}", file=sys.stderr)
+            self._out.close()
 
     # the loop's side ---------------------------------------------------------------------------
 
@@ -308,10 +261,12 @@ class Recorder:
     def start_writer(self, now: Callable[[], float], guard_s: float = 5e-4) -> None:
         """Encode and write the rows on a writer thread from now on (hardware runs).
 
+        A recorder with a writer process has nothing to start: that process already does it.
+
         now: the clock of the ``idle_until`` values :meth:`commit` gets (the loop's clock).
         guard_s: the writer stops this long before ``idle_until``.
         """
-        if self._thread is not None:
+        if self._thread is not None or isinstance(self._out, WriterProcess):
             return
         self._now = now
         self._guard = float(guard_s)
@@ -401,14 +356,12 @@ class Recorder:
             self.flush()
 
     def flush(self) -> None:
-        """Push everything written so far to the operating system."""
+        """Push everything written so far to the operating system (with a writer process: hand
+        it over, and the process pushes it on at once)."""
         if self._closed:
             return
         with self._lock:
-            try:
-                self._file.flush()
-            except OSError as exc:
-                raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
+            self._out.flush()
             self._last_flush = time.monotonic()
 
     def _flush_if_due(self) -> None:
@@ -420,72 +373,17 @@ class Recorder:
         start = self._encoded
         if stop <= start:
             return
-        zero_ns = self.zero_ns
-        last_t, stamp = None, 0
-        messages = encode_rows(self.rows.batch(start, stop))
-        if len(self._sinks) == 1 and not self._closed:
-            # the file alone (the common case): straight to its writer, _publish's checks once
-            channels, register, publish = self._channels, self._register, self._file.publish
-            try:
-                for topic, t, data in messages:
-                    if t != last_t:  # a row's messages share its time
-                        last_t, stamp = t, time_ns(t, zero_ns)
-                    if topic not in channels:
-                        register(topic)
-                    publish(topic, stamp, data)
-            except OSError as exc:
-                raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
-        else:
-            publish = self._publish
-            for topic, t, data in messages:
-                if t != last_t:
-                    last_t, stamp = t, time_ns(t, zero_ns)
-                publish(topic, stamp, data)
+        batch = self.rows.batch(start, stop)
+        if isinstance(self._out, WriterProcess):
+            # handed over whole even when a signal cuts the write: the next hand-over ends it
+            self._encoded = stop
+        self._out.publish_rows(batch)
         self._encoded = stop
 
     def _add(self, topic: str, t: float, data: bytes) -> None:
-        self._publish(topic, time_ns(t, self.zero_ns), data)
-
-    def _publish(self, topic: str, stamp: int, data: bytes) -> None:
         if self._closed:
             raise RecordingError(f"recording {self.path} is closed; cannot write {topic}")
-        if topic not in self._channels:
-            self._register(topic)
-        if len(self._sinks) == 1:  # the file alone (the common case): no loop, one handler
-            try:
-                self._file.publish(topic, stamp, data)
-            except OSError as exc:
-                raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
-            return
-        for sink in self._sinks:
-            try:
-                sink.publish(topic, stamp, data)
-            except OSError as exc:
-                if sink is self._file:
-                    raise RecordingError(f"cannot write recording {self.path}: {exc.strerror}") from exc
-                self._drop(sink, exc)
-            except Exception as exc:
-                if sink is self._file:
-                    raise
-                self._drop(sink, exc)
-
-    def _register(self, topic: str) -> None:
-        schema = self._schemas[topic]
-        data = orjson.dumps(schema)
-        for sink in list(self._sinks):
-            try:
-                sink.add_channel(topic, schema["title"], data)
-            except Exception as exc:
-                if sink is self._file:
-                    raise
-                self._drop(sink, exc)
-        self._channels.add(topic)
-
-    def _drop(self, sink: RecordSink, exc: BaseException) -> None:
-        print(f"crane-hil: recording sink {sink!r} failed and is dropped: {exc}", file=sys.stderr)
-        self._sinks.remove(sink)
-        with contextlib.suppress(Exception):  # it failed already; the recording goes on
-            sink.close()
+        self._out.publish(topic, time_ns(t, self.zero_ns), data)
 
 
 # reading ---------------------------------------------------------------------------------------
