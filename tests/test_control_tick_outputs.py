@@ -16,14 +16,21 @@ DT = 0.002
 POSITION = np.array([0.3, 0.0, 0.15])
 # an arm held still (dq = 0 every tick): the torque toward a tilted command is all external
 # momentum to the observer, so L̂ passes the (small) rotational L_index and the command turns
-TERMS = RobotTerms(POSITION, np.eye(3), np.hstack([np.eye(6), np.zeros((6, 1))]),
-                   np.diag([0.7] * 3 + [0.01] * 4), np.zeros((7, 7)), np.zeros(7))
+TERMS = RobotTerms(
+    POSITION,
+    np.eye(3),
+    np.hstack([np.eye(6), np.zeros((6, 1))]),
+    np.diag([0.7] * 3 + [0.01] * 4),
+    np.zeros((7, 7)),
+    np.zeros(7),
+)
 L_INDEX = np.array([10.0, 10.0, 10.0, 0.05, 0.05, 0.05])
 
 
 def _held_run(rotations, f_measured=None):
-    controller = SafetyController(ControlConfig(pattern="III", l_index=L_INDEX), DT,
-                                  ReshapingConfig(), NullspaceConfig())
+    controller = SafetyController(
+        ControlConfig(pattern="III", l_index=L_INDEX), DT, ReshapingConfig(), NullspaceConfig()
+    )
     controller.reset(TERMS, np.zeros(7))
     for rotation in rotations:
         command = TaskCommand(POSITION, rotation, np.zeros(6), np.zeros(6))
@@ -67,9 +74,15 @@ def test_arrays_handed_out_are_never_changed_by_later_ticks(f_measured):
 
 
 def test_small_reductions_and_constants_agree_with_numpy():
-    for values in (np.array([False] * 6), np.array([False, True, False]),
-                   np.array([True] * 7), np.zeros(3), np.array([0.0, -0.0, 1e-300]),
-                   np.array([0.0, np.nan]), np.array([1.0, 2.0, 3.0])):
+    for values in (
+        np.array([False] * 6),
+        np.array([False, True, False]),
+        np.array([True] * 7),
+        np.zeros(3),
+        np.array([0.0, -0.0, 1e-300]),
+        np.array([0.0, np.nan]),
+        np.array([1.0, 2.0, 3.0]),
+    ):
         assert any_true(values) == bool(values.any())
         assert all_true(values) == bool(values.all())
     half = constant(0.5)
@@ -84,8 +97,7 @@ def test_the_tangential_hold_reads_the_reshaping_filter_as_if_it_filtered_itself
     across skipped ticks (there each filter runs on its own)."""
     runs = []
     for shared in (True, False):
-        controller = SafetyController(ControlConfig(pattern="III"), DT, ReshapingConfig(),
-                                      NullspaceConfig())
+        controller = SafetyController(ControlConfig(pattern="III"), DT, ReshapingConfig(), NullspaceConfig())
         assert controller._shared_force_filter
         controller._shared_force_filter = shared
         controller.reset(TERMS, np.zeros(7))

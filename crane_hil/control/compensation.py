@@ -71,8 +71,12 @@ class TangentialHold:
         self._projector = np.zeros((3, 3))  # n nᵀ: the part of an increment along n
 
     def step(
-        self, compensation: np.ndarray, force: np.ndarray, approach: np.ndarray | None = None,
-        dt: float | None = None, filtered: np.ndarray | None = None,
+        self,
+        compensation: np.ndarray,
+        force: np.ndarray,
+        approach: np.ndarray | None = None,
+        dt: float | None = None,
+        filtered: np.ndarray | None = None,
     ) -> np.ndarray:
         """Take the compensation block A would add (6,), N*s, the contact force (3,), N (the
         estimate F̂_ext or the sensor's, robot on environment) and the command's velocity (3,),
@@ -85,8 +89,11 @@ class TangentialHold:
         if self.mode == "all":
             return compensation
         if filtered is None:
-            alpha = (self._alpha if dt is None or dt == self.dt
-                     else 1.0 - math.exp(-2.0 * math.pi * self.filter_hz * dt))
+            alpha = (
+                self._alpha
+                if dt is None or dt == self.dt
+                else 1.0 - math.exp(-2.0 * math.pi * self.filter_hz * dt)
+            )
             filtered = self._force + alpha * (force - self._force)
         self._force = filtered
         size = math.sqrt(filtered.dot(filtered))

@@ -77,10 +77,18 @@ class MomentumController:
     ``nullspace_damping`` (N*m*s/rad), K ``nullspace_stiffness`` (N*m/rad, needs the joint angles).
     """
 
-    def __init__(self, kp: np.ndarray, kd: np.ndarray, dt: float, derivative_filter_hz: float = 0.0,
-                 nullspace_enabled: bool = False, nullspace_damping: float = 0.0,
-                 nullspace_stiffness: float = 0.0, external_momentum: str = "joint-impulse",
-                 compensation_torque_limits: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        kp: np.ndarray,
+        kd: np.ndarray,
+        dt: float,
+        derivative_filter_hz: float = 0.0,
+        nullspace_enabled: bool = False,
+        nullspace_damping: float = 0.0,
+        nullspace_stiffness: float = 0.0,
+        external_momentum: str = "joint-impulse",
+        compensation_torque_limits: np.ndarray | None = None,
+    ) -> None:
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
         self.kp = np.array(kp, dtype=float).reshape(6)
@@ -88,18 +96,23 @@ class MomentumController:
         self.dt = float(dt)
         self._dt = constant(dt)  # the period as the ufuncs' scalar operand
         self.derivative_filter_hz = float(derivative_filter_hz)
-        self._alpha = (1.0 - np.exp(-2.0 * np.pi * derivative_filter_hz * dt)
-                       if derivative_filter_hz > 0 else 1.0)
+        self._alpha = (
+            1.0 - np.exp(-2.0 * np.pi * derivative_filter_hz * dt) if derivative_filter_hz > 0 else 1.0
+        )
         self.nullspace_enabled = bool(nullspace_enabled)
         self.nullspace_damping = float(nullspace_damping)
         self.nullspace_stiffness = float(nullspace_stiffness)
         if external_momentum not in EXTERNAL_MOMENTUM_FORMS:
-            raise ValueError(f"unknown external_momentum {external_momentum!r}; known: "
-                             f"{', '.join(EXTERNAL_MOMENTUM_FORMS)}")
+            raise ValueError(
+                f"unknown external_momentum {external_momentum!r}; known: "
+                f"{', '.join(EXTERNAL_MOMENTUM_FORMS)}"
+            )
         self.external_momentum = external_momentum
         self.compensation_torque_limits = (
-            None if compensation_torque_limits is None
-            else np.asarray(compensation_torque_limits, dtype=float).reshape(7))
+            None
+            if compensation_torque_limits is None
+            else np.asarray(compensation_torque_limits, dtype=float).reshape(7)
+        )
         if self.compensation_torque_limits is not None and external_momentum != "joint-impulse":
             raise ValueError("compensation_torque_limits needs external_momentum='joint-impulse'")
         self._zeros7 = np.zeros(7)
@@ -108,8 +121,12 @@ class MomentumController:
         self._bound = np.empty(7)
         self.reset(np.zeros(6))
 
-    def reset(self, task_velocity: np.ndarray, posture: np.ndarray | None = None,
-              joint_momentum: np.ndarray | None = None) -> None:
+    def reset(
+        self,
+        task_velocity: np.ndarray,
+        posture: np.ndarray | None = None,
+        joint_momentum: np.ndarray | None = None,
+    ) -> None:
         """Start at v_ref = ẋ (m/s, rad/s, (6,); zero at rest) so the first tick is smooth.
 
         posture: joint angles θ_start (rad, (7,)) the null-space stiffness pulls toward.
@@ -117,18 +134,29 @@ class MomentumController:
         gives the first tick a zero derivative.
         """
         self.v_ref = np.array(task_velocity, dtype=float).reshape(6)
-        self._p_prev: np.ndarray | None = (None if joint_momentum is None
-                                           else np.array(joint_momentum, dtype=float).reshape(7))
+        self._p_prev: np.ndarray | None = (
+            None if joint_momentum is None else np.array(joint_momentum, dtype=float).reshape(7)
+        )
         self._dp = np.zeros(7)
         self._p_ext = np.zeros(7)  # joint-space impulse of the estimate, sum of Jᵀ ΔL̂ (N*m*s)
         self._l_ext_prev = np.zeros(6)
         self._l_ext_fed = np.zeros(6)  # the part of L̂ in L_ref (all of it unless limits cut it)
         self._posture = None if posture is None else np.array(posture, dtype=float).reshape(7)
 
-    def step(self, e: np.ndarray, e_dot: np.ndarray, accel_rsp: np.ndarray, ops: OperationalSpace,
-             jacobian: np.ndarray, coriolis: np.ndarray, gravity: np.ndarray, dq: np.ndarray,
-             l_ext_hat: np.ndarray | None, q: np.ndarray | None = None,
-             dt: float | None = None) -> ControllerStep:
+    def step(
+        self,
+        e: np.ndarray,
+        e_dot: np.ndarray,
+        accel_rsp: np.ndarray,
+        ops: OperationalSpace,
+        jacobian: np.ndarray,
+        coriolis: np.ndarray,
+        gravity: np.ndarray,
+        dq: np.ndarray,
+        l_ext_hat: np.ndarray | None,
+        q: np.ndarray | None = None,
+        dt: float | None = None,
+    ) -> ControllerStep:
         """One tick of [18] and [10].
 
         e, e_dot: x_rsp − x and ẋ_rsp − Jθ̇, (6,). accel_rsp: ẍ_rsp, (6,). ops: ΣM̂ at this posture.
@@ -142,8 +170,11 @@ class MomentumController:
         if dt is None or dt == self.dt:
             dt, alpha = self._dt, self._alpha
         else:
-            alpha = (1.0 - np.exp(-2.0 * np.pi * self.derivative_filter_hz * dt)
-                     if self.derivative_filter_hz > 0 else 1.0)
+            alpha = (
+                1.0 - np.exp(-2.0 * np.pi * self.derivative_filter_hz * dt)
+                if self.derivative_filter_hz > 0
+                else 1.0
+            )
         v_ref = self.v_ref
         dp = tau = None  # the filtered derivative of p_ref and the torque, once computed
         within = False  # tau checked within the compensation limits
@@ -170,8 +201,9 @@ class MomentumController:
                     tau = dp - coriolis_torque + gravity
                     within = all_true(np.abs(tau) <= self.compensation_torque_limits)
                     if not within:
-                        share = self._compensation_share(p_base + self._p_ext, dp_comp,
-                                                         coriolis_torque, gravity, dt, alpha)
+                        share = self._compensation_share(
+                            p_base + self._p_ext, dp_comp, coriolis_torque, gravity, dt, alpha
+                        )
                         p_ext = self._p_ext + share * dp_comp
                         p_ref = p_base + p_ext
                         delta = share * delta  # the cut part is dropped, not owed
@@ -200,15 +232,20 @@ class MomentumController:
             return rate
         return self._dp + alpha * (rate - self._dp)
 
-    def _compensation_share(self, p_base: np.ndarray, dp_comp: np.ndarray,
-                            coriolis_torque: np.ndarray, gravity: np.ndarray, dt: float,
-                            alpha: float) -> float:
+    def _compensation_share(
+        self,
+        p_base: np.ndarray,
+        dp_comp: np.ndarray,
+        coriolis_torque: np.ndarray,
+        gravity: np.ndarray,
+        dt: float,
+        alpha: float,
+    ) -> float:
         """The largest s in [0, 1] such that the torque with s times this tick's compensation
         increment stays within ``compensation_torque_limits`` on every joint (0 if the torque
         without it is already beyond a limit in the increment's direction). coriolis_torque: Ĉᵀθ̇;
         dt, alpha: this tick's interval and derivative-filter weight."""
-        rest = (self._dp + alpha * ((p_base - self._p_prev) / dt - self._dp)
-                - coriolis_torque + gravity)
+        rest = self._dp + alpha * ((p_base - self._p_prev) / dt - self._dp) - coriolis_torque + gravity
         push = alpha * dp_comp / dt
         # room per joint: (±limit − rest)/push toward the limit push points at, inf where push is
         # 0 (or NaN); into preallocated buffers, without np.errstate (a third of the cost)
@@ -219,8 +256,9 @@ class MomentumController:
         np.divide(bound, push, out=room, where=np.abs(push) > 0.0)
         return min(max(float(room.min()), 0.0), 1.0)
 
-    def _nullspace_torque(self, ops: OperationalSpace, jacobian: np.ndarray, dq: np.ndarray,
-                          q: np.ndarray | None) -> np.ndarray:
+    def _nullspace_torque(
+        self, ops: OperationalSpace, jacobian: np.ndarray, dq: np.ndarray, q: np.ndarray | None
+    ) -> np.ndarray:
         tau0 = -self.nullspace_damping * dq
         if self.nullspace_stiffness > 0:
             if q is None or self._posture is None:

@@ -56,8 +56,7 @@ class OperationalSpace(NamedTuple):
     mass_inv_jt: np.ndarray
 
 
-def inverse_operational_mass(jacobian: np.ndarray,
-                             mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def inverse_operational_mass(jacobian: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ΣM̂_inv = J M̂⁻¹ Jᵀ [20], (6, 6), and M̂⁻¹Jᵀ, (7, 6); M̂⁻¹ is applied by a solve."""
     mass_inv_jt = _solve(mass, jacobian.T)
     return jacobian.dot(mass_inv_jt), mass_inv_jt

@@ -105,16 +105,24 @@ class SafetyController:
     ``safety`` None: no force cap; ``baseline`` is needed only by a baseline strategy.
     """
 
-    def __init__(self, config: ControlParams, dt: float, reshaping: ReshapingParams,
-                 nullspace: NullspaceParams, safety: ForceCapParams | None = None,
-                 baseline: BaselineParams | None = None,
-                 torque_limits: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        config: ControlParams,
+        dt: float,
+        reshaping: ReshapingParams,
+        nullspace: NullspaceParams,
+        safety: ForceCapParams | None = None,
+        baseline: BaselineParams | None = None,
+        torque_limits: np.ndarray | None = None,
+    ) -> None:
         if config.pattern not in PATTERNS:
             raise ValueError(f"unknown pattern {config.pattern!r}; known: {', '.join(PATTERNS)}")
         self.strategy = resolve_strategy(config.strategy, config.pattern)
         if self.strategy.pattern != config.pattern:
-            raise ValueError(f"strategy {self.strategy.name!r} runs pattern "
-                             f"{self.strategy.pattern!r}, not {config.pattern!r}")
+            raise ValueError(
+                f"strategy {self.strategy.name!r} runs pattern "
+                f"{self.strategy.pattern!r}, not {config.pattern!r}"
+            )
         if self.strategy.detector is not None and baseline is None:
             raise ValueError(f"strategy {self.strategy.name!r} needs its baseline parameters")
         self.pattern = config.pattern
@@ -125,18 +133,35 @@ class SafetyController:
         self._reshape = config.pattern == "III"
         headroom = reshaping.compensation_headroom if reshaping.law == "budget" else 0.0
         self.controller = MomentumController(
-            config.kp, config.kd, dt, config.momentum_derivative_filter_hz,
-            nullspace.enabled, nullspace.damping, nullspace.stiffness, config.external_momentum,
+            config.kp,
+            config.kd,
+            dt,
+            config.momentum_derivative_filter_hz,
+            nullspace.enabled,
+            nullspace.damping,
+            nullspace.stiffness,
+            config.external_momentum,
             compensation_torque_limits=(
                 headroom * np.asarray(torque_limits, dtype=float)
-                if torque_limits is not None and headroom > 0.0 and self._reshape
-                and config.external_momentum == "joint-impulse" else None))
+                if torque_limits is not None
+                and headroom > 0.0
+                and self._reshape
+                and config.external_momentum == "joint-impulse"
+                else None
+            ),
+        )
         self.observer = MomentumObserver(config.k1, config.k2, dt, config.observer)
         self.tangential_hold = TangentialHold(dt, config.contact_compensation)
-        self.reshaper = MotionReshaper(config.l_index, dt, reshaping.stop,
-                                       reshaping.force_filter_hz, reshaping.hysteresis_n,
-                                       reshaping.max_speed, reshaping.max_angular_speed,
-                                       reshaping.law)
+        self.reshaper = MotionReshaper(
+            config.l_index,
+            dt,
+            reshaping.stop,
+            reshaping.force_filter_hz,
+            reshaping.hysteresis_n,
+            reshaping.max_speed,
+            reshaping.max_angular_speed,
+            reshaping.law,
+        )
         self.predict_s = float(reshaping.predict_s) if reshaping.law == "budget" else 0.0
         self._predict = constant(self.predict_s)
         self._budget = reshaping.law == "budget"
@@ -145,11 +170,12 @@ class SafetyController:
         # hold filters (the sensor's when one is read, else F̂), from the same reset: with the
         # same weight the hold takes that filtered force instead of filtering it again
         self._shared_force_filter = (
-            self._reshape and self._use_sensor_impulse
-            and self.reshaper.force_filter_weight == self.tangential_hold.filter_weight)
+            self._reshape
+            and self._use_sensor_impulse
+            and self.reshaper.force_filter_weight == self.tangential_hold.filter_weight
+        )
         # the force cap (not in the article) acts through the reshaping, so only in pattern III
-        self.force_cap = (float(safety.force_cap) if safety is not None and self.strategy.force_cap
-                          else 0.0)
+        self.force_cap = float(safety.force_cap) if safety is not None and self.strategy.force_cap else 0.0
         self.force_cap_source = safety.force_cap_source if safety is not None else "auto"
         self._zeros6 = np.zeros(6)
         self._zeros6.setflags(write=False)
@@ -163,20 +189,31 @@ class SafetyController:
         self.reaction: ContactReaction | None = None
         if self.strategy.detector is not None and baseline is not None:
             self.reaction = ContactReaction(
-                self.strategy, dt, baseline.residual_gain, baseline.residual_threshold,
-                baseline.force_threshold, baseline.retreat_distance, baseline.retreat_speed)
+                self.strategy,
+                dt,
+                baseline.residual_gain,
+                baseline.residual_threshold,
+                baseline.force_threshold,
+                baseline.retreat_distance,
+                baseline.retreat_speed,
+            )
         self._l_sensor = np.zeros(3)
         # the motors' torque limits (N*m, (7,)): the observer's L̃ then counts only the torque the
         # motors can deliver (a clamped goal current is momentum the arm never received)
-        self.torque_limits = (None if torque_limits is None or not config.observer_applied_torque
-                              else np.asarray(torque_limits, dtype=float).reshape(7))
+        self.torque_limits = (
+            None
+            if torque_limits is None or not config.observer_applied_torque
+            else np.asarray(torque_limits, dtype=float).reshape(7)
+        )
         self._torque_lows = None if self.torque_limits is None else -self.torque_limits
         # a torque block A checked within its compensation headroom is within these limits too
         # when the headroom is a part of them (the common tick then skips a second check)
         headroom_limits = self.controller.compensation_torque_limits
         self._headroom_within_limits = bool(
-            self.torque_limits is not None and headroom_limits is not None
-            and np.all(headroom_limits <= self.torque_limits))
+            self.torque_limits is not None
+            and headroom_limits is not None
+            and np.all(headroom_limits <= self.torque_limits)
+        )
         self._undelivered = np.zeros(6)
         self._undelivered_rate: np.ndarray | None = None  # N*s/s of clamped torque, this tick
         self._forget_turn()
@@ -226,9 +263,15 @@ class SafetyController:
             self._turn_rotation, self._turned = rotation, turned
         return self._turned
 
-    def step(self, terms: RobotTerms, dq: np.ndarray, command: TaskCommand,
-             q: np.ndarray | None = None, f_measured: np.ndarray | None = None,
-             dt: float | None = None) -> ControlOutput:
+    def step(
+        self,
+        terms: RobotTerms,
+        dq: np.ndarray,
+        command: TaskCommand,
+        q: np.ndarray | None = None,
+        f_measured: np.ndarray | None = None,
+        dt: float | None = None,
+    ) -> ControlOutput:
         """One control tick from the model terms at the measured state, θ̇ (7,) and the command.
 
         q (rad, (7,)) is only needed with a null-space stiffness > 0. f_measured (3,), N: the
@@ -245,16 +288,14 @@ class SafetyController:
         dx = jacobian.dot(dq)
         if dt != self._dt_prev:
             l_ref_step = self._l_ref_prev - self._l_ref_before  # L_ref[k−1] − L_ref[k−2]
-            self._delivered_offset = (self._delivered_offset
-                                      + l_ref_step * (dt / self._dt_prev - 1.0))
+            self._delivered_offset = self._delivered_offset + l_ref_step * (dt / self._dt_prev - 1.0)
             self._corrected = True
         if self._undelivered_rate is not None:  # the clamped torque, held over the interval
             self._undelivered += self._undelivered_rate * dt_operand
             self._undelivered_rate = None
             self._corrected = True
         if self._corrected:
-            l_tilde = (self._l_ref_prev + self._delivered_offset - self._undelivered
-                       - ops.mass.dot(dx))
+            l_tilde = self._l_ref_prev + self._delivered_offset - self._undelivered - ops.mass.dot(dx)
         else:  # both corrections still zero: the same numbers, two operations fewer
             l_tilde = self._l_ref_prev - ops.mass.dot(dx)
         l_hat, f_hat = self.observer.step(l_tilde, block_dt)
@@ -271,15 +312,21 @@ class SafetyController:
             if self._budget:
                 if f_measured is not None and self._use_sensor_impulse:
                     self._l_sensor += dt_operand * f_measured
-                    judged = predicted_impulse(l_hat, f_hat, self._predict, self._l_sensor,
-                                               f_measured)
+                    judged = predicted_impulse(l_hat, f_hat, self._predict, self._l_sensor, f_measured)
                     f_gate = f_hat.copy()
                     f_gate[:3] = f_measured
                 else:
                     judged = predicted_impulse(l_hat, f_hat, self._predict)
-            rs = self.reshaper.step(l_hat, f_hat, ops.inverse,
-                                    None if capped is self._closed else capped,
-                                    command.velocity, judged, f_gate, block_dt)
+            rs = self.reshaper.step(
+                l_hat,
+                f_hat,
+                ops.inverse,
+                None if capped is self._closed else capped,
+                command.velocity,
+                judged,
+                f_gate,
+                block_dt,
+            )
             offset, gate, f_filtered = rs.offset, rs.gate, rs.f_filtered
             active = rs.any_active
             l_adj, compensation = rs.l_adj, rs.compensation
@@ -302,30 +349,65 @@ class SafetyController:
 
         if self._feed_observer:
             compensation = self.tangential_hold.step(
-                compensation, f_hat[:3] if f_measured is None else f_measured,
-                command.velocity[:3], block_dt,
-                f_filtered[:3] if self._shared_force_filter and block_dt is None else None)
+                compensation,
+                f_hat[:3] if f_measured is None else f_measured,
+                command.velocity[:3],
+                block_dt,
+                f_filtered[:3] if self._shared_force_filter and block_dt is None else None,
+            )
         e = pose_error(x_rsp, rotation_rsp, terms.position, terms.rotation)
         e_dot = velocity_rsp - dx
-        ctrl = self.controller.step(e, e_dot, accel_rsp, ops, jacobian, terms.coriolis,
-                                    terms.gravity, dq,
-                                    compensation if self._feed_observer else None, q, block_dt)
+        ctrl = self.controller.step(
+            e,
+            e_dot,
+            accel_rsp,
+            ops,
+            jacobian,
+            terms.coriolis,
+            terms.gravity,
+            dq,
+            compensation if self._feed_observer else None,
+            q,
+            block_dt,
+        )
         tau, l_ref = ctrl.tau, ctrl.l_ref
         self._l_ref_before = self._l_ref_prev
         self._l_ref_prev = l_ref
         self._dt_prev = dt
         if self.reaction is not None:
             self.reaction.held(tau)
-        if self.torque_limits is not None and not (
-                ctrl.within_headroom and self._headroom_within_limits) and not all_true(
-                np.abs(tau) <= self.torque_limits):
+        if (
+            self.torque_limits is not None
+            and not (ctrl.within_headroom and self._headroom_within_limits)
+            and not all_true(np.abs(tau) <= self.torque_limits)
+        ):
             # the task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
             excess = tau - np.minimum(np.maximum(tau, self._torque_lows), self.torque_limits)
             self._undelivered_rate = ops.mass.dot(ops.mass_inv_jt.T.dot(excess))
         return ControlOutput(
-            tau, terms.position, terms.rotation, command.position, x_rsp, rotation_rsp, e, dx,
-            l_ref, l_tilde, l_hat, f_hat, f_filtered, l_adj, offset, active, gate, ctrl.v_ref,
-            ops.det_inverse, ops.regularised, ctrl.tau_nullspace, capped)
+            tau,
+            terms.position,
+            terms.rotation,
+            command.position,
+            x_rsp,
+            rotation_rsp,
+            e,
+            dx,
+            l_ref,
+            l_tilde,
+            l_hat,
+            f_hat,
+            f_filtered,
+            l_adj,
+            offset,
+            active,
+            gate,
+            ctrl.v_ref,
+            ops.det_inverse,
+            ops.regularised,
+            ctrl.tau_nullspace,
+            capped,
+        )
 
     def _over_cap(self, f_hat: np.ndarray, f_measured: np.ndarray | None) -> np.ndarray:
         """Translational axes whose contact force magnitude exceeds the force cap (6 bools)."""

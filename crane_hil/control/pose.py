@@ -21,8 +21,9 @@ def rotation_error(rotation_ref: np.ndarray, rotation: np.ndarray) -> np.ndarray
     return pin.log3(rotation_ref.dot(rotation.T))
 
 
-def pose_error(position_ref: np.ndarray, rotation_ref: np.ndarray, position: np.ndarray,
-               rotation: np.ndarray) -> np.ndarray:
+def pose_error(
+    position_ref: np.ndarray, rotation_ref: np.ndarray, position: np.ndarray, rotation: np.ndarray
+) -> np.ndarray:
     """e = x_ref − x [19]: position difference (m) and :func:`rotation_error` (rad), (6,)."""
     error = np.empty(6)
     np.subtract(position_ref, position, out=error[:3])

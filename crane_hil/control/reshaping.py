@@ -140,17 +140,25 @@ class MotionReshaper:
     h, N.
     """
 
-    def __init__(self, l_index: np.ndarray | float, dt: float, stop: str = "force-gate",
-                 force_filter_hz: float = 5.0, hysteresis_n: float = 0.5,
-                 max_speed: float = np.inf, max_angular_speed: float = np.inf,
-                 law: str = "article") -> None:
+    def __init__(
+        self,
+        l_index: np.ndarray | float,
+        dt: float,
+        stop: str = "force-gate",
+        force_filter_hz: float = 5.0,
+        hysteresis_n: float = 0.5,
+        max_speed: float = np.inf,
+        max_angular_speed: float = np.inf,
+        law: str = "article",
+    ) -> None:
         if stop not in STOPS:
             raise ValueError(f"unknown reshaping stop {stop!r}; known: {', '.join(STOPS)}")
         if law not in LAWS:
             raise ValueError(f"unknown reshaping law {law!r}; known: {', '.join(LAWS)}")
         if law == "budget" and not (np.isfinite(max_speed) and np.isfinite(max_angular_speed)):
-            raise ValueError("the budget law retreats at max_speed and max_angular_speed: both "
-                             "must be finite")
+            raise ValueError(
+                "the budget law retreats at max_speed and max_angular_speed: both must be finite"
+            )
         self.law = law
         # the gate closes at a push of 0 N (article law), or as the module docstring says
         self._gate_close = constant(0.5 * float(hysteresis_n) if law == "budget" else 0.0)
@@ -188,13 +196,17 @@ class MotionReshaper:
         self._moved = False  # the offset has left zero
         self._turned = False  # its rotational part has
 
-
-    def step(self, l_hat: np.ndarray, f_hat: np.ndarray, inverse_mass: np.ndarray,
-             force_over_cap: np.ndarray | None = None,
-             command_velocity: np.ndarray | None = None,
-             l_trigger: np.ndarray | None = None,
-             f_gate: np.ndarray | None = None,
-             dt: float | None = None) -> ReshapingStep:
+    def step(
+        self,
+        l_hat: np.ndarray,
+        f_hat: np.ndarray,
+        inverse_mass: np.ndarray,
+        force_over_cap: np.ndarray | None = None,
+        command_velocity: np.ndarray | None = None,
+        l_trigger: np.ndarray | None = None,
+        f_gate: np.ndarray | None = None,
+        dt: float | None = None,
+    ) -> ReshapingStep:
         """Advance one tick with L̂_ext (6,), F̂_ext (6,), ΣM̂_inv (6, 6), the axes over the
         force cap (6 bools; None: no axis is) and ẋ_cmd (6,, optional: the speed caps then bound the
         reshaped command's own speed, so a retreat during the approach does reverse it).
@@ -230,8 +242,7 @@ class MotionReshaper:
             pushing = direction * filtered
             close = self._gate_close if f_gate is None else self._sensor_close
             if any_capped:
-                self._gate = ((self._gate | (pushing >= self._hysteresis) | over)
-                              & ((pushing > close) | over))
+                self._gate = (self._gate | (pushing >= self._hysteresis) | over) & ((pushing > close) | over)
                 capped &= self._gate
                 self._any_capped = any_true(capped)
             else:  # the common tick: the same rule without the force cap's terms
@@ -239,14 +250,24 @@ class MotionReshaper:
         elif any_over:
             self._any_capped = True
         if self.law == "budget":
-            return self._budget_step(l_hat, direction, size, l_index, inverse_mass,
-                                     command_velocity, dt)
+            return self._budget_step(l_hat, direction, size, l_index, inverse_mass, command_velocity, dt)
         excess = direction * np.maximum(size - l_index, 0.0)  # excess_momentum(judged, l_index)
         active = self._gate & (excess != self._zeros)
         if not any_true(active):  # the common tick: nothing to reshape, the offset holds
             zeros = self._zeros
-            return ReshapingStep(zeros, self._offset, zeros, zeros, self._gate, active,
-                                 filtered, l_hat, False, self._moved, self._turned)
+            return ReshapingStep(
+                zeros,
+                self._offset,
+                zeros,
+                zeros,
+                self._gate,
+                active,
+                filtered,
+                l_hat,
+                False,
+                self._moved,
+                self._turned,
+            )
         l_adj = np.where(active, excess, 0.0)
         velocity = inverse_mass.dot(l_adj)
         acceleration = -inverse_mass.dot(np.where(active, f_hat, 0.0))
@@ -258,8 +279,19 @@ class MotionReshaper:
                 velocity[part] *= limit / speed
                 acceleration[part] = 0.0  # at the cap the retreat moves at constant speed
         self._integrate(dt, velocity)
-        return ReshapingStep(l_adj, self._offset, velocity, acceleration, self._gate,
-                             active, filtered, l_hat, True, self._moved, self._turned)
+        return ReshapingStep(
+            l_adj,
+            self._offset,
+            velocity,
+            acceleration,
+            self._gate,
+            active,
+            filtered,
+            l_hat,
+            True,
+            self._moved,
+            self._turned,
+        )
 
     def _integrate(self, dt: float, velocity: np.ndarray) -> None:
         """offset += dt·velocity (a new read-only array), and the flags that say whether it has
@@ -272,9 +304,16 @@ class MotionReshaper:
         if not self._moved:
             self._moved = self._turned or any_true(offset[:3])
 
-    def _budget_step(self, l_hat: np.ndarray, direction: np.ndarray, judged_size: np.ndarray,
-                     l_index: np.ndarray, inverse_mass: np.ndarray,
-                     command_velocity: np.ndarray | None, dt: float) -> ReshapingStep:
+    def _budget_step(
+        self,
+        l_hat: np.ndarray,
+        direction: np.ndarray,
+        judged_size: np.ndarray,
+        l_index: np.ndarray,
+        inverse_mass: np.ndarray,
+        command_velocity: np.ndarray | None,
+        dt: float,
+    ) -> ReshapingStep:
         """The budget law (module docstring): latch on the judged impulse (its sign
         ``direction`` and its magnitude ``judged_size`` against ``l_index``: |L| > L_index is
         |L| − L_index > 0, one operation fewer), freeze the compensation, retreat at the capped
@@ -284,8 +323,19 @@ class MotionReshaper:
         self._latched = active
         any_active = any_true(active)
         if not (self._froze or any_active):  # the common tick: no limit has acted yet
-            return ReshapingStep(zeros, self._offset, zeros, zeros, self._gate, active,
-                                 self._f_filtered, l_hat, False, self._moved, self._turned)
+            return ReshapingStep(
+                zeros,
+                self._offset,
+                zeros,
+                zeros,
+                self._gate,
+                active,
+                self._f_filtered,
+                l_hat,
+                False,
+                self._moved,
+                self._turned,
+            )
         self._froze = True
         size = np.abs(l_hat)
         if any_active:
@@ -301,22 +351,35 @@ class MotionReshaper:
             beyond = np.maximum(judged_size - l_index, 0.0)  # |L| − L_index > 0 where latched
             np.multiply(direction, beyond, out=l_adj, where=active)  # [16]
             away = inverse_mass.dot(np.where(active, direction, 0.0))
-            for part, limit in ((slice(0, 3), self.max_speed),
-                                (slice(3, 6), self.max_angular_speed)):
+            for part, limit in ((slice(0, 3), self.max_speed), (slice(3, 6), self.max_angular_speed)):
                 if command_velocity is not None:
                     limit = limit + _norm(command_velocity[part])
                 size = _norm(away[part])
                 if size > 0.0:
                     velocity[part] = away[part] * (limit / size)
             self._integrate(dt, velocity)
-        return ReshapingStep(l_adj, self._offset, velocity, zeros, self._gate,
-                             active, self._f_filtered, compensation, any_active,
-                             self._moved, self._turned)
+        return ReshapingStep(
+            l_adj,
+            self._offset,
+            velocity,
+            zeros,
+            self._gate,
+            active,
+            self._f_filtered,
+            compensation,
+            any_active,
+            self._moved,
+            self._turned,
+        )
 
 
-def predicted_impulse(l_hat: np.ndarray, f_hat: np.ndarray, horizon_s: float,
-                      l_sensor: np.ndarray | None = None,
-                      f_sensor: np.ndarray | None = None) -> np.ndarray:
+def predicted_impulse(
+    l_hat: np.ndarray,
+    f_hat: np.ndarray,
+    horizon_s: float,
+    l_sensor: np.ndarray | None = None,
+    f_sensor: np.ndarray | None = None,
+) -> np.ndarray:
     """The impulse the budget law judges: L̂ + horizon·F̂ per axis (6,), N*s.
 
     With a force sensor, ``l_sensor`` (its impulse ∫F dt, (3,)) and ``f_sensor`` (its force, (3,))
@@ -329,7 +392,8 @@ def predicted_impulse(l_hat: np.ndarray, f_hat: np.ndarray, horizon_s: float,
         # three axes in Python floats (the same IEEE arithmetic, a third of five numpy calls)
         horizon = float(horizon_s)
         for axis, (impulse, force, estimated) in enumerate(
-                zip(l_sensor.tolist(), f_sensor.tolist(), judged.tolist()[:3], strict=True)):
+            zip(l_sensor.tolist(), f_sensor.tolist(), judged.tolist()[:3], strict=True)
+        ):
             sensed = impulse + horizon * force
             if abs(sensed) > abs(estimated):
                 judged[axis] = sensed

@@ -50,8 +50,14 @@ class MomentumResidual:
         self._beta = np.zeros(7)
         self.r = np.zeros(7)
 
-    def step(self, mass: np.ndarray, coriolis: np.ndarray, gravity: np.ndarray, dq: np.ndarray,
-             dt: float | None = None) -> np.ndarray:
+    def step(
+        self,
+        mass: np.ndarray,
+        coriolis: np.ndarray,
+        gravity: np.ndarray,
+        dq: np.ndarray,
+        dt: float | None = None,
+    ) -> np.ndarray:
         """r[k] from M(q) (7, 7), C(q, q̇) (7, 7), g(q) (7,) and q̇ (7,) at this tick; a copy.
 
         dt: s since the previous step (default the period): the terms held since then are

@@ -98,7 +98,11 @@ class ContactReaction:
         self.reset_state()
 
     def step(
-        self, terms: RobotTerms, dq: np.ndarray, command: TaskCommand, f_measured: np.ndarray | None,
+        self,
+        terms: RobotTerms,
+        dq: np.ndarray,
+        command: TaskCommand,
+        f_measured: np.ndarray | None,
         dt: float | None = None,
     ) -> TaskCommand:
         """Update the detector at this tick's state; return the command to track (``command``

@@ -93,9 +93,7 @@ class RobotModel:
         """
         path = Path(path) if path is not None else data_file("sim", "crane_x7.xml")
         if not (np.isfinite(mass_scale) and mass_scale > 0.0):
-            raise ConfigError(
-                f"mass_scale must be a positive number (1.0 = exact), got {mass_scale}"
-            )
+            raise ConfigError(f"mass_scale must be a positive number (1.0 = exact), got {mass_scale}")
         model = pin.buildModelFromMJCF(str(path))
         names = tuple(model.names[1:])
         if names != JOINT_NAMES:
@@ -161,8 +159,7 @@ class RobotModel:
         jacobian.setflags(write=False)
         pose = pin.updateFramePlacement(model, data, self.tcp_frame_id).homogeneous
         pose.setflags(write=False)
-        mass = (self._mass_view.copy() if self._full_mass
-                else _symmetric_from_upper(self._mass_view))
+        mass = self._mass_view.copy() if self._full_mass else _symmetric_from_upper(self._mass_view)
         mass.setflags(write=False)
         coriolis = pin.computeCoriolisMatrix(model, data, q, dq)
         coriolis.setflags(write=False)
