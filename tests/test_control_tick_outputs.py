@@ -112,3 +112,17 @@ def test_the_tangential_hold_reads_the_reshaping_filter_as_if_it_filtered_itself
     for ours, theirs in zip(*runs, strict=True):
         for name, a, b in zip(ours._fields, ours, theirs, strict=True):
             np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+def test_a_rotation_changed_in_place_is_not_taken_from_the_last_tick():
+    """A command source that writes one writable rotation array each tick: the reshaped rotation
+    follows the new values (only read-only arrays are trusted to be as they were)."""
+    rotation = pin.exp3(np.array([0.0, 0.0, 0.05]))
+    checked = 0
+    for k, (command, out) in enumerate(_held_run(rotation for _ in range(400))):
+        if np.any(out.offset[3:]):
+            expected = rotate_by_vector(-out.offset[3:], command.rotation)
+            np.testing.assert_array_equal(out.rotation_rsp, expected)
+            checked += 1
+        rotation[:] = pin.exp3(np.array([0.0, 0.001 * (k % 7), 0.05]))  # the next tick's, in place
+    assert checked > 200

@@ -1,5 +1,8 @@
 """Forward kinematics and the TCP Jacobian of the MJCF/Pinocchio model against the article's DH."""
 
+import copy
+import pickle
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -70,3 +73,18 @@ def test_terms_pose_and_jacobian_agree_with_single_calls(robot):
     np.testing.assert_allclose(terms.rotation, rotation, atol=1e-15)
     np.testing.assert_allclose(terms.jacobian, robot.jacobian(q), atol=1e-15)
     assert not terms.mass.flags.writeable and not terms.jacobian.flags.writeable
+
+
+def test_terms_of_a_copied_model_follow_the_copy_not_the_original(robot):
+    """terms() copies M and g from views of its own Pinocchio data taken once: a deep copy or an
+    unpickled model must take views of its new data, not keep a snapshot of the original's."""
+    first, second = random_postures(robot, 2, seed=5)
+    robot.terms(first, np.zeros(7))
+    for copied in (copy.deepcopy(robot), pickle.loads(pickle.dumps(robot))):
+        expected = robot.terms(second, np.ones(7))
+        got = copied.terms(second, np.ones(7))
+        for name, a, b in zip(got._fields, got, expected, strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        robot.terms(first, np.zeros(7))  # the original moving on leaves the copy's terms alone
+        np.testing.assert_array_equal(copied.terms(second, np.ones(7)).mass, expected.mass)
+    assert not any(value.flags.writeable for value in got)

@@ -250,14 +250,15 @@ class SafetyController:
     def _turned_rotation(self, offset: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """R_rsp = exp(−[φ]×)·R_cmd for the offset's rotational part φ (read-only, (3, 3)).
 
-        The reshaper replaces its offset when it moves and never writes it, and a trajectory
-        hands out one rotation array while it holds, so most ticks of a reshaped run find both
-        arrays as they were and reuse the last result (the same numbers: nothing else enters).
+        The reshaper replaces its offset when it moves and never writes it (read-only), and a
+        trajectory hands out one read-only rotation array while it holds, so most ticks of a
+        reshaped run find both arrays as they were and reuse the last result (the same numbers:
+        nothing else enters). A writable rotation may have changed in place: always multiplied.
         """
         if offset is not self._turn_offset:
             self._turn = rotation_of_vector(-offset[3:])
             self._turn_offset, self._turn_rotation = offset, None
-        if rotation is not self._turn_rotation:
+        if rotation is not self._turn_rotation or rotation.flags.writeable:
             turned = self._turn.dot(rotation)
             turned.setflags(write=False)
             self._turn_rotation, self._turned = rotation, turned

@@ -78,10 +78,23 @@ class RobotModel:
         self.velocity_limit = _readonly(velocity_limit)
         self.effort_limit = _readonly(effort_limit)
         self._full_mass = _fills_whole_mass(model, self.data)
-        # numpy views of data.M and data.g, taken once: Pinocchio writes M and g in place, and
-        # each attribute access builds a new view (0.2 us)
+        self._take_views()
+
+    def _take_views(self) -> None:
+        """numpy views of data.M and data.g, taken once: Pinocchio writes M and g in place, and
+        each attribute access builds a new view (0.2 us). They belong to this ``data``: a copy
+        of the model takes its own (:meth:`__setstate__`)."""
         self._mass_view = self.data.M
         self._gravity_view = self.data.g
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        del state["_mass_view"], state["_gravity_view"]  # a copy would be a snapshot of M and g
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._take_views()
 
     @classmethod
     def from_mjcf(cls, path: str | Path | None = None, mass_scale: float = 1.0) -> RobotModel:
