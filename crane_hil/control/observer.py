@@ -87,8 +87,9 @@ class MomentumObserver:
     form: "article" [14] or "earlier" [25].
     """
 
-    def __init__(self, k1: np.ndarray | float, k2: np.ndarray | float, dt: float,
-                 form: str = "article") -> None:
+    def __init__(
+        self, k1: np.ndarray | float, k2: np.ndarray | float, dt: float, form: str = "article"
+    ) -> None:
         self.k1 = np.broadcast_to(np.asarray(k1, dtype=float), (6,)).copy()
         self.k2 = np.broadcast_to(np.asarray(k2, dtype=float), (6,)).copy()
         self.dt = float(dt)
@@ -118,6 +119,10 @@ class MomentumObserver:
     def reset(self) -> None:
         """L̂ = 0, ∫(L̃ − L̂) = 0."""
         self._state = np.zeros((3, 6))  # rows: w = ∫(L̃ − L̂), L̂, the held input L̃
+        # views of its rows, taken once (indexing costs a call each tick)
+        self._advanced = self._state[:2]  # (w, L̂)
+        self._estimate = self._state[1]
+        self._held_input = self._state[2]
 
     @property
     def l_hat(self) -> np.ndarray:
@@ -132,14 +137,13 @@ class MomentumObserver:
         stay at L̃[k − 1] until this tick, however long that took), then read out. At a constant
         period this is the same arithmetic as advancing right after each output.
         """
-        step = (self._step_matrix if dt is None or dt == self.dt
-                else self._coefficients(float(dt)))
+        step = self._step_matrix if dt is None or dt == self.dt else self._coefficients(float(dt))
         state, products = self._state, self._products
         np.multiply(step, state, out=products)
-        np.add.reduce(products, axis=1, out=state[:2])  # (w, L̂) ← Φ (w, L̂) + Γ L̃[k − 1]
-        state[2] = l_tilde
+        np.add.reduce(products, axis=1, out=self._advanced)  # (w, L̂) ← Φ (w, L̂) + Γ L̃[k − 1]
+        self._held_input[...] = l_tilde
         f_hat = np.add.reduce(self._readout * state, axis=0)
-        return ObserverStep(state[1].copy(), f_hat)
+        return ObserverStep(self._estimate.copy(), f_hat)
 
     def frequency_response(self, frequency_hz: np.ndarray | float) -> np.ndarray:
         """Discrete transfer L̂/L̃ at e^{jωdt}, complex, shape (..., 6)."""

@@ -391,10 +391,9 @@ def predicted_impulse(
     if l_sensor is not None and f_sensor is not None:
         # three axes in Python floats (the same IEEE arithmetic, a third of five numpy calls)
         horizon = float(horizon_s)
-        for axis, (impulse, force, estimated) in enumerate(
-            zip(l_sensor.tolist(), f_sensor.tolist(), judged.tolist()[:3], strict=True)
-        ):
+        estimated = judged.tolist()
+        for axis, impulse, force in zip(range(3), l_sensor.tolist(), f_sensor.tolist(), strict=True):
             sensed = impulse + horizon * force
-            if abs(sensed) > abs(estimated):
+            if abs(sensed) > abs(estimated[axis]):
                 judged[axis] = sensed
     return judged
