@@ -6,8 +6,12 @@ import pinocchio as pin
 import pytest
 
 from crane_hil.config.schema import ControlConfig, NullspaceConfig, ReshapingConfig
+from crane_hil.control.controller import MomentumController
+from crane_hil.control.observer import MomentumObserver
+from crane_hil.control.opspace import operational_space
 from crane_hil.control.pipeline import SafetyController
 from crane_hil.control.pose import rotate_by_vector
+from crane_hil.control.reshaping import MotionReshaper, ReshapingStep
 from crane_hil.control.smallops import all_true, any_true, constant
 from crane_hil.control.trajectory import TaskCommand
 from crane_hil.model.terms import RobotTerms
@@ -126,3 +130,36 @@ def test_a_rotation_changed_in_place_is_not_taken_from_the_last_tick():
             checked += 1
         rotation[:] = pin.exp3(np.array([0.0, 0.001 * (k % 7), 0.05]))  # the next tick's, in place
     assert checked > 200
+
+
+def test_every_record_a_block_hands_out_has_all_its_fields():
+    """The blocks build their NamedTuples with tuple.__new__ (new_tuple), which does not count
+    the values: each return path must give every field, no more."""
+    records = [out for _, out in _held_run(_rotations(300))]  # pattern III, budget law
+    observer = MomentumObserver(49.0, 14.0, DT)
+    records.append(observer.step(np.ones(6)))
+    ops = operational_space(TERMS.jacobian, TERMS.mass, 0.01)
+    records.append(ops)
+    controller = MomentumController(np.full(6, 100.0), np.full(6, 20.0), DT)
+    records.append(
+        controller.step(
+            np.ones(6),
+            np.zeros(6),
+            np.zeros(6),
+            ops,
+            TERMS.jacobian,
+            TERMS.coriolis,
+            TERMS.gravity,
+            np.zeros(7),
+            np.ones(6),
+        )
+    )
+    pressing, pushing = np.array([0, 0, -11.0, 0, 0, 0]), np.array([0, 0, -4.0, 0, 0, 0])
+    for law in ("article", "budget"):
+        reshaper = MotionReshaper(10.0, DT, max_speed=0.25, max_angular_speed=1.0, law=law)
+        records.append(reshaper.step(np.zeros(6), np.zeros(6), ops.inverse))  # nothing to do
+        records += [reshaper.step(pressing, pushing, ops.inverse) for _ in range(60)]  # active
+        records.append(reshaper.step(np.zeros(6), np.zeros(6), ops.inverse))  # after it acted
+    assert any(record.any_active for record in records if isinstance(record, ReshapingStep))
+    for record in records:
+        assert len(record) == len(type(record)._fields), type(record).__name__

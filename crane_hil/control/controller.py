@@ -45,7 +45,7 @@ import numpy as np
 
 from crane_hil.control.opspace import OperationalSpace
 from crane_hil.control.params import EXTERNAL_MOMENTUM_FORMS
-from crane_hil.control.smallops import all_true, constant
+from crane_hil.control.smallops import all_true, constant, new_tuple
 
 
 class ControllerStep(NamedTuple):
@@ -223,7 +223,7 @@ class MomentumController:
             tau_null = self._nullspace_torque(ops, jacobian, dq, q)
             tau += tau_null
             within = False  # the posture term was not part of the check
-        return ControllerStep(tau, l_ref, v_ref.copy(), tau_null, within)
+        return new_tuple(ControllerStep, (tau, l_ref, v_ref.copy(), tau_null, within))
 
     def _derivative(self, p_ref: np.ndarray, dt: float, alpha: float) -> np.ndarray:
         """d/dt p_ref by the backward difference over dt, low-passed with weight alpha (1: off)."""

@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from crane_hil.control.params import OBSERVER_FORMS
+from crane_hil.control.smallops import new_tuple
 
 FORMS = OBSERVER_FORMS
 
@@ -143,7 +144,7 @@ class MomentumObserver:
         np.add.reduce(products, axis=1, out=self._advanced)  # (w, L̂) ← Φ (w, L̂) + Γ L̃[k − 1]
         self._held_input[...] = l_tilde
         f_hat = np.add.reduce(self._readout * state, axis=0)
-        return ObserverStep(self._estimate.copy(), f_hat)
+        return new_tuple(ObserverStep, (self._estimate.copy(), f_hat))
 
     def frequency_response(self, frequency_hz: np.ndarray | float) -> np.ndarray:
         """Discrete transfer L̂/L̃ at e^{jωdt}, complex, shape (..., 6)."""

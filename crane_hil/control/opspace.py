@@ -12,6 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from crane_hil.control.smallops import new_tuple
+
 try:
     # the LAPACK gufuncs that np.linalg.solve/inv/det call (numpy 1.26 and 2.x): the same numbers
     # without the wrappers' checks and error-state set-up, a third of the cost on 6x6 and 7x7
@@ -82,4 +84,4 @@ def operational_space(jacobian: np.ndarray, mass: np.ndarray, mu: float) -> Oper
     det = _det(inverse)
     regularised = det < mu
     operational = _inv(inverse + (mu - det) * _IDENTITY6 if regularised else inverse)
-    return OperationalSpace(inverse, operational, det, regularised, mass_inv_jt)
+    return new_tuple(OperationalSpace, (inverse, operational, det, regularised, mass_inv_jt))

@@ -54,7 +54,7 @@ from crane_hil.control.params import (
 )
 from crane_hil.control.pose import pose_error, rotation_of_vector
 from crane_hil.control.reshaping import MotionReshaper, predicted_impulse
-from crane_hil.control.smallops import all_true, any_true, constant
+from crane_hil.control.smallops import all_true, any_true, constant, new_tuple
 from crane_hil.control.strategies import ContactReaction, resolve_strategy
 from crane_hil.control.trajectory import TaskCommand
 from crane_hil.model.terms import RobotTerms
@@ -385,29 +385,32 @@ class SafetyController:
             # the task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
             excess = tau - np.minimum(np.maximum(tau, self._torque_lows), self.torque_limits)
             self._undelivered_rate = ops.mass.dot(ops.mass_inv_jt.T.dot(excess))
-        return ControlOutput(
-            tau,
-            terms.position,
-            terms.rotation,
-            command.position,
-            x_rsp,
-            rotation_rsp,
-            e,
-            dx,
-            l_ref,
-            l_tilde,
-            l_hat,
-            f_hat,
-            f_filtered,
-            l_adj,
-            offset,
-            active,
-            gate,
-            ctrl.v_ref,
-            ops.det_inverse,
-            ops.regularised,
-            ctrl.tau_nullspace,
-            capped,
+        return new_tuple(
+            ControlOutput,
+            (
+                tau,
+                terms.position,
+                terms.rotation,
+                command.position,
+                x_rsp,
+                rotation_rsp,
+                e,
+                dx,
+                l_ref,
+                l_tilde,
+                l_hat,
+                f_hat,
+                f_filtered,
+                l_adj,
+                offset,
+                active,
+                gate,
+                ctrl.v_ref,
+                ops.det_inverse,
+                ops.regularised,
+                ctrl.tau_nullspace,
+                capped,
+            ),
         )
 
     def _over_cap(self, f_hat: np.ndarray, f_measured: np.ndarray | None) -> np.ndarray:

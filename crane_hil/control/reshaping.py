@@ -82,7 +82,7 @@ from typing import NamedTuple
 import numpy as np
 
 from crane_hil.control.params import RESHAPING_LAWS, RESHAPING_STOPS
-from crane_hil.control.smallops import any_true, constant
+from crane_hil.control.smallops import any_true, constant, new_tuple
 
 STOPS = RESHAPING_STOPS
 #: "article": [16]-[17] as printed (with the stop condition and speed cap above); "budget": the
@@ -255,18 +255,21 @@ class MotionReshaper:
         active = self._gate & (excess != self._zeros)
         if not any_true(active):  # the common tick: nothing to reshape, the offset holds
             zeros = self._zeros
-            return ReshapingStep(
-                zeros,
-                self._offset,
-                zeros,
-                zeros,
-                self._gate,
-                active,
-                filtered,
-                l_hat,
-                False,
-                self._moved,
-                self._turned,
+            return new_tuple(
+                ReshapingStep,
+                (
+                    zeros,
+                    self._offset,
+                    zeros,
+                    zeros,
+                    self._gate,
+                    active,
+                    filtered,
+                    l_hat,
+                    False,
+                    self._moved,
+                    self._turned,
+                ),
             )
         l_adj = np.where(active, excess, 0.0)
         velocity = inverse_mass.dot(l_adj)
@@ -279,18 +282,21 @@ class MotionReshaper:
                 velocity[part] *= limit / speed
                 acceleration[part] = 0.0  # at the cap the retreat moves at constant speed
         self._integrate(dt, velocity)
-        return ReshapingStep(
-            l_adj,
-            self._offset,
-            velocity,
-            acceleration,
-            self._gate,
-            active,
-            filtered,
-            l_hat,
-            True,
-            self._moved,
-            self._turned,
+        return new_tuple(
+            ReshapingStep,
+            (
+                l_adj,
+                self._offset,
+                velocity,
+                acceleration,
+                self._gate,
+                active,
+                filtered,
+                l_hat,
+                True,
+                self._moved,
+                self._turned,
+            ),
         )
 
     def _integrate(self, dt: float, velocity: np.ndarray) -> None:
@@ -323,18 +329,21 @@ class MotionReshaper:
         self._latched = active
         any_active = any_true(active)
         if not (self._froze or any_active):  # the common tick: no limit has acted yet
-            return ReshapingStep(
-                zeros,
-                self._offset,
-                zeros,
-                zeros,
-                self._gate,
-                active,
-                self._f_filtered,
-                l_hat,
-                False,
-                self._moved,
-                self._turned,
+            return new_tuple(
+                ReshapingStep,
+                (
+                    zeros,
+                    self._offset,
+                    zeros,
+                    zeros,
+                    self._gate,
+                    active,
+                    self._f_filtered,
+                    l_hat,
+                    False,
+                    self._moved,
+                    self._turned,
+                ),
             )
         self._froze = True
         size = np.abs(l_hat)
@@ -358,18 +367,21 @@ class MotionReshaper:
                 if size > 0.0:
                     velocity[part] = away[part] * (limit / size)
             self._integrate(dt, velocity)
-        return ReshapingStep(
-            l_adj,
-            self._offset,
-            velocity,
-            zeros,
-            self._gate,
-            active,
-            self._f_filtered,
-            compensation,
-            any_active,
-            self._moved,
-            self._turned,
+        return new_tuple(
+            ReshapingStep,
+            (
+                l_adj,
+                self._offset,
+                velocity,
+                zeros,
+                self._gate,
+                active,
+                self._f_filtered,
+                compensation,
+                any_active,
+                self._moved,
+                self._turned,
+            ),
         )
 
 
