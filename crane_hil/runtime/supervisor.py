@@ -165,7 +165,7 @@ class Supervisor:
 
     def _check_retreat(self, t: float, x_rsp: np.ndarray, x_cmd) -> None:
         away = x_rsp - np.asarray(x_cmd)
-        retreat = math.sqrt(away @ away)  # np.linalg.norm's sqrt(x.x), without its wrapper
+        retreat = math.sqrt(away.dot(away))  # np.linalg.norm's sqrt(x.x), without its wrapper
         if retreat > self.config.max_retreat_m:
             self._trip(
                 t,
@@ -220,7 +220,7 @@ class Supervisor:
             self._check_sensor(t, sensor, sensor_error)
         elif output is not None:
             f_hat = output.F_hat[:3]  # |F̂| as np.linalg.norm's sqrt(F.F), without its wrapper
-            self.present_force = math.sqrt(f_hat @ f_hat)
+            self.present_force = math.sqrt(f_hat.dot(f_hat))
 
     def check_state_age(
         self, t: float, age: float, force_n: float | None = None, bus_answers: bool = False
@@ -334,8 +334,9 @@ class Supervisor:
                 sample is self._last_sample or sample.t < self._last_sample_t
             ):
                 stale = True
-            # every new record's force counts, stale or not (np.linalg.norm's sqrt(F.F))
-            self.present_force = force = math.sqrt(sample.force @ sample.force)
+            # every new record's force counts, stale or not (np.linalg.norm's sqrt(F.F); ndarray.dot
+            # is the same BLAS dot as @ for vectors, at less cost)
+            self.present_force = force = math.sqrt(sample.force.dot(sample.force))
             self._last_sample_t = sample.t
             self._last_sample = sample
             if sample.raw:
