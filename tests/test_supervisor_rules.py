@@ -166,3 +166,21 @@ def test_sensor_samples_non_finite_or_saturated_release():
     sup = supervisor()
     fault = trip(lambda: sup.observe(snapshot(1, saturated=(False, False, True, False, False, True))))
     assert sup.reaction is Reaction.RELEASE and "saturated on Fz, Mz" in str(fault)
+
+
+def test_the_state_age_bound_uses_the_newest_sample_force_or_f_hat_without_a_sensor():
+    sup = supervisor()
+    sup.observe(snapshot(1, force=(0.0, 3.0, -4.0)))  # |F| = 5 N: 1 N*s / 5 N = 200 ms > 80 ms
+    assert sup.present_force == 5.0
+    sup.check_state_age(0.1, 0.079)
+    sup.observe(snapshot(2, force=(0.0, 30.0, -40.0)))  # 50 N: the bound is 20 ms
+    fault = trip(lambda: sup.check_state_age(0.1, 0.021, bus_answers=True))
+    assert "limit 20.0 ms: 1 N*s at the present 50.0 N" in str(fault)
+    assert sup.reaction is Reaction.RELEASE
+    blind = Supervisor(safety_config(CFG), ARM, CFG.loop.period, MODEL, has_sensor=False)
+    output = SimpleNamespace(tau=np.zeros(7), x=np.zeros(3), F_hat=np.array([0.0, 0.0, -25.0, 1.0, 1.0, 1.0]))
+    blind.observe_tick(0.002, 1, None, output, None, None, None)
+    assert blind.present_force == 25.0  # |F̂| of the force axes
+    fault = trip(lambda: blind.check_state_age(0.1, 0.041))
+    assert "limit 40.0 ms: 1 N*s at the present 25.0 N" in str(fault)
+    assert blind.reaction is Reaction.TORQUE_OFF
