@@ -180,3 +180,33 @@ def test_sigkilled_loop_the_writer_process_finishes_the_file(tmp_path):
     ticks = [m["tick"] for m in log.messages(rec.JOINT_STATE)]
     assert ticks == list(range(len(ticks)))
     assert len(ticks) >= max(due) + 1
+
+
+def test_a_batch_cut_by_ctrl_c_in_process_is_written_once(tmp_path):
+    """Encoding in the loop's process: KeyboardInterrupt in the middle of a batch's messages. The
+    close writes the rest of that batch and the rows after it; none is written twice or lost."""
+    recorder = rec.Recorder(tmp_path / "a.mcap", META)
+    sink = recorder._out._file
+    real_publish, calls = sink.publish, []
+
+    def interrupted_publish(topic, stamp, data):
+        calls.append(topic)
+        if len(calls) == 100:  # inside the first batch's messages
+            raise KeyboardInterrupt
+        real_publish(topic, stamp, data)
+
+    sink.publish = interrupted_publish
+    with pytest.raises(KeyboardInterrupt):
+        for tick in range(600):
+            row = recorder.rows.next_row(tick * 0.002, tick)
+            fill(row, rec.LOOP, random_values(rec.LOOP))
+            fill(row, rec.SENSOR, random_values(rec.SENSOR))
+            recorder.commit()
+    assert recorder.rows.count < 600  # the interrupt came from a commit's batch
+    for tick in range(recorder.rows.count, recorder.rows.count + 10):  # the run's stop ticks
+        fill(recorder.rows.next_row(tick * 0.002, tick), rec.LOOP, random_values(rec.LOOP))
+    recorder.close()
+    log = rec.read_log(tmp_path / "a.mcap")
+    assert not log.truncated
+    assert [m["tick"] for m in log.messages(rec.LOOP)] == list(range(recorder.rows.count))
+    assert [m["tick"] for m in log.messages(rec.SENSOR)] == list(range(recorder.rows.count - 10))

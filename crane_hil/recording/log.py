@@ -373,12 +373,11 @@ class Recorder:
         start = self._encoded
         if stop <= start:
             return
-        batch = self.rows.batch(start, stop)
-        if isinstance(self._out, WriterProcess):
-            # handed over whole even when a signal cuts the write: the next hand-over ends it
-            self._encoded = stop
-        self._out.publish_rows(batch)
+        # once taken, the rows are the writing end's: a signal (Ctrl-C) that cuts the write
+        # leaves their rest to its next write, so no row is written twice or lost
+        self._out.take_rows(self.rows.batch(start, stop))
         self._encoded = stop
+        self._out.write_rows()
 
     def _add(self, topic: str, t: float, data: bytes) -> None:
         if self._closed:

@@ -118,9 +118,37 @@ class Sinks:
         self._file = McapFileSink(path)
         self._sinks: list[RecordSink] = [self._file, *sinks]
         self._channels: set[str] = set()
+        #: the messages of the last batch of rows, and how many of them are written: a signal's
+        #: exception (Ctrl-C) may cut a batch, and the next hand-over writes its rest first
+        self._batch: list[tuple[str, float, bytes]] = []
+        self._written = 0
+        self._failed: RecordingError | None = None  # the file's error, once it had one
 
     def publish(self, topic: str, stamp: int, data: bytes) -> None:
         """One message (``data``: its JSON) on ``topic`` at MCAP time ``stamp`` (ns)."""
+        self._write_batch()  # the rest of a batch a signal cut, first
+        self._publish(topic, stamp, data)
+
+    def publish_rows(self, batch: np.ndarray) -> None:
+        """Every message of a batch of tick rows (of the recording's row layout), row by row."""
+        self.take_rows(batch)
+        self.write_rows()
+
+    def take_rows(self, batch: np.ndarray) -> None:
+        """Encode a batch of rows: from now on this object owns their messages (a signal that
+        cuts this call leaves the batch not taken)."""
+        messages = list(encode_rows(batch))
+        self._write_batch()
+        self._batch, self._written = messages, 0
+
+    def write_rows(self) -> None:
+        """Write the messages taken and not yet written (cut by a signal: the next call, or any
+        other write, goes on from the first one not written)."""
+        self._write_batch()
+
+    def _publish(self, topic: str, stamp: int, data: bytes) -> None:
+        if self._failed is not None:
+            raise self._failed
         if topic not in self._channels:
             self._register(topic)
         if len(self._sinks) == 1:  # the file alone (the common case): no loop, one handler
@@ -141,32 +169,45 @@ class Sinks:
                     raise
                 self._drop(sink, exc)
 
-    def publish_rows(self, batch: np.ndarray) -> None:
-        """Every message of a batch of tick rows (of the recording's row layout), row by row."""
-        zero_ns = self.zero_ns
-        last_t, stamp = None, 0
-        messages = encode_rows(batch)
-        if len(self._sinks) == 1:
-            # the file alone (the common case): straight to its writer, publish's checks once
-            channels, register, publish = self._channels, self._register, self._file.publish
-            try:
-                for topic, t, data in messages:
-                    if t != last_t:  # a row's messages share its time
-                        last_t, stamp = t, time_ns(t, zero_ns)
-                    if topic not in channels:
-                        register(topic)
-                    publish(topic, stamp, data)
-            except _FILE_ERRORS as exc:
-                raise self._write_error(exc) from exc
+    def _write_batch(self) -> None:
+        """The messages of :attr:`_batch` from :attr:`_written` on."""
+        messages, zero_ns = self._batch, self.zero_ns
+        if self._written >= len(messages):
             return
-        publish = self.publish
-        for topic, t, data in messages:
-            if t != last_t:
-                last_t, stamp = t, time_ns(t, zero_ns)
-            publish(topic, stamp, data)
+        if self._failed is not None:
+            raise self._failed
+        last_t, stamp = None, 0
+        first = i = self._written
+        try:
+            if len(self._sinks) == 1:
+                # the file alone (the common case): straight to its writer, _publish's checks once
+                channels, register, publish = self._channels, self._register, self._file.publish
+                try:
+                    for i in range(first, len(messages)):
+                        topic, t, data = messages[i]
+                        if t != last_t:  # a row's messages share its time
+                            last_t, stamp = t, time_ns(t, zero_ns)
+                        if topic not in channels:
+                            register(topic)
+                        publish(topic, stamp, data)
+                except _FILE_ERRORS as exc:
+                    raise self._write_error(exc) from exc
+            else:
+                publish = self._publish
+                for i in range(first, len(messages)):
+                    topic, t, data = messages[i]
+                    if t != last_t:
+                        last_t, stamp = t, time_ns(t, zero_ns)
+                    publish(topic, stamp, data)
+            i = len(messages)
+        finally:  # cut short (a signal, an error): message i is the first not written
+            self._written = i
 
     def flush(self) -> None:
         """Push everything written so far to the operating system."""
+        self._write_batch()
+        if self._failed is not None:
+            raise self._failed
         try:
             self._file.flush()
         except _FILE_ERRORS as exc:
@@ -174,6 +215,12 @@ class Sinks:
 
     def close(self) -> None:
         """Finish the file (summary section, footer) and close every sink."""
+        try:
+            self._write_batch()
+        finally:
+            self._close_sinks()
+
+    def _close_sinks(self) -> None:
         for sink in self._sinks:
             try:
                 sink.close()
@@ -186,9 +233,11 @@ class Sinks:
                 print(f"crane-hil: recording sink {sink!r} failed on close: {exc}", file=sys.stderr)
 
     def _write_error(self, exc: BaseException) -> RecordingError:
-        """The file cannot be written: let go of it (what is on disk stays readable)."""
+        """The file cannot be written: let go of it (what is on disk stays readable); every
+        later write raises the same error."""
         self._file.abandon()
-        return RecordingError(f"cannot write recording {self.path}: {_reason(exc)}")
+        self._failed = RecordingError(f"cannot write recording {self.path}: {_reason(exc)}")
+        return self._failed
 
     def _register(self, topic: str) -> None:
         schema = self._schemas[topic]

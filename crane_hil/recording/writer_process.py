@@ -83,6 +83,7 @@ class WriterProcess:
         with contextlib.suppress(AttributeError, OSError):  # Linux only; a smaller pipe still works
             fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, _PIPE_SIZE)
         self._pending: list[memoryview] = []  # the rest of a frame that a signal interrupted
+        self._rows: np.ndarray | None = None  # rows taken, not yet handed over
         self._closed = False
         self._error: RecordingError | None = None  # why the process is gone, once it is
         init = {
@@ -99,7 +100,18 @@ class WriterProcess:
         self._send(MESSAGE, _MESSAGE_HEAD.pack(stamp, len(name)) + name + data)
 
     def publish_rows(self, batch: np.ndarray) -> None:
-        self._send(ROWS, np.ascontiguousarray(batch, dtype=np.float64))
+        self.take_rows(batch)
+        self.write_rows()
+
+    def take_rows(self, batch: np.ndarray) -> None:
+        """Hold ``batch`` (rows never move) for :meth:`write_rows` to hand over."""
+        self._rows = batch
+
+    def write_rows(self) -> None:
+        """Hand the rows taken over (a hand-over a signal cuts is ended by the next)."""
+        rows, self._rows = self._rows, None
+        if rows is not None:
+            self._send(ROWS, np.ascontiguousarray(rows, dtype=np.float64))
 
     def flush(self) -> None:
         self._send(FLUSH, b"")
