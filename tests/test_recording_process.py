@@ -4,6 +4,7 @@ trouble reported as a RecordingError naming the file."""
 
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -210,3 +211,27 @@ def test_a_batch_cut_by_ctrl_c_in_process_is_written_once(tmp_path):
     assert not log.truncated
     assert [m["tick"] for m in log.messages(rec.LOOP)] == list(range(recorder.rows.count))
     assert [m["tick"] for m in log.messages(rec.SENSOR)] == list(range(recorder.rows.count - 10))
+
+
+def test_ctrl_c_while_the_pipe_is_full_cuts_no_frame_and_writes_every_row_once(tmp_path):
+    """The writer process stopped (SIGSTOP) so that the pipe fills and the run waits for room;
+    Ctrl-C then: KeyboardInterrupt comes out of the commit at once, the close hands the rest over
+    once the process goes on, and the file holds every tick exactly once."""
+    recorder = rec.Recorder(tmp_path / "a.mcap", META, writer_process=True)
+    child = recorder._out._process
+    os.kill(child.pid, signal.SIGSTOP)
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            for tick in range(100_000):  # 1 kB a row: the 1 MiB pipe fills within ~5,000
+                fill(recorder.rows.next_row(tick * 0.002, tick), rec.LOOP, random_values(rec.LOOP))
+                recorder.commit()
+        assert recorder.rows.count < 100_000
+    finally:
+        timer.join()
+        os.kill(child.pid, signal.SIGCONT)
+    recorder.close()
+    log = rec.read_log(tmp_path / "a.mcap")
+    assert not log.truncated
+    assert [m["tick"] for m in log.messages(rec.LOOP)] == list(range(recorder.rows.count))

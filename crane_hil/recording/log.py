@@ -65,6 +65,7 @@ from mcap.stream_reader import StreamReader
 
 from crane_hil import __version__
 from crane_hil.errors import CraneHilError
+from crane_hil.recording.held_signals import HeldSignals
 from crane_hil.recording.rows import LAYOUT, TickRows
 from crane_hil.recording.sinks import (  # noqa: F401 - re-exported: the recording's names
     McapFileSink,
@@ -373,11 +374,12 @@ class Recorder:
         start = self._encoded
         if stop <= start:
             return
-        # once taken, the rows are the writing end's: a signal (Ctrl-C) that cuts the write
-        # leaves their rest to its next write, so no row is written twice or lost
-        self._out.take_rows(self.rows.batch(start, stop))
-        self._encoded = stop
-        self._out.write_rows()
+        # once taken, the rows are the writing end's; a signal waits until they are taken and
+        # counted, and a write it cuts leaves their rest to the next: no row twice, none lost
+        with HeldSignals():
+            self._out.take_rows(self.rows.batch(start, stop))
+            self._encoded = stop
+            self._out.write_rows()
 
     def _add(self, topic: str, t: float, data: bytes) -> None:
         if self._closed:

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import orjson
 
+from crane_hil.recording.held_signals import HeldSignals
 from crane_hil.recording.rows import LAYOUT
 from crane_hil.recording.sinks import RecordingError, Sinks
 
@@ -48,6 +49,8 @@ _MESSAGE_HEAD = struct.Struct("<qH")
 _PIPE_SIZE = 1 << 20
 #: how long close() waits for the process to finish the file, s
 _CLOSE_TIMEOUT_S = 120.0
+#: the longest wait for room in the pipe between looks at a held signal, s
+_WAIT_S = 0.05
 _TIMEOUT = object()
 
 
@@ -80,6 +83,7 @@ class WriterProcess:
         except OSError as exc:
             raise RecordingError(f"cannot start the writer process of {path}: {exc.strerror}") from exc
         self._fd = self._process.stdin.fileno()
+        os.set_blocking(self._fd, False)  # a full pipe is waited for in select (see _send)
         with contextlib.suppress(AttributeError, OSError):  # Linux only; a smaller pipe still works
             fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, _PIPE_SIZE)
         self._pending: list[memoryview] = []  # the rest of a frame that a signal interrupted
@@ -93,11 +97,13 @@ class WriterProcess:
             "width": LAYOUT.width,
             "flush_interval": float(flush_interval),
         }
-        self._send(INIT, orjson.dumps(init))
+        with HeldSignals() as held:
+            self._send(INIT, orjson.dumps(init), held)
 
     def publish(self, topic: str, stamp: int, data: bytes) -> None:
         name = topic.encode()
-        self._send(MESSAGE, _MESSAGE_HEAD.pack(stamp, len(name)) + name + data)
+        with HeldSignals() as held:
+            self._send(MESSAGE, _MESSAGE_HEAD.pack(stamp, len(name)) + name + data, held)
 
     def publish_rows(self, batch: np.ndarray) -> None:
         self.take_rows(batch)
@@ -109,12 +115,14 @@ class WriterProcess:
 
     def write_rows(self) -> None:
         """Hand the rows taken over (a hand-over a signal cuts is ended by the next)."""
-        rows, self._rows = self._rows, None
-        if rows is not None:
-            self._send(ROWS, np.ascontiguousarray(rows, dtype=np.float64))
+        with HeldSignals() as held:
+            rows, self._rows = self._rows, None
+            if rows is not None:
+                self._send(ROWS, np.ascontiguousarray(rows, dtype=np.float64), held)
 
     def flush(self) -> None:
-        self._send(FLUSH, b"")
+        with HeldSignals() as held:
+            self._send(FLUSH, b"", held)
 
     def close(self) -> None:
         """Hand over the close, wait for the finished file; RecordingError if it is not (again
@@ -123,7 +131,8 @@ class WriterProcess:
             raise self._error
         if self._closed:
             return
-        self._send(CLOSE, b"")
+        with HeldSignals() as held:
+            self._send(CLOSE, b"", held)
         self._closed = True
         lines = self._finish()
         if "closed" not in lines:
@@ -132,7 +141,8 @@ class WriterProcess:
 
     # ---------------------------------------------------------------------------------------------
 
-    def _send(self, kind: int, payload) -> None:
+    def _send(self, kind: int, payload, held: HeldSignals) -> None:
+        """Write a frame (after the rest of one cut before): called with the signals held."""
         if self._error is not None:
             raise self._error
         if self._closed:
@@ -142,9 +152,17 @@ class WriterProcess:
         if body.nbytes:
             views.append(body)
         self._pending = []
+        # the signals are held (HeldSignals): the count a write returns always reaches the
+        # bookkeeping, where a handler raising right after the write would lose it
         try:
             while views:
-                written = os.writev(self._fd, views)
+                try:
+                    written = os.writev(self._fd, views)
+                except BlockingIOError:  # the pipe is full: the writer is behind
+                    if held.caught:  # leave the rest to the next send, and let the signal act
+                        break
+                    select.select([], [self._fd], [], _WAIT_S)
+                    continue
                 while written:
                     if written >= views[0].nbytes:
                         written -= views.pop(0).nbytes
@@ -154,9 +172,8 @@ class WriterProcess:
             self._closed = True
             self._error = self._failure(self._finish())
             raise self._error from None
-        except BaseException:  # a signal's exception (Ctrl-C) mid-frame: the next send ends it
+        finally:  # the rest of a frame not written (a signal, an error): the next send's first
             self._pending = [memoryview(bytes(view)) for view in views]
-            raise
 
     def _finish(self) -> list[str]:
         """Close the pipe, wait for the process to exit; its status lines."""
