@@ -201,7 +201,10 @@ class Sinks:
                     publish(topic, stamp, data)
             i = len(messages)
         finally:  # cut short (a signal, an error): message i is the first not written
-            self._written = i
+            if i >= len(messages):  # all written: let go of the batch (~2 MB of messages)
+                self._batch, self._written = [], 0
+            else:
+                self._written = i
 
     def flush(self) -> None:
         """Push everything written so far to the operating system."""
