@@ -20,8 +20,14 @@ DOWN = np.diag([1.0, -1.0, -1.0])
 
 def random_terms() -> RobotTerms:
     a = RNG.normal(size=(7, 7))
-    return RobotTerms(np.array([0.3, 0.0, 0.15]), DOWN, RNG.normal(size=(6, 7)),
-                      0.1 * (a @ a.T) + np.eye(7), RNG.normal(size=(7, 7)), RNG.normal(size=7))
+    return RobotTerms(
+        np.array([0.3, 0.0, 0.15]),
+        DOWN,
+        RNG.normal(size=(6, 7)),
+        0.1 * (a @ a.T) + np.eye(7),
+        RNG.normal(size=(7, 7)),
+        RNG.normal(size=7),
+    )
 
 
 def test_first_tick_has_zero_momentum_derivative_then_tracks_the_increment():
@@ -50,8 +56,20 @@ def test_derivative_filter_spreads_a_momentum_step():
     for hz in (0.0, 20.0):
         ctrl = MomentumController(np.zeros(6), np.zeros(6), DT, derivative_filter_hz=hz)
         ctrl.reset(zero)
-        steps = [ctrl.step(zero, zero, zero, ops, terms.jacobian, 0 * terms.coriolis, zero7, zero7,
-                           np.full(6, 0.0 if k == 0 else 1.0)) for k in range(400)]
+        steps = [
+            ctrl.step(
+                zero,
+                zero,
+                zero,
+                ops,
+                terms.jacobian,
+                0 * terms.coriolis,
+                zero7,
+                zero7,
+                np.full(6, 0.0 if k == 0 else 1.0),
+            )
+            for k in range(400)
+        ]
         taus[hz] = np.array([s.tau for s in steps])
     kick = terms.jacobian.T @ np.ones(6)
     np.testing.assert_allclose(taus[0.0][1], kick / DT)
@@ -64,17 +82,20 @@ def test_nullspace_term_causes_no_task_acceleration():
     terms = random_terms()
     ops = operational_space(terms.jacobian, terms.mass, 0.01)
     assert not ops.regularised
-    ctrl = MomentumController(np.zeros(6), np.zeros(6), DT, nullspace_enabled=True,
-                              nullspace_damping=0.5, nullspace_stiffness=2.0)
+    ctrl = MomentumController(
+        np.zeros(6), np.zeros(6), DT, nullspace_enabled=True, nullspace_damping=0.5, nullspace_stiffness=2.0
+    )
     q0 = RNG.normal(size=7)
     ctrl.reset(np.zeros(6), posture=q0)
     dq = RNG.normal(size=7)
     zero = np.zeros(6)
-    out = ctrl.step(zero, zero, zero, ops, terms.jacobian, 0 * terms.coriolis, np.zeros(7), dq,
-                    None, q=q0 + 0.1)
+    out = ctrl.step(
+        zero, zero, zero, ops, terms.jacobian, 0 * terms.coriolis, np.zeros(7), dq, None, q=q0 + 0.1
+    )
     assert np.linalg.norm(out.tau_nullspace) > 0.1
-    np.testing.assert_allclose(terms.jacobian @ np.linalg.solve(terms.mass, out.tau_nullspace),
-                               zero, atol=1e-10)
+    np.testing.assert_allclose(
+        terms.jacobian @ np.linalg.solve(terms.mass, out.tau_nullspace), zero, atol=1e-10
+    )
     with pytest.raises(ValueError, match="joint angles"):
         ctrl.step(zero, zero, zero, ops, terms.jacobian, 0 * terms.coriolis, np.zeros(7), dq, None)
 
@@ -82,8 +103,9 @@ def test_nullspace_term_causes_no_task_acceleration():
 def stand_in(q: np.ndarray) -> RobotTerms:
     mass = np.diag([0.8, 0.8, 0.8, 0.01, 0.01, 0.01, 0.01])
     jac = np.hstack([np.eye(6), np.zeros((6, 1))])
-    return RobotTerms(np.array([0.3, 0.0, 0.15]) + q[:3], pin.exp3(q[3:6]) @ DOWN, jac, mass,
-                      np.zeros((7, 7)), np.zeros(7))
+    return RobotTerms(
+        np.array([0.3, 0.0, 0.15]) + q[:3], pin.exp3(q[3:6]) @ DOWN, jac, mass, np.zeros((7, 7)), np.zeros(7)
+    )
 
 
 @pytest.mark.parametrize("pattern", ["I", "II", "III"])
@@ -111,10 +133,11 @@ def test_patterns_are_configurations_of_the_same_blocks():
     command = TaskCommand(np.array([0.3, 0.0, 0.16]), DOWN, np.zeros(6), np.zeros(6))
     outputs = {}
     for pattern in ("I", "II"):
-        controller = SafetyController(ControlConfig(pattern=pattern), DT, ReshapingConfig(),
-                                      NullspaceConfig())
+        controller = SafetyController(
+            ControlConfig(pattern=pattern), DT, ReshapingConfig(), NullspaceConfig()
+        )
         controller.reset(stand_in(q), dq)
-        controller.observer._state[1] = 1.0  # a pretend estimate L̂; pattern I must ignore it
+        controller.observer._state[6:12] = 1.0  # a pretend estimate L̂; pattern I must ignore it
         outputs[pattern] = controller.step(stand_in(q), dq, command)
     # the estimate the step reads out (the pretend one carried over one period) is in L_ref
     assert np.all(outputs["II"].L_hat > 0.9)
@@ -123,8 +146,15 @@ def test_patterns_are_configurations_of_the_same_blocks():
 
 
 def test_built_from_the_whole_config():
-    config = load_config(env={}, overrides={"control.pattern": "III", "reshaping.stop": "literal",
-                                            "loop.period": 0.004, "safety.force_cap": 90.0})
+    config = load_config(
+        env={},
+        overrides={
+            "control.pattern": "III",
+            "reshaping.stop": "literal",
+            "loop.period": 0.004,
+            "safety.force_cap": 90.0,
+        },
+    )
     controller = safety_controller(config)
     assert controller.pattern == "III" and controller.reshaper.stop == "literal"
     assert controller.dt == 0.004 and controller.force_cap == 90.0

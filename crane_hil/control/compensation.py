@@ -63,12 +63,14 @@ class TangentialHold:
 
     def reset(self) -> None:
         """Nothing fed yet, filter at 0 N."""
-        self._fed = np.zeros(6)
         self._previous = np.zeros(6)
+        # the tangential part of the increments held back in contact, (6,) with zero rotational
+        # axes; None until the first contact (everything fed so far: what is fed is the input)
+        self._held: np.ndarray | None = None
         self._force = np.zeros(3)
         self.in_contact = False
         self.normal = np.zeros(3)
-        self._projector = np.zeros((3, 3))  # n nᵀ: the part of an increment along n
+        self._tangential = np.zeros((3, 3))  # I − n nᵀ: the part of an increment across n
 
     def step(
         self,
@@ -80,7 +82,8 @@ class TangentialHold:
     ) -> np.ndarray:
         """Take the compensation block A would add (6,), N*s, the contact force (3,), N (the
         estimate F̂_ext or the sensor's, robot on environment) and the command's velocity (3,),
-        m/s; return what block A adds (6,). dt: s since the previous step (default the period;
+        m/s; return what block A adds (6,): ``compensation`` itself until a contact has held a
+        tangential part back. dt: s since the previous step (default the period;
         the force filter integrates over it, so a skipped tick does not slow it down).
 
         filtered: ``force`` already through this low-pass (the same input since the reset, the
@@ -103,11 +106,13 @@ class TangentialHold:
             # force's own direction is tilted by the friction the impact already built up), or
             # the force's direction when the command stood still
             self.normal = approach / speed if speed > 1e-3 else self._force / size
-            self._projector = np.outer(self.normal, self.normal)
+            self._tangential = np.eye(3) - np.outer(self.normal, self.normal)
         self.in_contact = size > self.contact_n
-        delta = compensation - self._previous
-        self._previous = np.array(compensation, dtype=float)
+        # what is fed is the compensation less the tangential parts held since the reset
         if self.in_contact:
-            delta[:3] = self._projector.dot(delta[:3])
-        self._fed += delta
-        return self._fed.copy()
+            delta = compensation - self._previous
+            if self._held is None:
+                self._held = np.zeros(6)
+            self._held[:3] += self._tangential.dot(delta[:3])
+        self._previous = compensation.copy()
+        return compensation if self._held is None else compensation - self._held

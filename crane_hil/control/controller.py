@@ -39,13 +39,14 @@ article) tames encoder noise at the price of a lag.
 
 from __future__ import annotations
 
+from operator import le as _at_most
 from typing import NamedTuple
 
 import numpy as np
 
 from crane_hil.control.opspace import OperationalSpace
 from crane_hil.control.params import EXTERNAL_MOMENTUM_FORMS
-from crane_hil.control.smallops import all_true, constant, new_tuple
+from crane_hil.control.smallops import constant, new_tuple
 
 
 class ControllerStep(NamedTuple):
@@ -115,6 +116,13 @@ class MomentumController:
         )
         if self.compensation_torque_limits is not None and external_momentum != "joint-impulse":
             raise ValueError("compensation_torque_limits needs external_momentum='joint-impulse'")
+        # one tick's v_ref increment dt·(ΣKp·e + ΣKd·ė + ẍ_rsp) as one product of
+        # dt·[ΣKp ΣKd I] (6, 18) with (e, ė, ẍ_rsp) stacked
+        self._rate_gains = self.dt * np.hstack([np.diag(self.kp), np.diag(self.kd), np.eye(6)])
+        self._rate_gains.setflags(write=False)
+        self._limits = (
+            None if self.compensation_torque_limits is None else self.compensation_torque_limits.tolist()
+        )
         self._zeros7 = np.zeros(7)
         self._zeros7.setflags(write=False)
         self._room = np.empty(7)  # scratch of _compensation_share
@@ -140,7 +148,8 @@ class MomentumController:
         self._dp = np.zeros(7)
         self._p_ext = np.zeros(7)  # joint-space impulse of the estimate, sum of Jᵀ ΔL̂ (N*m*s)
         self._l_ext_prev = np.zeros(6)
-        self._l_ext_fed = np.zeros(6)  # the part of L̂ in L_ref (all of it unless limits cut it)
+        # the part of L̂ in L_ref: None while it is all of it (no limit has cut an increment)
+        self._l_ext_fed: np.ndarray | None = None
         self._posture = None if posture is None else np.array(posture, dtype=float).reshape(7)
 
     def step(
@@ -169,16 +178,18 @@ class MomentumController:
         """
         if dt is None or dt == self.dt:
             dt, alpha = self._dt, self._alpha
+            v_ref = self.v_ref + self._rate_gains.dot(np.concatenate((e, e_dot, accel_rsp)))
         else:
             alpha = (
                 1.0 - np.exp(-2.0 * np.pi * self.derivative_filter_hz * dt)
                 if self.derivative_filter_hz > 0
                 else 1.0
             )
-        v_ref = self.v_ref
+            v_ref = self.v_ref + dt * (self.kp * e + self.kd * e_dot + accel_rsp)
+        # a new array each tick, handed out as it is (never written after)
+        self.v_ref = v_ref
         dp = tau = None  # the filtered derivative of p_ref and the torque, once computed
         within = False  # tau checked within the compensation limits
-        v_ref += dt * (self.kp * e + self.kd * e_dot + accel_rsp)
         coriolis_torque = coriolis.T.dot(dq)  # Ĉᵀθ̇, once per tick (the share needs it too)
         jacobian_t = jacobian.T
         l_ref = ops.mass.dot(v_ref)
@@ -190,16 +201,19 @@ class MomentumController:
             else:
                 delta = l_ext_hat - self._l_ext_prev
                 dp_comp = jacobian_t.dot(delta)
+                l_ext_before = self._l_ext_prev
                 self._l_ext_prev = np.array(l_ext_hat, dtype=float)
                 # first as if the whole increment fits (the common tick); the torque is checked
                 # against the headroom after, and only a tick beyond it computes its share
                 p_base = p_ref
                 p_ext = self._p_ext + dp_comp
                 p_ref = p_base + p_ext
-                if self.compensation_torque_limits is not None and self._p_prev is not None:
-                    dp = self._derivative(p_ref, dt, alpha)
+                cut = False
+                if self._limits is not None and self._p_prev is not None:
+                    dp = (p_ref - self._p_prev) / dt if alpha == 1.0 else self._derivative(p_ref, dt, alpha)
                     tau = dp - coriolis_torque + gravity
-                    within = all_true(np.abs(tau) <= self.compensation_torque_limits)
+                    # |τ| <= limit on every joint, in Python floats (a NaN is not within)
+                    within = all(map(_at_most, map(abs, tau.tolist()), self._limits))
                     if not within:
                         share = self._compensation_share(
                             p_base + self._p_ext, dp_comp, coriolis_torque, gravity, dt, alpha
@@ -208,9 +222,14 @@ class MomentumController:
                         p_ref = p_base + p_ext
                         delta = share * delta  # the cut part is dropped, not owed
                         dp = tau = None
+                        cut = share != 1.0
                 self._p_ext = p_ext
-                self._l_ext_fed = self._l_ext_fed + delta
-                l_ref += self._l_ext_fed
+                if cut or self._l_ext_fed is not None:
+                    fed = l_ext_before if self._l_ext_fed is None else self._l_ext_fed
+                    self._l_ext_fed = fed = fed + delta
+                    l_ref += fed
+                else:  # all of L̂ so far
+                    l_ref += l_ext_hat
         if self._p_prev is not None:
             if dp is None:
                 dp = self._derivative(p_ref, dt, alpha)
@@ -223,7 +242,7 @@ class MomentumController:
             tau_null = self._nullspace_torque(ops, jacobian, dq, q)
             tau += tau_null
             within = False  # the posture term was not part of the check
-        return new_tuple(ControllerStep, (tau, l_ref, v_ref.copy(), tau_null, within))
+        return new_tuple(ControllerStep, (tau, l_ref, v_ref, tau_null, within))
 
     def _derivative(self, p_ref: np.ndarray, dt: float, alpha: float) -> np.ndarray:
         """d/dt p_ref by the backward difference over dt, low-passed with weight alpha (1: off)."""

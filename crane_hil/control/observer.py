@@ -86,6 +86,14 @@ class MomentumObserver:
 
     k1 (1/s^2), k2 (1/s): (6,) or scalars. dt: loop period, s.
     form: "article" [14] or "earlier" [25].
+
+    The state is z = (w, L̂, L̃ held), (18,). One step is one linear map of z and the new input
+    L̃[k] (the discrete state space written as a single (24, 24) matrix, :meth:`_transition`):
+
+        (w, L̂)[k] = Φ (w, L̂)[k−1] + Γ L̃[k−1]      the ZOH over the interval
+        F̂[k]      = K1·w[k] − K2·L̂[k] + D·L̃[k]     [14] read out (D = K2, or 0 in the earlier form)
+
+    with F̂'s row of the matrix the readout of the advanced state, so the step is one product.
     """
 
     def __init__(
@@ -96,10 +104,9 @@ class MomentumObserver:
         self.dt = float(dt)
         self.form = form
         self._discrete: dict[float, np.ndarray] = {}
+        self._transitions: dict[float, np.ndarray] = {}
         self._step_matrix = self._coefficients(self.dt)
-        # F̂ = K1·w − K2·L̂ + K2·L̃ (the article's feed-through; 0 in the earlier form) [14]
-        self._readout = np.stack([self.k1, -self.k2, self.k2 if form == "article" else np.zeros(6)])
-        self._products = np.empty((2, 3, 6))
+        self._step_transition = self._transition(self.dt)
         self.reset()
 
     def _coefficients(self, dt: float) -> np.ndarray:
@@ -117,34 +124,53 @@ class MomentumObserver:
                 self._discrete[dt] = found
         return found
 
+    def _transition(self, dt: float) -> np.ndarray:
+        """The step over ``dt`` as one matrix T (24, 24, read-only): T·(z[k−1], L̃[k]) =
+        (z[k], F̂[k]) with z = (w, L̂, L̃ held). Kept per interval, as :meth:`_coefficients`."""
+        found = self._transitions.get(dt)
+        if found is None:
+            (p00, p01, g0), (p10, p11, g1) = self._coefficients(dt)
+            feed = self.k2 if self.form == "article" else np.zeros(6)
+            blocks = [
+                [p00, p01, g0, 0.0],  # w[k]
+                [p10, p11, g1, 0.0],  # L̂[k]
+                [0.0, 0.0, 0.0, 1.0],  # the input, held for the next interval
+                # F̂[k] = K1·w[k] − K2·L̂[k] + D·L̃[k], with w[k] and L̂[k] from the rows above
+                [
+                    self.k1 * p00 - self.k2 * p10,
+                    self.k1 * p01 - self.k2 * p11,
+                    self.k1 * g0 - self.k2 * g1,
+                    feed,
+                ],
+            ]
+            found = np.block([[np.diag(np.broadcast_to(b, (6,))) for b in row] for row in blocks])
+            found.setflags(write=False)
+            if len(self._transitions) < 64:
+                self._transitions[dt] = found
+        return found
+
     def reset(self) -> None:
         """L̂ = 0, ∫(L̃ − L̂) = 0."""
-        self._state = np.zeros((3, 6))  # rows: w = ∫(L̃ − L̂), L̂, the held input L̃
-        # views of its rows, taken once (indexing costs a call each tick)
-        self._advanced = self._state[:2]  # (w, L̂)
-        self._estimate = self._state[1]
-        self._held_input = self._state[2]
+        # z = (w = ∫(L̃ − L̂), L̂, the held input L̃); replaced each step, never written
+        self._state = np.zeros(18)
 
     @property
     def l_hat(self) -> np.ndarray:
         """The estimate L̂_ext of the last step (a copy), N*s, (6,)."""
-        return self._state[1].copy()
+        return self._state[6:12].copy()
 
     def step(self, l_tilde: np.ndarray, dt: float | None = None) -> ObserverStep:
-        """Take L̃[k] (6,) and return L̂[k] and F̂[k] (fresh arrays).
+        """Take L̃[k] (6,) and return L̂[k] and F̂[k] (new arrays, never written after).
 
         dt: seconds since the previous step (default the period). The state is first carried
         from k − 1 to k by the exact ZOH over that interval with L̃[k − 1] held (the input did
         stay at L̃[k − 1] until this tick, however long that took), then read out. At a constant
         period this is the same arithmetic as advancing right after each output.
         """
-        step = self._step_matrix if dt is None or dt == self.dt else self._coefficients(float(dt))
-        state, products = self._state, self._products
-        np.multiply(step, state, out=products)
-        np.add.reduce(products, axis=1, out=self._advanced)  # (w, L̂) ← Φ (w, L̂) + Γ L̃[k − 1]
-        self._held_input[...] = l_tilde
-        f_hat = np.add.reduce(self._readout * state, axis=0)
-        return new_tuple(ObserverStep, (self._estimate.copy(), f_hat))
+        transition = self._step_transition if dt is None or dt == self.dt else self._transition(float(dt))
+        advanced = transition.dot(np.concatenate((self._state, l_tilde)))
+        self._state = advanced[:18]
+        return new_tuple(ObserverStep, (advanced[6:12], advanced[18:]))
 
     def frequency_response(self, frequency_hz: np.ndarray | float) -> np.ndarray:
         """Discrete transfer L̂/L̃ at e^{jωdt}, complex, shape (..., 6)."""

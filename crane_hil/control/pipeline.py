@@ -197,7 +197,7 @@ class SafetyController:
                 baseline.retreat_distance,
                 baseline.retreat_speed,
             )
-        self._l_sensor = np.zeros(3)
+        self._l_sensor = [0.0, 0.0, 0.0]  # the sensor's impulse ∫F dt, N*s
         # the motors' torque limits (N*m, (7,)): the observer's L̃ then counts only the torque the
         # motors can deliver (a clamped goal current is momentum the arm never received)
         self.torque_limits = (
@@ -238,7 +238,7 @@ class SafetyController:
         self.reshaper.reset()
         if self.reaction is not None:
             self.reaction.reset(terms, dq)
-        self._l_sensor = np.zeros(3)
+        self._l_sensor = [0.0, 0.0, 0.0]  # the sensor's impulse ∫F dt, N*s
         self._undelivered = np.zeros(6)
         self._undelivered_rate: np.ndarray | None = None  # N*s/s of clamped torque, this tick
         self._forget_turn()
@@ -308,12 +308,19 @@ class SafetyController:
         capped = self._closed
         compensation = l_hat
         if self._reshape:
-            capped = self._over_cap(f_hat, f_measured)
+            forces = None if f_measured is None else f_measured.tolist()  # Python floats, N
+            capped = self._over_cap(f_hat, forces)
             judged = f_gate = None
             if self._budget:
-                if f_measured is not None and self._use_sensor_impulse:
-                    self._l_sensor += dt_operand * f_measured
-                    judged = predicted_impulse(l_hat, f_hat, self._predict, self._l_sensor, f_measured)
+                if forces is not None and self._use_sensor_impulse:
+                    # the sensor's impulse ∫F dt, in Python floats (the same IEEE arithmetic)
+                    impulse = self._l_sensor
+                    self._l_sensor = impulse = [
+                        impulse[0] + dt * forces[0],
+                        impulse[1] + dt * forces[1],
+                        impulse[2] + dt * forces[2],
+                    ]
+                    judged = predicted_impulse(l_hat, f_hat, self._predict, impulse, forces)
                     f_gate = f_hat.copy()
                     f_gate[:3] = f_measured
                 else:
@@ -413,20 +420,22 @@ class SafetyController:
             ),
         )
 
-    def _over_cap(self, f_hat: np.ndarray, f_measured: np.ndarray | None) -> np.ndarray:
-        """Translational axes whose contact force magnitude exceeds the force cap (6 bools)."""
+    def _over_cap(self, f_hat: np.ndarray, forces: list[float] | None) -> np.ndarray:
+        """Translational axes whose contact force magnitude exceeds the force cap (6 bools).
+
+        forces: the measured force (3 Python floats, N), None when no sensor is read."""
         if self.force_cap <= 0.0:
             return self._closed
         source = self.force_cap_source
         if source == "auto":
-            source = "measured" if f_measured is not None else "estimated"
+            source = "measured" if forces is not None else "estimated"
         if source == "measured":
-            if f_measured is None:
+            if forces is None:
                 return self._closed
-            force = f_measured
+            force = forces
         else:
-            force = f_hat[:3]
-        if max(map(abs, force.tolist())) <= self.force_cap:  # the common tick, in Python floats
+            force = f_hat[:3].tolist()
+        if max(map(abs, force)) <= self.force_cap:  # the common tick, in Python floats
             return self._closed
         above = np.abs(force) > self.force_cap
         if not any_true(above):  # a NaN force: never over the cap

@@ -175,6 +175,8 @@ class MotionReshaper:
         self.max_speed = float(max_speed)
         self.max_angular_speed = float(max_angular_speed)
         self._no_cap = np.zeros(6, dtype=bool)
+        self._closed_gates = np.zeros(6, dtype=bool)  # every gate closed, nothing active
+        self._closed_gates.setflags(write=False)
         self._zeros = np.zeros(6)  # a tick's l_adj, velocity, acceleration when there is none
         self._zeros.setflags(write=False)
         self._dt = constant(dt)  # the period as the ufuncs' scalar operand
@@ -188,10 +190,12 @@ class MotionReshaper:
         self._f_filtered = self._zeros
         self._gate = np.full(6, self.stop == "literal")
         self._gate.setflags(write=False)  # replaced each tick, never written: handed out as is
+        self._open = self.stop == "literal"  # some gate is open (_gate.any(), kept)
         self._capped = np.zeros(6, dtype=bool)
         self._any_capped = False  # _capped.any(), kept
         self._latched = np.zeros(6, dtype=bool)
         self._compensation_cap = np.full(6, np.inf)
+        self._compensation_floor = np.full(6, -np.inf)  # −_compensation_cap, kept
         self._froze = False  # budget law: a limit has acted, the compensation has a cap
         self._moved = False  # the offset has left zero
         self._turned = False  # its rotational part has
@@ -237,9 +241,12 @@ class MotionReshaper:
         l_index = np.where(capped, 0.0, self.l_index) if any_capped else self.l_index
         judged = l_hat if l_trigger is None else l_trigger
         direction = np.sign(judged)
-        size = np.abs(judged)  # > l_index: [16] acts on the axis
         if self.stop == "force-gate":
             pushing = direction * filtered
+            if not (any_capped or self._open) and max(pushing.tolist()) < self.hysteresis_n:
+                # the common tick: every gate is closed and no push opens one (a NaN push
+                # never does; max() over a NaN gives a NaN or the largest of the others)
+                return self._closed_step(l_hat, filtered)
             close = self._gate_close if f_gate is None else self._sensor_close
             if any_capped:
                 self._gate = (self._gate | (pushing >= self._hysteresis) | over) & ((pushing > close) | over)
@@ -247,8 +254,10 @@ class MotionReshaper:
                 self._any_capped = any_true(capped)
             else:  # the common tick: the same rule without the force cap's terms
                 self._gate = (self._gate | (pushing >= self._hysteresis)) & (pushing > close)
+            self._open = any_true(self._gate)
         elif any_over:
             self._any_capped = True
+        size = np.abs(judged)  # > l_index: [16] acts on the axis
         if self.law == "budget":
             return self._budget_step(l_hat, direction, size, l_index, inverse_mass, command_velocity, dt)
         excess = direction * np.maximum(size - l_index, 0.0)  # excess_momentum(judged, l_index)
@@ -294,6 +303,31 @@ class MotionReshaper:
                 filtered,
                 l_hat,
                 True,
+                self._moved,
+                self._turned,
+            ),
+        )
+
+    def _closed_step(self, l_hat: np.ndarray, filtered: np.ndarray) -> ReshapingStep:
+        """The tick on which every gate stays closed: nothing reshapes, the offset holds; the
+        compensation is L̂ (under the budget law: within the cap a limit has set)."""
+        self._gate = self._latched = closed = self._closed_gates
+        compensation = l_hat
+        if self._froze:  # budget law: sign(L̂)·min(|L̂|, cap) as in _budget_step, as a clamp
+            compensation = np.minimum(np.maximum(l_hat, self._compensation_floor), self._compensation_cap)
+        zeros = self._zeros
+        return new_tuple(
+            ReshapingStep,
+            (
+                zeros,
+                self._offset,
+                zeros,
+                zeros,
+                closed,
+                closed,
+                filtered,
+                compensation,
+                False,
                 self._moved,
                 self._turned,
             ),
@@ -350,6 +384,7 @@ class MotionReshaper:
         if any_active:
             # the cap falls to |L̂| on the latched axes, in place (the array is this reshaper's own)
             np.minimum(self._compensation_cap, size, out=self._compensation_cap, where=active)
+            np.negative(self._compensation_cap, out=self._compensation_floor)
         # sign(L̂)·min(|L̂|, cap): copysign gives the same numbers in one call (min(|L̂|, cap) is 0
         # where L̂ is, and NaN where L̂ is)
         compensation = np.copysign(np.minimum(size, self._compensation_cap), l_hat)
@@ -389,8 +424,8 @@ def predicted_impulse(
     l_hat: np.ndarray,
     f_hat: np.ndarray,
     horizon_s: float,
-    l_sensor: np.ndarray | None = None,
-    f_sensor: np.ndarray | None = None,
+    l_sensor: np.ndarray | list[float] | None = None,
+    f_sensor: np.ndarray | list[float] | None = None,
 ) -> np.ndarray:
     """The impulse the budget law judges: L̂ + horizon·F̂ per axis (6,), N*s.
 
@@ -401,11 +436,14 @@ def predicted_impulse(
     """
     judged = l_hat + horizon_s * f_hat
     if l_sensor is not None and f_sensor is not None:
-        # three axes in Python floats (the same IEEE arithmetic, a third of five numpy calls)
+        # three axes in Python floats (the same IEEE arithmetic, a third of five numpy calls);
+        # the sensor's values may come as Python floats already
         horizon = float(horizon_s)
         estimated = judged.tolist()
-        for axis, impulse, force in zip(range(3), l_sensor.tolist(), f_sensor.tolist(), strict=True):
-            sensed = impulse + horizon * force
+        impulses = l_sensor.tolist() if isinstance(l_sensor, np.ndarray) else l_sensor
+        forces = f_sensor.tolist() if isinstance(f_sensor, np.ndarray) else f_sensor
+        for axis in (0, 1, 2):
+            sensed = impulses[axis] + horizon * forces[axis]
             if abs(sensed) > abs(estimated[axis]):
                 judged[axis] = sensed
     return judged
