@@ -244,8 +244,23 @@ class SafetyController:
         self._forget_turn()
 
     def _forget_turn(self) -> None:
-        """Empty the cache of the reshaped rotation (:meth:`_turned_rotation`)."""
+        """Empty the caches of the reshaped pose (:meth:`_reshaped_position`, :meth:`_turned_rotation`)."""
         self._turn_offset = self._turn_rotation = self._turn = self._turned = None
+        self._shift_offset = self._shift_position = self._shifted = None
+
+    def _reshaped_position(self, offset: np.ndarray, position: np.ndarray) -> np.ndarray:
+        """x_rsp = x_cmd − the offset's translational part (m, (3,), read-only), reused while
+        the offset and a read-only command position are the arrays of the last tick (as
+        :meth:`_turned_rotation` does)."""
+        if (
+            offset is not self._shift_offset
+            or position is not self._shift_position
+            or position.flags.writeable
+        ):
+            self._shifted = shifted = position - offset[:3]
+            shifted.setflags(write=False)
+            self._shift_offset, self._shift_position = offset, position
+        return self._shifted
 
     def _turned_rotation(self, offset: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """R_rsp = exp(−[φ]×)·R_cmd for the offset's rotational part φ (read-only, (3, 3)).
@@ -284,8 +299,10 @@ class SafetyController:
             dt, block_dt, dt_operand = self.dt, None, self._dt
         else:
             block_dt = dt_operand = dt
-        jacobian = terms.jacobian
-        ops = operational_space(jacobian, terms.mass, self.mu)
+        position, rotation, jacobian, mass, coriolis, gravity = terms
+        command_position, command_rotation, command_velocity, command_acceleration = command
+        ops = operational_space(jacobian, mass, self.mu)
+        inverse_mass, operational_mass = ops.inverse, ops.mass
         dx = jacobian.dot(dq)
         if dt != self._dt_prev:
             l_ref_step = self._l_ref_prev - self._l_ref_before  # L_ref[k−1] − L_ref[k−2]
@@ -296,13 +313,13 @@ class SafetyController:
             self._undelivered_rate = None
             self._corrected = True
         if self._corrected:
-            l_tilde = self._l_ref_prev + self._delivered_offset - self._undelivered - ops.mass.dot(dx)
+            l_tilde = self._l_ref_prev + self._delivered_offset - self._undelivered - operational_mass.dot(dx)
         else:  # both corrections still zero: the same numbers, two operations fewer
-            l_tilde = self._l_ref_prev - ops.mass.dot(dx)
+            l_tilde = self._l_ref_prev - operational_mass.dot(dx)
         l_hat, f_hat = self.observer.step(l_tilde, block_dt)
 
-        x_rsp, rotation_rsp = command.position, command.rotation
-        velocity_rsp, accel_rsp = command.velocity, command.acceleration
+        x_rsp, rotation_rsp = command_position, command_rotation
+        velocity_rsp, accel_rsp = command_velocity, command_acceleration
         l_adj, offset, gate, active = self._zeros6, self._zeros6, self._closed, False
         f_filtered = self._zeros6
         capped = self._closed
@@ -325,26 +342,35 @@ class SafetyController:
                     f_gate[:3] = f_measured
                 else:
                     judged = predicted_impulse(l_hat, f_hat, self._predict)
-            rs = self.reshaper.step(
+            (
+                l_adj,
+                offset,
+                reshaping_velocity,
+                reshaping_acceleration,
+                gate,
+                _,
+                f_filtered,
+                compensation,
+                active,
+                moved,
+                turned,
+            ) = self.reshaper.step(
                 l_hat,
                 f_hat,
-                ops.inverse,
+                inverse_mass,
                 None if capped is self._closed else capped,
-                command.velocity,
+                command_velocity,
                 judged,
                 f_gate,
                 block_dt,
             )
-            offset, gate, f_filtered = rs.offset, rs.gate, rs.f_filtered
-            active = rs.any_active
-            l_adj, compensation = rs.l_adj, rs.compensation
-            if active or rs.moved:
-                x_rsp = command.position - offset[:3]
-                if rs.turned:
-                    rotation_rsp = self._turned_rotation(offset, command.rotation)
+            if active or moved:
+                x_rsp = self._reshaped_position(offset, command_position)
+                if turned:
+                    rotation_rsp = self._turned_rotation(offset, command_rotation)
                 if active:  # otherwise the reshaping's velocity and acceleration are zero
-                    velocity_rsp = command.velocity - rs.velocity
-                    accel_rsp = command.acceleration + rs.acceleration
+                    velocity_rsp = command_velocity - reshaping_velocity
+                    accel_rsp = command_acceleration + reshaping_acceleration
         elif self.reaction is not None:
             target = self.reaction.step(terms, dq, command, f_measured, dt)
             if self.reaction.detected:
@@ -352,33 +378,31 @@ class SafetyController:
                 x_rsp, rotation_rsp = target.position, target.rotation
                 velocity_rsp, accel_rsp = target.velocity, target.acceleration
                 offset = np.zeros(6)
-                offset[:3] = command.position - x_rsp
+                offset[:3] = command_position - x_rsp
                 offset.setflags(write=False)
 
         if self._feed_observer:
             compensation = self.tangential_hold.step(
                 compensation,
                 f_hat[:3] if f_measured is None else f_measured,
-                command.velocity[:3],
+                command_velocity[:3],
                 block_dt,
                 f_filtered[:3] if self._shared_force_filter and block_dt is None else None,
             )
-        e = pose_error(x_rsp, rotation_rsp, terms.position, terms.rotation)
-        e_dot = velocity_rsp - dx
-        ctrl = self.controller.step(
+        e = pose_error(x_rsp, rotation_rsp, position, rotation)
+        tau, l_ref, v_ref, tau_nullspace, within_headroom = self.controller.step(
             e,
-            e_dot,
+            velocity_rsp - dx,
             accel_rsp,
             ops,
             jacobian,
-            terms.coriolis,
-            terms.gravity,
+            coriolis,
+            gravity,
             dq,
             compensation if self._feed_observer else None,
             q,
             block_dt,
         )
-        tau, l_ref = ctrl.tau, ctrl.l_ref
         self._l_ref_before = self._l_ref_prev
         self._l_ref_prev = l_ref
         self._dt_prev = dt
@@ -386,19 +410,19 @@ class SafetyController:
             self.reaction.held(tau)
         if (
             self.torque_limits is not None
-            and not (ctrl.within_headroom and self._headroom_within_limits)
+            and not (within_headroom and self._headroom_within_limits)
             and not all_true(np.abs(tau) <= self.torque_limits)
         ):
             # the task-space momentum of the clamped part: J̄ᵀ = ΣM̂ J M̂⁻¹ of it
             excess = tau - np.minimum(np.maximum(tau, self._torque_lows), self.torque_limits)
-            self._undelivered_rate = ops.mass.dot(ops.mass_inv_jt.T.dot(excess))
+            self._undelivered_rate = operational_mass.dot(ops.mass_inv_jt.T.dot(excess))
         return new_tuple(
             ControlOutput,
             (
                 tau,
-                terms.position,
-                terms.rotation,
-                command.position,
+                position,
+                rotation,
+                command_position,
                 x_rsp,
                 rotation_rsp,
                 e,
@@ -412,10 +436,10 @@ class SafetyController:
                 offset,
                 active,
                 gate,
-                ctrl.v_ref,
+                v_ref,
                 ops.det_inverse,
                 ops.regularised,
-                ctrl.tau_nullspace,
+                tau_nullspace,
                 capped,
             ),
         )

@@ -44,8 +44,8 @@ class MomentumResidual:
 
     def reset(self, momentum: np.ndarray) -> None:
         """Start at the joint momentum p₀ = M q̇ (N*m*s, (7,); zero at rest); r = 0."""
-        self._p0 = np.array(momentum, dtype=float).reshape(7)
-        self._integral = np.zeros(7)
+        # p₀ + ∫(τ + Cᵀq̇ − g + r) dt, the momentum r compares p with (N*m*s, (7,))
+        self._expected = np.array(momentum, dtype=float).reshape(7)
         self._pending: np.ndarray | None = None
         self._beta = np.zeros(7)
         self.r = np.zeros(7)
@@ -58,16 +58,17 @@ class MomentumResidual:
         dq: np.ndarray,
         dt: float | None = None,
     ) -> np.ndarray:
-        """r[k] from M(q) (7, 7), C(q, q̇) (7, 7), g(q) (7,) and q̇ (7,) at this tick; a copy.
+        """r[k] from M(q) (7, 7), C(q, q̇) (7, 7), g(q) (7,) and q̇ (7,) at this tick (a new
+        array each step, never written after).
 
         dt: s since the previous step (default the period): the terms held since then are
         integrated over the real interval, so skipped ticks leave r what it would have been."""
         if self._pending is not None:
-            self._integral += self._pending * (self.dt if dt is None else dt)
+            self._expected = self._expected + self._pending * (self.dt if dt is None else dt)
             self._pending = None
-        self.r = self.gain * (mass.dot(dq) - self._p0 - self._integral)
+        self.r = r = self.gain * (mass.dot(dq) - self._expected)
         self._beta = coriolis.T.dot(dq) - gravity
-        return self.r.copy()
+        return r
 
     def held(self, tau: np.ndarray) -> None:
         """The joint torque τ (N*m, (7,)) commanded for the period that follows this tick."""

@@ -136,6 +136,9 @@ class ContactReaction:
 
     def _tripped(self, r: np.ndarray, f_measured: np.ndarray | None) -> bool:
         if self.strategy.detector == "residual":
+            # max |r_i| in Python floats first; numpy's rule (a NaN never trips) decides a trip
+            if max(map(abs, r.tolist())) <= self.residual_threshold:
+                return False
             return bool(np.abs(r).max() > self.residual_threshold)
         if f_measured is None:
             return False
