@@ -281,3 +281,16 @@ def test_a_non_finite_wrench_gives_what_the_array_operations_make_of_it(profile)
             expected = np.minimum(np.maximum(np.rint(raw), 0.0), profile.max_count).astype(np.int64)
             record = wrench_to_record(wrench, profile, offset)
         assert list(record) == expected.tolist()
+
+
+@pytest.mark.parametrize("length", [1, 5, 7])
+def test_a_wrong_number_of_values_or_counts_is_refused(profile, length):
+    """The per-record formulas trust their six values; the public entry points check them."""
+    with pytest.raises(ValueError, match="6 values"):
+        wrench_to_record(np.zeros(length), profile, [8192] * 6)
+    with pytest.raises(ValueError, match="6 values"):
+        wrench_to_record(np.zeros(6), profile, [8192] * length)
+    with pytest.raises(ValueError, match="6 counts"):
+        WrenchConverter(profile).sample(0.0, (8192,) * length)
+    with pytest.raises(ValueError, match="6 counts"):
+        WrenchConverter(profile).sample(0.0, np.full(length, 8192))

@@ -80,3 +80,48 @@ def test_fault_log_copies_a_whole_tick_and_keeps_nothing_of_it():
         "F": [0.0, 0.0, -2.0],
     }
     assert second == {"t": 0.004, "tick": 2, "error": "no status packet"}
+
+
+def test_fault_log_of_recorded_whole_ticks_reads_the_values_a_copy_holds():
+    """A whole tick recorded in the row store is kept as its row's index; the JSON is the one
+    the copying log gives, key for key and bit for bit, in ring order with the other ticks."""
+    from types import SimpleNamespace
+
+    from crane_hil.recording import rows
+    from crane_hil.transport.base import ArmState, WrenchSample
+
+    rng = np.random.default_rng(3)
+    store = rows.TickRows(block_rows=3)
+    copied, recorded = FaultLog(4), FaultLog(4, rows=store)
+    for tick in range(7):
+        state = ArmState(t=0.0, q=rng.normal(size=7), dq=rng.normal(size=7), current=rng.normal(size=7))
+        output = SimpleNamespace(
+            tau=rng.normal(size=7),
+            x=rng.normal(size=3),
+            rotation=np.eye(3),
+            x_cmd=rng.normal(size=3),
+            x_rsp=rng.normal(size=3),
+            e=rng.normal(size=6),
+            L_ref=rng.normal(size=6),
+            L_hat=rng.normal(size=6),
+            F_hat=rng.normal(size=6),
+            L_adj=rng.normal(size=6),
+            reshaping_active=False,
+            gate=np.zeros(6, dtype=bool),
+        )
+        amps, saturated = rng.normal(size=7), np.zeros(7, dtype=bool)
+        sample = WrenchSample(t=0.0, force=rng.normal(size=3), torque=rng.normal(size=3))
+        t = tick * 0.002
+        error = RuntimeError("late") if tick % 3 == 2 else None
+        if tick == 4:  # a tick without a state is copied field by field in both
+            state = output = amps = None
+        row = store.next_row(t, tick)
+        rows.put_tick(
+            row, state, None if output is None else output.tau, amps, saturated, output, sample, np.zeros(3)
+        )
+        copied.add(t, tick, state, output, amps, sample, error)
+        recorded.add(t, tick, state, output, amps, sample, error, recorded_row=store.count - 1)
+    assert recorded._parts.count(16) == 3  # three of the four kept ticks are rows' indices
+    want, got = copied.as_json(), recorded.as_json()
+    assert [list(item) for item in got] == [list(item) for item in want]
+    assert json.dumps(got) == json.dumps(want)

@@ -168,6 +168,23 @@ def test_sensor_samples_non_finite_or_saturated_release():
     assert sup.reaction is Reaction.RELEASE and "saturated on Fz, Mz" in str(fault)
 
 
+def test_a_non_finite_sensor_torque_releases_and_a_large_finite_one_does_not():
+    def observe(sup, tick, torque):
+        snap = snapshot(tick)
+        sample = WrenchSample(
+            t=snap.t, force=np.zeros(3), torque=np.asarray(torque, dtype=float), raw=snap.sensor.raw
+        )
+        sup.observe(snap._replace(sensor=sample))
+
+    sup = supervisor()
+    with np.errstate(over="ignore"):
+        observe(sup, 1, (1e200, -1e200, 0.0))  # finite; its sum of squares overflows
+    for torque in ((0.0, 0.0, math.inf), (math.nan, 0.0, 0.0)):
+        sup = supervisor()
+        fault = trip(lambda sup=sup, torque=torque: observe(sup, 1, torque))
+        assert sup.reaction is Reaction.RELEASE and "non-finite force sensor sample" in str(fault)
+
+
 def test_the_state_age_bound_uses_the_newest_sample_force_or_f_hat_without_a_sensor():
     sup = supervisor()
     sup.observe(snapshot(1, force=(0.0, 3.0, -4.0)))  # |F| = 5 N: 1 N*s / 5 N = 200 ms > 80 ms

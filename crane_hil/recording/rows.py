@@ -125,6 +125,13 @@ class TickRows:
         self._last = row
         return row
 
+    def row(self, index: int) -> np.ndarray:
+        """Row ``index`` of those handed out (a view)."""
+        if not 0 <= index < self.count:
+            raise IndexError(f"row {index} has not been handed out ({self.count} rows)")
+        block, offset = divmod(index, self.block_rows)
+        return self._blocks[block][offset]
+
     def last_row(self) -> np.ndarray | None:
         """The row handed out last (None before the first)."""
         return self._last

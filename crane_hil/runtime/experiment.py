@@ -138,6 +138,8 @@ class ClampExperiment:
                 loop.clock = s.clock
             if s.recorder is not None:
                 s.recorder.rows.reserve(n_ticks + self._reaction_ticks() + self._backoff_ticks())
+                # the fault log reads a whole tick's values from its recorded row
+                self.supervisor.fault_log.rows = s.recorder.rows
             # a simulated plant on the wall clock (--sim --realtime) starts at t = 0 here: the
             # set-up (the row store: seconds for a long run; any stall of a loaded host) must not
             # pass on it, where the arm, torque off, would fall away from the start posture
@@ -306,7 +308,7 @@ class ClampExperiment:
                 if sample is not None:
                     # over the interval since the previous sample (longer after a skip or a miss)
                     gap = tick - self._last_sample_tick if self._last_sample_tick >= 0 else 1
-                    self.L_meas = self.L_meas + sample.force * (self.period * gap)
+                    self.L_meas += sample.force * (self.period * gap)  # its own array
                     self._last_sample_tick = tick
                     self.last_sample = sample
             terms = s.model.terms(state.q, state.dq)
@@ -332,13 +334,14 @@ class ClampExperiment:
         except CraneHilError as exc:
             error = exc
         if state is not None and out is not None:
-            self._record_tick(t, tick, state, out.tau, amps, saturated, out, sample)
+            row = self._record_tick(t, tick, state, out.tau, amps, saturated, out, sample)
         else:
-            self._record_tick(t, tick, state, None, None, None, None, sample)
+            row = self._record_tick(t, tick, state, None, None, None, None, sample)
         # raises SafetyFault when a condition trips; a failure below its streak bound (a single
         # late sensor record) is tolerated: the controller does not need the sensor, and a failed
         # bus read never reached the write, so no stale command went out
-        self.supervisor.observe_tick(t, tick, state, out, amps, saturated, sample, error, sensor_error)
+        self.supervisor.observe_tick(t, tick, state, out, amps, saturated, sample, error,
+                                     sensor_error, row)
         return True
 
     def _on_timing(self, timing: TickTiming) -> None:
@@ -366,16 +369,19 @@ class ClampExperiment:
         saturated: np.ndarray | None,
         out: ControlOutput | None,
         sample: WrenchSample | None,
-    ) -> None:
+    ) -> int | None:
         """The one recording path of a tick, normal or reaction: copy what the tick has into one
-        row of the recorder's preallocated store (no encoding here; see recording/rows.py)."""
+        row of the recorder's preallocated store (no encoding here; see recording/rows.py).
+        Returns the row's index in the store (None: the run does not record)."""
         rec = self.s.recorder
         if rec is None:
-            return
-        rows.put_tick(rec.rows.next_row(t, tick), state, tau, amps, saturated, out, sample, self.L_meas)
+            return None
+        store = rec.rows
+        rows.put_tick(store.next_row(t, tick), state, tau, amps, saturated, out, sample, self.L_meas)
         if out is not None and out.reshaping_active and not self._reshaping_reported:
             self._reshaping_reported = True
             self._event("reshaping-started", "the momentum limit was reached", L_hat=_vec(out.L_hat))
+        return store.count - 1
 
     def _event(self, kind: str, message: str, **data: Any) -> None:
         rec = self.s.recorder

@@ -190,11 +190,14 @@ class Supervisor:
         sensor: WrenchSample | None,
         error: Exception | None = None,
         sensor_error: Exception | None = None,
+        recorded_row: int | None = None,
     ) -> None:
         """:meth:`observe` of the tick's values as they are (the loop's call: no snapshot is
-        built); the fields of :class:`TickSnapshot`, its ``timing`` left out (no check needs it)."""
+        built); the fields of :class:`TickSnapshot`, its ``timing`` left out (no check needs it).
+        ``recorded_row``: where the tick went in the fault log's row store (:attr:`FaultLog.rows
+        <crane_hil.runtime.fault_log.FaultLog.rows>`), if the run records."""
         cfg = self.config
-        self.fault_log.add(t, tick, state, output, current, sensor, error)
+        self.fault_log.add(t, tick, state, output, current, sensor, error, recorded_row)
         if error is not None:
             if not isinstance(error, (TransportError, SafetyFault)):
                 raise error
@@ -259,7 +262,7 @@ class Supervisor:
             all(map(le, self._q_low_list, q))
             and all(map(le, q, self._q_high_list))
             and all(map(le, map(abs, dq), self._dq_max_list))
-            and _finite(st.current)
+            and math.isfinite(sum(st.current.tolist()))  # _finite's common case
             and not any(st.hardware_error)
             and st.input_voltage is self._checked_voltage
             and st.temperature is self._checked_temperature
@@ -317,7 +320,7 @@ class Supervisor:
                 or (_finite(sample.force) and _finite(sample.torque))
             ):
                 self._trip(t, "non-finite force sensor sample", RELEASE)
-            if any(sample.saturated):
+            if True in sample.saturated:
                 axes = [
                     n
                     for n, s in zip(

@@ -106,17 +106,16 @@ class ArmState:
         its readings are read-only constants, its joints a read-only array): not even a flag is
         looked at."""
         state = object.__new__(cls)
-        # a frozen dataclass's fields live in its __dict__: one update instead of seven
+        # a frozen dataclass's fields live in its __dict__: set there, instead of seven
         # object.__setattr__ calls
-        state.__dict__.update(
-            t=t,
-            q=q,
-            dq=dq,
-            current=current,
-            hardware_error=hardware_error,
-            input_voltage=input_voltage,
-            temperature=temperature,
-        )
+        fields = state.__dict__
+        fields["t"] = t
+        fields["q"] = q
+        fields["dq"] = dq
+        fields["current"] = current
+        fields["hardware_error"] = hardware_error
+        fields["input_voltage"] = input_voltage
+        fields["temperature"] = temperature
         return state
 
 
@@ -159,8 +158,26 @@ class WrenchSample:
             force.setflags(write=False)
         if torque.flags.writeable:
             torque.setflags(write=False)
+        return cls.read_only(t, force, torque, saturated, raw)
+
+    @classmethod
+    def read_only(
+        cls,
+        t: float,
+        force: np.ndarray,
+        torque: np.ndarray,
+        saturated: tuple[bool, ...],
+        raw: tuple[int, ...],
+    ) -> WrenchSample:
+        """:meth:`trusted` for converter code whose arrays are read-only already (the halves of
+        one read-only wrench array): not even a flag is looked at."""
         sample = object.__new__(cls)
-        sample.__dict__.update(t=t, force=force, torque=torque, saturated=saturated, raw=raw)
+        fields = sample.__dict__  # a frozen dataclass's fields live in its __dict__
+        fields["t"] = t
+        fields["force"] = force
+        fields["torque"] = torque
+        fields["saturated"] = saturated
+        fields["raw"] = raw
         return sample
 
 

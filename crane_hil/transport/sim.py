@@ -323,7 +323,7 @@ class SimArmBus(ArmBus):
             self._faults_on_joints(t)
         # a new read-only (2, 7) array each read: the state's q and dq are its rows
         joints = self.profile.quantise_joints(self._joints)
-        joints.setflags(write=False)
+        joints.setflags(False)  # write=False, without the keyword's parsing
         self._stale = False
         # the backend is the boundary: its arrays are fresh float64 (7,) (currents and readings
         # read-only and replaced, never written), so the state takes them without a copy
@@ -410,7 +410,7 @@ class SimArmBus(ArmBus):
             return
         if currents is None:
             currents = self._currents_now()
-        currents.setflags(write=False)
+        currents.setflags(False)  # write=False, without the keyword's parsing
         self._motor_currents = currents
         torque = currents * self._kt_true
         faults = self.faults

@@ -150,7 +150,11 @@ def wrench_to_record(
         if rng is None:
             raise ValueError("noise_counts > 0 needs an rng (np.random.default_rng(seed))")
         noise = rng.normal(0.0, noise_counts, 6).tolist()
-    return record_counts(_floats(wrench), base, gains, noise, profile.max_count)
+    load = _floats(wrench)
+    lengths = (len(load), len(base), len(gains)) + (() if noise is None else (len(noise),))
+    if lengths != (6,) * len(lengths):
+        raise ValueError(f"wrench, offset, sensitivity and noise must have 6 values each, got {lengths}")
+    return record_counts(load, base, gains, noise, profile.max_count)
 
 
 def record_counts(
@@ -158,13 +162,16 @@ def record_counts(
 ) -> tuple[int, ...]:
     """The counts of one record, the formula of :func:`wrench_to_record` on its own: six Python
     floats each of the wrench, the offset, the sensitivity and the noise (or None), the largest
-    count. For a caller that holds them so (the simulated sensor, every tick)."""
+    count. For a caller that holds them so (the simulated sensor, every tick); their lengths are
+    not checked here (:func:`wrench_to_record` checks a caller's, a zip's ``strict`` costs more
+    than the record's arithmetic)."""
     try:
+        # (zip without a keyword: passing strict=, even False, costs a keyword parse per record)
         if noise is not None:
-            terms = zip(offset, gains, load, noise, strict=True)
+            terms = zip(offset, gains, load, noise)  # noqa: B905
             counts = tuple([round(o + s * f + n) for o, s, f, n in terms])
         else:
-            counts = tuple([round(o + s * f) for o, s, f in zip(offset, gains, load, strict=True)])
+            counts = tuple([round(o + s * f) for o, s, f in zip(offset, gains, load)])  # noqa: B905
     except (ValueError, OverflowError):  # NaN or an infinity
         raw = np.add(np.multiply(gains, load), offset)
         if noise is not None:
@@ -280,25 +287,30 @@ class WrenchConverter:
     def sample(self, t: float, counts) -> WrenchSample:
         """The sample of one record's six raw counts (a sequence or an int array; a tuple of
         Python ints, as records carry them, goes to :meth:`sample_record`: the same numbers)."""
-        if isinstance(counts, tuple):
+        if isinstance(counts, tuple) and len(counts) == 6:
             return self.sample_record(t, counts)
-        return self._sample_array(t, counts)
+        return self._sample_array(t, counts)  # (the wrong number of counts fails there)
 
     def sample_record(self, t: float, counts: tuple[int, ...]) -> WrenchSample:
-        """The sample of a record's six counts as a tuple of Python ints; with the identity
-        mounting on Python floats ((c - zero) / S, the array operations' numbers)."""
+        """The sample of a record's six counts as a tuple of Python ints (six: a decoded record,
+        or :meth:`sample`, which checks); with the identity mounting on Python floats ((c - zero)
+        / S, the array operations' numbers)."""
         if not self._plain:
             return self._sample_array(t, counts)
-        terms = zip(counts, self._zero_list, self._sensitivity_list, strict=True)
+        terms = zip(counts, self._zero_list, self._sensitivity_list)  # noqa: B905 (six each)
         wrench = np.array([(c - z) / s for c, z, s in terms])
-        # one read-only array: force and torque are its halves (read-only views)
-        wrench.setflags(write=False)
+        # one read-only array: force and torque are its halves (read-only views); setflags's
+        # positional form skips the keyword parsing
+        wrench.setflags(False)
         low, high = self._saturation
         saturated = _NONE_SATURATED if low < min(counts) and max(counts) < high else self.saturated(counts)
-        return WrenchSample.trusted(float(t), wrench[:3], wrench[3:], saturated, counts)
+        # its halves are read-only views of the read-only array
+        return WrenchSample.read_only(float(t), wrench[:3], wrench[3:], saturated, counts)
 
     def _sample_array(self, t: float, counts) -> WrenchSample:
         counts = np.asarray(counts)
+        if counts.shape != (6,):
+            raise ValueError(f"a record has 6 counts, got shape {counts.shape}")
         if counts.dtype.kind != "i":  # whole numbers in another type: raw stays ints
             counts = counts.astype(np.int64)
         wrench = np.subtract(counts, self.zero)  # counts_to_wrench, inlined
