@@ -26,6 +26,7 @@ import numpy as np
 from crane_hil.errors import ProfileError
 from crane_hil.profiles._toml import load_toml, profile_path, reject_unknown, take
 from crane_hil.profiles.registers import ArmRegisters, Register, RegisterTable
+from crane_hil.vectors import clip
 
 #: registers the driver and the emulator rely on; a motor profile without one of them is refused
 REQUIRED_REGISTERS = (
@@ -197,9 +198,8 @@ class ArmProfile:
         amps = np.divide(tau, self.torque_constants)
         limits = self.current_limits
         saturated = np.abs(amps) > limits
-        # np.minimum(np.maximum()) is np.clip without its wrapper's cost; in place on the new array
-        np.maximum(amps, self._negative_current_limits, out=amps)
-        return np.minimum(amps, limits, out=amps), saturated
+        # np.clip's ufunc without its wrapper's cost; in place on the new array
+        return clip(amps, self._negative_current_limits, limits, out=amps), saturated
 
     def current_to_torque(self, amps) -> np.ndarray:
         """Current (A, (7,)) -> joint torque (N*m, (7,)) = Kt * I."""
@@ -264,8 +264,7 @@ class ArmProfile:
         """A -> Goal Current counts as whole float64 values (a new array)."""
         c = np.divide(amps, self._signed_current_units)
         np.rint(c, out=c)
-        np.maximum(c, self._negative_count_limits, out=c)
-        return np.minimum(c, self._count_limits, out=c)
+        return clip(c, self._negative_count_limits, self._count_limits, out=c)
 
 
 def watchdog_counts(ms: float) -> int:

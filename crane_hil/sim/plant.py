@@ -19,7 +19,7 @@ import numpy as np
 from crane_hil.errors import ConfigError
 from crane_hil.resources import data_file
 from crane_hil.sim.interface import Plant
-from crane_hil.vectors import cross3
+from crane_hil.vectors import clip, cross3
 
 ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
 #: damping ratio of the dummy's damper with the dummy's own moving mass, when no damping is given:
@@ -201,14 +201,12 @@ class MujocoClampPlant(Plant):
         self.apply_checked_torques(_joint_vector(tau, "tau"))
 
     def apply_checked_torques(self, tau: np.ndarray) -> None:
-        # np.minimum(np.maximum()) is np.clip without its wrapper's cost; in place in MjData's ctrl
+        # np.clip's ufunc without its wrapper's cost; in place in MjData's ctrl
         ctrl = self._ctrl_view
         if ctrl is not None:  # (numpy's ufuncs handle a tau that overlaps ctrl)
-            np.maximum(tau, self._ctrl_low, out=ctrl)
-            np.minimum(ctrl, self._ctrl_high, out=ctrl)
+            clip(tau, self._ctrl_low, self._ctrl_high, out=ctrl)
             return
-        clamped = np.maximum(tau, self._ctrl_low)
-        self.data.ctrl[self._arm_ctrl] = np.minimum(clamped, self._ctrl_high)
+        self.data.ctrl[self._arm_ctrl] = clip(tau, self._ctrl_low, self._ctrl_high)
 
     def advance_to(self, t: float) -> None:
         """Step until ``time >= t - 1e-12``; the impulse is updated every step."""
