@@ -75,34 +75,45 @@ def discrete_poles(k1: float, k2: float, dt: float, form: str = "article") -> np
 
 
 class ObserverStep(NamedTuple):
-    """One tick: l_hat L̂_ext[k] (6,), N*s; f_hat F̂_ext[k] by [14] (6,), N."""
+    """One tick: l_hat L̂_ext[k] (6,), N*s; f_hat F̂_ext[k] by [14] (6,), N; l_ahead: the
+    estimate extrapolated ``horizon_s`` ahead, L̂ + horizon·F̂ (F̂ = dL̂/dt [15]), (6,), N*s.
+    The caller may write l_ahead: it shares no memory with l_hat, f_hat or the state."""
 
     l_hat: np.ndarray
     f_hat: np.ndarray
+    l_ahead: np.ndarray
 
 
 class MomentumObserver:
     """Block B for 6 axes with per-axis gains (diagonals of ΣK1, ΣK2), discretised by exact ZOH.
 
     k1 (1/s^2), k2 (1/s): (6,) or scalars. dt: loop period, s.
-    form: "article" [14] or "earlier" [25].
+    form: "article" [14] or "earlier" [25]. horizon_s: how far ahead ``l_ahead`` extrapolates
+    L̂, s (the budget law's predicted impulse, :func:`~crane_hil.control.reshaping.predicted_impulse`).
 
     The state is z = (w, L̂, L̃ held), (18,). One step is one linear map of z and the new input
-    L̃[k] (the discrete state space written as a single (24, 24) matrix, :meth:`_transition`):
+    L̃[k] (the discrete state space written as a single matrix, :meth:`_transition`):
 
         (w, L̂)[k] = Φ (w, L̂)[k−1] + Γ L̃[k−1]      the ZOH over the interval
         F̂[k]      = K1·w[k] − K2·L̂[k] + D·L̃[k]     [14] read out (D = K2, or 0 in the earlier form)
 
-    with F̂'s row of the matrix the readout of the advanced state, so the step is one product.
+    with F̂'s row of the matrix the readout of the advanced state, so the step is one product
+    (and L̂ + horizon·F̂ one more block of its rows).
     """
 
     def __init__(
-        self, k1: np.ndarray | float, k2: np.ndarray | float, dt: float, form: str = "article"
+        self,
+        k1: np.ndarray | float,
+        k2: np.ndarray | float,
+        dt: float,
+        form: str = "article",
+        horizon_s: float = 0.0,
     ) -> None:
         self.k1 = np.broadcast_to(np.asarray(k1, dtype=float), (6,)).copy()
         self.k2 = np.broadcast_to(np.asarray(k2, dtype=float), (6,)).copy()
         self.dt = float(dt)
         self.form = form
+        self.horizon_s = float(horizon_s)
         self._discrete: dict[float, np.ndarray] = {}
         self._transitions: dict[float, np.ndarray] = {}
         self._step_matrix = self._coefficients(self.dt)
@@ -125,8 +136,9 @@ class MomentumObserver:
         return found
 
     def _transition(self, dt: float) -> np.ndarray:
-        """The step over ``dt`` as one matrix T (24, 24, read-only): T·(z[k−1], L̃[k]) =
-        (z[k], F̂[k]) with z = (w, L̂, L̃ held). Kept per interval, as :meth:`_coefficients`."""
+        """The step over ``dt`` as one matrix T (30, 24, read-only): T·(z[k−1], L̃[k]) =
+        (z[k], F̂[k], L̂[k] + horizon·F̂[k]) with z = (w, L̂, L̃ held). Kept per interval, as
+        :meth:`_coefficients`."""
         found = self._transitions.get(dt)
         if found is None:
             (p00, p01, g0), (p10, p11, g1) = self._coefficients(dt)
@@ -143,6 +155,9 @@ class MomentumObserver:
                     feed,
                 ],
             ]
+            # L̂[k] + horizon·F̂[k], from the two rows above (L̂[k] again when the horizon is 0)
+            horizon = self.horizon_s
+            blocks.append([row + horizon * force for row, force in zip(blocks[1], blocks[3], strict=True)])
             found = np.block([[np.diag(np.broadcast_to(b, (6,))) for b in row] for row in blocks])
             found.setflags(write=False)
             if len(self._transitions) < 64:
@@ -170,7 +185,7 @@ class MomentumObserver:
         transition = self._step_transition if dt is None or dt == self.dt else self._transition(float(dt))
         advanced = transition.dot(np.concatenate((self._state, l_tilde)))
         self._state = advanced[:18]
-        return new_tuple(ObserverStep, (advanced[6:12], advanced[18:]))
+        return new_tuple(ObserverStep, (advanced[6:12], advanced[18:24], advanced[24:]))
 
     def frequency_response(self, frequency_hz: np.ndarray | float) -> np.ndarray:
         """Discrete transfer L̂/L̃ at e^{jωdt}, complex, shape (..., 6)."""

@@ -53,7 +53,7 @@ from crane_hil.control.params import (
     ReshapingParams,
 )
 from crane_hil.control.pose import pose_error, rotation_of_vector
-from crane_hil.control.reshaping import MotionReshaper, predicted_impulse
+from crane_hil.control.reshaping import MotionReshaper, with_sensor_prediction
 from crane_hil.control.smallops import all_true, any_true, constant, new_tuple
 from crane_hil.control.strategies import ContactReaction, resolve_strategy
 from crane_hil.control.trajectory import TaskCommand
@@ -150,7 +150,9 @@ class SafetyController:
                 else None
             ),
         )
-        self.observer = MomentumObserver(config.k1, config.k2, dt, config.observer)
+        # the budget law judges the impulse predict_s ahead: the observer extrapolates L̂
+        self.predict_s = float(reshaping.predict_s) if reshaping.law == "budget" else 0.0
+        self.observer = MomentumObserver(config.k1, config.k2, dt, config.observer, self.predict_s)
         self.tangential_hold = TangentialHold(dt, config.contact_compensation)
         self.reshaper = MotionReshaper(
             config.l_index,
@@ -162,8 +164,6 @@ class SafetyController:
             reshaping.max_angular_speed,
             reshaping.law,
         )
-        self.predict_s = float(reshaping.predict_s) if reshaping.law == "budget" else 0.0
-        self._predict = constant(self.predict_s)
         self._budget = reshaping.law == "budget"
         self._use_sensor_impulse = reshaping.law == "budget" and reshaping.impulse_source == "auto"
         # the reshaping's gate then filters, on its translational axes, the force the tangential
@@ -316,7 +316,7 @@ class SafetyController:
             l_tilde = self._l_ref_prev + self._delivered_offset - self._undelivered - operational_mass.dot(dx)
         else:  # both corrections still zero: the same numbers, two operations fewer
             l_tilde = self._l_ref_prev - operational_mass.dot(dx)
-        l_hat, f_hat = self.observer.step(l_tilde, block_dt)
+        l_hat, f_hat, l_ahead = self.observer.step(l_tilde, block_dt)
 
         x_rsp, rotation_rsp = command_position, command_rotation
         velocity_rsp, accel_rsp = command_velocity, command_acceleration
@@ -337,11 +337,12 @@ class SafetyController:
                         impulse[1] + dt * forces[1],
                         impulse[2] + dt * forces[2],
                     ]
-                    judged = predicted_impulse(l_hat, f_hat, self._predict, impulse, forces)
+                    # predicted_impulse(L̂, F̂, predict_s, the sensor's impulse, its force)
+                    judged = with_sensor_prediction(l_ahead, self.predict_s, impulse, forces)
                     f_gate = f_hat.copy()
                     f_gate[:3] = f_measured
                 else:
-                    judged = predicted_impulse(l_hat, f_hat, self._predict)
+                    judged = l_ahead  # predicted_impulse(L̂, F̂, predict_s)
             (
                 l_adj,
                 offset,

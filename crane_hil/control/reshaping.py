@@ -432,18 +432,30 @@ def predicted_impulse(
     With a force sensor, ``l_sensor`` (its impulse ∫F dt, (3,)) and ``f_sensor`` (its force, (3,))
     give a second prediction on the translational axes, L_meas + horizon·F_meas; each axis takes
     the one of larger magnitude (the sensor has no observer lag; the estimate still sees contacts
-    the sensor cannot, e.g. on a link).
+    the sensor cannot, e.g. on a link). The pipeline takes L̂ + horizon·F̂ from the observer
+    (``ObserverStep.l_ahead``) and the sensor's part from :func:`with_sensor_prediction`.
     """
     judged = l_hat + horizon_s * f_hat
     if l_sensor is not None and f_sensor is not None:
-        # three axes in Python floats (the same IEEE arithmetic, a third of five numpy calls);
-        # the sensor's values may come as Python floats already
-        horizon = float(horizon_s)
-        estimated = judged.tolist()
-        impulses = l_sensor.tolist() if isinstance(l_sensor, np.ndarray) else l_sensor
-        forces = f_sensor.tolist() if isinstance(f_sensor, np.ndarray) else f_sensor
-        for axis in (0, 1, 2):
-            sensed = impulses[axis] + horizon * forces[axis]
-            if abs(sensed) > abs(estimated[axis]):
-                judged[axis] = sensed
+        with_sensor_prediction(judged, float(horizon_s), l_sensor, f_sensor)
+    return judged
+
+
+def with_sensor_prediction(
+    judged: np.ndarray,
+    horizon_s: float,
+    l_sensor: np.ndarray | list[float],
+    f_sensor: np.ndarray | list[float],
+) -> np.ndarray:
+    """``judged`` (6,), N*s, written in place on each translational axis where the sensor's
+    prediction L_meas + horizon·F_meas is larger in magnitude (:func:`predicted_impulse`);
+    returns it. l_sensor, f_sensor: (3,) arrays or Python floats."""
+    # three axes in Python floats (the same IEEE arithmetic, a third of five numpy calls)
+    estimated = judged.tolist()
+    impulses = l_sensor.tolist() if isinstance(l_sensor, np.ndarray) else l_sensor
+    forces = f_sensor.tolist() if isinstance(f_sensor, np.ndarray) else f_sensor
+    for axis in (0, 1, 2):
+        sensed = impulses[axis] + horizon_s * forces[axis]
+        if abs(sensed) > abs(estimated[axis]):
+            judged[axis] = sensed
     return judged
