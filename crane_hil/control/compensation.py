@@ -70,7 +70,9 @@ class TangentialHold:
         self._force = np.zeros(3)
         self.in_contact = False
         self.normal = np.zeros(3)
-        self._tangential = np.zeros((3, 3))  # I − n nᵀ: the part of an increment across n
+        # the part of a 6-D increment held back: (I − n nᵀ) on the translational axes, 0 on the
+        # rotational ones, (6, 6)
+        self._tangential = np.zeros((6, 6))
 
     def step(
         self,
@@ -106,13 +108,11 @@ class TangentialHold:
             # force's own direction is tilted by the friction the impact already built up), or
             # the force's direction when the command stood still
             self.normal = approach / speed if speed > 1e-3 else self._force / size
-            self._tangential = np.eye(3) - np.outer(self.normal, self.normal)
+            self._tangential[:3, :3] = np.eye(3) - np.outer(self.normal, self.normal)
         self.in_contact = size > self.contact_n
         # what is fed is the compensation less the tangential parts held since the reset
         if self.in_contact:
-            delta = compensation - self._previous
-            if self._held is None:
-                self._held = np.zeros(6)
-            self._held[:3] += self._tangential.dot(delta[:3])
+            across = self._tangential.dot(compensation - self._previous)
+            self._held = across if self._held is None else self._held + across
         self._previous = compensation.copy()
         return compensation if self._held is None else compensation - self._held

@@ -190,17 +190,18 @@ class MomentumController:
         self.v_ref = v_ref
         dp = tau = None  # the filtered derivative of p_ref and the torque, once computed
         within = False  # tau checked within the compensation limits
-        coriolis_torque = coriolis.T.dot(dq)  # Ĉᵀθ̇, once per tick (the share needs it too)
-        jacobian_t = jacobian.T
+        # products with a transposed matrix as vector-matrix products: θ̇·Ĉ = Ĉᵀθ̇, L·J = JᵀL (the
+        # same BLAS call without the transposed view)
+        coriolis_torque = dq.dot(coriolis)  # Ĉᵀθ̇, once per tick (the share needs it too)
         l_ref = ops.mass.dot(v_ref)
-        p_ref = jacobian_t.dot(l_ref)
+        p_ref = l_ref.dot(jacobian)
         if l_ext_hat is not None:
             if self.external_momentum == "literal":
                 l_ref += l_ext_hat
-                p_ref = jacobian_t.dot(l_ref)
+                p_ref = l_ref.dot(jacobian)
             else:
                 delta = l_ext_hat - self._l_ext_prev
-                dp_comp = jacobian_t.dot(delta)
+                dp_comp = delta.dot(jacobian)
                 l_ext_before = self._l_ext_prev
                 self._l_ext_prev = np.array(l_ext_hat, dtype=float)
                 # first as if the whole increment fits (the common tick); the torque is checked

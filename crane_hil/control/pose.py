@@ -25,10 +25,7 @@ def pose_error(
     position_ref: np.ndarray, rotation_ref: np.ndarray, position: np.ndarray, rotation: np.ndarray
 ) -> np.ndarray:
     """e = x_ref − x [19]: position difference (m) and :func:`rotation_error` (rad), (6,)."""
-    error = np.empty(6)
-    np.subtract(position_ref, position, out=error[:3])
-    error[3:] = rotation_error(rotation_ref, rotation)
-    return error
+    return np.concatenate((position_ref - position, rotation_error(rotation_ref, rotation)))
 
 
 def rotation_of_vector(rotation_vector: np.ndarray) -> np.ndarray:

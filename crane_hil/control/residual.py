@@ -67,7 +67,7 @@ class MomentumResidual:
             self._expected = self._expected + self._pending * (self.dt if dt is None else dt)
             self._pending = None
         self.r = r = self.gain * (mass.dot(dq) - self._expected)
-        self._beta = coriolis.T.dot(dq) - gravity
+        self._beta = dq.dot(coriolis) - gravity  # Ĉᵀq̇ − g
         return r
 
     def held(self, tau: np.ndarray) -> None:
