@@ -116,10 +116,12 @@ class MomentumController:
         )
         if self.compensation_torque_limits is not None and external_momentum != "joint-impulse":
             raise ValueError("compensation_torque_limits needs external_momentum='joint-impulse'")
-        # one tick's v_ref increment dt·(ΣKp·e + ΣKd·ė + ẍ_rsp) as one product of
-        # dt·[ΣKp ΣKd I] (6, 18) with (e, ė, ẍ_rsp) stacked
-        self._rate_gains = self.dt * np.hstack([np.diag(self.kp), np.diag(self.kd), np.eye(6)])
-        self._rate_gains.setflags(write=False)
+        # one tick of v_ref, v_ref + dt·(ΣKp·e + ΣKd·ė + ẍ_rsp), as one product of
+        # [I dt·ΣKp dt·ΣKd dt·I] (6, 24) with (v_ref, e, ė, ẍ_rsp) stacked
+        self._integrator = np.hstack(
+            [np.eye(6), self.dt * np.diag(self.kp), self.dt * np.diag(self.kd), self.dt * np.eye(6)]
+        )
+        self._integrator.setflags(write=False)
         self._limits = (
             None if self.compensation_torque_limits is None else self.compensation_torque_limits.tolist()
         )
@@ -178,7 +180,7 @@ class MomentumController:
         """
         if dt is None or dt == self.dt:
             dt, alpha = self._dt, self._alpha
-            v_ref = self.v_ref + self._rate_gains.dot(np.concatenate((e, e_dot, accel_rsp)))
+            v_ref = self._integrator.dot(np.concatenate((self.v_ref, e, e_dot, accel_rsp)))
         else:
             alpha = (
                 1.0 - np.exp(-2.0 * np.pi * self.derivative_filter_hz * dt)

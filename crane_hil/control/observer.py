@@ -76,12 +76,14 @@ def discrete_poles(k1: float, k2: float, dt: float, form: str = "article") -> np
 
 class ObserverStep(NamedTuple):
     """One tick: l_hat L̂_ext[k] (6,), N*s; f_hat F̂_ext[k] by [14] (6,), N; l_ahead: the
-    estimate extrapolated ``horizon_s`` ahead, L̂ + horizon·F̂ (F̂ = dL̂/dt [15]), (6,), N*s.
-    The caller may write l_ahead: it shares no memory with l_hat, f_hat or the state."""
+    estimate extrapolated ``horizon_s`` ahead, L̂ + horizon·F̂ (F̂ = dL̂/dt [15]), (6,), N*s;
+    l_tilde: the input L̃[k] the step took (6,), N*s. The caller may write l_ahead: it shares
+    no memory with the other three or the state."""
 
     l_hat: np.ndarray
     f_hat: np.ndarray
     l_ahead: np.ndarray
+    l_tilde: np.ndarray
 
 
 class MomentumObserver:
@@ -92,7 +94,8 @@ class MomentumObserver:
     L̂, s (the budget law's predicted impulse, :func:`~crane_hil.control.reshaping.predicted_impulse`).
 
     The state is z = (w, L̂, L̃ held), (18,). One step is one linear map of z and the new input
-    L̃[k] (the discrete state space written as a single matrix, :meth:`_transition`):
+    L̃[k] (the discrete state space written as a single matrix, :meth:`_transition`; the
+    difference [13] that makes L̃ can be left to it, :meth:`step_from`):
 
         (w, L̂)[k] = Φ (w, L̂)[k−1] + Γ L̃[k−1]      the ZOH over the interval
         F̂[k]      = K1·w[k] − K2·L̂[k] + D·L̃[k]     [14] read out (D = K2, or 0 in the earlier form)
@@ -116,6 +119,8 @@ class MomentumObserver:
         self.horizon_s = float(horizon_s)
         self._discrete: dict[float, np.ndarray] = {}
         self._transitions: dict[float, np.ndarray] = {}
+        self._zeros = np.zeros(6)
+        self._zeros.setflags(write=False)
         self._step_matrix = self._coefficients(self.dt)
         self._step_transition = self._transition(self.dt)
         self.reset()
@@ -136,23 +141,24 @@ class MomentumObserver:
         return found
 
     def _transition(self, dt: float) -> np.ndarray:
-        """The step over ``dt`` as one matrix T (30, 24, read-only): T·(z[k−1], L̃[k]) =
-        (z[k], F̂[k], L̂[k] + horizon·F̂[k]) with z = (w, L̂, L̃ held). Kept per interval, as
-        :meth:`_coefficients`."""
+        """The step over ``dt`` as one matrix T (30, 30, read-only): T·(z[k−1], a, b) =
+        (z[k], F̂[k], L̂[k] + horizon·F̂[k]) with z = (w, L̂, L̃ held) and the input
+        L̃[k] = a − b (:meth:`step_from`). Kept per interval, as :meth:`_coefficients`."""
         found = self._transitions.get(dt)
         if found is None:
             (p00, p01, g0), (p10, p11, g1) = self._coefficients(dt)
             feed = self.k2 if self.form == "article" else np.zeros(6)
             blocks = [
-                [p00, p01, g0, 0.0],  # w[k]
-                [p10, p11, g1, 0.0],  # L̂[k]
-                [0.0, 0.0, 0.0, 1.0],  # the input, held for the next interval
+                [p00, p01, g0, 0.0, 0.0],  # w[k]
+                [p10, p11, g1, 0.0, 0.0],  # L̂[k]
+                [0.0, 0.0, 0.0, 1.0, -1.0],  # the input L̃[k] = a − b, held for the next interval
                 # F̂[k] = K1·w[k] − K2·L̂[k] + D·L̃[k], with w[k] and L̂[k] from the rows above
                 [
                     self.k1 * p00 - self.k2 * p10,
                     self.k1 * p01 - self.k2 * p11,
                     self.k1 * g0 - self.k2 * g1,
                     feed,
+                    -feed,
                 ],
             ]
             # L̂[k] + horizon·F̂[k], from the two rows above (L̂[k] again when the horizon is 0)
@@ -182,10 +188,15 @@ class MomentumObserver:
         stay at L̃[k − 1] until this tick, however long that took), then read out. At a constant
         period this is the same arithmetic as advancing right after each output.
         """
+        return self.step_from(l_tilde, self._zeros, dt)
+
+    def step_from(self, reference: np.ndarray, momentum: np.ndarray, dt: float | None = None) -> ObserverStep:
+        """:meth:`step` with L̃[k] = reference − momentum [13] (L_ref[k−1] − ΣM̂ẋ[k], (6,) each,
+        N*s), the difference taken inside the step's one product."""
         transition = self._step_transition if dt is None or dt == self.dt else self._transition(float(dt))
-        advanced = transition.dot(np.concatenate((self._state, l_tilde)))
+        advanced = transition.dot(np.concatenate((self._state, reference, momentum)))
         self._state = advanced[:18]
-        return new_tuple(ObserverStep, (advanced[6:12], advanced[18:24], advanced[24:]))
+        return new_tuple(ObserverStep, (advanced[6:12], advanced[18:24], advanced[24:], advanced[12:18]))
 
     def frequency_response(self, frequency_hz: np.ndarray | float) -> np.ndarray:
         """Discrete transfer L̂/L̃ at e^{jωdt}, complex, shape (..., 6)."""

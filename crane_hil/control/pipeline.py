@@ -312,11 +312,13 @@ class SafetyController:
             self._undelivered += self._undelivered_rate * dt_operand
             self._undelivered_rate = None
             self._corrected = True
-        if self._corrected:
-            l_tilde = self._l_ref_prev + self._delivered_offset - self._undelivered - operational_mass.dot(dx)
-        else:  # both corrections still zero: the same numbers, two operations fewer
-            l_tilde = self._l_ref_prev - operational_mass.dot(dx)
-        l_hat, f_hat, l_ahead = self.observer.step(l_tilde, block_dt)
+        # L̃ = L_ref[k−1] (+ the corrections) − ΣM̂ẋ [13], taken inside the observer's product
+        reference = self._l_ref_prev
+        if self._corrected:  # otherwise both corrections are still zero
+            reference = reference + self._delivered_offset - self._undelivered
+        l_hat, f_hat, l_ahead, l_tilde = self.observer.step_from(
+            reference, operational_mass.dot(dx), block_dt
+        )
 
         x_rsp, rotation_rsp = command_position, command_rotation
         velocity_rsp, accel_rsp = command_velocity, command_acceleration

@@ -83,6 +83,7 @@ import numpy as np
 
 from crane_hil.control.params import RESHAPING_LAWS, RESHAPING_STOPS
 from crane_hil.control.smallops import any_true, constant, new_tuple
+from crane_hil.vectors import clip
 
 STOPS = RESHAPING_STOPS
 #: "article": [16]-[17] as printed (with the stop condition and speed cap above); "budget": the
@@ -314,7 +315,7 @@ class MotionReshaper:
         self._gate = self._latched = closed = self._closed_gates
         compensation = l_hat
         if self._froze:  # budget law: sign(L̂)·min(|L̂|, cap) as in _budget_step, as a clamp
-            compensation = np.minimum(np.maximum(l_hat, self._compensation_floor), self._compensation_cap)
+            compensation = clip(l_hat, self._compensation_floor, self._compensation_cap)
         zeros = self._zeros
         return new_tuple(
             ReshapingStep,
