@@ -210,9 +210,12 @@ class MujocoClampPlant(Plant):
 
     def advance_to(self, t: float) -> None:
         """Step until ``time >= t - 1e-12``; the impulse is updated every step."""
-        model, data = self.model, self.data
-        if data.time >= t - 1e-12:  # already there (the sensor's read right after the bus's)
+        data = self.data
+        # MjData's time read once a step (a property of the binding, not a plain attribute)
+        time = data.time
+        if time >= t - 1e-12:  # already there (the sensor's read right after the bus's)
             return
+        model = self.model
         dt = self._opt.timestep
         contact = self._contact_view
         i0, i1, i2 = self._impulse
@@ -220,11 +223,12 @@ class MujocoClampPlant(Plant):
         law = self.torque_law
         step = mujoco.mj_step
         try:
-            while data.time < t - 1e-12:
-                if law is not None and data.time >= self._next_law - 1e-12:
+            while time < t - 1e-12:
+                if law is not None and time >= self._next_law - 1e-12:
                     self.apply_joint_torques(law(self.joint_positions(), self.joint_velocities()))
-                    self._next_law = data.time + self.torque_law_period
+                    self._next_law = time + self.torque_law_period
                 step(model, data)
+                time = data.time
                 force = contact.tolist()
                 i0 += force[0] * dt
                 i1 += force[1] * dt
