@@ -264,23 +264,7 @@ class MotionReshaper:
         excess = direction * np.maximum(size - l_index, 0.0)  # excess_momentum(judged, l_index)
         active = self._gate & (excess != self._zeros)
         if not any_true(active):  # the common tick: nothing to reshape, the offset holds
-            zeros = self._zeros
-            return new_tuple(
-                ReshapingStep,
-                (
-                    zeros,
-                    self._offset,
-                    zeros,
-                    zeros,
-                    self._gate,
-                    active,
-                    filtered,
-                    l_hat,
-                    False,
-                    self._moved,
-                    self._turned,
-                ),
-            )
+            return self._holding(self._gate, active, filtered, l_hat)
         l_adj = np.where(active, excess, 0.0)
         velocity = inverse_mass.dot(l_adj)
         acceleration = -inverse_mass.dot(np.where(active, f_hat, 0.0))
@@ -316,22 +300,18 @@ class MotionReshaper:
         compensation = l_hat
         if self._froze:  # budget law: sign(L̂)·min(|L̂|, cap) as in _budget_step, as a clamp
             compensation = clip(l_hat, self._compensation_floor, self._compensation_cap)
+        return self._holding(closed, closed, filtered, compensation)
+
+    def _holding(
+        self, gate: np.ndarray, active: np.ndarray, filtered: np.ndarray, compensation: np.ndarray
+    ) -> ReshapingStep:
+        """The result of a tick on which nothing reshapes: no L_adj, velocity or acceleration,
+        the offset as it was."""
         zeros = self._zeros
         return new_tuple(
             ReshapingStep,
-            (
-                zeros,
-                self._offset,
-                zeros,
-                zeros,
-                closed,
-                closed,
-                filtered,
-                compensation,
-                False,
-                self._moved,
-                self._turned,
-            ),
+            (zeros, self._offset, zeros, zeros, gate, active, filtered, compensation, False,
+             self._moved, self._turned),
         )
 
     def _integrate(self, dt: float, velocity: np.ndarray) -> None:
@@ -364,22 +344,7 @@ class MotionReshaper:
         self._latched = active
         any_active = any_true(active)
         if not (self._froze or any_active):  # the common tick: no limit has acted yet
-            return new_tuple(
-                ReshapingStep,
-                (
-                    zeros,
-                    self._offset,
-                    zeros,
-                    zeros,
-                    self._gate,
-                    active,
-                    self._f_filtered,
-                    l_hat,
-                    False,
-                    self._moved,
-                    self._turned,
-                ),
-            )
+            return self._holding(self._gate, active, self._f_filtered, l_hat)
         self._froze = True
         size = np.abs(l_hat)
         if any_active:
