@@ -79,7 +79,8 @@ def set_normal_priority() -> None:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
-def _pin_last_cpu() -> str:
+def pin_last_cpu() -> str:
+    """Pin the calling thread (and the threads it starts later) to the last CPU; says how."""
     if not hasattr(os, "sched_setaffinity"):
         return "not available on this platform"
     cpus = sorted(os.sched_getaffinity(0))
@@ -119,7 +120,7 @@ def enter_realtime(enabled: bool = True) -> RealtimeReport:
     why = set_fifo_priority()
     report.fifo = why is None
     report.priority = f"SCHED_FIFO {FIFO_PRIORITY}" if why is None else f"normal: SCHED_FIFO {why}"
-    report.affinity = _pin_last_cpu()
+    report.affinity = pin_last_cpu()
     report.memory = _lock_memory()
     gc.collect()
     gc.freeze()

@@ -70,6 +70,7 @@ from crane_hil.profiles.registers import Register
 from crane_hil.transport.base import ArmBus, ArmState, MotorStatus, PositionHold
 from crane_hil.transport.dynamixel.modes import READ_ATTEMPTS as SETUP_ATTEMPTS
 from crane_hil.transport.dynamixel.modes import ModeSwitcher
+from crane_hil.transport.dynamixel.protocol import FastPacketHandler
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +105,12 @@ class BoundedPortHandler(sdk.PortHandler):
     ``select`` until bytes arrive or the packet's deadline passes; the SDK's loop and its timeout
     logic are unchanged, it just runs once per arrival instead of millions of times. On a machine
     where the device is a process too (an emulator on a pty) the spin starved it of the CPU.
+
+    Spinning only through the first 0.5 ms of each reply, then blocking, was tried and measured
+    (1 kHz pattern III against ``crane-hil emulate``, alternating in the same minutes): 545-551
+    deadlines skipped of 8001 against 225-318 blocking from the start, and the emulator's reply
+    p99 750-950 us against 510-550 us. A spinning vCPU here takes the host's time from the one the
+    emulator runs on. Back-to-back cycles alone do come out faster with the spin.
     """
 
     def __init__(self, port_name: str, latency_ms: float = 0.0, margin_ms: float = 1.0) -> None:
@@ -288,7 +295,7 @@ class DynamixelArmBus(ArmBus):
         self.clock = clock
         self._ids = list(self.arm.ids)
         self._port: BoundedPortHandler | None = None
-        self._ph = sdk.PacketHandler(2.0)
+        self._ph = FastPacketHandler()
         self._opened = False
         self._stale = False
         self._fatal: TransportError | None = None
