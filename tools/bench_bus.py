@@ -2,10 +2,13 @@
 reached with wire-time emulation against the rate the wire allows, and a 1 kHz run.
 
 Runs ``crane-hil emulate`` in a subprocess (so the emulator does not share the GIL with the SDK's
-busy-wait) and prints one line per figure:
+busy-wait), on the first CPU as it places itself, and then pins its own process to the last CPU,
+where ``crane-hil run`` puts the loop: both the driver and the bare SDK are timed where the loop
+runs. It prints one line per figure:
 
 * the driver's bus cycle (Sync Write + Fast Sync Read, and + Sync Read) against the bare
-  dynamixel-sdk doing the same packets in the same run, interleaved in blocks (target <= 1.15x);
+  dynamixel-sdk doing the same packets to the same motors, alternating cycle by cycle
+  (target <= 1.15x);
 * the loop rate with the emulator's wire-time emulation at 3 Mbps against what the wire allows;
 * ``crane-hil run --port ... --period 0.001`` (pattern III, 8 s, with the emulated DynPick):
   whether it completed, the missed ticks at 1 kHz on the emulator (skipped deadlines), the ticks
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -32,6 +36,7 @@ import numpy as np
 
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.recording.log import read_log
+from crane_hil.runtime.realtime import pin_last_cpu
 from crane_hil.transport.dynamixel.bus import DynamixelArmBus
 
 ARM = load_arm_profile("crane_x7")
@@ -48,6 +53,20 @@ def emulator(*options: str, ft: bool = False):
         yield paths if ft else paths["arm"]
     finally:
         stop_emulator(proc)
+
+
+@contextlib.contextmanager
+def pinned_where_the_loop_runs():
+    """This process on the last CPU (after the emulator placed itself on the first), as
+    ``crane-hil run`` pins its loop, and back on all of them after (the processes the bench
+    starts later place themselves); one line says where."""
+    cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    print(f"bench_bus: {pin_last_cpu()}", flush=True)
+    try:
+        yield
+    finally:
+        if cpus is not None:
+            os.sched_setaffinity(0, cpus)
 
 
 def stop_emulator(proc: subprocess.Popen, grace_s: float = 20.0) -> str:
@@ -135,6 +154,7 @@ def khz_run() -> str:
 
 
 def driver_cycles(path: str, n: int, fast: bool) -> np.ndarray:
+    """``n`` cycles of the driver alone (the wire-time figure)."""
     bus = DynamixelArmBus(path, baud=BAUD, watchdog_ms=ARM.watchdog_ms, fast_sync_read=fast,
                           timeout_margin_ms=30.0, period=0.1)
     out = np.empty(n)
@@ -150,46 +170,128 @@ def driver_cycles(path: str, n: int, fast: bool) -> np.ndarray:
     return out
 
 
-def sdk_cycles(path: str, n: int, fast: bool) -> np.ndarray:
+class BareSdk:
     """The same cycle with bare dynamixel-sdk: a GroupSyncWrite of Goal Current and a
-    GroupSyncRead of current/velocity/position, against the motors in the state the driver's
-    cycles see (current mode, Bus Watchdog armed, torque on), so the emulator does the same work
-    per packet for both (torque on and an armed watchdog cost it about 15 us per cycle here)."""
-    regs = ARM.registers
-    port = sdk.PortHandler(path)
-    port.openPort()
-    port.setBaudRate(BAUD)
-    ph = sdk.PacketHandler(2.0)
-    for i in IDS:  # what DynamixelArmBus.open() + enable_torque() leave
-        ph.write1ByteTxRx(port, i, regs.operating_mode.address, 0)
-        ph.write1ByteTxRx(port, i, regs.bus_watchdog.address, ARM.watchdog_counts)
-        ph.write1ByteTxRx(port, i, regs.torque_enable.address, 1)
-    write = sdk.GroupSyncWrite(port, ph, regs.goal_current.address, regs.goal_current.size)
-    read = sdk.GroupSyncRead(port, ph, regs.state.address, regs.state.length)
-    for i in IDS:
-        write.addParam(i, [0, 0])
-        read.addParam(i)
-    out = np.empty(n)
-    for k in range(n):
+    GroupSyncRead of current/velocity/position, on a PortHandler of its own on the same port
+    (the driver's lock is advisory; the SDK takes none), so it talks to the motors the driver
+    has just set up (current mode, Bus Watchdog armed, torque on) and the emulator does the same
+    work per packet for both."""
+
+    def __init__(self, path: str, fast: bool) -> None:
+        regs = ARM.registers
+        self.port = sdk.PortHandler(path)
+        self.port.openPort()
+        self.port.setBaudRate(BAUD)
+        ph = sdk.PacketHandler(2.0)
+        self.write = sdk.GroupSyncWrite(self.port, ph, regs.goal_current.address,
+                                        regs.goal_current.size)
+        self.read = sdk.GroupSyncRead(self.port, ph, regs.state.address, regs.state.length)
+        for i in IDS:
+            self.write.addParam(i, [0, 0])
+            self.read.addParam(i)
+        self.fast = fast
+        self.failures = 0
+
+    def cycle(self) -> float:
+        """One timed cycle, s; NaN for a reply the SDK's own timeout gave up on (a preempted
+        emulator on a loaded host): not a cycle of the packets compared, so left out, counted."""
         t = time.perf_counter()
-        write.txPacket()
-        comm = read.fastSyncRead() if fast else read.txRxPacket()
-        out[k] = time.perf_counter() - t
+        self.write.txPacket()
+        comm = self.read.fastSyncRead() if self.fast else self.read.txRxPacket()
+        elapsed = time.perf_counter() - t
         if comm != sdk.COMM_SUCCESS:
-            # a reply the SDK's own timeout gave up on (a preempted emulator on a loaded host):
-            # the cycle is not a cycle of the packets compared, so it is left out and counted
-            out[k] = np.nan
-            BARE_FAILURES[0] += 1
-            port.clearPort()
-    for i in IDS:  # what DynamixelArmBus.close() leaves
-        ph.write1ByteTxRx(port, i, regs.torque_enable.address, 0)
-        ph.write1ByteTxRx(port, i, regs.bus_watchdog.address, 0)
-    port.closePort()
-    return out
+            self.failures += 1
+            self.port.clearPort()
+            return float("nan")
+        return elapsed
+
+    def close(self) -> None:
+        self.port.closePort()
 
 
-#: bare-SDK cycles that failed (left out of its median, reported)
-BARE_FAILURES = [0]
+def interleaved_cycles(path: str, n: int, fast: bool) -> tuple[np.ndarray, np.ndarray, int]:
+    """``n`` driver cycles and ``n`` bare-SDK cycles, alternating cycle by cycle (and which of
+    the two goes first), so that the host's changes of speed, which here come within fractions
+    of a second, hit both alike. Returns (driver s, bare s, bare cycles that timed out)."""
+    bus = DynamixelArmBus(path, baud=BAUD, watchdog_ms=ARM.watchdog_ms, fast_sync_read=fast,
+                          timeout_margin_ms=30.0, period=0.1)
+    drv, bare = np.empty(n), np.empty(n)
+    with bus:
+        bus.read_state()
+        bus.enable_torque()
+        other = BareSdk(path, fast)
+        try:
+            zero = np.zeros(7)
+            for k in range(n):
+                if k % 2:
+                    bare[k] = other.cycle()
+                t = time.perf_counter()
+                bus.write_currents(zero)
+                bus.read_state()
+                drv[k] = time.perf_counter() - t
+                if not k % 2:
+                    bare[k] = other.cycle()
+        finally:
+            other.close()
+    return drv, bare, other.failures
+
+
+class CannedReplies:
+    """Stands in for a port's reads and writes: every write queues ``reply``, reads take it.
+    Both sides then run only their own code (framing, CRC, conversion), no waiting."""
+
+    def __init__(self, reply: bytes) -> None:
+        self.reply, self.pending = reply, b""
+
+    def readPort(self, length):  # noqa: N802 - SDK API
+        data, self.pending = self.pending[:length], self.pending[length:]
+        return data
+
+    def writePort(self, packet):  # noqa: N802 - SDK API
+        self.pending = self.reply
+        return len(packet)
+
+    def serve(self, port) -> None:
+        port.readPort, port.writePort = self.readPort, self.writePort
+
+
+def code_cost(path: str, n: int) -> tuple[float, float]:
+    """CPU of one Sync Write + Fast Sync Read of the driver and of the bare SDK, s, with the
+    port's reads answered at once from a reply the emulator gave (:class:`CannedReplies`): what
+    each side's own code costs, apart from how it waits."""
+    bus = DynamixelArmBus(path, baud=BAUD, watchdog_ms=ARM.watchdog_ms, fast_sync_read=True,
+                          timeout_margin_ms=30.0, period=0.1, error_poll_period=1e9)
+    with bus:
+        bus.read_state()
+        bus.enable_torque()
+        zero = np.zeros(7)
+        bus.write_currents(zero)
+        reply = []
+        read = bus._port.readPort
+        bus._port.readPort = lambda length: reply.append(read(length)) or reply[-1]
+        bus.read_state()
+        canned = CannedReplies(b"".join(reply))
+        other = BareSdk(path, True)
+        try:
+            canned.serve(bus._port)
+            canned.serve(other.port)
+            costs = []
+            for side in ("driver", "bare") * 5:  # interleaved blocks, the best of five each
+                t = time.thread_time()
+                for _ in range(n // 10):
+                    if side == "driver":
+                        bus.write_currents(zero)
+                        bus.read_state()
+                    else:
+                        other.cycle()
+                costs.append((side, (time.thread_time() - t) / (n // 10)))
+        finally:
+            other.close()
+            bus._port.readPort = read
+            del bus._port.writePort  # the class's own again, for close()
+    if other.failures:
+        raise RuntimeError("bench_bus: the bare SDK did not take the canned reply")
+    return (min(c for s, c in costs if s == "driver"), min(c for s, c in costs if s == "bare"))
 
 
 def wire_cycle_s(fast: bool) -> float:
@@ -204,24 +306,22 @@ def main() -> int:
     parser.add_argument("--no-khz", action="store_true", help="skip the 1 kHz run")
     args = parser.parse_args()
     n = args.cycles
-    with emulator("--no-stuff") as path:  # the bare SDK's Fast Sync Read needs unstuffed replies
+    # the bare SDK's Fast Sync Read needs unstuffed replies
+    with emulator("--no-stuff") as path, pinned_where_the_loop_runs():
         for fast in (True, False):
             label = "fast sync read" if fast else "sync read"
-            # interleave blocks so machine-load drift hits both sides alike
-            block = max(n // 10, 1)
-            drv_t, bare_t = [], []
-            BARE_FAILURES[0] = 0
-            for _ in range(10):
-                drv_t.append(driver_cycles(path, block, fast))
-                bare_t.append(sdk_cycles(path, block, fast))
-            drv, bare = np.median(np.concatenate(drv_t)), np.nanmedian(np.concatenate(bare_t))
+            drv_t, bare_t, failures = interleaved_cycles(path, n, fast)
+            drv, bare = np.median(drv_t), np.nanmedian(bare_t)
             target = "   target <= 1.15" if fast else ""
             print(
                 f"cycle ({label}): driver {drv * 1e6:.0f} us, bare dynamixel-sdk "
                 f"{bare * 1e6:.0f} us, ratio {drv / bare:.2f}{target}"
-                + (f" ({BARE_FAILURES[0]} bare-SDK cycles timed out, left out)" if BARE_FAILURES[0] else "")
+                + (f" ({failures} bare-SDK cycles timed out, left out)" if failures else "")
             )
-    with emulator("--wire-time", "--baud", str(BAUD)) as path:
+        drv, bare = code_cost(path, n)
+        print(f"own code per cycle (fast sync read, replies at once): driver {drv * 1e6:.1f} us "
+              f"CPU, bare dynamixel-sdk {bare * 1e6:.1f} us, ratio {drv / bare:.2f}")
+    with emulator("--wire-time", "--baud", str(BAUD)) as path, pinned_where_the_loop_runs():
         for fast in (True, False):
             label = "fast sync read" if fast else "sync read"
             cycle = np.median(driver_cycles(path, n, fast))
