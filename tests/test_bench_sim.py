@@ -39,3 +39,19 @@ def test_fault_log_holds_the_last_ticks_before_the_fault(tmp_path):
     assert all("no status packet" in e["error"] for e in blind[:-1])
     last_good = [e for e in ticks if "q" in e][-1]
     assert "tau" in last_good and last_good["t"] == pytest.approx(case.at - PERIOD)
+
+
+def test_detection_is_timed_from_when_the_fault_took_effect_and_never_before_it_was_due():
+    from crane_hil.bench.cases import FaultCase, judge
+
+    case = FaultCase("late-fire", "a fault the device fires late", "torque-off", 0.008, at=1.5)
+    limp = [{"joint": f"J{i + 1}", "torque": False, "current_A": 0.0} for i in range(7)]
+
+    def row(at, detected):
+        return judge(case, at, detected, "torque-off", limp, True, "")
+
+    assert row(1.5, 1.507).passed
+    assert row(1.5, 1.5103).failures == ["detected after 10.3 ms (bound 8.0 ms)"]
+    fired_late = row(1.503, 1.5103)  # the device fired it 3 ms after it was due
+    assert fired_late.passed and fired_late.detection_ms == pytest.approx(7.3)
+    assert not row(1.5, 1.4995).passed  # before the fault was due: not a detection of it

@@ -75,6 +75,7 @@ class BenchRow:
 
 def _check(
     case: FaultCase,
+    at: float,
     detected: float | None,
     reaction: str | None,
     motors: list[dict[str, Any]],
@@ -86,10 +87,11 @@ def _check(
     if detected is None:
         failures.append("not detected")
     elif case.name != "reshaping-runaway" and not (
-        -1e-9 <= detected - case.at <= case.detect_within_s + 1e-9
+        # never before the fault was due; within the bound of when it took effect (``at``)
+        detected - case.at >= -1e-9 and detected - at <= case.detect_within_s + 1e-9
     ):
         failures.append(
-            f"detected after {(detected - case.at) * 1e3:.1f} ms (bound {case.detect_within_s * 1e3:.1f} ms)"
+            f"detected after {(detected - at) * 1e3:.1f} ms (bound {case.detect_within_s * 1e3:.1f} ms)"
         )
     expected = END_STATE.get(case.reaction, "limp")
     if expected == "limp":
@@ -114,9 +116,11 @@ def judge(
     extra_failures: tuple[str, ...] = (),
     force_after_n: float | None = None,
 ) -> BenchRow:
-    """The row of ``case``: what happened, checked against its expectation; ``force_after_n``:
-    the largest ground-truth force on the dummy over the :data:`AFTER_S` after the stop, N."""
-    failures = _check(case, detected, reaction, motors, intact) + list(extra_failures)
+    """The row of ``case``: what happened, checked against its expectation. ``at``: when the
+    fault took effect, from which its detection is timed (never before ``case.at``);
+    ``force_after_n``: the largest ground-truth force on the dummy over the :data:`AFTER_S` after
+    the stop, N."""
+    failures = _check(case, at, detected, reaction, motors, intact) + list(extra_failures)
     held = bool(motors) and all(m["torque"] and m.get("held", False) for m in motors)
     limp = bool(motors) and not any(m["torque"] for m in motors)
     arm_after = "held" if held else "limp" if limp else "mixed"

@@ -7,9 +7,10 @@ host's scheduling, and driver time is the emulator's run clock (a fault's ``at``
 first torque enable). A row whose fault is about wall time (``realtime``: late replies) runs as a
 user would, on the wall clock; its driver clock starts a few ms after the emulator's run clock
 (its seven torque-enable writes), taken as 2 ms. "Detected" is when the driver handled the fault
-(its fault event). Bus bounds follow the timing policy: replies that stop coming are tolerated
-until the newest state is older than ``safety.max_state_age`` (80 ms). The final motor state comes
-from the emulator's ground truth, not from the driver's word.
+(its fault event); a wall-clock row counts it from when the emulator fired the fault (its ground
+truth), not from when the fault was due. Bus bounds follow the timing policy: replies that stop
+coming are tolerated until the newest state is older than ``safety.max_state_age`` (80 ms). The
+final motor state comes from the emulator's ground truth, not from the driver's word.
 """
 
 from __future__ import annotations
@@ -223,5 +224,20 @@ def _run_once(case: FaultCase, folder: Path) -> BenchRow:
     motors, force_after = _final_motors(truth) if truth.exists() else ([], None)
     intact = driver_log.exists() and recording_intact(driver_log)
     missing = () if motors else ("no ground truth from the emulator",)
-    return judge(case, case.at, detected, reaction, motors, intact, message, missing,
+    at = case.at
+    if case.realtime:
+        # on the wall clock the emulator fires the fault when its service loop gets to it, which
+        # on a loaded host can be ms after ``at``: the driver's detection counts from then
+        fired = _fault_fired_at(truth) if truth.exists() else None
+        at = case.at if fired is None else max(case.at, fired)
+    return judge(case, at, detected, reaction, motors, intact, message, missing,
                  force_after_n=force_after)
+
+
+def _fault_fired_at(truth_path: Path) -> float | None:
+    """When the emulator fired the first fault (its run clock, s), from its ground truth."""
+    try:
+        events = read_log(truth_path).topics.get("/events", [])
+    except CraneHilError:
+        return None
+    return next((e["t"] for e in events if e.get("kind") == "fault"), None)
