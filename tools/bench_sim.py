@@ -9,7 +9,9 @@ them. Prints, from one run:
   record), median and p99, and their ratio to the floor's median and p99. The simulated run is
   deterministic, so tick k does the same work in every repeat: each tick's figure is its best
   over the ``--repeat`` runs, and the floor's each posture's best over as many passes (a shared
-  machine only ever adds time to a tick; the best of a few is what the code costs);
+  machine only ever adds time to a tick; the best of a few is what the code costs). And the same
+  ratio run by run: each recorded run's median tick against a floor pass timed just before and
+  just after it, since the host's speed here changes within seconds;
 * the real-time factor (simulated s per wall s) with and without the recorder, the recorder's
   file closed and its summary computed from memory inside the wall time. With the recorder two
   ways: its rows encoded by a writer process on the other core (what ``run --sim`` does), and in
@@ -63,31 +65,37 @@ def run_once(duration: float, record: str | None) -> tuple[float, np.ndarray]:
     return wall, experiment.result.compute_s
 
 
-def floor_per_tick(repeat: int, n: int = 4000) -> np.ndarray:
-    """Seconds per tick of the bare library calls, each posture's best of ``repeat`` passes (see
-    the module docstring)."""
-    model = pin.buildModelFromMJCF(str(data_file("sim", "crane_x7.xml")))
-    data = model.createData()
-    frame = model.getFrameId("tcp")
-    scene = mujoco.MjModel.from_xml_path(str(data_file("sim", "clamp_scene.xml")))
-    scene.opt.timestep = 0.001
-    sim = mujoco.MjData(scene)
-    mujoco.mj_forward(scene, sim)
-    rng = np.random.default_rng(0)
-    qs = start_posture_rad(load_config(None)) + rng.normal(0, 0.05, (n, 7))
-    dqs = rng.normal(0, 0.2, (n, 7))
-    times = np.full(n, np.inf)
-    for _ in range(repeat):
-        for i in range(n):
-            q, dq = qs[i], dqs[i]
+class Floor:
+    """The bare library calls of one tick (see the module docstring), on fixed postures."""
+
+    def __init__(self, n: int = 2000) -> None:
+        self.model = pin.buildModelFromMJCF(str(data_file("sim", "crane_x7.xml")))
+        self.data = self.model.createData()
+        self.frame = self.model.getFrameId("tcp")
+        self.scene = mujoco.MjModel.from_xml_path(str(data_file("sim", "clamp_scene.xml")))
+        self.scene.opt.timestep = 0.001
+        self.sim = mujoco.MjData(self.scene)
+        mujoco.mj_forward(self.scene, self.sim)
+        rng = np.random.default_rng(0)
+        self.qs = start_posture_rad(load_config(None)) + rng.normal(0, 0.05, (n, 7))
+        self.dqs = rng.normal(0, 0.2, (n, 7))
+        #: each posture's best over every pass so far, s
+        self.best = np.full(n, np.inf)
+
+    def one_pass(self) -> np.ndarray:
+        """Seconds per tick of one pass over the postures (also kept in :attr:`best`)."""
+        model, data, frame, scene, sim = self.model, self.data, self.frame, self.scene, self.sim
+        times = np.empty(len(self.qs))
+        for i, (q, dq) in enumerate(zip(self.qs, self.dqs, strict=True)):
             start = time.perf_counter()
             pin.computeAllTerms(model, data, q, dq)
             pin.getFrameJacobian(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
             pin.computeCoriolisMatrix(model, data, q, dq)
             mujoco.mj_step(scene, sim)
             mujoco.mj_step(scene, sim)
-            times[i] = min(times[i], time.perf_counter() - start)
-    return times
+            times[i] = time.perf_counter() - start
+        np.minimum(self.best, times, out=self.best)
+        return times
 
 
 def main() -> None:
@@ -95,18 +103,24 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=8.0)
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    floor = floor_per_tick(args.repeat)
-    bare, recorded, inline = [], [], []
+    floor = Floor()
+    floor.one_pass()  # warm-up
+    bare, recorded, inline, ratios = [], [], [], []
     for _ in range(args.repeat):  # interleaved: a change of the host's speed touches all three
         bare.append(run_once(args.duration, record=None))
+        before = floor.one_pass()
         recorded.append(run_once(args.duration, record="process"))
+        after = floor.one_pass()
+        # this run's ticks against the floor timed just before and just after it: the host's
+        # speed here changes within seconds, and a floor from another moment moves the ratio
+        ratios.append(np.median(recorded[-1][1]) / np.median(np.concatenate([before, after])))
         inline.append(run_once(args.duration, record="inline"))
     wall_bare = min(wall for wall, _ in bare)
     wall_rec = min(wall for wall, _ in recorded)
     wall_inline = min(wall for wall, _ in inline)
     ticks = np.min(np.stack([compute for _, compute in recorded]), axis=0)  # each tick's best
     median, p99 = float(np.median(ticks)), float(np.percentile(ticks, 99))
-    f_med, f_p99 = float(np.median(floor)), float(np.percentile(floor, 99))
+    f_med, f_p99 = float(np.median(floor.best)), float(np.percentile(floor.best, 99))
     us = 1e6
     period_ms = load_config(None).loop.period * 1e3
     print(f"simulated {args.duration:.1f} s at period {period_ms:.1f} ms, best of {args.repeat}")
@@ -126,7 +140,12 @@ def main() -> None:
     print(f"floor (pinocchio + 2 mj_step)    median {f_med * us:6.0f} us   p99 {f_p99 * us:6.0f} us")
     print(
         f"ratio tick / floor               median {median / f_med:6.1f}      p99 {p99 / f_p99:6.1f}"
-        "   aim <= 4"
+        "   aim <= 4  (each tick's best / each posture's best)"
+    )
+    spread = ", ".join(f"{r:.1f}" for r in ratios)
+    print(
+        f"ratio tick / floor, run by run   median {np.median(ratios):6.1f}      ({spread}: each run's "
+        "median tick / the floor timed around it)"
     )
 
 
