@@ -22,6 +22,11 @@ dynamixel-sdk 4.1.0 quirks handled here (facts/dynamixel-x-series.md sec. 0, 3):
   the operating system may not schedule for a few milliseconds (:func:`loop_margin_ms`);
 * the SDK spins on the port while it waits for a reply; :class:`BoundedPortHandler` blocks in
   ``select`` instead, so the wait leaves the CPU to the device (or anything else);
+* the SDK computes the packet CRC one byte per turn of a Python loop and rewrites every outgoing
+  packet through a 1024-entry list to stuff it: the driver's packet handler
+  (:class:`~crane_hil.transport.dynamixel.protocol.FastPacketHandler`) puts the same bytes on the
+  wire sooner, so a whole bus cycle of the driver costs less CPU than the bare SDK's
+  (0.77-0.96 of it, ``tools/bench_bus.py``);
 * Fast Sync Read replies are un-stuffed here (the SDK does not), so stuffed replies decode;
 * GroupSyncRead discards error bytes and returns unsigned values: the group read is done with the
   packet handler's ``syncReadTx`` / ``readRx`` / ``rxPacket`` so each motor's error byte is kept,
