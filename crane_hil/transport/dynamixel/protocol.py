@@ -2,8 +2,8 @@
 no-op) sooner than the SDK's own, for the driver.
 
 The CRC is CRC-16 with polynomial 0x8005, initial value 0, most significant bit first, no
-reflection and no final XOR (facts/dynamixel-protocol2.md). dynamixel-sdk computes it one byte
-per turn of a Python loop; a bus cycle of the CRANE-X7 (Sync Write of seven Goal Currents, the
+reflection and no final XOR (the ROBOTIS e-Manual's Protocol 2.0 page). dynamixel-sdk computes it
+one byte per turn of a Python loop; a bus cycle of the CRANE-X7 (Sync Write of seven Goal Currents, the
 Fast Sync Read request and its 106-byte reply) runs that loop about 170 times. Here it runs once
 per two bytes, from a 65536-entry table, with the bytes unpacked to 16-bit words in C: about a
 third of the time.
@@ -73,14 +73,14 @@ _HEADER = b"\xff\xff\xfd"
 class FastPacketHandler(Protocol2PacketHandler):
     """dynamixel-sdk's Protocol 2.0 packet handler with the same bytes on the wire, sooner.
 
-    * ``updateCRC``: :func:`crc16` (tests/test_dxl_protocol.py checks it against the SDK's on
-      random packets of every length);
+    * ``updateCRC``: :func:`crc16` (tests/test_dxl_packet_handler.py checks it against the SDK's
+      on random packets of every length);
     * ``addStuffing``: the SDK's rewrites the packet in place with the same bytes when nothing
       needs stuffing, through a 1024-entry scratch list; here a packet without ``FF FF FD`` in
       its body is returned as it is, and one with it goes to the SDK's method unchanged.
 
-    In a bus cycle of the CRANE-X7 the two take about a third of the SDK's CPU time
-    (``tools/bench_bus.py``).
+    Profiled, the two took about 40 % of the SDK's CPU time in a bus cycle of the CRANE-X7; with
+    them the driver's whole cycle costs 0.77-0.96 of the bare SDK's (``tools/bench_bus.py``).
     """
 
     def updateCRC(self, crc_accum, data_blk_ptr, data_blk_size):  # noqa: N802 - SDK API
