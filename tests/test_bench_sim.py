@@ -54,4 +54,5 @@ def test_detection_is_timed_from_when_the_fault_took_effect_and_never_before_it_
     assert row(1.5, 1.5103).failures == ["detected after 10.3 ms (bound 8.0 ms)"]
     fired_late = row(1.503, 1.5103)  # the device fired it 3 ms after it was due
     assert fired_late.passed and fired_late.detection_ms == pytest.approx(7.3)
-    assert not row(1.5, 1.4995).passed  # before the fault was due: not a detection of it
+    early = row(1.5, 1.4995)  # before the fault was due: not a detection of it
+    assert early.failures == ["detected 0.5 ms before the fault was due"]

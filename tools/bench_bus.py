@@ -153,14 +153,21 @@ def khz_run() -> str:
     )
 
 
-def driver_cycles(path: str, n: int, fast: bool) -> np.ndarray:
-    """``n`` cycles of the driver alone (the wire-time figure)."""
+@contextlib.contextmanager
+def armed_driver(path: str, fast: bool, **options):
+    """The driver open on ``path``, one state read and torque on, as a loop has it; closed after."""
     bus = DynamixelArmBus(path, baud=BAUD, watchdog_ms=ARM.watchdog_ms, fast_sync_read=fast,
-                          timeout_margin_ms=30.0, period=0.1)
-    out = np.empty(n)
+                          timeout_margin_ms=30.0, period=0.1, **options)
     with bus:
         bus.read_state()
         bus.enable_torque()
+        yield bus
+
+
+def driver_cycles(path: str, n: int, fast: bool) -> np.ndarray:
+    """``n`` cycles of the driver alone (the wire-time figure)."""
+    out = np.empty(n)
+    with armed_driver(path, fast) as bus:
         zero = np.zeros(7)
         for k in range(n):
             t = time.perf_counter()
@@ -213,12 +220,8 @@ def interleaved_cycles(path: str, n: int, fast: bool) -> tuple[np.ndarray, np.nd
     """``n`` driver cycles and ``n`` bare-SDK cycles, alternating cycle by cycle (and which of
     the two goes first), so that the host's changes of speed, which here come within fractions
     of a second, hit both alike. Returns (driver s, bare s, bare cycles that timed out)."""
-    bus = DynamixelArmBus(path, baud=BAUD, watchdog_ms=ARM.watchdog_ms, fast_sync_read=fast,
-                          timeout_margin_ms=30.0, period=0.1)
     drv, bare = np.empty(n), np.empty(n)
-    with bus:
-        bus.read_state()
-        bus.enable_torque()
+    with armed_driver(path, fast) as bus:
         other = BareSdk(path, fast)
         try:
             zero = np.zeros(7)
@@ -259,11 +262,7 @@ def code_cost(path: str, n: int) -> tuple[float, float]:
     """CPU of one Sync Write + Fast Sync Read of the driver and of the bare SDK, s, with the
     port's reads answered at once from a reply the emulator gave (:class:`CannedReplies`): what
     each side's own code costs, apart from how it waits."""
-    bus = DynamixelArmBus(path, baud=BAUD, watchdog_ms=ARM.watchdog_ms, fast_sync_read=True,
-                          timeout_margin_ms=30.0, period=0.1, error_poll_period=1e9)
-    with bus:
-        bus.read_state()
-        bus.enable_torque()
+    with armed_driver(path, True, error_poll_period=1e9) as bus:  # no polls: the same packets
         zero = np.zeros(7)
         bus.write_currents(zero)
         reply = []
@@ -287,8 +286,7 @@ def code_cost(path: str, n: int) -> tuple[float, float]:
                 costs.append((side, (time.thread_time() - t) / (n // 10)))
         finally:
             other.close()
-            bus._port.readPort = read
-            del bus._port.writePort  # the class's own again, for close()
+            del bus._port.readPort, bus._port.writePort  # the class's own again, for close()
     if other.failures:
         raise RuntimeError("bench_bus: the bare SDK did not take the canned reply")
     return (min(c for s, c in costs if s == "driver"), min(c for s, c in costs if s == "bare"))
@@ -302,9 +300,11 @@ def wire_cycle_s(fast: bool) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cycles", type=int, default=2000)
+    parser.add_argument("--cycles", type=int, default=2000, help="cycles per figure (>= 10)")
     parser.add_argument("--no-khz", action="store_true", help="skip the 1 kHz run")
     args = parser.parse_args()
+    if args.cycles < 10:
+        parser.error(f"--cycles {args.cycles}: must be an integer >= 10")
     n = args.cycles
     # the bare SDK's Fast Sync Read needs unstuffed replies
     with emulator("--no-stuff") as path, pinned_where_the_loop_runs():

@@ -86,10 +86,11 @@ def _check(
         failures.append(f"reaction {reaction} (expected {case.reaction})")
     if detected is None:
         failures.append("not detected")
-    elif case.name != "reshaping-runaway" and not (
-        # never before the fault was due; within the bound of when it took effect (``at``)
-        detected - case.at >= -1e-9 and detected - at <= case.detect_within_s + 1e-9
-    ):
+    elif case.name == "reshaping-runaway":
+        pass  # judged on its reaction, not a time
+    elif detected - case.at < -1e-9:
+        failures.append(f"detected {(case.at - detected) * 1e3:.1f} ms before the fault was due")
+    elif detected - at > case.detect_within_s + 1e-9:  # timed from when the fault took effect
         failures.append(
             f"detected after {(detected - at) * 1e3:.1f} ms (bound {case.detect_within_s * 1e3:.1f} ms)"
         )
