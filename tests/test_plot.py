@@ -120,3 +120,21 @@ def test_cli_overlays_several_runs_in_one_set_of_figures(log_path, tmp_path):
     for name in FIGURES:
         width, height = _png_size(out_dir / name)
         assert width >= 800 and height >= 600
+
+
+@pytest.mark.parametrize(
+    ("events", "title"),
+    [
+        ([("stop", "run ended", {})], " (pattern III, sim)"),
+        ([("fault", "bus dead", {"detected_at": 1.25})], " (pattern III, sim, safety stop at 1.250 s)"),
+        ([("stop", "interrupted by signal", {})], " (pattern III, sim, interrupted at 2.000 s)"),
+        ([], " (pattern III, sim, log cut)"),  # a whole file without a stop: the run was killed
+    ],
+)
+def test_titles_say_how_a_run_that_did_not_complete_ended(events, title, tmp_path):
+    path = tmp_path / "run.mcap"
+    with rec.Recorder(path, {"backend": "sim", "pattern": "III", "period": PERIOD}) as recorder:
+        recorder.event(0.0, "start", "run started")
+        for kind, message, data in events:
+            recorder.event(2.0, kind, message, **data)
+    assert plot.run_title(rec.read_log(path)) == title

@@ -90,6 +90,9 @@ def write_synthetic_run(path: Path) -> dict[str, list[dict]]:
             put(rec.LOOP, t, {"tick": np.int64(tick), "compute_s": float(s["compute"][k]),
                               "lateness_s": 1e-5, "overrun": tick in OVERRUN_TICKS})
         put(rec.FAULT_LOG, 3.5, {"fault": "synthetic", "ticks": [{"t": 3.498, "q": q.tolist()}]})
+        t_end = float(s["t"][-1])  # a run that completed logs its stop
+        recorder.event(t_end, "stop", "run ended")
+        written[rec.EVENTS].append({"t": t_end, "kind": "stop", "message": "run ended", "data": {}})
     return written
 
 

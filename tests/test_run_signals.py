@@ -1,6 +1,7 @@
 """Signals during `crane-hil run --sim --realtime`: the run stops the motors, closes the recording
 and exits 130 (SIGINT) or 143 (SIGTERM); the log is readable up to the signal."""
 
+import json
 import signal
 import subprocess
 import sys
@@ -45,3 +46,33 @@ def test_signal_stops_the_run_and_keeps_the_recording(sig, code, tmp_path):
     assert numbers == sorted(set(numbers))
     assert set(ran) <= set(numbers) and numbers[: len(ran)] == ran
     assert time.monotonic() - sent < 30
+
+
+def test_a_sigkilled_run_is_summarised_as_cut_not_completed(tmp_path):
+    # the writer process outlives the run's process and finishes the file, footer included; with
+    # no stop event the run still did not complete, and its summary must not say so
+    log = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "crane_hil", "run", "--sim", "--realtime",
+                             "--duration", "600", "--log", str(log)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    deadline = time.monotonic() + 60
+    while not (log.exists() and log.stat().st_size > 200_000):  # ~0.3 s of ticks recorded
+        assert proc.poll() is None, proc.communicate()[1]
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    proc.kill()
+    proc.communicate(timeout=30)
+    while (recording := read_log(log)).truncated:  # the writer process finishes on its own
+        assert time.monotonic() < deadline + 30, "the writer process did not finish the file"
+        time.sleep(0.05)
+    assert "stop" not in [e["kind"] for e in recording.topics["/events"]]
+    out = tmp_path / "killed.json"
+    done = subprocess.run([sys.executable, "-m", "crane_hil", "export", str(log), "--summary",
+                           str(out)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(out.read_text())
+    assert summary["ended"] == "log cut" and summary["ended_at_t"] is None
+    assert summary["truncated"] is False and summary["e_ss_z"] is None
+    last = recording.topics["/joint_state"][-1]["t"]
+    assert summary["steady_state_note"].startswith(
+        f"none: the run ended without a stop event (its log is cut at {last:.3f} s), ")

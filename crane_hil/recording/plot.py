@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 from crane_hil.errors import CraneHilError  # noqa: E402
 from crane_hil.recording import export  # noqa: E402
 from crane_hil.recording import log as rec  # noqa: E402
+from crane_hil.recording import summary  # noqa: E402
 
 #: top surface of the dummy, base frame z (docs/method.md: contact point at z = 70 mm)
 DUMMY_SURFACE_Z = 0.070  # m
@@ -166,6 +167,22 @@ def default_out_dir(log_path: str | os.PathLike) -> Path:
     return log_path.with_name(log_path.stem if log_path.suffix else log_path.name + "_plots")
 
 
+def run_title(log: rec.Log) -> str:
+    """What a figure's title adds about the run: " (pattern III, sim)", and how the run ended
+    when it did not complete (a safety stop, an interruption, a log cut or a truncated file)."""
+    pattern = log.meta.get("pattern")
+    backend = log.meta.get("backend")
+    parts = [f"pattern {pattern}" if pattern else "", backend or ""]
+    # a run killed with SIGKILL can leave a whole file (its writer process finishes it)
+    ended, ended_at = summary.run_ending(log.messages(rec.EVENTS))
+    if log.truncated:
+        parts.append("truncated log")
+    elif ended != summary.COMPLETED:
+        parts.append(ended + (f" at {ended_at:.3f} s" if ended_at is not None else ""))
+    label = ", ".join(part for part in parts if part)
+    return f" ({label})" if label else ""
+
+
 def plot_log(log: rec.Log, out_dir: str | os.PathLike) -> list[Path]:
     """Draw Figs. 6, 7 and 8 of ``log`` into ``out_dir`` (created); returns the PNG paths."""
     out_dir = Path(out_dir)
@@ -174,12 +191,7 @@ def plot_log(log: rec.Log, out_dir: str | os.PathLike) -> list[Path]:
     except OSError as exc:
         raise PlotError(f"cannot create {out_dir}: {exc.strerror}") from exc
     table = export.log_to_table(log)
-    pattern = log.meta.get("pattern")
-    backend = log.meta.get("backend")
-    parts = [f"pattern {pattern}" if pattern else "", backend or ""]
-    parts += ["truncated log"] if log.truncated else []
-    label = ", ".join(part for part in parts if part)
-    title = f" ({label})" if label else ""
+    title = run_title(log)
     l_index, from_config = l_index_from_config(log.config)
     return [
         plot_tracking_error(table, out_dir / FIG6, title=title),

@@ -136,8 +136,9 @@ def _release_time(t: np.ndarray, force_z: np.ndarray) -> float | None:
     return float(t[last + 1]) if last + 1 < t.size else None
 
 
-def _ending(events: list[Mapping[str, Any]], truncated: bool) -> tuple[str, float | None]:
-    """How the recorded run ended, and when (s), from its events."""
+def run_ending(events: list[Mapping[str, Any]]) -> tuple[str, float | None]:
+    """How the recorded run ended (one of the ``ended`` values), and when (s; None for a cut
+    log), from its events."""
     for event in events:
         if event.get("kind") == "fault":
             detected = (event.get("data") or {}).get("detected_at")
@@ -146,23 +147,35 @@ def _ending(events: list[Mapping[str, Any]], truncated: bool) -> tuple[str, floa
         if event.get("kind") == "stop":
             interrupted = "interrupted" in str(event.get("message", ""))
             return (INTERRUPTED if interrupted else COMPLETED), float(event["t"])
-    return (LOG_CUT if truncated else COMPLETED), None
+    # no stop event: the run's process never got to log one (killed, SIGKILL among them; its
+    # writer process may still have finished the file, so a footer does not make it complete)
+    return LOG_CUT, None
+
+
+#: how a summary note says a run ended, per ending other than completed
+_ENDED_AS = {
+    SAFETY_STOP: "in a safety stop",
+    INTERRUPTED: "by an interruption",
+    LOG_CUT: "without a stop event",
+}
 
 
 def _steady_state_note(ended: str | None, ended_at: float | None, hold_start: float | None,
                        t_end: float) -> str | None:
     """Why a run has no steady-state figures (None: it has them)."""
     window = f"the window is the last {STEADY_WINDOW:g} s of a hold that lasts at least that long"
-    if hold_start is None and ended not in (COMPLETED, None):
-        when = f" at {ended_at:.3f} s" if ended_at is not None else ""
-        return f"none: the run ended in a {ended}{when}, before the descent ended; {window}"
+    if ended not in (COMPLETED, None):
+        how = _ENDED_AS.get(ended, f"as {ended}")
+        # a cut log has no time of its end but its last row's
+        when = f" at {ended_at:.3f} s" if ended_at is not None else f" (its log is cut at {t_end:.3f} s)"
+        last = ended_at if ended_at is not None else t_end
+        if hold_start is None:
+            return f"none: the run ended {how}{when}, before the descent ended; {window}"
+        into = (f"{max(last - hold_start, 0.0):.3f} s into the hold" if last >= hold_start
+                else "before the hold began")
+        return f"none: the run ended {how}{when}, {into}; {window}"
     if hold_start is None:
         return "none: the command never settled at the end of its descent"
-    if ended not in (COMPLETED, None):
-        when = f" at {ended_at:.3f} s" if ended_at is not None else ""
-        into = (f"{max(ended_at - hold_start, 0.0):.3f} s into the hold"
-                if ended_at is not None and ended_at >= hold_start else "before the hold began")
-        return f"none: the run ended in a {ended}{when}, {into}; {window}"
     if t_end - hold_start < STEADY_WINDOW - _TIME_EPS:
         return f"none: the hold lasted {t_end - hold_start:.3f} s; {window}"
     return None
@@ -184,7 +197,7 @@ def summarize(
         table = export.log_to_table(log)
         meta = log.meta
         truncated = log.truncated
-        ended = _ending(log.messages(rec.EVENTS), log.truncated)
+        ended = run_ending(log.messages(rec.EVENTS))
         # the supervisor's fault names; the fault events' messages for a log without /fault_log
         faults = [str(m.get("fault", "")) for m in log.messages(rec.FAULT_LOG)] or [
             str(m.get("message", "")) for m in log.messages(rec.EVENTS) if m.get("kind") == "fault"
@@ -317,7 +330,7 @@ def summarize_recorder(recorder: rec.Recorder) -> dict[str, Any]:
     names = {column.name: (column.topic, column.field, column.index) for column in export.COLUMNS}
     table = rows_to_table(recorder.rows.array(), names)
     return summarize(table, meta=recorder.meta, faults=recorder.faults or recorder.fault_events,
-                     truncated=False, ended=_ending(recorder.events, False))
+                     truncated=False, ended=run_ending(recorder.events))
 
 
 def summarize_log(path: str | os.PathLike) -> dict[str, Any]:
