@@ -237,3 +237,27 @@ def test_sigkilled_writer_leaves_a_readable_file(tmp_path):
     ticks = [m["tick"] for m in log.messages(rec.JOINT_STATE)]
     assert ticks == list(range(len(ticks)))
     assert len(ticks) >= max(due) + 1
+
+
+def test_every_message_validates_against_its_schema_also_on_the_tick_a_value_went_bad(tmp_path):
+    # Foxglove and PlotJuggler read the channels by their JSON schemas; the tick a fault stops
+    # on (a NaN joint reading, written as null) is the one a researcher opens the file for
+    import jsonschema
+
+    from crane_hil.bench.sim_rows import SIM_CASES, run_sim_case
+
+    case = next(c for c in SIM_CASES if c.name == "nan-state")
+    run_sim_case(case, tmp_path)
+    validators: dict[int, jsonschema.protocols.Validator] = {}
+    checked, nulls = 0, 0
+    with open(tmp_path / "nan-state.mcap", "rb") as handle:
+        for schema, channel, message in make_reader(handle).iter_messages():
+            if channel.id not in validators:
+                document = json.loads(schema.data)
+                validators[channel.id] = jsonschema.validators.validator_for(document)(document)
+            body = json.loads(message.data)
+            validators[channel.id].validate(body)
+            checked += 1
+            if channel.topic == rec.JOINT_STATE:
+                nulls += body["q"].count(None)
+    assert checked > 1000 and nulls == 7  # the one bad reading, every joint

@@ -25,12 +25,18 @@ EVENTS = "/events"
 FAULT_LOG = "/fault_log"
 
 
+#: a measured or computed float: a non-finite one (NaN, inf) is written as null, so the tick
+#: where a value went bad (the one a fault stops on) still validates against its schema
+_FLOAT = ["number", "null"]
+
+
 def _number() -> dict:
-    return {"type": "number"}
+    return {"type": _FLOAT}
 
 
 def _vector(n: int, item: str = "number") -> dict:
-    return {"type": "array", "items": {"type": item}, "minItems": n, "maxItems": n}
+    kind = _FLOAT if item == "number" else item
+    return {"type": "array", "items": {"type": kind}, "minItems": n, "maxItems": n}
 
 
 def _per_tick(title: str, fields: dict[str, dict]) -> dict:
