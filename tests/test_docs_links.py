@@ -1,4 +1,5 @@
-"""The README and docs stand alone: every relative link resolves inside the repository."""
+"""The README and docs stand alone: they link nothing outside the repository, and every link
+resolves inside it."""
 
 from __future__ import annotations
 
@@ -23,8 +24,7 @@ def test_links_resolve_inside_the_repository(doc):
     text = doc.read_text()
     assert "../shared" not in text
     for target in LINK.findall(text):
-        if re.match(r"[a-z]+://", target):
-            continue
+        assert not re.match(r"[a-z]+:", target), f"{doc.name} links outside the repository: {target}"
         path, _, anchor = target.partition("#")
         resolved = (doc.parent / path).resolve() if path else doc
         assert resolved.is_relative_to(ROOT), target
