@@ -295,9 +295,11 @@ def _live_view(args: argparse.Namespace):
     return view
 
 
-def _motor_state(experiment: ClampExperiment | None) -> str:
+def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
     report = getattr(experiment, "stop_report", None)
     if report is not None and report.end_state == "held" and experiment.stopped_cleanly:
+        if backend == "sim":  # nothing is left holding once the process ends
+            return "simulated arm held by the servos' position control when the run ended"
         return ("arm held by the servos' position control (crane-hil park status | rest | off "
                 "--port P)")
     if experiment is not None and experiment.stopped_cleanly:
@@ -374,14 +376,14 @@ def run(args: argparse.Namespace) -> int:
                     leave_realtime(rt)
     except KeyboardInterrupt:
         print(
-            f"crane-hil run: interrupted (Ctrl-C): {_motor_state(experiment)}; recording "
+            f"crane-hil run: interrupted (Ctrl-C): {_motor_state(experiment, backend)}; recording "
             f"closed: {log_path}",
             file=sys.stderr,
         )
         exit_code = 130
     except Terminated:
         print(
-            f"crane-hil run: terminated (SIGTERM): {_motor_state(experiment)}; recording "
+            f"crane-hil run: terminated (SIGTERM): {_motor_state(experiment, backend)}; recording "
             f"closed: {log_path}",
             file=sys.stderr,
         )
@@ -403,6 +405,6 @@ def run(args: argparse.Namespace) -> int:
     write_summary_json(summary, summary_path)
     print(format_summary(summary))
     if exit_code in (0, 3):
-        print(f"crane-hil run: {_motor_state(experiment)}", file=sys.stderr)
+        print(f"crane-hil run: {_motor_state(experiment, backend)}", file=sys.stderr)
     print(f"log: {log_path}\nsummary: {summary_path}")
     return exit_code
