@@ -371,6 +371,9 @@ class _Sink:
     def on_event(self, t, kind, message, data):
         self.events.append((t, kind, data))
 
+    def on_run_start(self, zero_ns):
+        self.run_start_ns = zero_ns
+
 
 def _torque_on(port, ph, ids=IDS):
     for i in ids:

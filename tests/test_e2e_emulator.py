@@ -120,6 +120,10 @@ def test_pattern_iii_end_to_end_against_the_ground_truth(tmp_path):
     assert not truth.truncated and truth.meta["backend"] == "emulator-truth"
     assert truth.meta["period"] == PERIOD
     assert [e["kind"] for e in truth.messages("/events")][0] == "start"
+    # both logs' log_time zero is the wall time of their t = 0 (torque on), not of when each
+    # opened (the emulator seconds before the driver, which then tares): a viewer lines them up.
+    # Apart by the driver's torque-enable burst, a few ms; 0.5 s leaves room for a host freeze
+    assert abs(truth.meta["log_time_zero_ns"] - driver.meta["log_time_zero_ns"]) < 0.5e9
 
     t, impulse = _series(truth, "/sensor", "L")
     _, force = _series(truth, "/sensor", "F")

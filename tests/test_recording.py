@@ -261,3 +261,33 @@ def test_every_message_validates_against_its_schema_also_on_the_tick_a_value_wen
             if channel.topic == rec.JOINT_STATE:
                 nulls += body["q"].count(None)
     assert checked > 1000 and nulls == 7  # the one bad reading, every joint
+
+
+def test_log_time_zero_is_when_the_runs_clock_starts_and_the_start_up_comes_before_it(tmp_path):
+    # a start-up that takes wall time, as a real tare or a move to the start posture does: the
+    # log_time zero (a viewer's wall clock of t = 0) is when torque came on, not when the
+    # recording opened, and the start-up's events sit before t = 0 in the order they happened
+    from crane_hil.config import load_config
+    from crane_hil.runtime.experiment import ClampExperiment
+    from crane_hil.runtime.session import sim_session
+
+    cfg = load_config(None, overrides={"experiment.duration": 0.1})
+    session = sim_session(cfg)  # simulated time: the start-up's events come at t = 0
+    tare = session.sensor.tare
+
+    def slow_tare(samples: int) -> None:
+        time.sleep(0.3)
+        tare(samples)
+
+    session.sensor.tare = slow_tare
+    session.recorder = rec.Recorder(tmp_path / "run.mcap", {"backend": "sim", "period": cfg.loop.period})
+    opened_ns = session.recorder.zero_ns
+    ClampExperiment(session, 0.1).run()
+    session.recorder.close()
+    log = rec.read_log(tmp_path / "run.mcap")
+    assert log.meta["log_time_zero_ns"] - opened_ns >= 0.3e9
+    events = log.topics[rec.EVENTS]
+    kinds = [e["kind"] for e in events]
+    assert kinds[:2] == ["start", "torque-on"] and kinds[-1] == "stop"
+    assert events[0]["t"] <= 0.0 <= events[1]["t"] < 0.01
+    assert [e["t"] for e in events] == sorted(e["t"] for e in events)

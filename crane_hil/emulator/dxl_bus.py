@@ -75,6 +75,7 @@ from crane_hil.emulator.server import PtyServer
 from crane_hil.emulator.truth import TruthSample
 from crane_hil.model.postures import START_POSTURE_DEG
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
+from crane_hil.recording.log import unix_time_ns
 from crane_hil.sim.interface import Plant
 from crane_hil.sim.servo import POSITION_MODES, SERVO_PERIOD_S, Drive
 
@@ -89,6 +90,9 @@ class TruthSink(Protocol):
     def on_sample(self, sample: TruthSample) -> None: ...
 
     def on_event(self, t: float, kind: str, message: str, data: dict[str, Any]) -> None: ...
+
+    def on_run_start(self, zero_ns: int) -> None:
+        """The run's clock starts (t = 0, the first torque enable) at Unix time ``zero_ns``."""
 
 
 class DynamixelBusEmulator(PtyServer):
@@ -219,6 +223,8 @@ class DynamixelBusEmulator(PtyServer):
         with self.plant.lock:
             self._truth_t0 = self.plant.time
         self._next_sample = 0
+        if self.truth is not None:
+            self.truth.on_run_start(unix_time_ns())
         self._emit("start", "first torque enable: the run clock starts", at=now, ticks=self.ticks)
         self._sample_due(self._truth_t0)
 

@@ -39,6 +39,13 @@ _STOP = object()
 
 
 @dataclass(frozen=True)
+class _RunStart:
+    """The first torque enable happened at Unix time ``zero_ns``."""
+
+    zero_ns: int
+
+
+@dataclass(frozen=True)
 class TruthSample:
     """One instant of the emulated world. t: plant time since the run start, s; tick: sample
     index k (t = k * period); arrays (7,) per joint J1..J7 unless noted; currents in A; force (3,)
@@ -86,6 +93,9 @@ class TruthLog:
     def on_event(self, t: float, kind: str, message: str, data: dict[str, Any]) -> None:
         self._queue.put((max(0.0, float(t)), kind, message, data))
 
+    def on_run_start(self, zero_ns: int) -> None:
+        self._queue.put(_RunStart(int(zero_ns)))
+
     def close(self) -> None:
         """Write everything queued, then the summary and footer. Idempotent."""
         if self._closed:
@@ -113,6 +123,8 @@ class TruthLog:
             try:
                 if isinstance(item, TruthSample):
                     _write_sample(recorder, item)
+                elif isinstance(item, _RunStart):  # the log's log_time zero: the run's t = 0
+                    recorder.start_clock(item.zero_ns)
                 else:
                     t, kind, message, data = item
                     recorder.event(t, kind, message, **data)

@@ -26,8 +26,9 @@ back, also one whose writer was killed before it wrote the footer. The schemas a
 File layout: MCAP profile ``""`` (no ROS), message encoding ``"json"`` (orjson: numbers at full
 precision, NaN and infinities as ``null``), one ``"jsonschema"`` schema per topic, messages
 unchunked and uncompressed, written by foxglove-sdk's MCAP writer. ``log_time`` =
-``publish_time`` = ns since the Unix epoch: the host's wall clock at the run start (``/meta``
-``log_time_zero_ns``) plus the run time ``t``, which every message also carries (s, from 0).
+``publish_time`` = ns since the Unix epoch: the host's wall clock at t = 0 (``/meta``
+``log_time_zero_ns``; see :meth:`Recorder.start_clock`) plus the run time ``t``, which every
+message also carries (s, from 0; the start-up's events come before it).
 
 Sinks. Every message goes to each :class:`RecordSink` of the recorder, on the writer side (never
 from the loop's tick): the MCAP file is one (:class:`McapFileSink`); a live view is another::
@@ -327,6 +328,23 @@ class Recorder:
 
     # writing -----------------------------------------------------------------------------------
 
+    def start_clock(self, zero_ns: int) -> None:
+        """The run's clock starts (t = 0) at Unix time ``zero_ns``: the MCAP time of every message
+        from now on is ``zero_ns`` + its t, and ``/meta`` is written again with it as
+        ``log_time_zero_ns`` (a reader takes the last ``/meta``). Before the first tick only: a
+        recording opens before the run's start-up (tare, a move to the start posture), so its
+        first zero is only the moment it opened."""
+        with self._lock:
+            if self.rows.count:
+                raise RecordingError(
+                    f"recording {self.path}: the run's clock must start before its first tick"
+                )
+            self.zero_ns = int(zero_ns)
+            self.meta["log_time_zero_ns"] = self.zero_ns
+            self._out.set_zero(self.zero_ns)
+            self._add(META, 0.0, encode_message(self.meta))
+            self.flush()
+
     def write(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
         """Record ``message`` on ``topic`` at run time ``t`` (s); its field ``"t"`` is set to t.
 
@@ -510,7 +528,8 @@ def read_log(path: str | os.PathLike) -> Log:
         for topic, items in topics.items()
     }
     meta_messages = ordered.pop(META, [])
-    meta = meta_messages[0] if meta_messages else {}
+    # the last: a run whose clock started wrote it again with the zero of that moment
+    meta = meta_messages[-1] if meta_messages else {}
     return Log(path=path, meta=meta, topics=ordered, truncated=truncated, size=len(data),
                readable=usable)
 

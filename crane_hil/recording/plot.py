@@ -17,9 +17,8 @@ import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 import numpy as np  # noqa: E402
 
 from crane_hil.errors import CraneHilError  # noqa: E402
-from crane_hil.recording import export  # noqa: E402
+from crane_hil.recording import export, summary  # noqa: E402
 from crane_hil.recording import log as rec  # noqa: E402
-from crane_hil.recording import summary  # noqa: E402
 
 #: top surface of the dummy, base frame z (docs/method.md: contact point at z = 70 mm)
 DUMMY_SURFACE_Z = 0.070  # m

@@ -9,6 +9,7 @@ on the writer thread) or in the writer process (:mod:`crane_hil.recording.writer
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
@@ -39,9 +40,10 @@ class RecordSink(Protocol):
 
 
 def time_ns(t: float, zero_ns: int = 0) -> int:
-    """MCAP timestamp of run time ``t`` (s): ``zero_ns + int(t * 1e9)`` ns."""
-    if not t >= 0.0 or t == float("inf"):
-        raise ValueError(f"run time must be finite and >= 0 s, got {t!r}")
+    """MCAP timestamp of run time ``t`` (s): ``zero_ns + int(t * 1e9)`` ns. ``t`` may be negative
+    (the start-up's events come before t = 0), not before the zero's own epoch."""
+    if not math.isfinite(t) or t * 1e9 < -zero_ns:
+        raise ValueError(f"run time must be finite and not before the log's epoch, got {t!r} s")
     return zero_ns + int(t * 1e9)
 
 
@@ -123,6 +125,11 @@ class Sinks:
         self._batch: list[tuple[str, float, bytes]] = []
         self._written = 0
         self._failed: RecordingError | None = None  # the file's error, once it had one
+
+    def set_zero(self, zero_ns: int) -> None:
+        """Stamp the rows from now on with ``zero_ns`` as the MCAP time of run time 0."""
+        self._write_batch()  # the rows taken before keep the zero they were taken with
+        self.zero_ns = int(zero_ns)
 
     def publish(self, topic: str, stamp: int, data: bytes) -> None:
         """One message (``data``: its JSON) on ``topic`` at MCAP time ``stamp`` (ns)."""

@@ -16,7 +16,8 @@ least every ``flush_interval`` and on every flush frame.
 The pipe (the process's stdin) carries frames: a header ``<BQ`` (kind, payload length), then the
 payload. Kinds: ``INIT`` (JSON: path, zero_ns, schemas, width, flush_interval), ``ROWS`` (float64
 rows of ``width`` columns, C order), ``MESSAGE`` (``<qH`` stamp and topic length, the topic, the
-message's JSON), ``FLUSH`` and ``CLOSE`` (empty). The process answers on its stdout with lines:
+message's JSON), ``FLUSH`` and ``CLOSE`` (empty), ``ZERO`` (``<q``: the MCAP time of run time 0 for
+the rows from now on, sent once the run's clock starts). The process answers on its stdout with lines:
 ``ready``, then ``closed`` once the file is finished, or ``error <reason>`` before it exits 1.
 """
 
@@ -41,9 +42,10 @@ from crane_hil.recording.held_signals import HeldSignals
 from crane_hil.recording.rows import LAYOUT
 from crane_hil.recording.sinks import RecordingError, Sinks
 
-INIT, ROWS, MESSAGE, FLUSH, CLOSE = range(5)
+INIT, ROWS, MESSAGE, FLUSH, CLOSE, ZERO = range(6)
 _HEADER = struct.Struct("<BQ")
 _MESSAGE_HEAD = struct.Struct("<qH")
+_ZERO = struct.Struct("<q")
 #: the pipe's size asked for (Linux; 1 MiB is the unprivileged maximum): a 256-row batch is about
 #: 270 kB, so the loop's write does not wait for the writer to read
 _PIPE_SIZE = 1 << 20
@@ -104,6 +106,10 @@ class WriterProcess:
         name = topic.encode()
         with HeldSignals() as held:
             self._send(MESSAGE, _MESSAGE_HEAD.pack(stamp, len(name)) + name + data, held)
+
+    def set_zero(self, zero_ns: int) -> None:
+        with HeldSignals() as held:
+            self._send(ZERO, _ZERO.pack(int(zero_ns)), held)
 
     def publish_rows(self, batch: np.ndarray) -> None:
         self.take_rows(batch)
@@ -271,6 +277,8 @@ def serve(fd: int = 0) -> int:
                 start = _MESSAGE_HEAD.size
                 topic = payload[start : start + length].decode()
                 sinks.publish(topic, stamp, payload[start + length :])
+            elif kind == ZERO:
+                sinks.set_zero(_ZERO.unpack(payload)[0])
             else:
                 raise RecordingError(f"cannot write recording {sinks.path}: unknown frame kind {kind}")
             dirty = True

@@ -30,6 +30,7 @@ from crane_hil.control.trajectory import ClampTrajectory
 from crane_hil.errors import CraneHilError, SafetyFault, TransportError
 from crane_hil.profiles.motors import ArmProfile
 from crane_hil.recording import rows
+from crane_hil.recording.log import unix_time_ns
 from crane_hil.runtime.loop import FixedRateLoop, TickTiming
 from crane_hil.runtime.reactions import STOP_CATEGORY, Reaction, reaction_torque
 from crane_hil.runtime.session import Session
@@ -102,6 +103,10 @@ class ClampExperiment:
         self.last_sample: WrenchSample | None = None
         self.trajectory: ClampTrajectory | None = None
         self._t0 = 0.0
+        #: the start-up's events (clock time, kind, message, data), recorded once t = 0 is known
+        #: (None: not in the start-up)
+        self._startup_events: list[tuple[float, str, str, dict[str, Any]]] | None = None
+        self._torque_enable_s = 0.0  # how long before t = 0 the first motor's torque came on
         self._reshaping_reported = False
         self._last_tick = -1
         self._last_control_tick = -1  # the tick the control blocks last ran
@@ -215,9 +220,23 @@ class ClampExperiment:
         return self.s.clock.now() - self._t0
 
     def _start(self) -> None:
-        """Check the start posture, tare, hold the pose with torque still off, then enable torque."""
+        """Check the start posture, tare, hold the pose with torque still off, then enable torque.
+
+        t = 0 is when the last motor's torque came on. The start-up's events are recorded then,
+        at their negative times, and the recording's clock starts (its log_time zero); a start-up
+        that fails records them from when it began."""
+        self._t0 = self.s.clock.now()
+        self._startup_events = []
+        try:
+            self._start_up()
+        finally:
+            events, self._startup_events = self._startup_events, None
+            for at, kind, message, data in events:
+                self._event(kind, message, at=at, **data)
+        self._event("torque-on", "torque enabled on every joint", enable_s=self._torque_enable_s)
+
+    def _start_up(self) -> None:
         s, cfg = self.s, self.s.config
-        self._t0 = s.clock.now()
         # before the loop there is no deadline (torque off, or the servos hold the arm): a late
         # reply is worth another try, as in a stop
         state = read_state(s.bus)
@@ -269,9 +288,10 @@ class ClampExperiment:
         s.bus.start_current_control(amps)  # a held arm: a torque-off window of a few ms
         self.controller.reset(terms, state.dq)
         self._t0 = s.clock.now()
+        if s.recorder is not None:
+            s.recorder.start_clock(unix_time_ns())
         self._last_state_at = self._t0
-        # t = 0 is when the last motor's torque came on; the first came on enable_s earlier
-        self._event("torque-on", "torque enabled on every joint", enable_s=self._t0 - enabling)
+        self._torque_enable_s = self._t0 - enabling
 
     def _tick(self, tick: int, deadline: float) -> bool:
         s = self.s
@@ -383,10 +403,17 @@ class ClampExperiment:
             self._event("reshaping-started", "the momentum limit was reached", L_hat=_vec(out.L_hat))
         return store.count - 1
 
-    def _event(self, kind: str, message: str, **data: Any) -> None:
+    def _event(self, kind: str, message: str, at: float | None = None, **data: Any) -> None:
+        """Record an event now, or at clock time ``at``; in the start-up, once t = 0 is known."""
         rec = self.s.recorder
-        if rec is not None:
-            rec.event(self._t(), kind, message, **data)
+        if rec is None:
+            return
+        if at is None:
+            at = self.s.clock.now()
+        if self._startup_events is not None:
+            self._startup_events.append((at, kind, message, data))
+            return
+        rec.event(at - self._t0, kind, message, **data)
 
     def _react(self, reaction: Reaction | None) -> bool:
         """Carry out a hold or release reaction for ``reaction_hold_s`` (the controlled stop
