@@ -5,6 +5,9 @@ dummy; limp: it falls)."""
 
 from __future__ import annotations
 
+import os
+import signal
+
 import numpy as np
 import pytest
 
@@ -141,5 +144,35 @@ def test_when_the_host_cannot_back_off_in_time_the_servos_do(monkeypatch):
     assert fault is None
     report = experiment.result.stop
     assert report.end_state == "held" and report.backoff_m > 0.015
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0
+
+
+def test_a_signal_during_the_back_off_waits_until_the_arm_is_held(monkeypatch, tmp_path):
+    """Ctrl-C while the stop backs off the contact (a second one, or the first at the end of a
+    run): the back-off and the hand-over finish, the run's end is recorded, then the signal acts.
+    Cutting the power there would drop the arm onto the hand it just released."""
+    from crane_hil.recording.log import Recorder
+    from crane_hil.runtime.stopping import ControlledStop
+
+    back_off = ControlledStop.back_off
+
+    def interrupted(self, direction):
+        os.kill(os.getpid(), signal.SIGINT)  # handled in this (the main) thread at once
+        return back_off(self, direction)
+
+    monkeypatch.setattr(ControlledStop, "back_off", interrupted)
+    cfg = load_config(None, env={}, overrides={"control.pattern": "I", "experiment.duration": 3.5})
+    session = sim_session(cfg)  # still pressing the dummy at the end: the stop backs off
+    session.recorder = Recorder(tmp_path / "run.mcap", {"backend": "sim", "period": PERIOD})
+    experiment = ClampExperiment(session, 3.5)
+    with pytest.raises(KeyboardInterrupt):
+        experiment.run()
+    session.recorder.close()
+    report = experiment.result.stop
+    assert report.end_state == "held" and report.backoff_m == pytest.approx(0.02, abs=0.003)
+    assert session.bus.held and session.bus.operating_mode == 5
+    kinds = [e["kind"] for e in session.recorder.events]
+    assert "signal-held" in kinds and kinds[-1] == "stop"
     travel, force = _after(session.plant)
     assert travel.max() < 2.0 and force < 1.0

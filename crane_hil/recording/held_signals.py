@@ -1,4 +1,5 @@
-"""Signals held while the recorder hands rows over, so that no row is written twice or lost.
+"""Signals held while the recorder hands rows over, so that no row is written twice or lost,
+and while a run stops, so that nothing cuts a controlled stop short.
 
 Python runs a signal's handler between two bytecodes of the main thread. A handler that raises
 (Ctrl-C's KeyboardInterrupt, ``run``'s SIGTERM) right after a write returned loses the count it
@@ -12,10 +13,14 @@ from __future__ import annotations
 import signal
 import threading
 
+#: the signals held: those a command turns into an exception that unwinds it (Ctrl-C, SIGTERM,
+#: a hang-up of its terminal)
+HELD = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
 
 class HeldSignals:
-    """While it is entered in the main thread, SIGINT and SIGTERM (where Python handlers are set)
-    only take note; on exit the handlers are put back and the first signal noted is handed to its
+    """While it is entered in the main thread, SIGINT, SIGTERM and SIGHUP (where Python handlers
+    are set) only take note; on exit the handlers are put back and the first signal noted is handed to its
     handler (which raises KeyboardInterrupt, say) there. Elsewhere than in the main thread,
     nothing: Python runs its signal handlers in the main thread only."""
 
@@ -24,7 +29,7 @@ class HeldSignals:
         self._saved: dict[int, object] = {}
         if threading.current_thread() is threading.main_thread():
             try:
-                for number in (signal.SIGINT, signal.SIGTERM):
+                for number in HELD:
                     handler = signal.getsignal(number)
                     if callable(handler):
                         self._saved[number] = handler

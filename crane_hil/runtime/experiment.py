@@ -30,6 +30,7 @@ from crane_hil.control.trajectory import ClampTrajectory
 from crane_hil.errors import CraneHilError, SafetyFault, TransportError
 from crane_hil.profiles.motors import ArmProfile
 from crane_hil.recording import rows
+from crane_hil.recording.held_signals import HeldSignals
 from crane_hil.recording.log import unix_time_ns
 from crane_hil.runtime.loop import FixedRateLoop, TickTiming
 from crane_hil.runtime.reactions import STOP_CATEGORY, Reaction, reaction_torque
@@ -181,39 +182,54 @@ class ClampExperiment:
                 self._event("stop", "interrupted by signal", category=category)
             raise
         finally:
-            self.supervisor.finish()
-            try:
-                self._end_state(category)
-            finally:
-                self._shutdown()
-            stats = loop.stats.summary()
-            stats["stale_ticks"] = self.supervisor.stale_ticks
-            stats["stale_sensor_ticks"] = self.supervisor.stale_samples
-            stats["max_state_age_s"] = self.supervisor.max_state_age
-            self.result = RunResult(
-                ticks=loop.stats.ticks,
-                duration=self.duration,
-                loop_stats=stats,
-                fault=result_fault,
-                reaction=reaction,
-                interrupted=interrupted,
-                stop=self.stop_report,
-                compute_s=loop.stats.compute_times(),
-            )
-            if s.recorder is not None:
-                s.recorder.commit()
-                self._event("stop", "run ended", **self.result.loop_stats)
-                if result_fault and self.supervisor.fault_log:  # a clean run has no fault
-                    s.recorder.write(
-                        "/fault_log",
-                        self._t(),
-                        {
-                            "t": self._t(),
-                            "fault": result_fault,
-                            "ticks": self.supervisor.fault_log.as_json(),
-                        },
-                    )
+            # nothing cuts the stop short: a signal from here on (a second Ctrl-C, SIGTERM) waits
+            # until the arm is held and the run's end is recorded, then acts. Cutting the power
+            # at once is the lab's emergency stop's job (or `park off`): here the arm would fall
+            # onto the hand the run just released
+            with HeldSignals() as held:
+                self._finish_run(loop, category, result_fault, reaction, interrupted, held)
         return self.result
+
+    def _finish_run(self, loop: FixedRateLoop, category: int, result_fault: str | None,
+                    reaction: Reaction | None, interrupted: bool, held: HeldSignals) -> None:
+        """The end of every run, whatever ended it: the stop by its category, the devices
+        closed, the result and the recording's last events."""
+        s = self.s
+        self.supervisor.finish()
+        try:
+            self._end_state(category)
+        finally:
+            self._shutdown()
+        if held.caught:
+            self._event("signal-held", "a signal during the stop waited until it was done",
+                        signals=[int(number) for number in held.caught])
+        stats = loop.stats.summary()
+        stats["stale_ticks"] = self.supervisor.stale_ticks
+        stats["stale_sensor_ticks"] = self.supervisor.stale_samples
+        stats["max_state_age_s"] = self.supervisor.max_state_age
+        self.result = RunResult(
+            ticks=loop.stats.ticks,
+            duration=self.duration,
+            loop_stats=stats,
+            fault=result_fault,
+            reaction=reaction,
+            interrupted=interrupted,
+            stop=self.stop_report,
+            compute_s=loop.stats.compute_times(),
+        )
+        if s.recorder is not None:
+            s.recorder.commit()
+            self._event("stop", "run ended", **self.result.loop_stats)
+            if result_fault and self.supervisor.fault_log:  # a clean run has no fault
+                s.recorder.write(
+                    "/fault_log",
+                    self._t(),
+                    {
+                        "t": self._t(),
+                        "fault": result_fault,
+                        "ticks": self.supervisor.fault_log.as_json(),
+                    },
+                )
 
     # ---------------------------------------------------------------------------------------------
     def _t(self) -> float:
