@@ -1,5 +1,6 @@
 """Signals during `crane-hil run --sim --realtime`: the run stops the motors, closes the recording
-and exits 130 (SIGINT) or 143 (SIGTERM); the log is readable up to the signal."""
+and exits 130 (SIGINT), 143 (SIGTERM) or 129 (SIGHUP: the terminal went away); the log is readable
+up to the signal."""
 
 import json
 import signal
@@ -12,14 +13,23 @@ import pytest
 from crane_hil.recording.log import read_log
 
 
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_signal_stops_the_run_and_keeps_the_recording(sig, code, tmp_path):
+def _ignore_sigint() -> None:  # as a shell without job control starts a background command
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.mark.parametrize(
+    ("sig", "code", "started_ignoring_sigint"),
+    [(signal.SIGINT, 130, False), (signal.SIGTERM, 143, False), (signal.SIGHUP, 129, False),
+     (signal.SIGINT, 130, True)],  # `kill -INT` reaches a driver started in a script's background
+)
+def test_signal_stops_the_run_and_keeps_the_recording(sig, code, started_ignoring_sigint, tmp_path):
     log = tmp_path / "run.mcap"
     # a run far longer than the test, so the signal lands mid-run however slow the host; so long
     # a run also shows that reserving its rows does not let the arm fall before the start
     proc = subprocess.Popen([sys.executable, "-m", "crane_hil", "run", "--sim", "--realtime",
                              "--duration", "600", "--log", str(log)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                            preexec_fn=_ignore_sigint if started_ignoring_sigint else None)
     deadline = time.monotonic() + 60
     while not (log.exists() and log.stat().st_size > 200_000):  # ~0.3 s of ticks recorded
         assert proc.poll() is None, proc.communicate()[1]

@@ -23,7 +23,20 @@ from crane_hil.runtime.session import Session, bus_session, sim_session
 
 
 class Terminated(BaseException):
-    """SIGTERM arrived: unwind like Ctrl-C so the motors are stopped and the log is closed."""
+    """SIGTERM or SIGHUP (the terminal or the SSH session went away) arrived: unwind like Ctrl-C
+    so the motors are stopped and the log is closed. ``signum``: which."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+    @property
+    def what(self) -> str:
+        return "terminated (SIGTERM)" if self.signum == signal.SIGTERM else "hung up (SIGHUP)"
+
+
+#: the signals that end a run like Ctrl-C; their handlers are this command's while it runs
+_ENDING_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 
 
 def _positive(kind: str):
@@ -51,6 +64,7 @@ SIM_ONLY = ("realtime", "dummy_stiffness")
 
 EPILOG = exit_codes(
     "3    a safety stop (the supervisor stopped the run; the summary says which condition)",
+    "129  hung up (SIGHUP: the terminal or the SSH session went away)",
     "143  terminated (SIGTERM)",
 ) + """
 
@@ -338,12 +352,16 @@ def run(args: argparse.Namespace) -> int:
         "started_at": _dt.datetime.now(_dt.UTC).isoformat(),
         "command_line": sys.argv,
     }
-    previous = signal.getsignal(signal.SIGTERM)
+    previous = {number: signal.getsignal(number) for number in (signal.SIGINT, *_ENDING_SIGNALS)}
 
-    def on_sigterm(signum, frame):  # noqa: ARG001 - signal API
-        raise Terminated()
+    def on_ending_signal(signum, frame):  # noqa: ARG001 - signal API
+        raise Terminated(signum)
 
-    signal.signal(signal.SIGTERM, on_sigterm)
+    for number in _ENDING_SIGNALS:
+        signal.signal(number, on_ending_signal)
+    # Ctrl-C always stops the run, also when the driver was started with SIGINT ignored (in the
+    # background of a script, say: `kill -INT` must still reach the controlled stop)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     exit_code = 0
     experiment = None
     recorder = None
@@ -381,15 +399,16 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         exit_code = 130
-    except Terminated:
+    except Terminated as ended:
         print(
-            f"crane-hil run: terminated (SIGTERM): {_motor_state(experiment, backend)}; recording "
+            f"crane-hil run: {ended.what}: {_motor_state(experiment, backend)}; recording "
             f"closed: {log_path}",
             file=sys.stderr,
         )
-        exit_code = 143
+        exit_code = 128 + ended.signum
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for number, handler in previous.items():
+            signal.signal(number, handler)
         if live is not None:  # the recorder closed it already, unless it never started
             live.close()
             print(f"live view: sent {live.sent} messages, dropped {live.dropped} (queue full)",
