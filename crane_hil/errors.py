@@ -45,6 +45,12 @@ class MotorHardwareError(TransportError):
     """A motor reports a hardware error (Alert bit / Hardware Error Status register)."""
 
 
+class WatchdogTrippedError(TransportError):
+    """A motor's Bus Watchdog tripped (the host was silent longer than its time): the motor went
+    limp in current control and ignores goal writes until the watchdog is cleared. The bus itself
+    still answers."""
+
+
 class StaleStateError(TransportError):
     """write_currents was called after a failed read_state (the command would be stale)."""
 

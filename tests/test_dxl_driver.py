@@ -12,10 +12,10 @@ from test_dxl_plant import DecoupledPlant
 from waits import REPLY_WAIT_MS, REPLY_WAIT_S, SILENCE_WAIT_MS
 
 from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
-from crane_hil.errors import MotorModelMismatchError, PortError, StaleStateError
+from crane_hil.errors import MotorModelMismatchError, PortError, StaleStateError, WatchdogTrippedError
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.transport import create_arm_bus
-from crane_hil.transport.dynamixel.bus import DynamixelArmBus, WatchdogTrippedError
+from crane_hil.transport.dynamixel.bus import DynamixelArmBus
 
 ARM = load_arm_profile("crane_x7")
 #: the emulator answers from a thread of this process: every transaction waits as long as a late

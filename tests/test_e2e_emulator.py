@@ -296,7 +296,8 @@ def test_a_20_ms_freeze_of_the_driver_is_ridden_out(tmp_path):
 def test_a_400_ms_freeze_of_the_driver_is_a_safety_stop(tmp_path):
     """400 ms frozen (longer than max_state_age and the 100 ms Bus Watchdog): once it runs again
     the driver sees the watchdog trip or that its newest state is too old and stops (exit 3)
-    within 2 s, never commanding on; the motors end without output."""
+    within 2 s, never commanding on in current control. The watchdog left the arm limp, but
+    the bus answers: the stop hands it to the servos' position control, which hold it."""
     truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
     emu = Emulator("--log", str(truth_path))
     try:
@@ -305,6 +306,7 @@ def test_a_400_ms_freeze_of_the_driver_is_a_safety_stop(tmp_path):
         resumed = _freeze(run, 0.400)
         _, err = run.communicate(timeout=60)
         exited = time.monotonic()
+        time.sleep(1.5)  # the arm after the driver: held, at rest
     finally:
         emu.stop()
     assert run.returncode == 3, err
@@ -318,8 +320,52 @@ def test_a_400_ms_freeze_of_the_driver_is_a_safety_stop(tmp_path):
         assert "newest valid arm state is" in err
         age_ms = float(fault["message"].split("state is ")[1].split(" ms")[0])
         assert age_ms >= 400.0
-    last = read_log(truth_path).messages("/joint_state")[-1]
-    assert last["current"] == [0.0] * 7
+    truth = read_log(truth_path)
+    trip = _events(truth, "watchdog")[0]["t"]
+    states = truth.messages("/joint_state")
+    after = [m for m in states if m["t"] > trip]
+    # limp from the trip until the driver ran again, no goal acting; then a fresh goal (torque
+    # off and on: no earlier goal came back), the hold reaction, and the hand-over
+    limp = [m for m in after if m["t"] < trip + 0.25]
+    assert all(m["goal_current"] == [0.0] * 7 and m["current"] == [0.0] * 7 for m in limp)
+    held = [m for m in after if m["operating_mode"] == [5] * 7 and all(m["torque_enabled"])]
+    assert held and held[-1] is states[-1]
+    # handed over after the freeze (0.3 s left of it) and the 0.5 s hold reaction, + margin
+    assert held[0]["t"] - trip < 0.3 + 0.5 + 0.5
+    last_s = [m for m in held if m["t"] > held[-1]["t"] - 0.5]
+    travel = np.rad2deg(np.ptp([m["q"] for m in last_s], axis=0))
+    assert travel.max() < 1.0  # at rest, held
+
+
+@pytest.mark.realtime
+def test_a_200_ms_freeze_in_the_press_trips_the_watchdog_and_the_arm_is_caught_off_the_hand(tmp_path):
+    """200 ms frozen while pressing the dummy: the Bus Watchdog trips after 100 ms and the arm
+    goes limp onto the dummy. Once the driver runs again the bus answers: current control
+    restarts, the hold reaction damps the arm, the stop backs it off the dummy and the servos
+    hold it (exit 3). Judged by the ground truth after the driver exited: held, off the hand."""
+    truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
+    emu = Emulator("--log", str(truth_path))
+    try:
+        run = _start_run(emu, run_path)
+        _wait_for_ticks(run, run_path)
+        time.sleep(3.0)                                   # into the press (contact at ~2.6 s)
+        _freeze(run, 0.200)
+        _, err = run.communicate(timeout=60)
+        time.sleep(1.5)  # the arm after the driver
+    finally:
+        emu.stop()
+    assert run.returncode == 3, err
+    truth = read_log(truth_path)
+    trip = _events(truth, "watchdog")[0]["t"]
+    states = truth.messages("/joint_state")
+    q_trip = next(m["q"] for m in states if m["t"] >= trip)
+    last = states[-1]
+    assert last["operating_mode"] == [5] * 7 and all(last["torque_enabled"])
+    # limp for the freeze's last 100 ms, then caught: the arm sank a little, it did not fall
+    sank = np.rad2deg(np.abs(np.array(last["q"]) - q_trip))[[1, 3]].max()
+    assert sank < 10.0
+    forces = [np.linalg.norm(m["F"]) for m in truth.messages("/sensor") if m["t"] > last["t"] - 1.0]
+    assert max(forces) < 1.0  # off the dummy: the hand is free
 
 
 def test_a_1_khz_run_limits_the_impulse_and_releases_the_hand(tmp_path):

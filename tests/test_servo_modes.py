@@ -146,11 +146,13 @@ def test_hand_over_is_one_burst_of_writes_and_the_arm_stays_held_after_the_drive
     torque = ARM.joints[0].motor.registers["torque_enable"].address
     off = next(k for k, e in enumerate(log) if e[2] == torque and e[3] == b"\x00")
     on = next(k for k, e in enumerate(log) if e[2] == torque and e[3] == b"\x01")
-    # between torque off and torque on only the burst's writes: mode, gains, profile, goals
+    # between torque off and torque on only the burst's writes: the watchdog cleared (after
+    # torque off: a tripped motor's last goal must not act again), mode, gains, profile, goals
     written = {e[2] for e in log[off:on]}
     names = {ARM.joints[0].motor.registers.at(a).name for a in written}
     assert names == {
         "torque_enable",
+        "bus_watchdog",
         "operating_mode",
         "position_p_gain",
         "position_i_gain",
@@ -198,4 +200,44 @@ def test_a_hold_far_from_the_present_posture_needs_a_profile_velocity(lockstep):
     state = _gravity_hold(bus, model)
     with pytest.raises(TransportError, match="without a profile velocity"):
         bus.hold_position(hold_for(model, ARM, cfg.stop, state.q + np.deg2rad(20.0)))
+    bus.close()
+
+
+def test_a_tripped_arm_is_restarted_or_handed_over_with_torque_off_before_the_trip_is_cleared(lockstep):
+    """The host went silent past the watchdog in current control: the driver finds the trip
+    (poll_watchdog), refuses goal writes, and both ways back clear the trip only with torque off,
+    so no goal from before the trip acts again; the hand-over says what it found."""
+    from crane_hil.errors import WatchdogTrippedError
+
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, watchdog_ms=100, **WAITS)
+    bus.open()
+    _gravity_hold(bus, model)
+    _step(emu, 0.3)  # silent for 300 ms: every watchdog trips, the arm goes limp
+    assert all(m.watchdog_tripped for m in emu.motors.values())
+    assert bus.poll_watchdog() and bus.watchdog_tripped
+    state = bus.read_state()  # the bus answers: the posture to hold is read
+    with pytest.raises(WatchdogTrippedError):
+        bus.write_currents(np.zeros(7))
+    torque = ARM.joints[0].motor.registers["torque_enable"].address
+    watchdog = ARM.joints[0].motor.registers["bus_watchdog"].address
+
+    def cleared_only_with_torque_off(log):
+        off = next(k for k, e in enumerate(log) if e[2] == torque and e[3] == b"\x00")
+        clear = next(k for k, e in enumerate(log) if e[2] == watchdog and e[3] == b"\x00")
+        return off < clear
+
+    emu.write_log.clear()
+    amps, _ = ARM.torque_to_current(model.terms(state.q, state.dq).gravity)
+    bus.restart_current_control(amps)
+    assert cleared_only_with_torque_off(list(emu.write_log))
+    assert not bus.watchdog_tripped and not any(m.watchdog_tripped for m in emu.motors.values())
+    bus.write_currents(amps)  # current control again, from this goal
+    _step(emu, 0.3)  # and silent again: a trip the hand-over finds
+    emu.write_log.clear()
+    bus.hold_position(hold_for(model, ARM, cfg.stop, bus.read_state().q))
+    assert cleared_only_with_torque_off(list(emu.write_log))
+    assert bus.modes.tripped_at_hand_over == [j.dxl_id for j in ARM.joints]
+    assert all(m.operating_mode == 5 and m.torque_on and not m.watchdog_tripped
+               for m in emu.motors.values())
     bus.close()

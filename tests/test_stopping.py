@@ -176,3 +176,22 @@ def test_a_signal_during_the_back_off_waits_until_the_arm_is_held(monkeypatch, t
     assert "signal-held" in kinds and kinds[-1] == "stop"
     travel, force = _after(session.plant)
     assert travel.max() < 2.0 and force < 1.0
+
+
+def test_a_watchdog_trip_the_hand_over_finds_makes_the_run_a_safety_stop(monkeypatch):
+    """A host freeze after the loop's last tick (the Dynamixel driver's hand-over reads the
+    watchdogs before it clears them): the run that looked complete is a safety stop, and says
+    the arm was limp until the servos took it."""
+    import dataclasses
+
+    from crane_hil.runtime.stopping import ControlledStop
+
+    stop = ControlledStop.run
+
+    def found_a_trip(self, contact_force):
+        return dataclasses.replace(stop(self, contact_force), watchdog_tripped=(2, 3))
+
+    monkeypatch.setattr(ControlledStop, "run", found_a_trip)
+    session, experiment, fault = _run("III", 5.0)
+    assert fault is not None and "Bus Watchdog of ID(s) [2, 3] had tripped" in str(fault)
+    assert experiment.result.fault == str(fault) and experiment.result.stop.end_state == "held"

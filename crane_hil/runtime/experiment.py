@@ -188,6 +188,8 @@ class ClampExperiment:
             # onto the hand the run just released
             with HeldSignals() as held:
                 self._finish_run(loop, category, result_fault, reaction, interrupted, held)
+        if self.result.fault is not None:  # the stop found what the run did not: a safety stop
+            raise SafetyFault(self.result.fault)
         return self.result
 
     def _finish_run(self, loop: FixedRateLoop, category: int, result_fault: str | None,
@@ -203,6 +205,12 @@ class ClampExperiment:
         if held.caught:
             self._event("signal-held", "a signal during the stop waited until it was done",
                         signals=[int(number) for number in held.caught])
+        tripped = self.stop_report.watchdog_tripped if self.stop_report is not None else ()
+        if tripped and result_fault is None:  # a host freeze the loop did not see (after its end)
+            result_fault = (f"the Bus Watchdog of ID(s) {list(tripped)} had tripped before the "
+                            "hand-over (the host was silent longer than its time): the arm was "
+                            "limp until the servos took it")
+            self._event("fault", result_fault, reaction=Reaction.RELEASE, category=CATEGORY_2)
         stats = loop.stats.summary()
         stats["stale_ticks"] = self.supervisor.stale_ticks
         stats["stale_sensor_ticks"] = self.supervisor.stale_samples
@@ -443,6 +451,18 @@ class ClampExperiment:
         ticks = self._reaction_ticks()
         start = clock.now()
         try:
+            # after a host freeze the Bus Watchdog may have tripped: the motors went limp and
+            # refuse goal currents, and the arm falls. Current control restarts (torque off,
+            # the trip cleared, this reaction's first goal, torque on) and the hold reaction's
+            # damping stops the fall; then the stop hands the arm to the servos at rest
+            if s.bus.poll_watchdog():
+                state = read_state(s.bus)
+                reaction = Reaction.HOLD
+                terms = s.model.terms(state.q, state.dq)
+                amps, _ = s.arm_profile.torque_to_current(reaction_torque(reaction, terms, state.dq))
+                s.bus.restart_current_control(amps)
+                self._event("watchdog-restart", "a Bus Watchdog had tripped (the arm went limp): "
+                            "current control restarted, the hold reaction damps the arm")
             failures = 0
             for k in range(ticks):
                 clock.sleep_until(start + (k + 1) * self.period)

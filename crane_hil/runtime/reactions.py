@@ -8,7 +8,9 @@ hold (2)   gravity compensation + joint velocity damping          the bus works 
                                                                   where it is: joint near a limit, joint
                                                                   too fast, the reshaped command out of
                                                                   its bounds, supply voltage or
-                                                                  temperature out of range
+                                                                  temperature out of range, a Bus
+                                                                  Watchdog trip (current control is
+                                                                  restarted first: the arm fell limp)
 release(2) gravity compensation only (the arm can be pushed)      the bus works but the contact cannot
                                                                   be judged or is too hard: a host
                                                                   freeze past max_state_age, force
@@ -16,7 +18,7 @@ release(2) gravity compensation only (the arm can be pushed)      the bus works 
                                                                   current saturated for a streak
 torque-off goal current 0, torque off: the arm falls (the Bus    the bus or the model cannot be
 (0)        Watchdog is the last line if even that write is lost)  trusted: no state past max_state_age,
-                                                                  the port gone, a watchdog trip,
+                                                                  the port gone,
                                                                   NaN/inf, motor hardware error
 ========== ===================================================== =====================================
 

@@ -57,13 +57,15 @@ SETTLED_RAD_S = 0.01
 @dataclass(frozen=True)
 class StopReport:
     """What a controlled stop did: category, end state ("held" | "limp"), back-off distance (m),
-    the torque-off window of the hand-over (s, None where unknown) and, if it failed, why."""
+    the torque-off window of the hand-over (s, None where unknown), if it failed, why, and the
+    motors whose Bus Watchdog had tripped before the hand-over (the arm was limp until then)."""
 
     category: int
     end_state: str
     backoff_m: float = 0.0
     switch_s: float | None = None
     error: str | None = None
+    watchdog_tripped: tuple[int, ...] = ()
 
 
 def read_state(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> ArmState:
@@ -141,19 +143,26 @@ class ControlledStop:
             and np.linalg.norm(force) > self.cfg.contact_force_n
         ):
             direction = -force / np.linalg.norm(force)
-            try:
-                moved = self.back_off(direction)
-            except TransportError:
-                # replies too late for the host's own back-off (a loaded host): hand over where
-                # it is, then let the servos back off (they need no host timing)
+            if self.bus.poll_watchdog():  # the motors refuse goal currents: hand over first
                 servo_backoff = direction
+            else:
+                try:
+                    moved = self.back_off(direction)
+                except TransportError:
+                    # replies too late for the host's own back-off (a loaded host), or a watchdog
+                    # trip found meanwhile: hand over where it is, then let the servos back off
+                    # (they need no host timing)
+                    servo_backoff = direction
         state = read_state(self.bus)
         self._check(state)
         self.bus.hold_position(hold_for(self.model, self.profile, self.cfg, state.q))
-        switch = getattr(getattr(self.bus, "modes", None), "last_switch_s", None)
+        modes = getattr(self.bus, "modes", None)
+        switch = getattr(modes, "last_switch_s", None)
+        tripped = tuple(getattr(modes, "tripped_at_hand_over", ()))
         if servo_backoff is not None:
             moved = self._servo_back_off(state.q, servo_backoff)
-        return StopReport(CATEGORY_2, "held", backoff_m=moved, switch_s=switch)
+        return StopReport(CATEGORY_2, "held", backoff_m=moved, switch_s=switch,
+                          watchdog_tripped=tripped)
 
     def _servo_back_off(self, q: np.ndarray, direction: np.ndarray) -> float:
         """The back-off by the servos' own position control (the arm already held): the goal

@@ -26,7 +26,13 @@ import numpy as np
 
 from crane_hil.config.schema import SafetyConfig
 from crane_hil.control.pipeline import ControlOutput
-from crane_hil.errors import BusCorruptError, BusTimeoutError, SafetyFault, TransportError
+from crane_hil.errors import (
+    BusCorruptError,
+    BusTimeoutError,
+    SafetyFault,
+    TransportError,
+    WatchdogTrippedError,
+)
 from crane_hil.profiles.motors import ArmProfile
 from crane_hil.runtime.fault_log import FaultLog
 from crane_hil.runtime.loop import TickTiming
@@ -205,6 +211,11 @@ class Supervisor:
                 raise error
             if isinstance(error, TRANSIENT_BUS_ERRORS):
                 self.stale_ticks += 1  # nothing was written; check_state_age bounds how long
+            elif isinstance(error, WatchdogTrippedError):
+                # the host was silent past the watchdog and the arm went limp, but the bus
+                # answers: the hold reaction restarts current control and damps the falling
+                # arm, then the stop hands it to the servos
+                self._trip(t, f"arm bus: {error}", HOLD)
             else:
                 self._trip(t, f"arm bus failure: {error}", TORQUE_OFF)
         if saturated is not None:

@@ -29,7 +29,7 @@ from typing import Self
 
 import numpy as np
 
-from crane_hil.errors import ConfigError, PortError, StaleStateError
+from crane_hil.errors import ConfigError, PortError, StaleStateError, TransportError
 
 N_JOINTS = 7
 
@@ -301,6 +301,20 @@ class ArmBus(Device):
     #: True while the servos' own position control holds the arm (set by hold_position, and by
     #: open() when it finds the arm held)
     held: bool = False
+    #: a motor's Bus Watchdog tripped while the bus still answers (the arm went limp in current
+    #: control): goal writes are refused until hold_position() hands the arm over
+    watchdog_tripped: bool = False
+
+    def poll_watchdog(self) -> bool:
+        """Ask the motors now whether a Bus Watchdog tripped (:attr:`watchdog_tripped`); a bus
+        without one answers False."""
+        return self.watchdog_tripped
+
+    def restart_current_control(self, current: np.ndarray) -> None:
+        """After a watchdog trip (:meth:`poll_watchdog`): clear it with torque off, then current
+        control with ``current`` (A, (7,)) as the first goal; no earlier goal acts again. Only a
+        bus with a watchdog trips."""
+        raise TransportError(f"{self.where}: has no Bus Watchdog to restart from")
 
     @property
     def where(self) -> str:

@@ -69,6 +69,7 @@ from crane_hil.errors import (
     MotorModelMismatchError,
     PortError,
     TransportError,
+    WatchdogTrippedError,
 )
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile, motor_by_model_number
 from crane_hil.profiles.registers import Register
@@ -90,10 +91,6 @@ _STUFFED = b"\xff\xff\xfd\xfd"
 MAX_READ_ATTEMPTS = 2
 SDK_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
              1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
-
-
-class WatchdogTrippedError(TransportError):
-    """A motor's Bus Watchdog tripped: it ignores goal writes until the watchdog is cleared."""
 
 
 # -- port --------------------------------------------------------------------------------------
@@ -549,6 +546,15 @@ class DynamixelArmBus(ArmBus):
         self._stale = False
         self._torque_enabled = (True,) * len(self._ids)
 
+    def restart_current_control(self, current: np.ndarray) -> None:
+        self._require_open()
+        self._port.is_using = False
+        with self._port.margin(self.config_timeout_ms):
+            self.modes.to_current(current)  # torque off, watchdog cleared, the goal, torque on
+        self._fatal = None
+        self._stale = False
+        self._torque_enabled = (True,) * len(self._ids)
+
     def status(self) -> list[MotorStatus]:
         self._require_open()
         with self._port.margin(self.config_timeout_ms):
@@ -590,11 +596,36 @@ class DynamixelArmBus(ArmBus):
             self._send_goal(param)
         self.stats["writes"] += 1
 
+    @property
+    def watchdog_tripped(self) -> bool:
+        """A poll found a motor's Bus Watchdog tripped (the arm limp in current control): goal
+        writes are refused until the hand-over to position control clears it. The state reads
+        go on: the motors answer, and the stop needs the posture to hold."""
+        return self._fatal is not None
+
+    def poll_watchdog(self) -> bool:
+        """Read every motor's Bus Watchdog now; True if one has tripped (see
+        :attr:`watchdog_tripped`). A stop after a host freeze asks before it writes: the
+        round-robin poll of the loop may not come round to it for a few ticks."""
+        self._require_open()
+        if self._fatal is None and not self.held:
+            with self._port.margin(self.config_timeout_ms):
+                values = self.modes.sync_read("bus_watchdog")
+            tripped = [i for i, v in zip(self._ids, values, strict=True) if v < 0]
+            if tripped:
+                self._trip(tripped)
+        return self._fatal is not None
+
+    def _trip(self, ids: list[int]) -> WatchdogTrippedError:
+        self._fatal = WatchdogTrippedError(
+            f"{self.port_name}: Bus Watchdog tripped on ID(s) {ids}: the host was silent longer "
+            f"than {self.watchdog_ms} ms and the arm went limp; goal writes are ignored until the "
+            f"hand-over to position control")
+        return self._fatal
+
     def read_state(self) -> ArmState:
         """One group read of current/velocity/position (plus an error poll when due)."""
         self._require_open()
-        if self._fatal is not None:
-            raise self._fatal
         t_start = time.perf_counter()
         attempts = 0
         while True:
@@ -662,12 +693,8 @@ class DynamixelArmBus(ArmBus):
         else:  # Bus Watchdog, signed: -1 once tripped
             self.watchdog_values = tuple(v[0] for v in values)
             tripped = [self._ids[i] for i, v in enumerate(self.watchdog_values) if v < 0]
-            if tripped and not self.held:  # held, a trip only brakes the servos: harmless
-                self._fatal = WatchdogTrippedError(
-                    f"{self.port_name}: Bus Watchdog tripped on ID(s) {tripped}: the host was "
-                    f"silent longer than {self.watchdog_ms} ms; goal writes are ignored until "
-                    f"close()/open()")
-                raise self._fatal
+            if tripped and not self.held and self._fatal is None:  # held, a trip only brakes
+                raise self._trip(tripped)  # once: the tick that found it fails; reads go on
         return None
 
     # -- transactions ------------------------------------------------------------------------

@@ -43,6 +43,9 @@ class ModeSwitcher:
         self.arm = bus.arm
         #: duration of the last torque-off window, s (None before the first switch)
         self.last_switch_s: float | None = None
+        #: the IDs whose Bus Watchdog the last hand-over found tripped in current control (the
+        #: arm was limp until then), [] if none
+        self.tripped_at_hand_over: list[int] = []
 
     # -- registers ---------------------------------------------------------------------------
     def register(self, name: str) -> Register:
@@ -143,10 +146,17 @@ class ModeSwitcher:
                 f"deg from the present posture without a profile velocity"
             )
         already = self.bus.held and all(m == HOLD_MODE for m in self.sync_read("operating_mode"))
-        self.clear_watchdog()  # a tripped watchdog refuses goal writes
+        watchdog = self.sync_read("bus_watchdog")
+        self.tripped_at_hand_over = (
+            [] if already else [i for i, v in zip(self.bus._ids, watchdog, strict=True) if v < 0]
+        )
         start = time.perf_counter()
         if not already:
+            # torque off before the watchdog is cleared: a tripped motor in current control may
+            # still hold its last Goal Current, which must not act again once the trip is gone
             self.sync_write("torque_enable", [0] * n)
+        self.clear_watchdog()  # a tripped watchdog refuses goal writes
+        if not already:
             self.sync_write("operating_mode", [HOLD_MODE] * n)
         # what the mode change reset, then the goals
         self.sync_write("position_p_gain", [hold.p_gain] * n)
@@ -180,9 +190,9 @@ class ModeSwitcher:
         on."""
         arm, n = self.arm, len(self.bus._ids)
         counts = arm.current_to_counts(current)
-        self.clear_watchdog()
         start = time.perf_counter()
         self.sync_write("torque_enable", [0] * n)
+        self.clear_watchdog()  # after torque off, as in hold()
         self.sync_write("operating_mode", [CURRENT_MODE] * n)
         self.sync_write("goal_current", counts)
         self.sync_write("torque_enable", [1] * n)
