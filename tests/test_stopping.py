@@ -195,3 +195,30 @@ def test_a_watchdog_trip_the_hand_over_finds_makes_the_run_a_safety_stop(monkeyp
     session, experiment, fault = _run("III", 5.0)
     assert fault is not None and "Bus Watchdog of ID(s) [2, 3] had tripped" in str(fault)
     assert experiment.result.fault == str(fault) and experiment.result.stop.end_state == "held"
+
+
+def test_an_interrupted_move_to_the_start_leaves_the_arm_held_where_it_is_and_says_so(monkeypatch):
+    """Ctrl-C while the servos carry a held arm to the start posture: the start-up never took
+    the arm over, so nothing cuts its power (close() leaves a held arm held); its goal becomes
+    where it is, the move stops, and the report says held, not limp."""
+    from crane_hil.runtime import experiment as experiment_module
+
+    session, experiment, fault = _run("III", 5.0)
+    assert fault is None and session.bus.held
+    moves = []
+
+    def interrupted_move(bus, model, profile, clock, cfg, q_goal, speed_rad_s, poll_s=0.02):
+        q0 = bus.read_state().q  # the servos set off toward the start posture, then Ctrl-C
+        bus.hold_position(hold_for(model, profile, cfg, np.asarray(q_goal), path=np.array([q0, q_goal]),
+                                   speed_rad_s=speed_rad_s))
+        moves.append(q0)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(experiment_module, "move_held", interrupted_move)
+    second = ClampExperiment(session, 1.0)
+    with pytest.raises(KeyboardInterrupt):
+        second.run()
+    assert moves and (second.stop_report.category, second.stop_report.end_state) == (2, "held")
+    assert session.bus.held and session.bus.operating_mode == 5
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0

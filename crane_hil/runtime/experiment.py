@@ -41,6 +41,7 @@ from crane_hil.runtime.stopping import (
     STOP_READ_ATTEMPTS,
     ControlledStop,
     StopReport,
+    hold_for,
     move_held,
     read_state,
 )
@@ -523,6 +524,17 @@ class ClampExperiment:
         """Category 2: the controlled stop (back off, then hold); category 0: nothing here (the
         bus's close() cuts the torque). A controlled stop that fails falls back to category 0."""
         s = self.s
+        if category != CATEGORY_2 and s.bus.is_open and s.bus.held:
+            # a previous stop left the arm held and the start-up ended before taking it over
+            # (Ctrl-C while the servos carry it to the start posture, say): it stays held, its
+            # goal where it is now, so an interrupted move stops there
+            with contextlib.suppress(CraneHilError):  # else close() leaves it as it was: held
+                state = read_state(s.bus)
+                s.bus.hold_position(hold_for(s.model, s.arm_profile, s.config.stop, state.q))
+            self.stop_report = StopReport(CATEGORY_2, "held")
+            self._event("stop-category", "category 2: the arm stays held by the servos' position "
+                        "control", category=2)
+            return
         if category != CATEGORY_2 or not s.bus.is_open:
             self.stop_report = StopReport(CATEGORY_0, "limp")
             self._event("stop-category", "category 0: torque off, the arm falls", category=0)
