@@ -201,3 +201,25 @@ def test_the_state_age_bound_uses_the_newest_sample_force_or_f_hat_without_a_sen
     fault = trip(lambda: blind.check_state_age(0.1, 0.041))
     assert "limit 40.0 ms: 1 N*s at the present 25.0 N" in str(fault)
     assert blind.reaction is Reaction.TORQUE_OFF
+
+
+def test_a_dead_arm_bus_is_not_blamed_on_the_force_sensor():
+    """Ticks whose arm read fails never read the sensor: the run stops on the arm state's age
+    (torque off: the bus does not answer), not on a 'stale force sensor' release."""
+    from crane_hil.errors import BusTimeoutError
+
+    sup = supervisor()
+    period = CFG.loop.period
+    sup.observe(snapshot(1))
+    for tick in (2, 3, 4):  # the arm read fine; the sensor's next record not in yet
+        sup.observe(snapshot(tick)._replace(sensor=None))
+    last_good = 4 * period  # then the arm bus dies
+    tick = 5
+    with pytest.raises(SafetyFault) as caught:
+        while tick < 200:
+            t = tick * period
+            sup.check_state_age(t, t - last_good)  # what the loop does when a read fails
+            sup.observe(snapshot(tick)._replace(sensor=None, error=BusTimeoutError("no reply")))
+            tick += 1
+    assert "newest valid arm state is" in str(caught.value)
+    assert sup.reaction is Reaction.TORQUE_OFF

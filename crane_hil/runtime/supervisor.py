@@ -231,7 +231,10 @@ class Supervisor:
                         RELEASE,
                     )
         if self.has_sensor:
-            self._check_sensor(t, sensor, sensor_error)
+            # a tick whose arm read failed never read the sensor: how long that may go on is the
+            # state age's rule (check_state_age), not a sensor fault's
+            if not isinstance(error, TRANSIENT_BUS_ERRORS):
+                self._check_sensor(t, sensor, sensor_error)
         elif output is not None:
             f_hat = output.F_hat[:3]  # |F̂| as np.linalg.norm's sqrt(F.F), without its wrapper
             self.present_force = math.sqrt(f_hat.dot(f_hat))
