@@ -118,3 +118,57 @@ def test_a_reader_that_goes_away_ends_the_command_without_a_traceback():
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141  # 128 + SIGPIPE, as `yes | head -1` ends
     assert "Traceback" not in err and "BrokenPipeError" not in err
+
+
+@pytest.mark.parametrize("value", ["0", "-100", "15", "30", "2560", "1e3", ""])
+def test_a_watchdog_that_would_be_off_or_cannot_be_set_exits_2(value, tmp_path):
+    # 0 or less used to switch the Bus Watchdog off without a word: a driver that died then left
+    # its motors driving the last goal current
+    result = cli("run", "--port", str(tmp_path / "no-such-port"), "--watchdog-ms", value)
+    assert result.returncode == 2
+    assert "--watchdog-ms must be a multiple of 20 from 20 to 2540" in result.stderr
+
+
+def test_a_long_watchdog_is_checked_against_the_watchdog_armed_not_the_default(tmp_path):
+    # max_state_age 'auto' at a 200 ms watchdog is 180 ms: valid, so the run gets to the port
+    result = cli("run", "--port", str(tmp_path / "no-such-port"), "--watchdog-ms", "200")
+    assert result.returncode == 1, result.stderr
+    assert "max_state_age" not in result.stderr and "no-such-port" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["run", "--sim", "--duration", "0.1", "--log", "w/same.mcap", "--summary", "w/same.mcap"],
+         "--log and --summary name the same file"),
+        (["export", "w/kept.mcap", "--csv", "w/kept.mcap"], "LOG and --csv name the same file"),
+        (["export", "w/kept.mcap", "--csv", "w/out.csv", "--summary", "w/out.csv"],
+         "--csv and --summary name the same file"),
+        (["run", "--sim", "--log", ""], "--log needs a file name"),
+        (["export", "w/kept.mcap", "--csv", ""], "--csv needs a file name"),
+    ],
+)
+def test_a_file_named_twice_or_no_file_name_exits_2_and_destroys_nothing(args, expected, tmp_path):
+    (tmp_path / "w").mkdir()
+    kept = tmp_path / "w" / "kept.mcap"
+    write_synthetic_run(kept)
+    before = kept.read_bytes()
+    result = cli(*args, cwd=tmp_path)
+    assert result.returncode == 2 and expected in one_line(result)
+    assert kept.read_bytes() == before
+    assert not (tmp_path / "w" / "same.mcap").exists()
+
+
+def test_a_summary_that_cannot_be_written_keeps_the_runs_exit_code_and_its_report(tmp_path):
+    # a safety stop (the literal stop condition runs away: a hold at ~4.6 s) whose summary file
+    # cannot be written: exit 3 still, the summary table and the arm's state still printed
+    result = subprocess.run(
+        [sys.executable, "-m", "crane_hil", "run", "--sim", "--duration", "6", "--log",
+         str(tmp_path / "run.mcap"), "--summary", "/dev/full"],
+        capture_output=True, text=True, timeout=300,
+        env={**__import__("os").environ, "CRANE_HIL_RESHAPING_STOP": "literal"},
+    )
+    assert result.returncode == 3, result.stderr
+    assert "cannot write summary /dev/full" in result.stderr and "Traceback" not in result.stderr
+    assert "arm held by the servos' position control" in result.stderr
+    assert "max |L_meas_z|" in result.stdout or "L_meas" in result.stdout

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from crane_hil.cli import paths
 from crane_hil.cli.help import EXIT_CODES_RECORDING, Formatter
 from crane_hil.errors import ConfigError
 from crane_hil.recording import export, summary
@@ -37,8 +38,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    paths.file_name("--csv", args.csv)
+    paths.file_name("--summary", args.summary)
     if not args.csv and not args.summary:
         raise ConfigError("nothing to do: give --csv OUT and/or --summary OUT.json")
+    paths.distinct(("LOG", args.log), ("--csv", args.csv), ("--summary", args.summary))
     log = read_whole_log(args.log, salvage=args.salvage)
     if log.truncated:
         print(f"note: salvaged: {log.describe_cut()}")

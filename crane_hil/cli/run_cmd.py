@@ -13,10 +13,11 @@ from typing import Any
 import numpy as np
 
 from crane_hil import __version__
+from crane_hil.cli import paths
 from crane_hil.cli.help import Formatter, exit_codes
 from crane_hil.config import Config, load_config
 from crane_hil.control.strategies import STRATEGIES, resolve_strategy
-from crane_hil.errors import ConfigError, SafetyFault
+from crane_hil.errors import ConfigError, CraneHilError, SafetyFault
 from crane_hil.runtime.experiment import ClampExperiment
 from crane_hil.runtime.realtime import enter_realtime, leave_realtime, loop_clock
 from crane_hil.runtime.session import Session, bus_session, sim_session
@@ -37,6 +38,21 @@ class Terminated(BaseException):
 
 #: the signals that end a run like Ctrl-C; their handlers are this command's while it runs
 _ENDING_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+def _watchdog_ms(text: str) -> int:
+    """--watchdog-ms: the register counts 20 ms steps, 1 to 127. There is no "off": a driver
+    that dies must leave motors that stop on their own."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or not 20 <= value <= 2540 or value % 20:
+        raise argparse.ArgumentTypeError(
+            f"--watchdog-ms must be a multiple of 20 from 20 to 2540 (the Bus Watchdog counts 20 ms "
+            f"steps, 1 to 127), got {text!r}"
+        )
+    return value
 
 
 def _positive(kind: str):
@@ -147,10 +163,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"arm only: bus baud rate (default {DEFAULT_BAUD})")
     p.add_argument(
         "--watchdog-ms",
-        type=int,
+        type=_watchdog_ms,
         dest="watchdog_ms",
         metavar="MS",
-        help=f"arm only: Dynamixel Bus Watchdog, ms (20 ms steps; default {DEFAULT_WATCHDOG_MS})",
+        help=f"arm only: Dynamixel Bus Watchdog, ms: 20 to 2540 in 20 ms steps; it cannot be "
+        f"switched off (default {DEFAULT_WATCHDOG_MS})",
     )
     sensor = p.add_mutually_exclusive_group()
     sensor.add_argument("--ft-port", dest="ft_port", metavar="PORT",
@@ -329,6 +346,13 @@ def run(args: argparse.Namespace) -> int:
     from crane_hil.recording.summary import format_summary, summarize_recorder, write_summary_json
 
     check_options(args)
+    paths.file_name("--log", args.log)
+    paths.file_name("--summary", args.summary)
+    if args.log is not None:  # (a default log has a fresh name)
+        paths.distinct(("--log", args.log),
+                       ("--summary", args.summary or args.log.with_suffix(".summary.json")))
+    if args.summary is not None and args.summary.is_dir():  # found now, not after the run
+        raise CraneHilError(f"cannot write summary {args.summary}: it is a folder")
     cfg = load_config(args.config, overrides=_overrides(args))
     # the live view first: a simulated plant on the wall clock (--realtime) runs from the moment
     # its session exists, and the view takes a moment to start (its own model, the server)
@@ -421,9 +445,14 @@ def run(args: argparse.Namespace) -> int:
         key: value for key, value in experiment.result.loop_stats.items()
         if key not in ("ticks", "overruns", "compute_median_ms", "compute_p99_ms")
     }
-    write_summary_json(summary, summary_path)
     print(format_summary(summary))
     if exit_code in (0, 3):
         print(f"crane-hil run: {_motor_state(experiment, backend)}", file=sys.stderr)
+    try:
+        write_summary_json(summary, summary_path)
+    except CraneHilError as exc:  # the run's own exit code stays (a safety stop, a signal)
+        print(f"crane-hil run: error: {exc}", file=sys.stderr)
+        print(f"log: {log_path}")
+        return exit_code or exc.exit_code
     print(f"log: {log_path}\nsummary: {summary_path}")
     return exit_code

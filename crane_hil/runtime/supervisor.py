@@ -108,9 +108,12 @@ class Supervisor:
         self.stale_samples = 0
         self._saturated_streak = 0  # ticks in a row with a goal current at its limit
         self.stale_ticks = 0
-        # seconds; the session resolves "auto" against the watchdog it arms (default 100 ms)
-        self.max_state_age = resolve_max_state_age(self.config.max_state_age, self.period,
-                                                   DEFAULT_WATCHDOG_S)
+        # seconds. The session resolves "auto" and checks a number against the watchdog it
+        # arms (safety_config); a config not from a session: "auto" at the default 100 ms, a
+        # number checked against the period only (the watchdog is the session's to know)
+        age = self.config.max_state_age
+        self.max_state_age = resolve_max_state_age(age, self.period,
+                                                   DEFAULT_WATCHDOG_S if age == "auto" else 0.0)
         self._q_low = np.asarray(self.model.q_lower) + math.radians(self.config.joint_limit_margin_deg)
         self._q_high = np.asarray(self.model.q_upper) - math.radians(self.config.joint_limit_margin_deg)
         self._dq_max = np.asarray(self.model.velocity_limit) * self.config.velocity_limit_scale
