@@ -191,3 +191,17 @@ def test_observer_pole_radius_matches_the_discretised_observer():
     ]:
         expected = float(np.max(np.abs(discrete_poles(k1, k2, dt))))
         assert observer_pole_radius(k1, k2, dt) == pytest.approx(expected, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "allowed"),
+    [
+        ("experiment.duration", 3600.5, "<= 3600"),  # its rows are reserved before the run
+        ("experiment.duration", 1e12, "<= 3600"),
+        ("safety.history_ticks", 100_001, "1..100000"),  # the fault log is preallocated too
+    ],
+)
+def test_what_is_reserved_in_memory_up_front_is_bounded(key, value, allowed):
+    with pytest.raises(ConfigError, match=allowed):
+        load_config(None, env={}, overrides={key: value})
+    assert load_config(None, env={}, overrides={key: 3600.0 if "duration" in key else 100_000})

@@ -66,6 +66,10 @@ from crane_hil.control.params import (
 )
 from crane_hil.model.postures import START_POSTURE_DEG
 
+#: the longest run, s: an hour (its rows, about 1 kB a tick, are reserved before it starts:
+#: 1.7 GB at 2 ms; on hardware they are also locked in memory)
+MAX_DURATION_S = 3600.0
+
 
 def setting(default: Any, check: Check, doc: str) -> Any:
     """One key: ``default`` (as TOML writes it; normalised by ``check``), the check, the reason."""
@@ -260,7 +264,7 @@ class SafetyConfig:
     )
     reaction_hold_s: float = setting(0.5, number(0.0), "how long hold/release last before torque off, s")
     history_ticks: int = setting(
-        500, integer_at_least(1), "last ticks written into the recording with a fault"
+        500, integer_between(1, 100_000), "last ticks written into the recording with a fault"
     )
 
 
@@ -340,7 +344,10 @@ class ExperimentConfig:
     max_accel: float = setting(
         5.0, number(0.0, True), "trapezoidal velocity profile's acceleration bound, m/s²"
     )
-    duration: float = setting(8.0, number(0.0, True), "length of the run, s")
+    duration: float = setting(
+        8.0, number(0.0, True, MAX_DURATION_S),
+        "length of the run, s (its rows are reserved in memory before it starts)",
+    )
 
 
 @dataclass(frozen=True)
