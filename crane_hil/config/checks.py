@@ -26,6 +26,8 @@ class Check:
         self._normalise = normalise
 
     def __call__(self, value: Any) -> Any:
+        if _beyond_64_bits(value):
+            raise Invalid(f"out of range; {self.allowed}")
         result = self._normalise(value)
         if result is _REJECT:
             raise Invalid(self.allowed)
@@ -33,6 +35,16 @@ class Check:
 
 
 _REJECT = object()
+
+#: integers beyond this cannot be a float (OverflowError) or a C integer (numpy, deque, sleep)
+_INT_LIMIT = 2**63 - 1
+
+
+def _beyond_64_bits(value: Any) -> bool:
+    """An integer (or one in a list) that no key can take: TOML integers have no size limit."""
+    if isinstance(value, list):
+        return any(map(_beyond_64_bits, value))
+    return isinstance(value, int) and not isinstance(value, bool) and abs(value) > _INT_LIMIT
 
 
 def read_only(values: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
@@ -44,7 +56,10 @@ def read_only(values: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
 
 
 def is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    """A finite int or float (not a bool); an int too large for a float is not one."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    return not _beyond_64_bits(value) and math.isfinite(value)
 
 
 def _bound_text(lo: float | None, lo_open: bool, hi: float | None) -> str:
@@ -190,6 +205,9 @@ def show(value: Any) -> str:
         return "[" + ", ".join(show(v) for v in value) + "]"
     if isinstance(value, np.ndarray):
         return show(value.tolist())
+    if isinstance(value, int) and _beyond_64_bits(value):
+        digits = int(abs(value).bit_length() * math.log10(2)) + 1  # str() refuses > 4300 digits
+        return f"{'-' if value < 0 else ''}<an integer of about {digits} digits>"
     if isinstance(value, dict):
         return "{" + ", ".join(f"{k} = {show(v)}" for k, v in value.items()) + "}"
     return repr(value)

@@ -5,7 +5,7 @@ Precedence, highest first: command line > environment > file > defaults.
 
 - defaults: the schema (``config/default.toml`` is generated from it and holds the same values);
 - file: ``load_config(path)``; ``path=None`` reads ``config/default.toml``. A file may set any
-  subset;
+  subset; it must be UTF-8 text (a leading byte-order mark is skipped);
 - environment: ``CRANE_HIL_<SECTION>_<KEY>``, e.g. ``CRANE_HIL_LOOP_PERIOD=0.004`` or
   ``CRANE_HIL_RESHAPING_FORCE_FILTER_HZ=10``. The value is parsed as a TOML value (``2000``,
   ``[1, 2, 3, 4, 5, 6]``, ``true``, ``"III"``); text that is not valid TOML is taken as a string, so
@@ -37,6 +37,7 @@ from crane_hil.resources import data_file
 ENV_PREFIX = "CRANE_HIL_"
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 _CHECKS = {section: checks(section) for section in SECTIONS}
+_BOM = "\ufeff"  # a UTF-8 byte-order mark some editors write; tomllib refuses it, we skip it
 _RANK = {"defaults": 0, "file": 1, "environment": 2, "command line": 3}
 
 
@@ -76,12 +77,17 @@ class _Layers:
 def _read_file(layers: _Layers, path: Path) -> None:
     where = str(path)
     try:
-        with open(path, "rb") as fh:
-            table = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{where}: not valid TOML: {exc}") from None
+        data = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"{where}: cannot read: {exc.strerror}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{where}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); "
+            "a config file must be UTF-8"
+        ) from None
+    table = _parse_toml(text.removeprefix(_BOM), where)
     for section, entries in table.items():
         if section not in _CHECKS:
             raise _unknown_section(where, section)
@@ -91,11 +97,27 @@ def _read_file(layers: _Layers, path: Path) -> None:
             layers.set(section, key, value, where, "file")
 
 
-def _toml_value(text: str) -> Any:
+def _too_many_digits(where: str) -> ConfigError:
+    # tomllib's int() refuses more than 4300 digits with a ValueError that is not a TOMLDecodeError
+    return ConfigError(f"{where}: an integer of more than 4300 digits: out of range")
+
+
+def _parse_toml(text: str, where: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML: {exc}") from None
+    except ValueError:
+        raise _too_many_digits(where) from None
+
+
+def _toml_value(text: str, where: str = "command line") -> Any:
     try:
         return tomllib.loads(f"value = {text}")["value"]
     except tomllib.TOMLDecodeError:
         return text
+    except ValueError:
+        raise _too_many_digits(where) from None
 
 
 def _read_environment(layers: _Layers, env: Mapping[str, str]) -> None:
@@ -105,7 +127,8 @@ def _read_environment(layers: _Layers, env: Mapping[str, str]) -> None:
         section, _, key = name[len(ENV_PREFIX) :].lower().partition("_")
         if section not in _CHECKS:
             continue  # another crane-hil variable (CRANE_HIL_DATA_DIR, CRANE_HIL_HW_PORT, ...)
-        layers.set(section, key, _toml_value(env[name]), f"environment {name}", "environment")
+        where = f"environment {name}"
+        layers.set(section, key, _toml_value(env[name], where), where, "environment")
 
 
 def _read_overrides(layers: _Layers, overrides: Mapping[str, object]) -> None:

@@ -1,0 +1,74 @@
+"""Bad input to the configuration loader that once escaped as a traceback or was silently ignored:
+bytes that are not UTF-8, integers no key can hold, misspelled CRANE_HIL_* sections, and errors
+that blamed a key or a file the user never gave. Found by an audit of bad input."""
+
+import subprocess
+import sys
+
+import pytest
+
+from crane_hil.config import load_config
+from crane_hil.errors import ConfigError
+
+
+def one_line_error(**kwargs) -> str:
+    with pytest.raises(ConfigError) as info:
+        load_config(**kwargs)
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+def test_a_file_that_is_not_utf8_is_named_with_the_reason(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(b"\xff\xfe[loop]\n")
+    message = one_line_error(path=path, env={})
+    assert message.startswith(f"{path}: not UTF-8 text") and "0xff at offset 0" in message
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes("\ufeff[loop]\nperiod = 0.004\n".encode())
+    assert load_config(path, env={}).loop.period == 0.004
+
+
+@pytest.mark.parametrize(
+    ("env", "key"),
+    [
+        ({"CRANE_HIL_INJURY_BETA1": "9" * 30}, "injury.beta1"),
+        ({"CRANE_HIL_SAFETY_HISTORY_TICKS": "99999999999999999999999"}, "safety.history_ticks"),
+        ({"CRANE_HIL_CONTROL_KP": f"[1, 2, 3, 4, 5, {'9' * 40}]"}, "control.kp"),
+    ],
+)
+def test_integers_no_key_can_hold_are_out_of_range(env, key):
+    (name,) = env
+    message = one_line_error(env=env)
+    assert message.startswith(f"environment {name}: {key} = ") and "out of range; must be" in message
+
+
+def test_a_huge_integer_in_a_file_is_out_of_range(tmp_path):
+    path = tmp_path / "huge.toml"
+    path.write_text("[loop]\nperiod = 1" + "0" * 400 + "\n")
+    message = one_line_error(path=path, env={})
+    assert message == (
+        f"{path}: loop.period = <an integer of about 401 digits>: out of range; "
+        "must be a number > 0 and <= 0.1"
+    )
+    path.write_text("[loop]\nperiod = 1" + "0" * 5000 + "\n")  # past Python's int() digit limit
+    assert one_line_error(path=path, env={}) == f"{path}: an integer of more than 4300 digits: out of range"
+    message = one_line_error(env={"CRANE_HIL_LOOP_PERIOD": "9" * 5000})
+    assert message.startswith("environment CRANE_HIL_LOOP_PERIOD: an integer of more than 4300 digits")
+
+
+def test_run_with_a_non_utf8_config_is_one_line_exit_2(tmp_path):
+    (tmp_path / "bad.toml").write_bytes(b"\xff\xfe[loop]\n")
+    done = subprocess.run(
+        [sys.executable, "-m", "crane_hil", "run", "--sim", "--config", "bad.toml"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=60,
+    )
+    assert done.returncode == 2, done.stderr
+    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert "bad.toml: not UTF-8 text" in done.stderr
