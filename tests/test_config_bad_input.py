@@ -2,12 +2,15 @@
 bytes that are not UTF-8, integers no key can hold, misspelled CRANE_HIL_* sections, and errors
 that blamed a key or a file the user never gave. Found by an audit of bad input."""
 
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from crane_hil.config import load_config
+from crane_hil.config.loading import OTHER_VARIABLES
 from crane_hil.errors import ConfigError
 
 
@@ -72,3 +75,29 @@ def test_run_with_a_non_utf8_config_is_one_line_exit_2(tmp_path):
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert "bad.toml: not UTF-8 text" in done.stderr
+
+
+def test_a_misspelled_section_in_the_environment_is_refused():
+    message = one_line_error(env={"CRANE_HIL_LOPP_PERIOD": "0.004"})
+    assert message.startswith("environment CRANE_HIL_LOPP_PERIOD: unknown section [lopp];")
+    assert "LOOP, CONTROL" in message and "CRANE_HIL_DATA_DIR" in message
+
+
+def test_the_variables_that_are_not_configuration_keep_working():
+    env = dict.fromkeys(OTHER_VARIABLES, "/somewhere") | {"CRANE_HIL_LOOP_PERIOD": "0.004"}
+    assert load_config(env=env).loop.period == 0.004
+
+
+def test_every_crane_hil_variable_the_code_reads_is_known():
+    """A variable read with os.environ / getenv that is not a config key must be listed, or
+    setting it would now stop every run."""
+    root = Path(__file__).resolve().parents[1]
+    read = re.compile(r"""(?:environ\.get\(|environ\[|getenv\()\s*["'](CRANE_HIL_[A-Z0-9_]+)""")
+    names = {
+        name
+        for folder in ("crane_hil", "tests", "tools")
+        for path in (root / folder).rglob("*.py")
+        for name in read.findall(path.read_text(encoding="utf-8"))
+    }
+    assert {"CRANE_HIL_DATA_DIR", "CRANE_HIL_HW_PORT"} <= names  # the scan finds them
+    assert names <= set(OTHER_VARIABLES)

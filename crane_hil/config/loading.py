@@ -9,8 +9,9 @@ Precedence, highest first: command line > environment > file > defaults.
 - environment: ``CRANE_HIL_<SECTION>_<KEY>``, e.g. ``CRANE_HIL_LOOP_PERIOD=0.004`` or
   ``CRANE_HIL_RESHAPING_FORCE_FILTER_HZ=10``. The value is parsed as a TOML value (``2000``,
   ``[1, 2, 3, 4, 5, 6]``, ``true``, ``"III"``); text that is not valid TOML is taken as a string, so
-  ``CRANE_HIL_CONTROL_PATTERN=II`` works. Variables whose <SECTION> is not a section here (such as
-  ``CRANE_HIL_DATA_DIR``) are ignored; an unknown key in a known section is an error;
+  ``CRANE_HIL_CONTROL_PATTERN=II`` works. Every other ``CRANE_HIL_*`` variable is an error (a
+  misspelled section would otherwise be ignored), except the few the product reads that are not
+  configuration keys, :data:`OTHER_VARIABLES`;
 - command line: ``overrides={"control.pattern": "II", ...}`` with dotted keys and typed values
   (:func:`parse_assignment` turns ``"control.kp=3000"`` into one such pair).
 
@@ -35,6 +36,12 @@ from crane_hil.errors import ConfigError
 from crane_hil.resources import data_file
 
 ENV_PREFIX = "CRANE_HIL_"
+#: CRANE_HIL_* variables that are not configuration keys, and who reads them
+OTHER_VARIABLES = {
+    "CRANE_HIL_DATA_DIR": "crane_hil/resources.py: the folder of config/, sim/, firmware_profiles/",
+    "CRANE_HIL_HW_PORT": "tests/test_hardware.py: the serial port of an attached CRANE-X7",
+    "CRANE_HIL_HW_FT_PORT": "tests/test_hardware.py: the serial port of an attached DynPick",
+}
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 _CHECKS = {section: checks(section) for section in SECTIONS}
 _BOM = "\ufeff"  # a UTF-8 byte-order mark some editors write; tomllib refuses it, we skip it
@@ -124,10 +131,16 @@ def _read_environment(layers: _Layers, env: Mapping[str, str]) -> None:
     for name in sorted(env):
         if not name.startswith(ENV_PREFIX):
             continue
+        if name in OTHER_VARIABLES:
+            continue
         section, _, key = name[len(ENV_PREFIX) :].lower().partition("_")
-        if section not in _CHECKS:
-            continue  # another crane-hil variable (CRANE_HIL_DATA_DIR, CRANE_HIL_HW_PORT, ...)
         where = f"environment {name}"
+        if section not in _CHECKS:
+            raise ConfigError(
+                f"{where}: unknown section [{section}]; configuration variables are "
+                f"CRANE_HIL_<SECTION>_<KEY> with <SECTION> one of {', '.join(s.upper() for s in _CHECKS)}; "
+                f"the others are {', '.join(OTHER_VARIABLES)}"
+            )
         layers.set(section, key, _toml_value(env[name], where), where, "environment")
 
 
