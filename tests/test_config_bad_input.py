@@ -12,6 +12,7 @@ import pytest
 from crane_hil.config import load_config
 from crane_hil.config.loading import OTHER_VARIABLES
 from crane_hil.errors import ConfigError
+from crane_hil.resources import data_file
 
 
 def one_line_error(**kwargs) -> str:
@@ -101,3 +102,26 @@ def test_every_crane_hil_variable_the_code_reads_is_known():
     }
     assert {"CRANE_HIL_DATA_DIR", "CRANE_HIL_HW_PORT"} <= names  # the scan finds them
     assert names <= set(OTHER_VARIABLES)
+
+
+def test_default_toml_is_the_defaults_layer_not_a_file_the_user_gave():
+    config = load_config(env={})
+    assert dict(config.sources) == {}
+    message = one_line_error(env={}, overrides={"loop.period": 0.0005})
+    assert message == "command line: loop.period = 0.0005: must be >= plant.timestep = 0.001 s"
+    assert str(data_file("config", "default.toml")) not in message
+
+
+def test_an_error_between_two_keys_names_the_one_the_user_supplied(tmp_path):
+    path = tmp_path / "ws.toml"
+    path.write_text("[safety]\nworkspace_min_m = [1, 1, 1]\n")
+    assert one_line_error(path=path, env={}) == (
+        f"{path}: safety.workspace_min_m = [1.0, 1.0, 1.0]: must be below "
+        "safety.workspace_max_m = [0.6, 0.4, 0.6] on every axis"
+    )
+    message = one_line_error(env={}, overrides={"control.strategy": "residual-stop", "loop.period": 0.1})
+    assert message.startswith("command line: loop.period = 0.1: must be < 2 / baseline.residual_gain")
+    # both supplied: the higher layer is named
+    env = {"CRANE_HIL_SAFETY_WORKSPACE_MAX_M": "[0.5, 0.5, 0.5]"}
+    message = one_line_error(path=path, env=env)
+    assert message.startswith("environment CRANE_HIL_SAFETY_WORKSPACE_MAX_M: safety.workspace_max_m = ")

@@ -67,6 +67,8 @@ class _Layers:
         self.sources: dict[str, tuple[str, str]] = {}
 
     def set(self, section: str, key: str, value: Any, where: str, kind: str) -> None:
+        """Check and keep one value; ``kind`` "defaults" (``config/default.toml``) is not a source
+        the user supplied, so only its errors name ``where``."""
         if section not in _CHECKS:
             raise _unknown_section(where, section)
         if key not in _CHECKS[section]:
@@ -75,13 +77,20 @@ class _Layers:
             self.values[section][key] = _CHECKS[section][key](value)
         except Invalid as exc:
             raise ConfigError(f"{where}: {section}.{key} = {show(value)}: {exc}") from None
-        self.sources[f"{section}.{key}"] = (kind, where)
+        if kind != "defaults":
+            self.sources[f"{section}.{key}"] = (kind, where)
 
-    def where(self, dotted: str) -> str:
-        return self.sources.get(dotted, ("defaults", "defaults"))[1]
+    def blame(self, *keys: str) -> tuple[str, str]:
+        """``(key, where)`` for an error that involves several keys: of the keys the user supplied,
+        the one from the highest layer (the first of equals); the first key when none was given."""
+        supplied = [k for k in keys if k in self.sources]
+        if not supplied:
+            return keys[0], "defaults"
+        key = max(supplied, key=lambda k: _RANK[self.sources[k][0]])
+        return key, self.sources[key][1]
 
 
-def _read_file(layers: _Layers, path: Path) -> None:
+def _read_file(layers: _Layers, path: Path, kind: str = "file") -> None:
     where = str(path)
     try:
         data = path.read_bytes()
@@ -101,7 +110,7 @@ def _read_file(layers: _Layers, path: Path) -> None:
         if not isinstance(entries, dict):
             raise ConfigError(f"{where}: {section} = {show(entries)}: must be a table [{section}]")
         for key, value in entries.items():
-            layers.set(section, key, value, where, "file")
+            layers.set(section, key, value, where, kind)
 
 
 def _too_many_digits(where: str) -> ConfigError:
@@ -173,12 +182,9 @@ def _check_observer(layers: _Layers, config: Config) -> None:
         key, value, other = (
             ("k1", k1, f"control.k2 = {k2!r}") if k1 <= 0 else ("k2", k2, f"control.k1 = {k1!r}")
         )
-        kind, where = layers.sources.get(f"control.{key}", ("defaults", "defaults"))
-        if kind == "defaults":
-            supplied = [
-                layers.sources[k] for k in ("control.k1", "control.k2", "loop.period") if k in layers.sources
-            ]
-            where = max(supplied, key=lambda s: _RANK[s[0]])[1] if supplied else "defaults"
+        bad = f"control.{key}"
+        others = ("control.k1", "control.k2", "loop.period")
+        _, where = layers.blame(bad) if bad in layers.sources else layers.blame(bad, *others)
         raise ConfigError(
             f"{where}: control.{key} = {value!r} (axis {AXES[axis]}, {other}): the observer's "
             f"discrete poles have |z| = {radius:.4f} at loop.period = {period!r} s; they must lie "
@@ -219,25 +225,49 @@ def _resolve_strategy(layers: _Layers) -> None:
     period = layers.values["loop"].get("period", LoopConfig.period)
     gain = layers.values["baseline"].get("residual_gain", BaselineConfig.residual_gain)
     if gain * period >= 2.0:
-        where = layers.where("baseline.residual_gain")
-        raise ConfigError(
-            f"{where}: baseline.residual_gain = {gain!r}: must be < 2 / loop.period "
-            f"= {2.0 / period:g} 1/s (the residual's discrete pole)"
+        raise _across(
+            layers,
+            {
+                "baseline.residual_gain": (gain, f"must be < 2 / loop.period = {2.0 / period:g} 1/s"),
+                "loop.period": (period, f"must be < 2 / baseline.residual_gain = {2.0 / gain:g} s"),
+            },
+            "the residual's discrete pole",
         )
+
+
+def _across(layers: _Layers, rules: Mapping[str, tuple[Any, str]], why: str = "") -> ConfigError:
+    """The error of a rule between keys, said from the key the user supplied (:meth:`_Layers.blame`):
+    ``rules`` maps each key to its value and what that value must be, given the others."""
+    key, where = layers.blame(*rules)
+    value, allowed = rules[key]
+    return ConfigError(f"{where}: {key} = {show(value)}: {allowed}" + (f" ({why})" if why else ""))
 
 
 def _check_across_keys(layers: _Layers, config: Config) -> None:
     _check_observer(layers, config)
-    if config.plant.timestep > config.loop.period:
-        raise ConfigError(
-            f"{layers.where('plant.timestep')}: plant.timestep = "
-            f"{config.plant.timestep!r}: must be <= loop.period = {config.loop.period!r} s"
+    step, period = config.plant.timestep, config.loop.period
+    if step > period:
+        raise _across(
+            layers,
+            {
+                "plant.timestep": (step, f"must be <= loop.period = {period!r} s"),
+                "loop.period": (period, f"must be >= plant.timestep = {step!r} s"),
+            },
         )
     low, high = config.safety.workspace_min_m, config.safety.workspace_max_m
     if not all(lo < hi for lo, hi in zip(low, high, strict=True)):
-        raise ConfigError(
-            f"{layers.where('safety.workspace_max_m')}: safety.workspace_max_m = "
-            f"{show(high)}: must exceed safety.workspace_min_m = {show(low)} on every axis"
+        raise _across(
+            layers,
+            {
+                "safety.workspace_max_m": (
+                    high,
+                    f"must exceed safety.workspace_min_m = {show(low)} on every axis",
+                ),
+                "safety.workspace_min_m": (
+                    low,
+                    f"must be below safety.workspace_max_m = {show(high)} on every axis",
+                ),
+            },
         )
 
 
@@ -251,7 +281,10 @@ def load_config(
     ``env`` defaults to ``os.environ``; pass ``{}`` to ignore the environment.
     """
     layers = _Layers()
-    _read_file(layers, Path(path) if path is not None else data_file("config", "default.toml"))
+    if path is None:
+        _read_file(layers, data_file("config", "default.toml"), "defaults")
+    else:
+        _read_file(layers, Path(path))
     _read_environment(layers, os.environ if env is None else env)
     _read_overrides(layers, overrides or {})
     _resolve_strategy(layers)
