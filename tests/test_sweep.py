@@ -58,6 +58,30 @@ def test_grid_lists_ranges_and_typed_values():
     assert parse_grid_option("nullspace.enabled=true,false") == ("nullspace.enabled", [True, False])
 
 
+def test_grid_values_split_on_commas_outside_brackets_and_quotes():
+    """Found by an audit of bad input: control.kp=[1,2,3,4,5,6] was split into six values."""
+    assert parse_grid_option("control.kp=[1,2,3,4,5,6]") == ("control.kp", [[1, 2, 3, 4, 5, 6]])
+    assert parse_grid_option("control.kp=[2000, 2000, 1000, 50, 50, 50], 2000") == (
+        "control.kp",
+        [[2000, 2000, 1000, 50, 50, 50], 2000],
+    )
+    assert parse_grid_option('reshaping.stop="literal",force-gate') == (
+        "reshaping.stop",
+        ["literal", "force-gate"],
+    )
+    (cell,) = build_cells(parse_grid(["control.kp=[1,2,3,4,5,6]"]), ["article"], 1, 0.1)
+    assert cell.config["control"]["kp"] == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+
+
+def test_cells_get_the_checks_a_run_makes_as_it_starts():
+    """Found by an audit of bad input: loop.period = 0.1 passed the grid and every cell crashed
+    at the start of its run (safety.max_state_age 'auto' = 80 ms is not above 2 periods)."""
+    with pytest.raises(ConfigError, match=r"^--grid: .*safety.max_state_age = 'auto' s: must be more than 2"):
+        build_cells(parse_grid(["loop.period=0.1"]), ["article"], 1, 0.1)
+    with pytest.raises(ConfigError, match=r"safety.history_ticks = <an integer of about 24 digits>: out of"):
+        build_cells(parse_grid(["safety.history_ticks=99999999999999999999999"]), ["article"], 1, 0.1)
+
+
 @pytest.mark.parametrize(
     "text, match",
     [
@@ -151,7 +175,8 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise():
         (["--grid", "plant.stiffness=1"], 2, "unknown key"),
         (["--grid", "plant.dummy_stiffness=-1"], 2, "plant.dummy_stiffness = -1: must be a number > 0"),
         (["--grid", "plant.dummy_stiffness="], 2, "no values"),
-        ([], 2, "no grid"),
+        (["--grid", "loop.period=0.1", "--duration", "0.1"], 2, "safety.max_state_age"),
+        ([], 2, "the following arguments are required: --grid"),
         (["--grid", "plant.dummy_stiffness=1", "--controllers", "pid"], 2, "unknown controller"),
         (["--grid", "plant.dummy_stiffness=1", "--engine", "dask"], 2, "unknown engine"),
         (["--grid", "plant.dummy_stiffness=1", "--workers", "0"], 2, "--workers"),

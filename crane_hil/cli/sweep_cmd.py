@@ -58,11 +58,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--grid",
         action="append",
-        default=[],
+        required=True,
         metavar="KEY=V1,V2,...",
-        help="a config key and its values, or start:stop:n (repeatable), "
-        "e.g. plant.dummy_stiffness=0.7,75 or experiment.speed=0.05:0.25:5 (default: none, "
-        "every key keeps its configured value)",
+        help="a config key and its values, or start:stop:n (repeatable, one key each), "
+        "e.g. plant.dummy_stiffness=0.7,75, experiment.speed=0.05:0.25:5 or "
+        "control.kp=[2000,2000,1000,50,50,50],2000; keys not in the grid keep their configured value",
     )
     p.add_argument(
         "--controllers",

@@ -2,7 +2,8 @@
 controllers and seeds into cells, each validated as a whole configuration before any cell runs.
 
 Values parse like ``crane-hil run``'s environment variables (TOML values: ``0.7``, ``2``, ``"II"``,
-``true``; text that is not TOML is a string). ``start:stop:n`` is ``n`` evenly spaced numbers from
+``true``, ``[1, 2, 3, 4, 5, 6]``; text that is not TOML is a string); values are split on the
+commas outside brackets and quotes. ``start:stop:n`` is ``n`` evenly spaced numbers from
 ``start`` to ``stop`` inclusive (``n >= 2``; integers when all of them are whole and the ends are
 integers).
 """
@@ -20,6 +21,7 @@ from typing import Any
 from crane_hil.config import load_config, parse_assignment
 from crane_hil.control.strategies import STRATEGIES
 from crane_hil.errors import ConfigError
+from crane_hil.runtime.session import safety_config
 
 #: keys the sweep sets itself, so a --grid over them would be ambiguous
 RESERVED = {
@@ -66,6 +68,25 @@ def _range(key: str, text: str) -> list[Any]:
     return values
 
 
+def _split_values(text: str) -> list[str]:
+    """``'1,[2, 3],"a,b"'`` -> ``['1', '[2, 3]', '"a,b"']``: commas inside brackets or quotes stay."""
+    items, depth, quote, start = [], 0, "", 0
+    for i, char in enumerate(text):
+        if quote:
+            quote = "" if char == quote else quote
+        elif char in "\"'":
+            quote = char
+        elif char in "[{":
+            depth += 1
+        elif char in "]}":
+            depth = max(depth - 1, 0)
+        elif char == "," and depth == 0:
+            items.append(text[start:i].strip())
+            start = i + 1
+    items.append(text[start:].strip())
+    return items
+
+
 def parse_grid_option(text: str) -> tuple[str, list[Any]]:
     """``"plant.dummy_stiffness=0.7,75"`` -> ``("plant.dummy_stiffness", [0.7, 75])``."""
     key, sep, rest = text.partition("=")
@@ -82,7 +103,7 @@ def parse_grid_option(text: str) -> tuple[str, list[Any]]:
         raise ConfigError(f"--grid {key}=: no values; give V1,V2,... or start:stop:n")
     if rest.count(":") == 2 and "," not in rest and not rest.startswith(("[", '"')):
         return key, _range(key, rest)
-    items = [item.strip() for item in rest.split(",")]
+    items = _split_values(rest)
     if any(not item for item in items):
         raise ConfigError(f"--grid {key}={rest}: an empty value between commas")
     return key, [parse_assignment(f"{key}={item}")[1] for item in items]
@@ -121,8 +142,9 @@ def build_cells(
     config_path: Path | None = None,
 ) -> list[Cell]:
     """Every (controller, grid point, seed) as a validated :class:`Cell`; a ConfigError names the
-    first value the configuration refuses. The environment (``CRANE_HIL_*``) and ``config_path``
-    apply as in ``crane-hil run``; the cell's key covers the result."""
+    first value the configuration, or the run's start (:func:`safety_config`), refuses. The
+    environment (``CRANE_HIL_*``) and ``config_path`` apply as in ``crane-hil run``; the cell's key
+    covers the result."""
     cells = []
     keys = [key for key, _ in grid]
     for controller in controllers:
@@ -134,7 +156,9 @@ def build_cells(
                 if duration is not None:
                     overrides["experiment.duration"] = duration
                 try:
-                    config = load_config(config_path, overrides=overrides).to_dict()
+                    cfg = load_config(config_path, overrides=overrides)
+                    safety_config(cfg)  # the checks a run makes as it starts (max_state_age vs period)
+                    config = cfg.to_dict()
                 except ConfigError as exc:
                     raise ConfigError(f"--grid: {exc}") from None
                 cells.append(
