@@ -67,6 +67,7 @@ from mcap.stream_reader import StreamReader
 from crane_hil import __version__
 from crane_hil.errors import CraneHilError
 from crane_hil.recording.held_signals import HeldSignals
+from crane_hil.recording.message_checks import message_problem
 from crane_hil.recording.rows import LAYOUT, TickRows
 from crane_hil.recording.sinks import (  # noqa: F401 - re-exported: the recording's names
     McapFileSink,
@@ -470,7 +471,8 @@ def _complete_length(data: bytes) -> tuple[int, bool]:
 def read_log(path: str | os.PathLike) -> Log:
     """Read a recording; tolerates a missing footer (``Log.truncated`` is then True).
 
-    Raises :class:`LogReadError` for a missing or unreadable file, or one that is not MCAP.
+    Raises :class:`LogReadError` for a missing or unreadable file, one that is not MCAP, or a
+    message the readers cannot use (:func:`~crane_hil.recording.message_checks.message_problem`).
     """
     path = Path(path)
     try:
@@ -507,7 +509,10 @@ def read_log(path: str | os.PathLike) -> Log:
                     message = orjson.loads(record.data)
                 except ValueError as exc:
                     raise LogReadError(f"{path}: a {topic} message is not JSON: {exc}") from exc
-                topics.setdefault(topic, []).append((record.log_time, message))
+                messages = topics.setdefault(topic, [])
+                if (problem := message_problem(topic, message)) is not None:
+                    raise LogReadError(f"{path}: {topic} message {len(messages) + 1}: {problem}")
+                messages.append((record.log_time, message))
             elif isinstance(record, Footer):
                 break
     except LogReadError:
