@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 from crane_hil.cli.help import exit_codes
-from crane_hil.errors import ConfigError
+from crane_hil.errors import ConfigError, CraneHilError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -37,6 +39,42 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _writable_folder(option: str, folder: Path) -> None:
+    """CraneHilError (exit 1) unless a file can be created in ``folder`` (made if missing)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle, probe = tempfile.mkstemp(dir=folder, prefix=".crane-hil-bench-")
+        os.close(handle)
+        os.unlink(probe)
+    except FileExistsError:
+        raise CraneHilError(f"{option} {folder}: a file is in the way of the folder") from None
+    except OSError as exc:
+        raise CraneHilError(f"{option} {folder}: cannot write there: {exc.strerror or exc}") from None
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Before the matrix runs (minutes): the --json file and the --keep folder can be written."""
+    if args.keep is not None:
+        if args.keep.exists() and not args.keep.is_dir():
+            raise CraneHilError(f"--keep {args.keep}: not a folder (the recordings go into a folder)")
+        _writable_folder("--keep", args.keep)
+    if args.json_path is not None:
+        if args.json_path.is_dir():
+            raise CraneHilError(f"--json {args.json_path}: a folder; give the name of a file")
+        if args.json_path.exists():
+            if not os.access(args.json_path, os.W_OK):
+                raise CraneHilError(f"--json {args.json_path}: cannot write: permission denied")
+        else:
+            _writable_folder("--json", args.json_path.parent)
+
+
+def _write_json(path: Path, rows: list) -> None:
+    try:
+        path.write_text(json.dumps([r.as_dict() for r in rows], indent=2) + "\n")
+    except OSError as exc:
+        raise CraneHilError(f"cannot write --json {path}: {exc.strerror or exc}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     from crane_hil import bench
 
@@ -58,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
                 f"{c.detect_within_s * 1e3:6.1f} ms: {c.what}"
             )
         return 0
+    _check_outputs(args)
     rows = []
     for case in cases:
         row = bench.run_matrix((case,), args.keep)[0]
@@ -66,8 +105,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {case.name}: {mark}", file=sys.stderr, flush=True)
     print(bench.format_rows(rows))
     if args.json_path:
-        args.json_path.parent.mkdir(parents=True, exist_ok=True)
-        args.json_path.write_text(json.dumps([r.as_dict() for r in rows], indent=2) + "\n")
+        _write_json(args.json_path, rows)
     failed = [r.fault for r in rows if not r.passed]
     print(f"{len(rows) - len(failed)} passed, {len(failed)} failed")
     return 1 if failed else 0
