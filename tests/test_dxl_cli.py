@@ -48,3 +48,24 @@ def test_emulate_bad_fault_is_exit_2_listing_forms():
                             text=True, timeout=60)
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "drop:id=3,at=2.5,count=5" in result.stderr
+
+
+def test_emulate_refuses_bad_periods_and_faults_in_one_line_exit_2():
+    """Found by an audit of bad input: --period inf / 1e9 killed the serving threads with a
+    traceback; a fault on an ID the arm does not have, an infinite delay, a key given twice and
+    at with tick were taken (and never fired, or fired at a time the user did not give)."""
+    for args, message in [
+        (["--period", "inf"], "--period inf: must be a number > 0 and <= 0.1 (as loop.period)"),
+        (["--period", "1e9"], "--period 1e+09: must be a number > 0 and <= 0.1 (as loop.period)"),
+        (["--dummy-stiffness", "nan"], "--dummy-stiffness nan: must be a number > 0"),
+        (["--fault", "drop:id=99,at=1"], "id=99 is no motor on the bus; IDs: 2, 3, 4, 5, 6, 7, 8"),
+        (["--fault", "delay:ms=inf"], "a delay fault needs 0 < ms <= 10000"),
+        (["--fault", "drop:at=1,at=2"], "'drop:at=1,at=2': at is given twice"),
+        (["--fault", "drop:at=1,tick=2"], "give at or tick, not both"),
+        (["--fault", "disconnect:at=1,id=3"], "disconnect takes no id (it takes at, tick)"),
+    ]:
+        result = subprocess.run(CLI + ["emulate", "--no-rt", *args], capture_output=True, text=True,
+                                timeout=60)
+        assert result.returncode == 2, (args, result.stderr)
+        assert result.stderr.count("\n") == 1 and message in result.stderr, result.stderr
+        assert result.stdout == ""  # nothing was served

@@ -346,6 +346,25 @@ def test_parse_fault_grammar():
     for bad in ("explode:id=1", "drop:id=x", "drop:speed=3", "hwerror:bits=0x20", "delay:at=1"):
         with pytest.raises(ConfigError, match="allowed forms: drop:id=3"):
             parse_fault(bad)
+    # found by an audit of bad input: each of these was taken without a word
+    for bad, match in [
+        ("delay:ms=inf", "needs 0 < ms <= 10000"),
+        ("delay:ms=nan", "needs 0 < ms <= 10000"),
+        ("drop:count=nan", "whole number >= 1"),
+        ("drop:count=2.5", "whole number >= 1"),
+        ("drop:at=1,at=2", "at is given twice"),
+        ("drop:id=3,id=4", "id is given twice"),
+        ("drop:at=1,tick=5", "give at or tick, not both"),
+        ("drop:tick=-1", "tick must be >= 0"),
+        ("drop:ms=5", "drop takes no ms"),
+        ("ft-freeze:axis=2", "ft-freeze takes no axis"),
+    ]:
+        with pytest.raises(ConfigError, match=match):
+            parse_fault(bad)
+    arm = (2, 3, 4, 5, 6, 7, 8)
+    with pytest.raises(ConfigError, match="id=99 is no motor on the bus; IDs: 2, 3, 4, 5, 6, 7, 8"):
+        parse_fault("drop:id=99,at=1", arm)
+    assert parse_fault("drop:id=8,at=1", arm).dxl_id == 8 and parse_fault("disconnect:at=1", arm).at == 1
 
 
 def test_client_closing_its_port_does_not_kill_the_emulator(emu):

@@ -22,6 +22,9 @@ import sys
 import threading
 
 from crane_hil.cli.help import Formatter, exit_codes
+from crane_hil.config.checks import Invalid
+from crane_hil.config.schema import checks
+from crane_hil.emulator.faults import MAX_DELAY_MS
 from crane_hil.errors import ConfigError
 
 #: GIL switch interval of the emulator process, s: a thread woken by a request gets the
@@ -49,7 +52,10 @@ Writes):
   drop:id=3,at=2.5,count=5     corrupt:id=4,at=1.0        delay:ms=10,at=3
   hwerror:id=5,bits=0x20,at=4  voltage:v=9.0,at=T         disconnect:at=T
   ft-silent:at=T               ft-freeze:at=T             ft-saturate:axis=2,at=T
-  ft-garble:at=T,count=N"""
+  ft-garble:at=T,count=N
+
+Each kind takes only the keys of its form, each once, and either at or tick; id is one of the
+arm's Dynamixel IDs, ms at most """ + f"{MAX_DELAY_MS:g}."
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -88,12 +94,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from crane_hil.emulator.dxl_bus import DynamixelBusEmulator, parse_fault
     from crane_hil.emulator.faults import SENSOR_KINDS
+    from crane_hil.profiles.motors import load_arm_profile
 
-    faults = tuple(parse_fault(spec) for spec in args.fault)
-    if not args.period > 0:
-        raise ConfigError(f"--period must be > 0 s, got {args.period}")
-    if not args.dummy_stiffness > 0:
-        raise ConfigError(f"--dummy-stiffness must be > 0 N/mm, got {args.dummy_stiffness}")
+    ids = load_arm_profile("crane_x7").ids  # the emulated arm's (DynamixelBusEmulator's default)
+    faults = tuple(parse_fault(spec, ids) for spec in args.fault)
+    # bounded as the run's keys are (one definition: the schema)
+    for option, value, section, key in (
+        ("--period", args.period, "loop", "period"),
+        ("--dummy-stiffness", args.dummy_stiffness, "plant", "dummy_stiffness"),
+    ):
+        try:
+            checks(section)[key](value)
+        except Invalid as exc:
+            raise ConfigError(f"{option} {value:g}: {exc} (as {section}.{key})") from None
     if args.no_ft and any(f.kind in SENSOR_KINDS for f in faults):
         raise ConfigError("ft-* faults need the force sensor; drop --no-ft")
     from crane_hil.sim.plant import MujocoClampPlant

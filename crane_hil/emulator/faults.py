@@ -3,7 +3,8 @@
 Every fault fires at a time ``at`` (seconds on the *run clock*: since the first Torque Enable = 1
 the Dynamixel emulator accepts, i.e. since the driver started the run; a fault with ``at`` never
 fires before torque has been switched on), or at a tick ``tick`` (the number of Goal Current Sync
-Writes received), or at once when neither is given.
+Writes received), or at once when neither is given; not both. In the text form each kind takes
+only its own keys (:data:`FAULT_FORMS`), each once, and ``id`` must be a motor on the bus.
 
 Kinds, by what they act on:
 
@@ -44,6 +45,15 @@ TIME_BASE = ("at = s since the first torque enable (the run start), tick = N Goa
 _KEYS = {"id": int, "at": float, "tick": int, "count": float, "ms": float, "bits": int,
          "v": float, "axis": int, "level": str}
 _FIELD = {"id": "dxl_id", "v": "volts"}
+_WHEN = ("at", "tick")
+#: the keys each kind takes besides at / tick (FAULT_FORMS); any other is refused, not ignored
+_KIND_KEYS = {
+    "drop": ("id", "count"), "corrupt": ("id", "count"), "delay": ("ms", "id", "count"),
+    "hwerror": ("id", "bits"), "voltage": ("v", "id"), "disconnect": (), "ft-silent": (),
+    "ft-freeze": (), "ft-saturate": ("axis", "level"), "ft-garble": ("count",),
+}
+#: the longest reply delay, ms: far past any driver's read timeout (a longer one is a drop)
+MAX_DELAY_MS = 10_000.0
 
 
 @dataclass
@@ -75,17 +85,22 @@ class Fault:
             raise ConfigError(f"unknown fault kind {self.kind!r}; allowed: {allowed}")
         if self.kind == "hwerror" and (self.dxl_id is None or not 0 < self.bits <= 0xFF):
             raise ConfigError("a hwerror fault needs id=N and bits=0x01..0xFF")
-        if self.kind == "delay" and self.ms <= 0:
-            raise ConfigError("a delay fault needs ms > 0")
+        if self.kind == "delay" and not 0 < self.ms <= MAX_DELAY_MS:
+            raise ConfigError(f"a delay fault needs 0 < ms <= {MAX_DELAY_MS:g} (longer: use drop)")
         if self.kind == "voltage" and not (math.isfinite(self.volts) and self.volts > 0):
             raise ConfigError("a voltage fault needs v > 0 (volts)")
         if self.kind == "ft-saturate" and (not 0 <= self.axis <= 5
                                            or self.level not in ("high", "low")):
             raise ConfigError("an ft-saturate fault needs axis=0..5 and level=high or low")
-        if self.count <= 0:
-            raise ConfigError("fault count must be >= 1 (or 'all')")
+        count = float(self.count)
+        if not (count == math.inf or count.is_integer()) or count < 1:
+            raise ConfigError("fault count must be a whole number >= 1 (or 'all')")
         if self.at is not None and not (math.isfinite(self.at) and self.at >= 0):
             raise ConfigError("at must be >= 0 s (since the first torque enable)")
+        if self.tick is not None and self.tick < 0:
+            raise ConfigError("tick must be >= 0 (Goal Current Sync Writes)")
+        if self.at is not None and self.tick is not None:
+            raise ConfigError("give at or tick, not both")
 
     def due(self, run_time: float | None, tick: int) -> bool:
         """Whether the fault is active at run clock ``run_time`` (None: torque never came on)."""
@@ -115,8 +130,9 @@ class Fault:
         return f"{self.kind}:{','.join(parts)}"
 
 
-def parse_fault(spec: str) -> Fault:
-    """Parse ``kind:key=value,...`` (see :data:`FAULT_FORMS`); ConfigError lists every form."""
+def parse_fault(spec: str, ids: tuple[int, ...] | None = None) -> Fault:
+    """Parse ``kind:key=value,...`` (see :data:`FAULT_FORMS`); ConfigError lists every form.
+    ``ids``: the Dynamixel IDs on the bus, which ``id`` must be one of (None: not checked)."""
     allowed = f"allowed forms: {'; '.join(FAULT_FORMS)} ({TIME_BASE})"
     m = re.fullmatch(r"\s*([\w-]+)\s*:?\s*(.*)", spec)
     if not m or m.group(1) not in FAULT_KINDS:
@@ -128,6 +144,11 @@ def parse_fault(spec: str) -> Fault:
         key, value = key.strip(), value.strip()
         if not sep or key not in _KEYS:
             raise ConfigError(f"bad fault {spec!r}: {item!r}; {allowed}")
+        if key not in (*_KIND_KEYS[kind], *_WHEN):
+            takes = ", ".join((*_KIND_KEYS[kind], *_WHEN))
+            raise ConfigError(f"bad fault {spec!r}: {kind} takes no {key} (it takes {takes})")
+        if _FIELD.get(key, key) in args:
+            raise ConfigError(f"bad fault {spec!r}: {key} is given twice")
         try:
             if key == "count" and value == "all":
                 parsed: object = math.inf
@@ -138,6 +159,11 @@ def parse_fault(spec: str) -> Fault:
         except ValueError:
             raise ConfigError(f"bad fault {spec!r}: {item!r} is not a number; {allowed}") from None
         args[_FIELD.get(key, key)] = parsed
+    if ids is not None and args.get("dxl_id", ids[0]) not in ids:
+        raise ConfigError(
+            f"bad fault {spec!r}: id={args['dxl_id']} is no motor on the bus; IDs: "
+            f"{', '.join(map(str, ids))}"
+        )
     try:
         return Fault(kind, **args)  # type: ignore[arg-type]
     except ConfigError as exc:
