@@ -7,7 +7,8 @@ subset of JSON Schema used there: ``type``, ``properties``, ``items``, ``minItem
 ``maxItems``) and against :data:`READ_BY_READERS`, the values inside ``/meta``'s ``config`` and
 ``/events``' ``data`` that the readers use. A field may be missing (an older or partial recording:
 its CSV column is empty), except ``t`` where the schema requires it: every reader places a message
-by its time. Enumerations are not checked: the readers only copy those values.
+by its time. Enumerations are not checked: the readers only copy those values; a boolean may be an
+integer (the readers take it as a number).
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ _KINDS = {
     "object": lambda v: isinstance(v, dict),
     "array": lambda v: isinstance(v, list),
     "string": lambda v: isinstance(v, str),
-    "boolean": lambda v: isinstance(v, bool),
+    "boolean": lambda v: isinstance(v, int),  # a bool, or 0 / 1 as some writers put it
     "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
     "number": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
     "null": lambda v: v is None,
@@ -87,7 +88,7 @@ _TYPES = {
     "object": dict,
     "array": list,
     "string": str,
-    "boolean": bool,
+    "boolean": (bool, int),
     "integer": int,
     "number": (int, float),
     "null": type(None),
