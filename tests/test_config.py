@@ -205,3 +205,15 @@ def test_what_is_reserved_in_memory_up_front_is_bounded(key, value, allowed):
     with pytest.raises(ConfigError, match=allowed):
         load_config(None, env={}, overrides={key: value})
     assert load_config(None, env={}, overrides={key: 3600.0 if "duration" in key else 100_000})
+
+
+def test_a_period_too_long_for_the_state_age_limit_names_the_period():
+    from crane_hil.runtime.session import safety_config
+
+    cfg = load_config(None, env={}, overrides={"loop.period": 0.05})
+    with pytest.raises(ConfigError) as caught:
+        safety_config(cfg)
+    message = str(caught.value)
+    assert message.startswith("command line: loop.period = 0.05 s is too long for the state-age limit")
+    assert "the period must be below 0.04 s" in message
+    assert safety_config(cfg, watchdog_s=0.2).max_state_age == pytest.approx(0.18)  # a longer watchdog

@@ -14,7 +14,7 @@ from crane_hil.errors import ConfigError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.recording.log import Recorder
-from crane_hil.runtime.timing import DEFAULT_WATCHDOG_S, resolve_max_state_age
+from crane_hil.runtime.timing import DEFAULT_WATCHDOG_S, default_max_state_age, resolve_max_state_age
 from crane_hil.sim.interface import Plant
 from crane_hil.transport.base import ArmBus, ForceSensor
 from crane_hil.transport.registry import create_arm_bus, create_force_sensor
@@ -62,7 +62,17 @@ def safety_config(cfg: Config, watchdog_s: float = DEFAULT_WATCHDOG_S) -> Safety
     Bus Watchdog ``watchdog_s``, a number validated against it and the period (ConfigError, exit
     2, naming where the value came from)."""
     where = cfg.sources.get("safety.max_state_age", "defaults")
-    age = resolve_max_state_age(cfg.safety.max_state_age, cfg.loop.period, watchdog_s, where)
+    period = cfg.loop.period
+    if cfg.safety.max_state_age == "auto" and default_max_state_age(watchdog_s) <= 2.0 * period:
+        # the user chose the period (the age is the default's): say what the period runs into
+        auto = default_max_state_age(watchdog_s)
+        raise ConfigError(
+            f"{cfg.sources.get('loop.period', 'defaults')}: loop.period = {period:g} s is too long "
+            f"for the state-age limit: safety.max_state_age 'auto' is {auto:g} s (the Bus Watchdog "
+            f"{watchdog_s:g} s less one 20 ms unit) and must exceed 2 periods, so the period must "
+            f"be below {auto / 2:g} s (or a longer --watchdog-ms on an arm)"
+        )
+    age = resolve_max_state_age(cfg.safety.max_state_age, period, watchdog_s, where)
     return dataclasses.replace(cfg.safety, max_state_age=age)
 
 
