@@ -17,11 +17,16 @@ def test_emulator_fault_row_meets_its_expectation(case, tmp_path):
     assert row.passed, f"{case.name}: {row.failures} ({row.message})"
     # the ground truth, not the driver, says how the arm ended: a torque-off reaction (category
     # 0) leaves every motor without output; hold and release (category 2) leave every motor held
-    # in a position mode, with under 1 N on the dummy over the 3 s after the driver exited
+    # in a position mode (but one in hardware error: torque off), with under 1 N on the dummy
+    # over the 3 s after the driver exited
     assert len(row.motors) == 7
     if case.reaction == "torque-off":
         assert row.arm_after == "limp"
         assert all(not m["torque"] and m["current_A"] == 0.0 for m in row.motors)
-    else:
-        assert row.arm_after == "held" and all(m["operating_mode"] == 5 for m in row.motors)
+    else:  # a motor in hardware error is left as its servo put it: torque off, no current
+        healthy = [m for i, m in enumerate(row.motors) if i not in case.limp_joints]
+        assert row.arm_after == "held" and all(m["operating_mode"] == 5 for m in healthy)
+        assert all(m["torque"] and m["held"] for m in healthy)
+        assert all(not row.motors[i]["torque"] and row.motors[i]["current_A"] == 0.0
+                   for i in case.limp_joints)
         assert row.force_after_n < 1.0

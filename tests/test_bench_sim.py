@@ -1,7 +1,8 @@
 """Every simulated row of the bench matrix is a test with its expectation written in crane_hil.bench.sim_rows:
 detected within its bound, the stated reaction, the arm's end state (a torque-off reaction: every
 motor at zero current with torque off, the arm limp; hold and release: held by the servos' position
-control with under 1 N on the dummy over the 3 s after the stop), and a recording that is readable
+control, but for a motor in hardware error, which is torque off, with under 1 N on the dummy over
+the 3 s after the stop), and a recording that is readable
 and holds the fault with the ticks before it."""
 
 import pytest
@@ -19,9 +20,14 @@ def test_fault_row_meets_its_expectation(case, tmp_path):
     if case.reaction == "torque-off":  # category 0: the power is cut, the arm falls
         assert row.arm_after == "limp"
         assert all(not m["torque"] and m["current_A"] == 0.0 for m in row.motors)
-    else:  # category 2: held by the servos, off the dummy
+    else:  # category 2: held by the servos (but a motor in hardware error), off the dummy
         assert row.arm_after == "held"
         assert row.force_after_n < AFTER_FORCE_N
+        for i, m in enumerate(row.motors):
+            if i in case.limp_joints:  # its servo cut its torque; it needs a reboot
+                assert not m["torque"] and m["current_A"] == 0.0
+            else:
+                assert m["torque"] and m["held"]
 
 
 def test_fault_log_holds_the_last_ticks_before_the_fault(tmp_path):
@@ -56,3 +62,26 @@ def test_detection_is_timed_from_when_the_fault_took_effect_and_never_before_it_
     assert fired_late.passed and fired_late.detection_ms == pytest.approx(7.3)
     early = row(1.5, 1.4995)  # before the fault was due: not a detection of it
     assert early.failures == ["detected 0.5 ms before the fault was due"]
+
+
+def test_a_held_end_state_leaves_out_only_the_motors_in_hardware_error():
+    from crane_hil.bench.cases import FaultCase, judge
+
+    case = FaultCase("hw", "J5 overload", "hold", 0.01, limp_joints=(4,))
+
+    def motors(**changes):
+        rows = [{"joint": f"J{i + 1}", "torque": True, "current_A": 0.3, "held": True}
+                for i in range(7)]
+        rows[4] = {"joint": "J5", "torque": False, "current_A": 0.0, "held": False}
+        for joint, values in changes.items():
+            rows[int(joint[1]) - 1].update(values)
+        return rows
+
+    def row(m):
+        return judge(case, 1.5, 1.502, "hold", m, True, "", force_after_n=0.0)
+
+    assert row(motors()).passed and row(motors()).arm_after == "held"
+    assert row(motors(J5={"torque": True, "current_A": 0.2})).failures == [
+        "J5 (in hardware error) is still energised"]
+    assert row(motors(J2={"torque": False, "held": False})).failures == [
+        "the arm is not held by the servos' position control"]

@@ -12,7 +12,7 @@ import pytest
 
 from crane_hil.config import load_config
 from crane_hil.config.schema import start_posture_rad
-from crane_hil.errors import SafetyFault
+from crane_hil.errors import MotorHardwareError, PortError, SafetyFault
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.runtime.reactions import Reaction
@@ -79,12 +79,28 @@ def test_a_non_finite_state_is_a_torque_off_before_any_other_rule(field, value):
 
 
 def test_hardware_error_and_supply_voltage_trip_with_their_messages():
+    # a servo that cut its own torque: the bus answers for the other six, which hold the arm
     sup = supervisor()
     fault = trip(lambda: sup.check_state(0.0, state(hardware_error=(0, 0, 0x20, 0, 0, 0, 0))))
-    assert sup.reaction is Reaction.TORQUE_OFF and "J3: 0x20" in str(fault)
+    assert sup.reaction is Reaction.HOLD and "motor hardware error (J3: 0x20)" in str(fault)
     sup = supervisor()
     fault = trip(lambda: sup.check_state(0.0, state(voltage=9.0)))
     assert sup.reaction is Reaction.HOLD and "input voltage 9.0..9.0 V" in str(fault)
+
+
+@pytest.mark.parametrize(
+    ("error", "reaction", "words"),
+    [
+        (MotorHardwareError("ID 5: write torque_enable=1: hardware error (Alert)"), Reaction.HOLD,
+         "motor hardware error (ID 5"),
+        (PortError("port failed: gone"), Reaction.TORQUE_OFF, "arm bus failure"),
+    ],
+)
+def test_a_hardware_error_from_the_bus_holds_but_a_port_gone_cuts_the_torque(error, reaction, words):
+    sup = supervisor()
+    snap = snapshot(1)._replace(sensor=None, error=error)
+    fault = trip(lambda: sup.observe(snap))
+    assert sup.reaction is reaction and words in str(fault)
 
 
 def test_a_large_finite_current_is_not_mistaken_for_a_non_finite_one():

@@ -30,6 +30,8 @@ class FaultCase:
     detect_within_s: largest delay from injection to detection; sim_faults: SimFaults fields
     (backend "sim"); emulator_faults: ``crane-hil emulate --fault`` specs (backend "emulator");
     overrides: config overrides (dotted keys); duration: run length, s; at: injection time, s.
+    limp_joints: joints (indices, J1 = 0) a held end state leaves limp: their motors are in
+    hardware error (torque off until a reboot); the others must be held.
     realtime: an emulator row that runs on the wall clock (its fault is about time); the others
     run stepped (``--lockstep``), so their outcome does not depend on the host's scheduling.
     """
@@ -44,6 +46,7 @@ class FaultCase:
     overrides: dict[str, Any] = field(default_factory=dict)
     duration: float = 2.5
     at: float = FAULT_AT
+    limp_joints: tuple[int, ...] = ()
     realtime: bool = False
 
 
@@ -99,11 +102,22 @@ def _check(
         # NaN current (no ground truth) counts as energised
         if any(m["torque"] or abs(m["current_A"]) != 0.0 for m in motors):
             failures.append("a motor is still energised")
-    elif not motors or not all(m["torque"] and m.get("held", False) for m in motors):
-        failures.append("the arm is not held by the servos' position control")
+    else:
+        if not _held(motors, case.limp_joints):
+            failures.append("the arm is not held by the servos' position control")
+        for i in case.limp_joints:  # in hardware error: the servo cut its torque
+            if i < len(motors) and (motors[i]["torque"] or abs(motors[i]["current_A"]) != 0.0):
+                failures.append(f"{motors[i]['joint']} (in hardware error) is still energised")
     if not intact:
         failures.append("recording not readable or without the fault")
     return failures
+
+
+def _held(motors: list[dict[str, Any]], limp_joints: tuple[int, ...] = ()) -> bool:
+    """Every motor, but those of ``limp_joints``, torque on and held by its position control."""
+    return bool(motors) and all(
+        m["torque"] and m.get("held", False) for i, m in enumerate(motors) if i not in limp_joints
+    )
 
 
 def judge(
@@ -122,7 +136,7 @@ def judge(
     ``force_after_n``: the largest ground-truth force on the dummy over the :data:`AFTER_S` after
     the stop, N."""
     failures = _check(case, at, detected, reaction, motors, intact) + list(extra_failures)
-    held = bool(motors) and all(m["torque"] and m.get("held", False) for m in motors)
+    held = _held(motors, case.limp_joints)
     limp = bool(motors) and not any(m["torque"] for m in motors)
     arm_after = "held" if held else "limp" if limp else "mixed"
     if END_STATE.get(case.reaction) == "held":

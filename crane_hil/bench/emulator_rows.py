@@ -67,10 +67,11 @@ EMULATOR_CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "emu-hardware-error",
         "ID 6 (J5) overload error 0x20",
-        "torque-off",
+        "hold",  # the bus answers: the other six hold the arm, J5's servo has cut its torque
         0.050,
         backend="emulator",
         emulator_faults=(f"hwerror:id=6,bits=0x20,at={T}",),
+        limp_joints=(4,),
     ),
     FaultCase(
         "emu-voltage-drop",

@@ -44,9 +44,10 @@ SIM_CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "motor-hardware-error",
         "J4 reports an overload error (0x20)",
-        "torque-off",
+        "hold",  # the bus answers: the other six hold the arm, J4's servo has cut its torque
         2 * PERIOD,
         sim_faults={"hardware_error": (T, 3, 0x20)},
+        limp_joints=(3,),
     ),
     FaultCase(
         "input-voltage-drop",
@@ -152,7 +153,8 @@ def run_sim_case(case: FaultCase, folder: Path) -> BenchRow:
     bus = session.bus
     force_after = _force_after(session.plant)  # then the motors as they are 3 s later
     motors = [
-        {"joint": f"J{i + 1}", "torque": torque, "current_A": float(c), "held": bool(bus.held)}
+        {"joint": f"J{i + 1}", "torque": torque, "current_A": float(c),
+         "held": bool(bus.held and torque)}
         for i, (torque, c) in enumerate(zip(bus.torque_enabled, bus.motor_currents, strict=True))
     ]
     intact = recording_intact(path)

@@ -329,8 +329,16 @@ def _live_view(args: argparse.Namespace):
 def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
     report = getattr(experiment, "stop_report", None)
     if report is not None and report.end_state == "held" and experiment.stopped_cleanly:
+        limp = ", ".join(report.limp_joints)
         if backend == "sim":  # nothing is left holding once the process ends
-            return "simulated arm held by the servos' position control when the run ended"
+            return ("simulated arm held by the servos' position control when the run ended"
+                    + (f" except {limp} (hardware error: torque off)" if limp else ""))
+        if limp:
+            # park has no reboot: it shows the error and can take the held joints to rest
+            return (f"arm held by the servos' position control except {limp} (hardware error: "
+                    "its servo cut its torque and needs a reboot, by a power cycle of the servos "
+                    "or the Dynamixel Wizard; crane-hil park status --port P shows the error, "
+                    "park rest takes the held joints to rest first)")
         return ("arm held by the servos' position control (crane-hil park status | rest | off "
                 "--port P)")
     if experiment is not None and experiment.stopped_cleanly:

@@ -42,6 +42,7 @@ from crane_hil.runtime.stopping import (
     ControlledStop,
     StopReport,
     hold_for,
+    limp_joint_names,
     move_held,
     read_state,
 )
@@ -82,6 +83,14 @@ def safety_controller(config: Config, arm_profile: ArmProfile | None = None) -> 
         limits = arm_profile.torque_constants * arm_profile.current_limits
     return SafetyController(config.control, config.loop.period, config.reshaping,
                             config.nullspace, config.safety, config.baseline, limits)
+
+
+def _except(report: StopReport) -> str:
+    """The words a stop event adds for a held arm with limp joints (e.g. ", except J5 (hardware
+    error: torque off)"); empty for none."""
+    if not report.limp_joints:
+        return ""
+    return f", except {', '.join(report.limp_joints)} (hardware error: torque off)"
 
 
 def _vec(a: np.ndarray) -> list[float]:
@@ -531,9 +540,10 @@ class ClampExperiment:
             with contextlib.suppress(CraneHilError):  # else close() leaves it as it was: held
                 state = read_state(s.bus)
                 s.bus.hold_position(hold_for(s.model, s.arm_profile, s.config.stop, state.q))
-            self.stop_report = StopReport(CATEGORY_2, "held")
+            self.stop_report = StopReport(CATEGORY_2, "held", limp_joints=limp_joint_names(s.bus))
             self._event("stop-category", "category 2: the arm stays held by the servos' position "
-                        "control", category=2)
+                        f"control{_except(self.stop_report)}", category=2,
+                        limp_joints=list(self.stop_report.limp_joints))
             return
         if category != CATEGORY_2 or not s.bus.is_open:
             self.stop_report = StopReport(CATEGORY_0, "limp")
@@ -559,7 +569,8 @@ class ClampExperiment:
             return
         r = self.stop_report
         self._event("stop-category", "category 2: backed off, held by the servos' position "
-                    "control", category=2, backoff_m=r.backoff_m, switch_s=r.switch_s)
+                    f"control{_except(r)}", category=2, backoff_m=r.backoff_m, switch_s=r.switch_s,
+                    limp_joints=list(r.limp_joints))
 
     def _shutdown(self) -> None:
         """Close the bus (a held arm stays held; any other gets goal current 0 and torque off)

@@ -57,8 +57,10 @@ SETTLED_RAD_S = 0.01
 @dataclass(frozen=True)
 class StopReport:
     """What a controlled stop did: category, end state ("held" | "limp"), back-off distance (m),
-    the torque-off window of the hand-over (s, None where unknown), if it failed, why, and the
-    motors whose Bus Watchdog had tripped before the hand-over (the arm was limp until then)."""
+    the torque-off window of the hand-over (s, None where unknown), if it failed, why, the
+    motors whose Bus Watchdog had tripped before the hand-over (the arm was limp until then), and
+    the joints a held arm does not hold (``limp_joints``, e.g. ("J5",): their motors report a
+    hardware error, torque off until a reboot; "held" is then true of the others)."""
 
     category: int
     end_state: str
@@ -66,6 +68,12 @@ class StopReport:
     switch_s: float | None = None
     error: str | None = None
     watchdog_tripped: tuple[int, ...] = ()
+    limp_joints: tuple[str, ...] = ()
+
+
+def limp_joint_names(bus: ArmBus) -> tuple[str, ...]:
+    """The joints the bus's last hold left limp (motors in hardware error), as "J1".."J7"."""
+    return tuple(f"J{i + 1}" for i in bus.limp_joints)
 
 
 def read_state(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> ArmState:
@@ -162,7 +170,7 @@ class ControlledStop:
         if servo_backoff is not None:
             moved = self._servo_back_off(state.q, servo_backoff)
         return StopReport(CATEGORY_2, "held", backoff_m=moved, switch_s=switch,
-                          watchdog_tripped=tripped)
+                          watchdog_tripped=tripped, limp_joints=limp_joint_names(self.bus))
 
     def _servo_back_off(self, q: np.ndarray, direction: np.ndarray) -> float:
         """The back-off by the servos' own position control (the arm already held): the goal
@@ -228,24 +236,28 @@ def move_held(
 ) -> np.ndarray:
     """Let the servos carry a held arm to ``q_goal`` at ``speed_rad_s`` (Profile Velocity) and
     wait, reading the arm every ``poll_s`` of ``clock`` (a run passes its period: a stepped
-    emulator steps its plant once per read), until every joint is within :data:`ARRIVED_RAD` and
-    still; returns the posture reached. Raises SafetyFault if it does not arrive within 1.5 x
-    the planned time + 2 s."""
+    emulator steps its plant once per read), until every held joint (not those in
+    ``bus.limp_joints``) is within :data:`ARRIVED_RAD` and still; returns the posture reached.
+    Raises SafetyFault if it does not arrive within 1.5 x the planned time + 2 s."""
     q0 = bus.read_state().q
     path = np.linspace(q0, q_goal, 8)
     bus.hold_position(
         hold_for(model, profile, cfg, np.asarray(q_goal, dtype=float), path=path, speed_rad_s=speed_rad_s)
     )
-    planned = float(np.max(np.abs(np.asarray(q_goal) - q0))) / speed_rad_s
+    # a joint the hold left limp (its motor in hardware error) goes where gravity takes it
+    moving = np.ones(len(q0), dtype=bool)
+    moving[list(bus.limp_joints)] = False
+    planned = float(np.max(np.abs(np.asarray(q_goal) - q0)[moving])) / speed_rad_s
     deadline = clock.now() + 1.5 * planned + 2.0
     while True:
         clock.sleep_until(clock.now() + poll_s)
         state = read_state(bus)
         q = state.q
-        if np.max(np.abs(q - q_goal)) < ARRIVED_RAD and np.max(np.abs(state.dq)) < SETTLED_RAD_S:
+        off, speed = np.abs(q - q_goal)[moving], np.abs(state.dq)[moving]
+        if np.max(off) < ARRIVED_RAD and np.max(speed) < SETTLED_RAD_S:
             return q
         if clock.now() > deadline:
-            worst = int(np.argmax(np.abs(q - q_goal)))
+            worst = int(np.argmax(np.where(moving, np.abs(q - q_goal), -1.0)))
             raise SafetyFault(
                 f"the servos did not bring J{worst + 1} to {np.rad2deg(q_goal[worst]):.1f} deg "
                 f"(it is at {np.rad2deg(q[worst]):.1f} deg after {1.5 * planned + 2.0:.1f} s)"

@@ -29,6 +29,7 @@ from crane_hil.control.pipeline import ControlOutput
 from crane_hil.errors import (
     BusCorruptError,
     BusTimeoutError,
+    MotorHardwareError,
     SafetyFault,
     TransportError,
     WatchdogTrippedError,
@@ -214,6 +215,10 @@ class Supervisor:
                 raise error
             if isinstance(error, TRANSIENT_BUS_ERRORS):
                 self.stale_ticks += 1  # nothing was written; check_state_age bounds how long
+            elif isinstance(error, MotorHardwareError):
+                # the servo cut its own torque; the bus answers for the others: they hold the
+                # arm (the stop leaves the faulted motor as it is, torque off, for a reboot)
+                self._trip(t, f"motor hardware error ({error})", HOLD)
             elif isinstance(error, WatchdogTrippedError):
                 # the host was silent past the watchdog and the arm went limp, but the bus
                 # answers: the hold reaction restarts current control and damps the falling
@@ -290,7 +295,9 @@ class Supervisor:
         if any(st.hardware_error):
             errors = [(i, b) for i, b in enumerate(st.hardware_error) if b]
             text = ", ".join(f"J{i + 1}: 0x{b:02X}" for i, b in errors)
-            self._trip(t, f"motor hardware error ({text})", TORQUE_OFF)
+            # the servo has cut its own torque (shutdown) but the bus answers for the others: a
+            # controlled stop holds the healthy joints; the faulted one waits for its reboot
+            self._trip(t, f"motor hardware error ({text})", HOLD)
         outside = (st.q < self._q_low) | (st.q > self._q_high)
         if _any(outside):
             j = int(np.flatnonzero(outside)[0])

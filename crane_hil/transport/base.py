@@ -304,6 +304,10 @@ class ArmBus(Device):
     #: a motor's Bus Watchdog tripped while the bus still answers (the arm went limp in current
     #: control): goal writes are refused until hold_position() hands the arm over
     watchdog_tripped: bool = False
+    #: the joints (indices, J1 = 0) the last :meth:`hold_position` could not hold: their motors
+    #: report a hardware error (the servo cut its own torque; only a reboot brings it back), so
+    #: they are limp while the others hold
+    limp_joints: tuple[int, ...] = ()
 
     def poll_watchdog(self) -> bool:
         """Ask the motors now whether a Bus Watchdog tripped (:attr:`watchdog_tripped`); a bus
@@ -353,7 +357,9 @@ class ArmBus(Device):
         """Hand the arm to the servos' own position control: torque off -> Operating Mode 5 ->
         set again what the mode change reset (profile, gains, Goal Current) -> Goal Position ->
         torque on, as one burst so the torque-off window is a few ms; the Bus Watchdog stays
-        armed. Afterwards ``held`` is True and only :meth:`read_state`, :meth:`status`,
+        armed. A motor that reports a hardware error is left as its servo put it (torque off)
+        and named in :attr:`limp_joints`; a healthy motor that does not take the hold raises.
+        Afterwards ``held`` is True and only :meth:`read_state`, :meth:`status`,
         :meth:`hold_position`, :meth:`start_current_control`, :meth:`disable_torque` and
         :meth:`close` apply (``write_currents`` raises)."""
 

@@ -170,7 +170,10 @@ class SimArmBus(ArmBus):
 
     @property
     def torque_enabled(self) -> tuple[bool, ...]:
-        return (self._torque_on,) * N_JOINTS
+        """Torque Enable per joint: off for a motor in hardware error (its servo cut it)."""
+        if not any(self._hw_error):
+            return (self._torque_on,) * N_JOINTS
+        return tuple(self._torque_on and not error for error in self._hw_error)
 
     @property
     def goal_currents(self) -> np.ndarray:
@@ -218,9 +221,12 @@ class SimArmBus(ArmBus):
             self._apply()
         self._opened = False
     def hold_position(self, hold: PositionHold) -> None:
+        """The servos' position loop holds every joint whose motor reports no hardware error; a
+        faulted one stays torque-off (its servo cut it; a reboot brings it back) and is named in
+        ``limp_joints``."""
         self._require_open()
-        if any(self._hw_error):
-            raise TransportError("sim bus: cannot hold: a motor reports a hardware error")
+        if all(self._hw_error):
+            raise TransportError("sim bus: cannot hold: every motor reports a hardware error")
         profile = self.profile
         with self.plant.lock:
             self.plant.advance_to(self.clock.now())
@@ -247,6 +253,7 @@ class SimArmBus(ArmBus):
         self._mode = CURRENT_BASED_POSITION_MODE
         self._torque_on = True
         self.held = True
+        self.limp_joints = tuple(i for i, error in enumerate(self._hw_error) if error)
         with self.plant.lock:
             self.plant.set_torque_law(self._servo_torques, SERVO_PERIOD_S)
 
@@ -268,7 +275,8 @@ class SimArmBus(ArmBus):
             q = self.plant.joint_positions()
         return [
             MotorStatus(joint=j.name, dxl_id=j.dxl_id, operating_mode=self._mode,
-                        torque_enabled=self._torque_on, q=float(q[i]), watchdog=0,
+                        torque_enabled=self._torque_on and not self._hw_error[i], q=float(q[i]),
+                        watchdog=0,
                         hardware_error=self._hw_error[i])
             for i, j in enumerate(self.profile.joints)
         ]

@@ -532,7 +532,11 @@ class DynamixelArmBus(ArmBus):
             self.modes.hold(hold)
         self.held = True
         self._fatal = None  # a tripped watchdog was cleared
-        self._torque_enabled = (True,) * len(self._ids)
+        # a motor in hardware error was left out: torque off, as its servo put it
+        self.limp_joints = tuple(self.modes.left_out)
+        for i, error in zip(self.modes.left_out, self.modes.left_out_errors, strict=True):
+            self._hw_error[i] = error
+        self._torque_enabled = tuple(i not in self.limp_joints for i in range(len(self._ids)))
 
     def start_current_control(self, current: np.ndarray) -> None:
         self._require_open()

@@ -46,6 +46,10 @@ class ModeSwitcher:
         #: the IDs whose Bus Watchdog the last hand-over found tripped in current control (the
         #: arm was limp until then), [] if none
         self.tripped_at_hand_over: list[int] = []
+        #: the joints (indices, J1 = 0) the last hand-over left out: their motors report a
+        #: hardware error (torque off until a reboot), and their Hardware Error Status values
+        self.left_out: list[int] = []
+        self.left_out_errors: list[int] = []
 
     # -- registers ---------------------------------------------------------------------------
     def register(self, name: str) -> Register:
@@ -172,17 +176,23 @@ class ModeSwitcher:
         self.arm_watchdog()
         modes, torque = self.sync_read("operating_mode"), self.sync_read("torque_enable")
         goals = self.sync_read("goal_position")
-        wrong = [
-            j.name
-            for j, m, t, g, want in zip(arm.joints, modes, torque, goals, goal_counts, strict=True)
-            if m != HOLD_MODE or not t or g != want
-        ]
+        errors = self.sync_read("hardware_error_status")
+        took = [m == HOLD_MODE and bool(t) and g == want
+                for m, t, g, want in zip(modes, torque, goals, goal_counts, strict=True)]
+        # a motor in shutdown (Hardware Error Status set) refuses torque until it is rebooted:
+        # it is left out of the check and stays as its servo put it; any other one must take
+        wrong = [j.name for j, ok, e in zip(arm.joints, took, errors, strict=True) if not ok and not e]
         if wrong:
             raise TransportError(
                 f"{self.bus.port_name}: hand-over to position control did not "
                 f"take on {', '.join(wrong)} (mode, torque or goal read back "
                 f"wrong)"
             )
+        if not any(took):
+            raise TransportError(f"{self.bus.port_name}: hand-over to position control: every "
+                                 "motor reports a hardware error (torque off until a reboot)")
+        self.left_out = [i for i, (ok, e) in enumerate(zip(took, errors, strict=True)) if not ok and e]
+        self.left_out_errors = [errors[i] for i in self.left_out]
 
     def to_current(self, current: np.ndarray) -> None:
         """Take a held arm back to current control with ``current`` (A, (7,)) as the first goal:
