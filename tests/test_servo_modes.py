@@ -241,3 +241,56 @@ def test_a_tripped_arm_is_restarted_or_handed_over_with_torque_off_before_the_tr
     assert all(m.operating_mode == 5 and m.torque_on and not m.watchdog_tripped
                for m in emu.motors.values())
     bus.close()
+
+
+def test_a_hand_over_with_one_motor_in_hardware_error_holds_the_other_six(lockstep):
+    """ID 6 (J5) in shutdown (overload): the burst still goes to every ID, the faulted servo keeps
+    its torque off (it refuses torque until a reboot), the other six hold, and the driver names
+    J5 instead of failing the hand-over."""
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **WAITS)
+    bus.open()
+    _gravity_hold(bus, model)
+    emu.motors[6].raise_hardware_error(0x20)  # Shutdown has Overload: the servo cuts its torque
+    state = bus.read_state()
+    bus.hold_position(hold_for(model, ARM, cfg.stop, state.q))
+    assert bus.held and bus.limp_joints == (4,)
+    assert bus.torque_enabled == (True, True, True, True, False, True, True)
+    healthy = [m for dxl_id, m in emu.motors.items() if dxl_id != 6]
+    assert all(m.operating_mode == 5 and m.torque_on and m.holds_position for m in healthy)
+    assert not emu.motors[6].torque_on and emu.motors[6].effective_goal_current() == 0
+    assert [s.torque_enabled for s in bus.status()] == [True] * 4 + [False] + [True] * 2
+    bus.close()  # held: the driver goes away, the six brake and hold, J5 stays as it was
+    q_held = emu.plant.joint_positions()
+    _step(emu, 3.0)
+    travel = np.rad2deg(np.abs(emu.plant.joint_positions() - q_held))
+    assert travel[[1, 3]].max() < 2.0
+    assert np.linalg.norm(emu.plant.contact_force()) < 1.0
+    assert all(m.torque_on for m in healthy) and not emu.motors[6].torque_on
+
+
+def test_a_hand_over_where_a_healthy_motor_does_not_take_still_raises(lockstep, monkeypatch):
+    """ID 6 (J5) in hardware error is left out of the read-back check, but ID 4 (J3), healthy,
+    refusing torque is a failed hand-over: it says which joint."""
+    from crane_hil.emulator import protocol2 as p2
+    from crane_hil.errors import TransportError
+
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **WAITS)
+    bus.open()
+    _gravity_hold(bus, model)
+    emu.motors[6].raise_hardware_error(0x20)
+    stubborn = emu.motors[4]
+    torque = ARM.joints[0].motor.registers["torque_enable"].address
+    write = stubborn.write
+
+    def refuses_torque(address, data):
+        if address == torque and data[:1] == b"\x01":
+            return stubborn.error_byte(p2.ERR_RESULT_FAIL)
+        return write(address, data)
+
+    monkeypatch.setattr(stubborn, "write", refuses_torque)
+    with pytest.raises(TransportError, match=r"did not take on J3 \(") as caught:
+        bus.hold_position(hold_for(model, ARM, cfg.stop, bus.read_state().q))
+    assert "J5" not in str(caught.value)
+    bus.close()

@@ -88,9 +88,7 @@ def test_reaction_lasts_its_time_without_the_sensor_then_holds(faults, reaction)
     assert travel.max() < 2.0 and force < 1.0
 
 
-@pytest.mark.parametrize(
-    "faults", [{"bus_dead_from": 3.0}, {"nan_state_from": 3.0}, {"hardware_error": (3.0, 3, 0x20)}]
-)
+@pytest.mark.parametrize("faults", [{"bus_dead_from": 3.0}, {"nan_state_from": 3.0}])
 def test_category_0_cuts_the_power_and_the_arm_falls(faults):
     session, experiment, fault = _run("III", 4.0, **faults)
     assert experiment.result.reaction == "torque-off" and STOP_CATEGORY["torque-off"] == 0
@@ -98,6 +96,39 @@ def test_category_0_cuts_the_power_and_the_arm_falls(faults):
     assert not any(session.bus.torque_enabled) and not session.bus.held
     travel, _ = _after(session.plant)
     assert travel.max() > 5.0  # what the README says plainly: the arm falls
+
+
+@pytest.mark.parametrize("at", [3.0, 1.5])  # pressing the dummy; before the descent
+def test_a_motor_hardware_error_holds_the_six_healthy_joints_and_names_the_faulted_one(at):
+    """J5's servo cuts its own torque (overload): the bus answers for the other six, so the stop
+    is the hold reaction's (category 2), the six are held and J5 is left torque-off for its
+    reboot; the arm does not fall onto the dummy."""
+    session, experiment, fault = _run("III", 4.0, hardware_error=(at, 4, 0x20))
+    assert "motor hardware error (J5: 0x20)" in str(fault)
+    assert experiment.result.reaction == "hold" and STOP_CATEGORY["hold"] == 2
+    assert experiment.reaction_ticks == round(0.5 / PERIOD)
+    report = experiment.result.stop
+    assert (report.category, report.end_state, report.limp_joints) == (2, "held", ("J5",))
+    bus = session.bus
+    assert bus.held and bus.operating_mode == 5
+    assert bus.torque_enabled == (True, True, True, True, False, True, True)
+    assert bus.motor_currents[4] == 0.0
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0
+
+
+def test_a_faulted_elbow_is_named_limp_while_the_others_hold():
+    """J4's servo cuts its torque: it is the one joint gravity can move (the forearm sinks on
+    the gears' friction), J2 is held, and the report says J4 is not."""
+    session, experiment, fault = _run("III", 4.0, hardware_error=(3.0, 3, 0x20))
+    assert experiment.result.reaction == "hold"
+    assert experiment.result.stop.limp_joints == ("J4",)
+    q0 = session.plant.joint_positions()
+    travel, force = _after(session.plant)
+    held = np.delete(np.rad2deg(np.abs(session.plant.joint_positions() - q0)), 3)
+    assert travel[0] < 2.0 and held.max() < 2.0  # J2 and every other healthy joint
+    assert travel[1] > 5.0  # J4 is limp: the report's word is true
+    assert force < 1.0  # and not onto the dummy
 
 
 def test_held_arm_yields_to_a_push_and_does_not_sag():

@@ -10,7 +10,10 @@ hold (2)   gravity compensation + joint velocity damping          the bus works 
                                                                   its bounds, supply voltage or
                                                                   temperature out of range, a Bus
                                                                   Watchdog trip (current control is
-                                                                  restarted first: the arm fell limp)
+                                                                  restarted first: the arm fell limp),
+                                                                  a motor hardware error (that servo
+                                                                  cut its own torque; the other six
+                                                                  hold, it stays off until a reboot)
 release(2) gravity compensation only (the arm can be pushed)      the bus works but the contact cannot
                                                                   be judged or is too hard: a host
                                                                   freeze past max_state_age, force
@@ -18,8 +21,7 @@ release(2) gravity compensation only (the arm can be pushed)      the bus works 
                                                                   current saturated for a streak
 torque-off goal current 0, torque off: the arm falls (the Bus    the bus or the model cannot be
 (0)        Watchdog is the last line if even that write is lost)  trusted: no state past max_state_age,
-                                                                  the port gone,
-                                                                  NaN/inf, motor hardware error
+                                                                  the port gone, NaN/inf
 ========== ===================================================== =====================================
 
 *hold* and *release* last ``safety.reaction_hold_s`` each; then the controlled stop backs off from

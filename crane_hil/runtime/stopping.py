@@ -2,8 +2,7 @@
 
 * **Category 0**, power cut at once: goal current 0 and torque off (``ArmBus.close``). The
   CRANE-X7's gears are back-drivable, so **the arm falls**. Kept only where there is no choice: a
-  bus that does not answer, a motor hardware error (the servo has cut its own torque), non-finite
-  values (nothing can be trusted to command), ``park off``.
+  bus that does not answer, non-finite values (nothing can be trusted to command), ``park off``.
 * **Category 1**, controlled stop, then power cut: ``park rest`` (the servos carry the arm slowly
   to a rest posture, then torque off).
 * **Category 2**, controlled stop, power kept: every other stop whose bus still works (the run's
@@ -15,7 +14,10 @@
   (:meth:`~crane_hil.transport.base.ArmBus.hold_position`): soft (factory gains, Goal Current a
   little above the gravity load, so a person can push it away), without sagging (the goal is
   droop-compensated by the gravity load), with the Bus Watchdog armed: a host that dies later leaves
-  the servos braking, i.e. holding, not limp.
+  the servos braking, i.e. holding, not limp. A motor hardware error (the servo cut its own
+  torque) is such a stop too: the bus answers for the others, so they back off and hold, and the
+  faulted motor is left as its servo put it, torque off until a reboot (the operator's business,
+  not the stop's); :attr:`StopReport.limp_joints` names it.
 
 Category 2 is not an emergency stop (IEC 60204-1 allows only 0 or 1 there): the lab's emergency
 stop must cut the servos' supply, and then the arm falls.
