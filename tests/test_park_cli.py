@@ -114,3 +114,39 @@ def test_a_busy_port_is_a_one_line_error(emulator):
         os.close(fd)
     assert result.returncode == 1
     assert result.stderr.count("\n") == 1 and "busy" in result.stderr
+
+
+def _held_with_j5_in_error(emu, started: bool) -> None:
+    """As a stop after a hardware error on ID 6 (J5) leaves the arm: six held, J5 torque off."""
+    _held_at_start(emu, started)
+    if started:
+        emu.motors[6].raise_hardware_error(0x20)  # Overload is in Shutdown: torque off
+        emu._update_torques()
+
+
+@pytest.fixture
+def faulted_emulator():
+    emu = EmulatorProcess(_held_with_j5_in_error)
+    yield emu
+    assert emu.stop()["error"] is None
+
+
+def test_rest_refuses_while_a_motor_reports_a_hardware_error_and_changes_nothing(faulted_emulator):
+    emu = faulted_emulator
+    status = _park("status", "--port", emu.path)
+    assert status.returncode == 0, status.stderr
+    j5 = status.stdout.strip().splitlines()[5]
+    assert j5.split()[0] == "J5" and " off " in j5 and j5.endswith("0x20")
+    refused = _park("rest", "--port", emu.path)
+    assert refused.returncode == 1 and len(refused.stderr.strip().splitlines()) == 1
+    assert "hardware error on J5 (ID 6): 0x20" in refused.stderr and "power-cycle" in refused.stderr
+    now = emu.snapshot()
+    assert now["torque_on"] == [True] * 4 + [False] + [True] * 2 and now["operating_mode"] == [5] * 7
+
+
+def test_off_switches_every_motor_off_also_beside_one_in_hardware_error(faulted_emulator):
+    """A torque-off write answered with the Alert bit (the motor in error) is no failure: every
+    motor gets it, not only those before the faulted one."""
+    done = _park("off", "--yes", "--port", faulted_emulator.path)
+    assert done.returncode == 0, done.stderr
+    assert not any(faulted_emulator.snapshot()["torque_on"])

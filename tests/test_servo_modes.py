@@ -268,6 +268,16 @@ def test_a_hand_over_with_one_motor_in_hardware_error_holds_the_other_six(lockst
     assert np.linalg.norm(emu.plant.contact_force()) < 1.0
     assert all(m.torque_on for m in healthy) and not emu.motors[6].torque_on
 
+    # the next run opens the bus: it refuses before any write (its safe start would switch the
+    # six off), so the arm stays as the stop left it until J5 is rebooted
+    from crane_hil.errors import MotorHardwareError
+
+    emu.write_log.clear()
+    with pytest.raises(MotorHardwareError, match=r"hardware error on J5 \(ID 6\): 0x20"):
+        DynamixelArmBus(emu.path, **WAITS).open()
+    assert not emu.write_log
+    assert all(m.operating_mode == 5 and m.torque_on for m in healthy)
+
 
 def test_a_hand_over_where_a_healthy_motor_does_not_take_still_raises(lockstep, monkeypatch):
     """ID 6 (J5) in hardware error is left out of the read-back check, but ID 4 (J3), healthy,

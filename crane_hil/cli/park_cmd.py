@@ -4,6 +4,8 @@
   (off, armed ms, TRIPPED), hardware error. Changes nothing.
 * ``rest``: the servos' own position control carries the arm to ``stop.rest_posture_deg`` at
   ``stop.rest_speed_deg_s`` (Profile Velocity), then torque off (IEC 60204-1 stop category 1).
+  It refuses, changing nothing, while a motor reports a hardware error (its joint has no torque
+  until a reboot; crane-hil sends none: a power cycle of the servos does it).
   While it waits for the arm, park polls it with the run's real-time hygiene (``--no-rt`` skips
   it): the Bus Watchdog stays armed, and a host silent for longer stops the move halfway.
 * ``off``: torque off now (category 0). The CRANE-X7's gears are back-drivable: unless the arm rests
@@ -18,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crane_hil.errors import ConfigError, TransportError
+from crane_hil.errors import ConfigError, MotorHardwareError, TransportError
 from crane_hil.profiles.registers import operating_mode_name
 
 
@@ -30,7 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "one row per motor (joint, ID, operating mode, torque, position in degrees, Bus Watchdog, "
         "hardware error) and changes nothing. 'rest' lets the servos' own position control carry "
         "the arm slowly to the rest posture (stop.rest_posture_deg at stop.rest_speed_deg_s), "
-        "then switches torque off (IEC 60204-1 stop category 1). 'off' switches torque off now "
+        "then switches torque off (IEC 60204-1 stop category 1); it refuses while a motor "
+        "reports a hardware error (that joint has no torque until a power cycle of the servos "
+        "reboots it). 'off' switches torque off now "
         "(category 0): the CRANE-X7's gears are back-drivable, so unless the arm rests on "
         "something it falls; it needs --yes.",
     )
@@ -99,6 +103,18 @@ def _print_status(rows) -> None:
         )
 
 
+def _refuse_rest_with_hardware_errors(rows) -> None:
+    """A motor in hardware error has no torque until a reboot: its joint cannot be carried to the
+    rest posture, whose torque-off then no longer rests on zero gravity torque."""
+    faulted = ", ".join(f"{r.joint} (ID {r.dxl_id}): 0x{r.hardware_error:02X}" for r in rows
+                        if r.hardware_error)
+    if faulted:
+        raise MotorHardwareError(
+            f"park rest: hardware error on {faulted}: that joint has no torque until the motor is "
+            "rebooted, so the arm cannot be carried to the rest posture; nothing was changed. "
+            "Support the arm, then power-cycle the servos (or park off --yes)")
+
+
 def run(args: argparse.Namespace) -> int:
     from crane_hil.config import load_config
 
@@ -118,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
             bus.disable_torque()
             _print_status(bus.status())
             return 0
+        _refuse_rest_with_hardware_errors(bus.status())
         from crane_hil.model.robot import RobotModel
         from crane_hil.runtime.realtime import enter_realtime, leave_realtime, loop_clock
         from crane_hil.runtime.stopping import move_held

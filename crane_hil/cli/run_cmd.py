@@ -334,11 +334,11 @@ def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
             return ("simulated arm held by the servos' position control when the run ended"
                     + (f" except {limp} (hardware error: torque off)" if limp else ""))
         if limp:
-            # park has no reboot: it shows the error and can take the held joints to rest
+            # crane-hil has no reboot; park rest refuses (that joint cannot reach the rest posture)
             return (f"arm held by the servos' position control except {limp} (hardware error: "
-                    "its servo cut its torque and needs a reboot, by a power cycle of the servos "
-                    "or the Dynamixel Wizard; crane-hil park status --port P shows the error, "
-                    "park rest takes the held joints to rest first)")
+                    "its servo cut its own torque and needs a reboot: support the arm, then "
+                    "power-cycle the servos; crane-hil park status --port P shows the error, "
+                    "park off --yes drops the held joints)")
         return ("arm held by the servos' position control (crane-hil park status | rest | off "
                 "--port P)")
     if experiment is not None and experiment.stopped_cleanly:

@@ -238,28 +238,24 @@ def move_held(
 ) -> np.ndarray:
     """Let the servos carry a held arm to ``q_goal`` at ``speed_rad_s`` (Profile Velocity) and
     wait, reading the arm every ``poll_s`` of ``clock`` (a run passes its period: a stepped
-    emulator steps its plant once per read), until every held joint (not those in
-    ``bus.limp_joints``) is within :data:`ARRIVED_RAD` and still; returns the posture reached.
-    Raises SafetyFault if it does not arrive within 1.5 x the planned time + 2 s."""
+    emulator steps its plant once per read), until every joint is within :data:`ARRIVED_RAD` and
+    still; returns the posture reached. Raises SafetyFault if it does not arrive within 1.5 x
+    the planned time + 2 s."""
     q0 = bus.read_state().q
     path = np.linspace(q0, q_goal, 8)
     bus.hold_position(
         hold_for(model, profile, cfg, np.asarray(q_goal, dtype=float), path=path, speed_rad_s=speed_rad_s)
     )
-    # a joint the hold left limp (its motor in hardware error) goes where gravity takes it
-    moving = np.ones(len(q0), dtype=bool)
-    moving[list(bus.limp_joints)] = False
-    planned = float(np.max(np.abs(np.asarray(q_goal) - q0)[moving])) / speed_rad_s
+    planned = float(np.max(np.abs(np.asarray(q_goal) - q0))) / speed_rad_s
     deadline = clock.now() + 1.5 * planned + 2.0
     while True:
         clock.sleep_until(clock.now() + poll_s)
         state = read_state(bus)
         q = state.q
-        off, speed = np.abs(q - q_goal)[moving], np.abs(state.dq)[moving]
-        if np.max(off) < ARRIVED_RAD and np.max(speed) < SETTLED_RAD_S:
+        if np.max(np.abs(q - q_goal)) < ARRIVED_RAD and np.max(np.abs(state.dq)) < SETTLED_RAD_S:
             return q
         if clock.now() > deadline:
-            worst = int(np.argmax(np.where(moving, np.abs(q - q_goal), -1.0)))
+            worst = int(np.argmax(np.abs(q - q_goal)))
             raise SafetyFault(
                 f"the servos did not bring J{worst + 1} to {np.rad2deg(q_goal[worst]):.1f} deg "
                 f"(it is at {np.rad2deg(q[worst]):.1f} deg after {1.5 * planned + 2.0:.1f} s)"

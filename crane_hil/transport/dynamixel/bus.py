@@ -40,6 +40,8 @@ End of a run: :meth:`DynamixelArmBus.hold_position` hands the arm to the servos'
 position control (:mod:`crane_hil.transport.dynamixel.modes`), and ``close()`` then leaves it held
 with the Bus Watchdog armed; ``open()`` finds such an arm held and keeps it so (watchdog cleared and
 re-armed), and :meth:`DynamixelArmBus.start_current_control` switches it back to current mode.
+A motor in hardware error is left out of the hand-over (torque off until a reboot; ``limp_joints``
+names it), and ``open()`` refuses, before any write, while one reports a hardware error.
 The port is locked (``flock``) while open: a second process gets a one-line "busy" error.
 """
 
@@ -372,7 +374,8 @@ class DynamixelArmBus(ArmBus):
 
     # -- lifecycle ---------------------------------------------------------------------------
     def _connect(self) -> None:
-        """Connect, check models, safe start (see module docstring). Torque stays off."""
+        """Connect, check models, refuse a motor in hardware error, safe start (see module
+        docstring). Torque stays off."""
         margin = self.timeout_margin_ms
         if margin is None:
             margin = loop_margin_ms(self.port_name, self.period)
@@ -380,6 +383,7 @@ class DynamixelArmBus(ArmBus):
         try:
             with self._port.margin(self.config_timeout_ms):
                 self._check_models()
+                self._refuse_hardware_errors()
                 self._safe_start()
                 self._fast = self._probe_fast_sync_read()
         except BaseException:
@@ -423,6 +427,18 @@ class DynamixelArmBus(ArmBus):
                     f"{joint.motor.model_number} ({joint.motor.name}), found {model} "
                     f"({found.name if found else 'unknown model'})")
             self._firmware[joint.dxl_id] = self._read(joint.dxl_id, self._regs.firmware_version)
+
+    def _refuse_hardware_errors(self) -> None:
+        """A motor in hardware error refuses torque until it is rebooted, and the safe start's
+        torque-off writes would drop what a previous stop left held: refuse to open before any
+        write, leaving the arm as it is."""
+        errors = [(j, self._read(j.dxl_id, self._regs.hardware_error_status)) for j in self.arm.joints]
+        faulted = ", ".join(f"{j.name} (ID {j.dxl_id}): 0x{e:02X}" for j, e in errors if e)
+        if faulted:
+            raise MotorHardwareError(
+                f"{self.port_name}: hardware error on {faulted}: the motor needs a reboot (support "
+                "the arm, then power-cycle the servos) before a run; nothing was changed on the "
+                "arm (crane-hil park status --port P shows it)")
 
     def _safe_start(self) -> None:
         """Torque off, watchdog cleared, RDT, mode 0 (current), goal current 0 *after* the mode
@@ -815,8 +831,9 @@ class DynamixelArmBus(ArmBus):
         if comm != sdk.COMM_SUCCESS:
             raise _comm_error(self.port_name, f"write {name}={value} to ID {dxl_id}", self._ph,
                               comm)
+        # an Alert fails a torque-on (a motor in hardware error refuses it), not a torque-off
         self._check_error(dxl_id, f"write {name}={value}", error,
-                          alert_ok=reg is not self._regs.torque_enable)
+                          alert_ok=reg is not self._regs.torque_enable or not value)
 
     def _write_all(self, reg: Register, value: int, strict: bool = True) -> None:
         failures = []
