@@ -63,6 +63,7 @@ def test_emulate_refuses_bad_periods_and_faults_in_one_line_exit_2():
         (["--fault", "drop:at=1,at=2"], "'drop:at=1,at=2': at is given twice"),
         (["--fault", "drop:at=1,tick=2"], "give at or tick, not both"),
         (["--fault", "disconnect:at=1,id=3"], "disconnect takes no id (it takes at, tick)"),
+        (["--baud", "0"], "--baud 0 is not a rate dynamixel-sdk accepts; allowed: 9600,"),
     ]:
         result = subprocess.run(CLI + ["emulate", "--no-rt", *args], capture_output=True, text=True,
                                 timeout=60)

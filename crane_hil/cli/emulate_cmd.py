@@ -95,7 +95,11 @@ def run(args: argparse.Namespace) -> int:
     from crane_hil.emulator.dxl_bus import DynamixelBusEmulator, parse_fault
     from crane_hil.emulator.faults import SENSOR_KINDS
     from crane_hil.profiles.motors import load_arm_profile
+    from crane_hil.transport.dynamixel.bus import SDK_BAUDS
 
+    if args.baud not in SDK_BAUDS:  # the driver talks only at these (and --wire-time divides)
+        raise ConfigError(f"--baud {args.baud} is not a rate dynamixel-sdk accepts; allowed: "
+                          f"{', '.join(map(str, SDK_BAUDS))}")
     ids = load_arm_profile("crane_x7").ids  # the emulated arm's (DynamixelBusEmulator's default)
     faults = tuple(parse_fault(spec, ids) for spec in args.fault)
     # bounded as the run's keys are (one definition: the schema)

@@ -79,7 +79,8 @@ HARDWARE_ONLY = ("baud", "watchdog_ms", "ft_port", "ft_can", "start_tolerance_de
 SIM_ONLY = ("realtime", "dummy_stiffness")
 
 EPILOG = exit_codes(
-    "3    a safety stop (the supervisor stopped the run; the summary says which condition)",
+    "3    a safety stop (the supervisor stopped the run, also for a bus or port that failed "
+    "mid-run; the summary says which condition)",
     "129  hung up (SIGHUP: the terminal or the SSH session went away)",
     "143  terminated (SIGTERM)",
 ) + """
