@@ -220,7 +220,8 @@ class ClampExperiment:
             result_fault = (f"the Bus Watchdog of ID(s) {list(tripped)} had tripped before the "
                             "hand-over (the host was silent longer than its time): the arm was "
                             "limp until the servos took it")
-            self._event("fault", result_fault, reaction=Reaction.RELEASE, category=CATEGORY_2)
+            # no reaction ran (the loop had ended): the hand-over itself was the stop
+            self._event("fault", result_fault, category=CATEGORY_2)
         stats = loop.stats.summary()
         stats["stale_ticks"] = self.supervisor.stale_ticks
         stats["stale_sensor_ticks"] = self.supervisor.stale_samples
