@@ -76,7 +76,8 @@ def test_grid_values_split_on_commas_outside_brackets_and_quotes():
 def test_cells_get_the_checks_a_run_makes_as_it_starts():
     """Found by an audit of bad input: loop.period = 0.1 passed the grid and every cell crashed
     at the start of its run (safety.max_state_age 'auto' = 80 ms is not above 2 periods)."""
-    with pytest.raises(ConfigError, match=r"^--grid: .*loop.period = 0.1 s is too long for the state-age limit"):
+    too_long = r"^--grid: .*loop.period = 0.1 s is too long for the state-age limit"
+    with pytest.raises(ConfigError, match=too_long):
         build_cells(parse_grid(["loop.period=0.1"]), ["article"], 1, 0.1)
     with pytest.raises(ConfigError, match=r"safety.history_ticks = <an integer of about 24 digits>: out of"):
         build_cells(parse_grid(["safety.history_ticks=99999999999999999999999"]), ["article"], 1, 0.1)
