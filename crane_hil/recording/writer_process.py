@@ -302,7 +302,11 @@ def serve(fd: int = 0) -> int:
 def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the loop's: it closes the recorder
     _plain_scheduling()
-    sys.exit(serve())
+    code = serve()
+    # the file is finished (or abandoned) and the status line written when serve() returns:
+    # nothing is left to flush, and the interpreter's teardown (numpy, orjson, the MCAP writer)
+    # took 30-35 ms here, which Recorder.close() waits for at the end of every run
+    os._exit(code)
 
 
 if __name__ == "__main__":
