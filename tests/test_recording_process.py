@@ -235,3 +235,56 @@ def test_ctrl_c_while_the_pipe_is_full_cuts_no_frame_and_writes_every_row_once(t
     log = rec.read_log(tmp_path / "a.mcap")
     assert not log.truncated
     assert [m["tick"] for m in log.messages(rec.LOOP)] == list(range(recorder.rows.count))
+
+
+def test_the_writer_process_takes_the_pipe_before_the_encodings_imports():
+    """Its entry point imports only the standard library before it reads the pipe: numpy, orjson
+    and the MCAP writer take 150-220 ms to import here, longer than a simulated run takes to fill
+    the pipe (the loop then waited on it)."""
+    import subprocess
+    import sys
+
+    heavy = "{'numpy', 'orjson', 'foxglove', 'crane_hil.recording.writer_process'}"
+    probe = f"import sys, crane_hil.recording.writer_main; print(sorted({heavy} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_the_pipe_reader_holds_what_came_in_order_and_stops_at_its_limit():
+    """What is written is taken in order; with nothing taken the reader stops at its limit, so a
+    writer that falls behind holds the loop back as the pipe did; the end is b''."""
+    import fcntl
+
+    from crane_hil.recording.writer_main import READ_BYTES, PipeReader
+
+    read_end, write_end = os.pipe()
+    limit = 256 << 10
+    reader = PipeReader(read_end, max_held=limit).start()
+    try:
+        assert reader.take(0.01) is None  # nothing came
+        os.set_blocking(write_end, False)
+        pipe_size = fcntl.fcntl(write_end, fcntl.F_GETPIPE_SZ)
+        data = bytes(range(256)) * 16  # 4 KiB
+        sent = bytearray()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                sent += data[: os.write(write_end, data)]
+            except BlockingIOError:
+                if reader._held >= limit:  # the reader stopped reading: the pipe stays full
+                    break
+                time.sleep(0.001)
+        assert reader._held >= limit
+        assert len(sent) <= limit + READ_BYTES + pipe_size
+        os.set_blocking(write_end, True)
+        os.close(write_end)
+        write_end = -1
+        taken = bytearray()
+        while chunk := reader.take(30):
+            taken += chunk
+        assert taken == sent
+        assert reader.take(0.01) == b""  # and it stays ended
+    finally:
+        if write_end >= 0:
+            os.close(write_end)
+        os.close(read_end)

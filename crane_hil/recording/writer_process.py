@@ -19,6 +19,9 @@ rows of ``width`` columns, C order), ``MESSAGE`` (``<qH`` stamp and topic length
 message's JSON), ``FLUSH`` and ``CLOSE`` (empty), ``ZERO`` (``<q``: the MCAP time of run time 0 for
 the rows from now on, sent once the run's clock starts). The process answers on its stdout with lines:
 ``ready``, then ``closed`` once the file is finished, or ``error <reason>`` before it exits 1.
+
+The process starts in :mod:`crane_hil.recording.writer_main`, which reads the pipe into memory
+before this module's imports (see there).
 """
 
 from __future__ import annotations
@@ -27,7 +30,6 @@ import contextlib
 import fcntl
 import os
 import select
-import signal
 import struct
 import subprocess
 import sys
@@ -41,6 +43,7 @@ import orjson
 from crane_hil.recording.held_signals import HeldSignals
 from crane_hil.recording.rows import LAYOUT
 from crane_hil.recording.sinks import RecordingError, Sinks
+from crane_hil.recording.writer_main import PipeReader
 
 INIT, ROWS, MESSAGE, FLUSH, CLOSE, ZERO = range(6)
 _HEADER = struct.Struct("<BQ")
@@ -76,7 +79,7 @@ class WriterProcess:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
         try:
             self._process = subprocess.Popen(
-                [sys.executable, "-m", "crane_hil.recording.writer_process"],
+                [sys.executable, "-m", "crane_hil.recording.writer_main"],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 env=env,
@@ -204,10 +207,10 @@ class WriterProcess:
 
 
 class _Frames:
-    """Whole frames from a file descriptor."""
+    """Whole frames from what a :class:`~crane_hil.recording.writer_main.PipeReader` read."""
 
-    def __init__(self, fd: int) -> None:
-        self._fd = fd
+    def __init__(self, reader: PipeReader) -> None:
+        self._reader = reader
         self._buffer = bytearray()
 
     def next(self, timeout: float | None):
@@ -222,9 +225,9 @@ class _Frames:
                     payload = bytes(buffer[_HEADER.size : end])
                     del buffer[:end]
                     return kind, payload
-            if timeout is not None and not select.select([self._fd], [], [], timeout)[0]:
+            chunk = self._reader.take(timeout)
+            if chunk is None:
                 return _TIMEOUT
-            chunk = os.read(self._fd, _PIPE_SIZE)
             if not chunk:
                 return None
             buffer += chunk
@@ -235,17 +238,9 @@ def _say(line: str) -> None:
         os.write(1, line.encode(errors="replace") + b"\n")
 
 
-def _plain_scheduling() -> None:
-    """Ordinary scheduling on every CPU, whatever the parent had (it may run SCHED_FIFO, pinned)."""
-    with contextlib.suppress(AttributeError, OSError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    with contextlib.suppress(AttributeError, OSError):
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
-
-
-def serve(fd: int = 0) -> int:
-    """The process's work: frames from ``fd`` into the file; the exit code."""
-    frames = _Frames(fd)
+def serve(reader: PipeReader) -> int:
+    """The process's work: the frames ``reader`` gets from the pipe into the file; the exit code."""
+    frames = _Frames(reader)
     first = frames.next(None)
     if first is None or first is _TIMEOUT or first[0] != INIT:
         _say("error the recorder sent no start frame")
@@ -297,17 +292,3 @@ def serve(fd: int = 0) -> int:
         return 1
     _say("closed")
     return 0
-
-
-def main() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the loop's: it closes the recorder
-    _plain_scheduling()
-    code = serve()
-    # the file is finished (or abandoned) and the status line written when serve() returns:
-    # nothing is left to flush, and the interpreter's teardown (numpy, orjson, the MCAP writer)
-    # took 30-35 ms here, which Recorder.close() waits for at the end of every run
-    os._exit(code)
-
-
-if __name__ == "__main__":
-    main()
