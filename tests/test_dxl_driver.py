@@ -185,6 +185,31 @@ def test_close_survives_a_vanished_device(emulator):
     assert not bus.is_open
 
 
+def test_close_says_once_when_the_motors_did_not_confirm_the_stop(emulator, caplog):
+    """A port gone before close (the emulator's pty closed): one warning line that names each
+    failed step and its reason once (not once per motor and step), and ``close_confirmed`` is
+    False so the run does not report the motors as stopped. A close the motors answer confirms."""
+    bus = DynamixelArmBus(emulator.path, **LOOSE)
+    bus.open()
+    bus.enable_torque()
+    bus.close()
+    assert bus.close_confirmed
+    assert not any(m.torque_on for m in emulator.motors.values())
+    bus = DynamixelArmBus(emulator.path, **LOOSE)
+    bus.open()
+    bus.read_state()
+    emulator.stop()
+    with caplog.at_level("WARNING", logger="crane_hil.transport.dynamixel.bus"):
+        bus.close()
+    assert not bus.is_open and not bus.close_confirmed
+    lines = [r.getMessage() for r in caplog.records if "close" in r.getMessage()]
+    assert len(lines) == 1, lines
+    assert "did not confirm the stop" in lines[0]
+    assert all(step in lines[0] for step in ("goal current 0", "torque off", "watchdog cleared"))
+    # a reason at most once per step (it was once per motor and step: 15 times)
+    assert 1 <= lines[0].count("port failed") <= 3
+
+
 def test_a_device_that_goes_away_mid_run_is_a_port_error(emulator):
     """The far end of the port closes (a USB adapter pulled; here the emulator's pty): the next
     read is a PortError naming the port, not a timeout retried until the state is too old."""

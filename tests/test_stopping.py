@@ -253,3 +253,26 @@ def test_an_interrupted_move_to_the_start_leaves_the_arm_held_where_it_is_and_sa
     assert session.bus.held and session.bus.operating_mode == 5
     travel, force = _after(session.plant)
     assert travel.max() < 2.0 and force < 1.0
+
+
+@pytest.mark.parametrize("confirmed", [True, False])
+def test_a_close_the_motors_do_not_confirm_is_not_reported_as_a_stop(confirmed):
+    """A dead bus ends in torque off; when the close could not reach the motors either (a port
+    gone), the run must not say they are at zero current: the Bus Watchdog is what stops them."""
+    from crane_hil.cli.run_cmd import _motor_state
+
+    cfg = load_config(None, env={}, overrides={"control.pattern": "III", "experiment.duration": 2.0})
+    session = sim_session(cfg, faults=SimFaults(bus_dead_from=1.0))
+    disconnect = session.bus._disconnect
+
+    def unconfirmed():
+        disconnect()
+        session.bus.close_confirmed = confirmed
+
+    session.bus._disconnect = unconfirmed
+    experiment = ClampExperiment(session, 2.0)
+    with pytest.raises(SafetyFault, match="reaction: torque-off"):
+        experiment.run()
+    assert experiment.stopped_cleanly is confirmed
+    said = _motor_state(experiment, "dynamixel")
+    assert said.startswith("motors at zero current" if confirmed else "the bus did not confirm")

@@ -588,3 +588,8 @@ class ClampExperiment:
                 if device is s.bus:
                     self.stopped_cleanly = False
                 self._event("fault", f"closing {device.name} failed: {exc}")
+                continue
+            if device is s.bus and not s.bus.close_confirmed:  # the port had gone
+                self.stopped_cleanly = False
+                self._event("fault", f"closing {device.name}: the motors did not confirm the stop; "
+                            "their Bus Watchdog stops them")

@@ -308,6 +308,9 @@ class ArmBus(Device):
     #: report a hardware error (the servo cut its own torque; only a reboot brings it back), so
     #: they are limp while the others hold
     limp_joints: tuple[int, ...] = ()
+    #: False when the last close() could not confirm its writes (goal current 0, torque off): the
+    #: device had gone, so the motors' Bus Watchdog is what stops them
+    close_confirmed: bool = True
 
     def poll_watchdog(self) -> bool:
         """Ask the motors now whether a Bus Watchdog tripped (:attr:`watchdog_tripped`); a bus

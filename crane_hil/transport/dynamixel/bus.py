@@ -187,6 +187,13 @@ PTY_MARGIN_PERIODS = 2.0
 _PTY_SLAVE_MAJORS = range(136, 144)
 
 
+def _first_reason(exc: BaseException, port: str) -> str:
+    """An error's text once: a write to every motor repeats the same reason per motor, each
+    prefixed with the port."""
+    reasons = dict.fromkeys(part.strip().removeprefix(f"{port}: ") for part in str(exc).split("; "))
+    return "; ".join(reasons)
+
+
 def is_pseudo_terminal(port: str) -> bool:
     """True if ``port`` is the slave end of a pseudo-terminal (``/dev/pts/N``): an emulator."""
     try:
@@ -491,29 +498,38 @@ class DynamixelArmBus(ArmBus):
 
     def _disconnect(self) -> None:
         """Goal current 0, torque off, watchdog cleared, port released; a held arm is left held
-        (watchdog armed), an attached one as it was. Never raises."""
+        (watchdog armed), an attached one as it was. Never raises: a step the motors do not
+        confirm (the port has gone) is one warning line, and ``close_confirmed`` is False."""
         if self._port is None:
             self._opened = False
             return
         self._port.is_using = False  # a transaction cut short (Ctrl-C) must not block these
+        self.close_confirmed = True
         if self.held or self._attached:
             self._attached = False
             self._release()
             return
+        failed: dict[str, list[str]] = {}  # reason -> the steps it failed
         try:
             with self._port.margin(self.config_timeout_ms):
                 steps = (
-                    lambda: self._sync_write_goal(np.zeros(len(self._ids), dtype=np.int64)),
-                    lambda: self._write_all(self._regs.torque_enable, 0, strict=False),
-                    lambda: self._write_all(self._regs.bus_watchdog, 0, strict=False),
+                    ("goal current 0",
+                     lambda: self._sync_write_goal(np.zeros(len(self._ids), dtype=np.int64))),
+                    ("torque off", lambda: self._write_all(self._regs.torque_enable, 0, strict=False)),
+                    ("watchdog cleared", lambda: self._write_all(self._regs.bus_watchdog, 0, strict=False)),
                 )
-                for step in steps:
+                for what, step in steps:
                     try:
                         step()
                     except Exception as exc:  # the device may be gone: keep going, never raise
-                        log.warning("%s: close: %s", self.port_name, exc)
+                        failed.setdefault(_first_reason(exc, self.port_name), []).append(what)
         finally:
             self._release()
+        if failed:
+            self.close_confirmed = False
+            reasons = "; ".join(f"{', '.join(steps)}: {reason}" for reason, steps in failed.items())
+            log.warning("%s: close: the motors did not confirm the stop (%s); their Bus Watchdog "
+                        "stops them within its time", self.port_name, reasons)
 
     def _release(self) -> None:
         port, self._port = self._port, None
