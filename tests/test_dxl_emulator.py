@@ -175,6 +175,25 @@ def test_hardware_error_alert_torque_off_until_reboot(emu):
     assert ph.write1ByteTxRx(port, 5, 64, 1) == (OK, 0)
 
 
+def test_a_hardware_error_whose_cause_persists_is_latched_again_by_a_reboot(emu):
+    """persist=1: the cause stays (still too hot), so the reboot clears RAM and the error comes
+    back at once; the other motors and a plain hwerror are untouched by the option."""
+    emulator, port, ph = emu
+    fault = parse_fault("hwerror:id=5,bits=0x04,persist=1")
+    assert fault.persist and fault.describe() == "hwerror:id=5,bits=0x04,persist=1"
+    emulator.inject(fault)
+    emulator.inject("hwerror", dxl_id=6, bits=0x20)
+    time.sleep(0.01)
+    assert ph.reboot(port, 5) == (OK, 0x80)
+    assert ph.reboot(port, 6) == (OK, 0x80)
+    time.sleep(0.01)
+    assert ph.read1ByteTxRx(port, 5, 70) == (0x04, OK, 0x80)      # back after the reboot
+    assert ph.write1ByteTxRx(port, 5, 64, 1) == (OK, 0x81)        # still refuses torque
+    assert ph.read1ByteTxRx(port, 6, 70) == (0, OK, 0)            # its cause went with it
+    with pytest.raises(ConfigError, match="persist"):
+        parse_fault("drop:id=3,persist=1")
+
+
 def _sync_read(port, ph, fast, address=126, length=10):
     group = sdk.GroupSyncRead(port, ph, address, length)
     for i in IDS:

@@ -7,7 +7,7 @@ latency, ``{"stopped": true, "replies": N, "reply_latency_us": {"p50": .., "p99"
 The arm rests at the start posture until the first torque enable; that moment is t = 0 of the run
 clock, which ``--fault ... at=T`` and the ground-truth log (``--log PATH``) use.
 Faults: ``--fault SPEC`` (repeatable), forms: drop:id=3,at=2.5,count=5 | corrupt:id=4,at=1.0 |
-delay:ms=10,at=3 | hwerror:id=5,bits=0x20,at=4 | voltage:v=9.0,at=T | disconnect:at=T |
+delay:ms=10,at=3 | hwerror:id=5,bits=0x20,at=4[,persist=1] | voltage:v=9.0,at=T | disconnect:at=T |
 ft-silent:at=T | ft-freeze:at=T | ft-saturate:axis=2,at=T | ft-garble:at=T,count=N
 (at = s since the first torque enable, tick = N Goal Current Sync Writes).
 """
@@ -55,7 +55,9 @@ Writes):
   ft-garble:at=T,count=N
 
 Each kind takes only the keys of its form, each once, and either at or tick; id is one of the
-arm's Dynamixel IDs, ms at most """ + f"{MAX_DELAY_MS:g}."
+arm's Dynamixel IDs, ms at most """ + f"{MAX_DELAY_MS:g}." + """ A hwerror is cleared by a reboot
+of its motor unless it has persist=1 (the cause stays, e.g. still too hot: the reboot latches the
+bits again)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

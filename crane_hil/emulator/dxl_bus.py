@@ -420,7 +420,7 @@ class DynamixelBusEmulator(PtyServer):
         if fault.kind == "hwerror":
             motor = self.motors.get(fault.dxl_id)  # type: ignore[arg-type]
             if motor is not None:
-                motor.raise_hardware_error(fault.bits)
+                motor.raise_hardware_error(fault.bits, persist=fault.persist)
             self.stats["hwerror_injected"] += 1
         elif fault.kind == "voltage":
             for dxl_id, motor in self.motors.items():

@@ -88,6 +88,9 @@ class DxlMotor:
         self._set("current_limit", profile.current_limit_counts)
         #: Present Input Voltage the supply gives, counts (0.1 V); survives a reboot
         self.input_voltage_counts = INPUT_VOLTAGE_COUNTS
+        #: Hardware Error Status bits whose cause stays (a motor still too hot): a reboot clears
+        #: the RAM and latches them again
+        self.persistent_errors = 0
         self._power_on_ram()
         self.last_instruction_at = now
         self.tick_origin = now
@@ -317,9 +320,12 @@ class DxlMotor:
         return self.error_byte(error)
 
     def reboot(self, now: float) -> None:
-        """REBOOT: RAM back to power-on values (clears hardware errors and the watchdog)."""
+        """REBOOT: RAM back to power-on values (clears hardware errors and the watchdog); an error
+        whose cause persists is latched again at once."""
         self._position_regs = None
         self._power_on_ram()
+        if self.persistent_errors:
+            self.raise_hardware_error(self.persistent_errors)
         self.tick_origin = now
         self.last_instruction_at = now
         self.reboots += 1
@@ -332,8 +338,11 @@ class DxlMotor:
         self.input_voltage_counts = int(round(volts / self.profile.input_voltage_unit_v))
         self._set("present_input_voltage", self.input_voltage_counts)
 
-    def raise_hardware_error(self, bits: int) -> None:
-        """Latch Hardware Error Status bits; a bit enabled in Shutdown (63) switches torque off."""
+    def raise_hardware_error(self, bits: int, persist: bool = False) -> None:
+        """Latch Hardware Error Status bits; a bit enabled in Shutdown (63) switches torque off.
+        ``persist``: the cause stays, so a reboot latches the bits again."""
+        if persist:
+            self.persistent_errors |= bits & 0x3F
         self._set("hardware_error_status", self.hardware_error | (bits & 0x3F))
         if bits & self.value("shutdown"):
             self._set("torque_enable", 0)

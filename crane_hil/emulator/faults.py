@@ -11,8 +11,10 @@ Kinds, by what they act on:
 * replies of the arm bus: ``drop`` (the next ``count`` replies are not sent), ``corrupt`` (their
   CRC is wrong), ``delay`` (they leave ``ms`` late); ``id`` limits them to replies carrying that
   motor's data; ``count=all`` = every reply from then on;
-* motors: ``hwerror`` (latch Hardware Error Status ``bits`` on ``id``), ``voltage`` (Present Input
-  Voltage reads ``v`` volts on every motor, or on ``id``; no error bit is raised by it);
+* motors: ``hwerror`` (latch Hardware Error Status ``bits`` on ``id``; a REBOOT clears them, unless
+  ``persist=1``: the cause stays, e.g. the motor is still too hot, and a reboot latches them
+  again), ``voltage`` (Present Input Voltage reads ``v`` volts on every motor, or on ``id``; no
+  error bit is raised by it);
 * the arm port: ``disconnect`` (the pty goes away: its master is closed, so the driver's next
   transaction fails; the motors keep running on their own, so their Bus Watchdog trips);
 * the DynPick sensor: ``ft-silent`` (no more answers), ``ft-freeze`` (the last record again and
@@ -35,7 +37,7 @@ SENSOR_KINDS = ("ft-silent", "ft-freeze", "ft-saturate", "ft-garble")
 FAULT_KINDS = REPLY_KINDS + MOTOR_KINDS + PORT_KINDS + SENSOR_KINDS
 FAULT_FORMS = (
     "drop:id=3,at=2.5,count=5", "corrupt:id=4,at=1.0[,count=N]",
-    "delay:ms=10,at=3[,id=N][,count=N]", "hwerror:id=5,bits=0x20,at=4",
+    "delay:ms=10,at=3[,id=N][,count=N]", "hwerror:id=5,bits=0x20,at=4[,persist=1]",
     "voltage:v=9.0,at=T[,id=N]", "disconnect:at=T", "ft-silent:at=T", "ft-freeze:at=T",
     "ft-saturate:axis=2,at=T[,level=low]", "ft-garble:at=T[,count=N]",
 )
@@ -43,13 +45,13 @@ FAULT_FORMS = (
 TIME_BASE = ("at = s since the first torque enable (the run start), tick = N Goal Current "
              "Sync Writes")
 _KEYS = {"id": int, "at": float, "tick": int, "count": float, "ms": float, "bits": int,
-         "v": float, "axis": int, "level": str}
+         "persist": int, "v": float, "axis": int, "level": str}
 _FIELD = {"id": "dxl_id", "v": "volts"}
 _WHEN = ("at", "tick")
 #: the keys each kind takes besides at / tick (FAULT_FORMS); any other is refused, not ignored
 _KIND_KEYS = {
     "drop": ("id", "count"), "corrupt": ("id", "count"), "delay": ("ms", "id", "count"),
-    "hwerror": ("id", "bits"), "voltage": ("v", "id"), "disconnect": (), "ft-silent": (),
+    "hwerror": ("id", "bits", "persist"), "voltage": ("v", "id"), "disconnect": (), "ft-silent": (),
     "ft-freeze": (), "ft-saturate": ("axis", "level"), "ft-garble": ("count",),
 }
 #: the longest reply delay, ms: far past any driver's read timeout (a longer one is a drop)
@@ -62,7 +64,8 @@ class Fault:
 
     dxl_id: the motor it concerns (None = any reply, or every motor for ``voltage``; required for
     ``hwerror``); count: replies or records affected (``math.inf`` = all from then on); ms: delay;
-    bits: Hardware Error Status bits; volts: input voltage, V; axis / level: the saturated DynPick
+    bits: Hardware Error Status bits; persist: a reboot latches ``bits`` again (the cause stays);
+    volts: input voltage, V; axis / level: the saturated DynPick
     channel (0..5 = Fx..Mz) and "high" or "low"; at / tick: when it fires (run clock s / Goal
     Current Sync Write count); neither = at once.
     """
@@ -72,6 +75,7 @@ class Fault:
     count: float = 1
     ms: float = 0.0
     bits: int = 0
+    persist: bool = False
     volts: float = 0.0
     axis: int = 2
     level: str = "high"
@@ -85,6 +89,9 @@ class Fault:
             raise ConfigError(f"unknown fault kind {self.kind!r}; allowed: {allowed}")
         if self.kind == "hwerror" and (self.dxl_id is None or not 0 < self.bits <= 0xFF):
             raise ConfigError("a hwerror fault needs id=N and bits=0x01..0xFF")
+        if self.persist not in (0, 1):
+            raise ConfigError("persist must be 0 or 1 (1: a reboot latches the bits again)")
+        self.persist = bool(self.persist)
         if self.kind == "delay" and not 0 < self.ms <= MAX_DELAY_MS:
             raise ConfigError(f"a delay fault needs 0 < ms <= {MAX_DELAY_MS:g} (longer: use drop)")
         if self.kind == "voltage" and not (math.isfinite(self.volts) and self.volts > 0):
@@ -115,6 +122,8 @@ class Fault:
             parts.append(f"id={self.dxl_id}")
         if self.kind == "hwerror":
             parts.append(f"bits=0x{self.bits:02X}")
+            if self.persist:
+                parts.append("persist=1")
         if self.kind == "delay":
             parts.append(f"ms={self.ms:g}")
         if self.kind == "voltage":
