@@ -32,6 +32,9 @@ def snapshot(emu) -> dict[str, Any]:
         "torque_on": [m.torque_on for m in motors],
         "operating_mode": [m.operating_mode for m in motors],
         "profile_velocity": [m.value("profile_velocity") for m in motors],
+        "hardware_error": [m.hardware_error for m in motors],
+        # what the host wrote, in order: (ID, address, data); a reboot is (ID, -1, b"reboot")
+        "write_log": [(dxl_id, address, data) for _, dxl_id, address, data in list(emu.write_log)],
         "events": [(t, kind, message) for t, kind, message, _ in list(emu.events)],
         "plant_time": emu.plant.time,
         "run_time": emu.run_time(),

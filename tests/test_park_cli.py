@@ -1,4 +1,4 @@
-"""``crane-hil park status|rest|off --port P`` as a user runs it (subprocess), against the byte-level
+"""``crane-hil park status|rest|off|reboot --port P`` as a user runs it (subprocess), against the byte-level
 emulator serving in a process of its own (tests/emulator_process.py: as ``crane-hil emulate`` serves,
 so it answers whatever else the host does); the emulator's registers are the ground truth."""
 
@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import re
 import subprocess
 import sys
 
@@ -150,3 +151,59 @@ def test_off_switches_every_motor_off_also_beside_one_in_hardware_error(faulted_
     done = _park("off", "--yes", "--port", faulted_emulator.path)
     assert done.returncode == 0, done.stderr
     assert not any(faulted_emulator.snapshot()["torque_on"])
+
+
+def test_reboot_reboots_only_the_motor_in_error_and_writes_nothing_else(faulted_emulator):
+    """J5 (ID 6) in overload, the six others held: one REBOOT of ID 6 and not one other write;
+    its error is gone and the held joints are exactly as they were."""
+    emu = faulted_emulator
+    before = emu.snapshot()
+    assert before["hardware_error"] == [0] * 4 + [0x20] + [0] * 2 and before["write_log"] == []
+    result = _park("reboot", "--port", emu.path)
+    assert result.returncode == 0, result.stderr
+    now = emu.snapshot()
+    assert now["write_log"] == [(6, -1, b"reboot")]
+    assert now["hardware_error"] == [0] * 7
+    assert now["torque_on"] == before["torque_on"] and now["operating_mode"] == before["operating_mode"]
+    report = " ".join(result.stdout.split())
+    assert "J5" in report and "ID 6" in report and "0x20" in report and "0x00" in report
+    assert "torque off" in report and "park rest" in report and "Bus Watchdog" in report
+
+
+def test_reboot_with_no_motor_in_error_writes_nothing(emulator):
+    before = emulator.snapshot()
+    result = _park("reboot", "--port", emulator.path)
+    assert result.returncode == 0, result.stderr
+    assert len(result.stdout.strip().splitlines()) == 1 and "no motor" in result.stdout
+    now = emulator.snapshot()
+    assert now["write_log"] == before["write_log"] == []
+    assert all(now["torque_on"]) and now["operating_mode"] == [5] * 7
+
+
+def _held_with_j5_still_too_hot(emu, started: bool) -> None:
+    """J5 (ID 6) in Overheating Error whose cause stays: a reboot latches it again."""
+    _held_at_start(emu, started)
+    if started:
+        emu.motors[6].raise_hardware_error(0x04, persist=True)
+        emu._update_torques()
+
+
+def test_reboot_fails_naming_the_joint_when_its_error_persists():
+    with EmulatorProcess(_held_with_j5_still_too_hot) as emu:
+        result = _park("reboot", "--port", emu.path)
+        now = emu.snapshot()
+    assert result.returncode == 1
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+    assert "J5 (ID 6)" in result.stderr and "0x04" in result.stderr
+    assert now["write_log"] == [(6, -1, b"reboot")] and now["hardware_error"][4] == 0x04
+    assert now["torque_on"] == [True] * 4 + [False] + [True] * 2
+
+
+def test_park_help_lists_reboot_and_bad_input_is_one_line():
+    usage = subprocess.run(CLI + ["--help"], capture_output=True, text=True, timeout=120).stdout
+    assert re.search(r"\{[a-z,]*\breboot\b[a-z,]*\}", usage), usage
+    bad_baud = _park("reboot", "--port", "/dev/null", "--baud", "0")
+    assert bad_baud.returncode == 2 and bad_baud.stderr.count("\n") == 1 and "baud" in bad_baud.stderr
+    no_port = _park("reboot", "--port", "/dev/crane-hil-no-such-port")
+    assert no_port.returncode == 1 and no_port.stderr.count("\n") == 1
+    assert "cannot open port" in no_port.stderr

@@ -1,15 +1,23 @@
-"""``crane-hil park status|rest|off --port P``: what the arm's motors do now, and how to leave it.
+"""``crane-hil park status|rest|off|reboot --port P``: what the arm's motors do now, and how to leave
+it.
 
 * ``status``: one row per motor: joint, ID, operating mode, torque, position (deg), Bus Watchdog
   (off, armed ms, TRIPPED), hardware error. Changes nothing.
 * ``rest``: the servos' own position control carries the arm to ``stop.rest_posture_deg`` at
   ``stop.rest_speed_deg_s`` (Profile Velocity), then torque off (IEC 60204-1 stop category 1).
   It refuses, changing nothing, while a motor reports a hardware error (its joint has no torque
-  until a reboot; crane-hil sends none: a power cycle of the servos does it).
+  until a reboot: ``park reboot``, or a power cycle of the servos).
   While it waits for the arm, park polls it with the run's real-time hygiene (``--no-rt`` skips
   it): the Bus Watchdog stays armed, and a host silent for longer stops the move halfway.
 * ``off``: torque off now (category 0). The CRANE-X7's gears are back-drivable: unless the arm rests
   on something, **it falls**. Needs ``--yes``.
+* ``reboot``: REBOOT (instruction 0x08) of each motor that reports a hardware error, one at a
+  time, and of no other: such a motor's torque is off already (its own shutdown), while a
+  healthy motor would drop the joint it holds. Each is pinged until it answers again
+  (:data:`~crane_hil.transport.dynamixel.reboot.ANSWER_WITHIN_S`), then its error and torque
+  are read back. The rebooted joint is limp (torque off), its RAM (Bus Watchdog included) at
+  power-on values; ``park rest`` or ``run`` takes it from there. Exit 1 if one does not answer
+  or reports its error again (the cause persists). No motor in error: nothing is sent.
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from crane_hil.cli.help import exit_codes
 from crane_hil.errors import ConfigError, MotorHardwareError, TransportError
 from crane_hil.profiles.registers import operating_mode_name
 
@@ -33,16 +42,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "hardware error) and changes nothing. 'rest' lets the servos' own position control carry "
         "the arm slowly to the rest posture (stop.rest_posture_deg at stop.rest_speed_deg_s), "
         "then switches torque off (IEC 60204-1 stop category 1); it refuses while a motor "
-        "reports a hardware error (that joint has no torque until a power cycle of the servos "
-        "reboots it). 'off' switches torque off now "
+        "reports a hardware error (that joint has no torque until the motor is rebooted: "
+        "'park reboot', or a power cycle of the servos). 'off' switches torque off now "
         "(category 0): the CRANE-X7's gears are back-drivable, so unless the arm rests on "
-        "something it falls; it needs --yes.",
+        "something it falls; it needs --yes. 'reboot' reboots each motor that reports a "
+        "hardware error (and no other: rebooting a healthy motor would drop the joint it holds), "
+        "one at a time, waits until it answers again and reports its error before and after; "
+        "the rebooted joint is then torque off (limp) and its RAM settings (Bus Watchdog "
+        "included) are back at power-on values: 'park rest' brings the arm down, or 'run' "
+        "starts the next run. With no motor in error it sends nothing.",
+        epilog=exit_codes().replace(
+            "a device, port or file error (one line on stderr says which)",
+            "a device or port error, or (reboot) a rebooted motor that does not answer or\n"
+            "       reports its hardware error again (the cause persists); one line on stderr",
+        ),
     )
     parser.add_argument(
         "action",
-        choices=("status", "rest", "off"),
+        choices=("status", "rest", "off", "reboot"),
         help="status: read only; rest: move slowly to the rest posture, then "
-        "torque off; off: torque off now (the arm falls; needs --yes)",
+        "torque off; off: torque off now (the arm falls; needs --yes); reboot: reboot the "
+        "motors in hardware error (only those)",
     )
     parser.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
     parser.add_argument("--baud", type=int, default=3_000_000, help="bps (default 3000000)")
@@ -112,7 +132,42 @@ def _refuse_rest_with_hardware_errors(rows) -> None:
         raise MotorHardwareError(
             f"park rest: hardware error on {faulted}: that joint has no torque until the motor is "
             "rebooted, so the arm cannot be carried to the rest posture; nothing was changed. "
-            "Support the arm, then power-cycle the servos (or park off --yes)")
+            "Support the arm, then crane-hil park reboot --port P (or power-cycle the servos, "
+            "or park off --yes)")
+
+
+def _reboot_faulted(bus, rows) -> int:
+    """Reboot each motor of ``rows`` that reports a hardware error, one at a time; report each
+    on stdout; MotorHardwareError (exit 1) naming those that did not come back clean."""
+    faulted = [r for r in rows if r.hardware_error]
+    if not faulted:
+        print("crane-hil park: no motor reports a hardware error: nothing to reboot, nothing sent")
+        return 0
+    failed, answered = [], False
+    for r in faulted:
+        name = f"{r.joint} (ID {r.dxl_id})"
+        outcome = bus.reboot(r.dxl_id)
+        if not outcome.answered:
+            print(f"{name}: rebooted, hardware error 0x{r.hardware_error:02X} before; no answer "
+                  f"within {outcome.waited_s:.1f} s")
+            failed.append(f"{name} does not answer {outcome.waited_s:.1f} s after its reboot")
+            continue
+        answered = True
+        torque = "on" if outcome.torque_enabled else "off (limp)"
+        print(f"{name}: rebooted, hardware error 0x{r.hardware_error:02X} before, "
+              f"0x{outcome.hardware_error:02X} after; torque {torque}")
+        if outcome.hardware_error:
+            failed.append(f"{name} reports hardware error 0x{outcome.hardware_error:02X} again "
+                          "after its reboot (the cause persists, e.g. still too hot or overloaded)")
+    if answered:
+        print("crane-hil park: a rebooted joint is torque off (limp) and its RAM settings (Bus "
+              "Watchdog included) are back at power-on values"
+              + ("" if failed else "; next: crane-hil park rest --port P brings the arm down, or "
+                 "crane-hil run starts the next run"))
+    if failed:
+        raise MotorHardwareError(f"park reboot: {'; '.join(failed)}; support the arm (park status "
+                                 "--port P shows it)")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -129,6 +184,8 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "status":
             _print_status(bus.status())
             return 0
+        if args.action == "reboot":
+            return _reboot_faulted(bus, bus.status())
         if args.action == "off":
             print("crane-hil park: torque off: the arm falls unless it rests on something", file=sys.stderr)
             bus.disable_torque()

@@ -79,6 +79,7 @@ from crane_hil.transport.base import ArmBus, ArmState, MotorStatus, PositionHold
 from crane_hil.transport.dynamixel.modes import READ_ATTEMPTS as SETUP_ATTEMPTS
 from crane_hil.transport.dynamixel.modes import ModeSwitcher
 from crane_hil.transport.dynamixel.protocol import FastPacketHandler
+from crane_hil.transport.dynamixel.reboot import ANSWER_WITHIN_S, RebootOutcome, reboot_motor
 
 log = logging.getLogger(__name__)
 
@@ -595,6 +596,22 @@ class DynamixelArmBus(ArmBus):
         self._require_open()
         with self._port.margin(self.config_timeout_ms):
             return self.modes.status()
+
+    def reboot(self, dxl_id: int, answer_within_s: float = ANSWER_WITHIN_S) -> RebootOutcome:
+        """REBOOT motor ``dxl_id`` alone and wait until it answers again
+        (:mod:`crane_hil.transport.dynamixel.reboot`): its RAM is back at power-on values,
+        torque off. Only for a motor in hardware error, whose torque is off already."""
+        self._require_open()
+        if dxl_id not in self._ids:
+            raise ConfigError(f"{self.port_name}: ID {dxl_id} is no motor of the arm; IDs: "
+                              f"{', '.join(map(str, self._ids))}")
+        i = self._ids.index(dxl_id)
+        with self._port.margin(self.config_timeout_ms):
+            outcome = reboot_motor(self, dxl_id, answer_within_s)
+        if outcome.answered:
+            self._hw_error[i] = outcome.hardware_error
+        self._torque_enabled = tuple(t and j != i for j, t in enumerate(self._torque_enabled))
+        return outcome
 
     # -- per tick ----------------------------------------------------------------------------
     def write_currents(self, current: np.ndarray) -> None:
