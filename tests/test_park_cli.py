@@ -140,7 +140,7 @@ def test_rest_refuses_while_a_motor_reports_a_hardware_error_and_changes_nothing
     assert j5.split()[0] == "J5" and " off " in j5 and j5.endswith("0x20")
     refused = _park("rest", "--port", emu.path)
     assert refused.returncode == 1 and len(refused.stderr.strip().splitlines()) == 1
-    assert "hardware error on J5 (ID 6): 0x20" in refused.stderr and "power-cycle" in refused.stderr
+    assert "hardware error on J5 (ID 6): 0x20" in refused.stderr and "park reboot" in refused.stderr
     now = emu.snapshot()
     assert now["torque_on"] == [True] * 4 + [False] + [True] * 2 and now["operating_mode"] == [5] * 7
 

@@ -335,11 +335,12 @@ def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
             return ("simulated arm held by the servos' position control when the run ended"
                     + (f" except {limp} (hardware error: torque off)" if limp else ""))
         if limp:
-            # crane-hil has no reboot; park rest refuses (that joint cannot reach the rest posture)
+            # park rest refuses until then (that joint cannot reach the rest posture)
             return (f"arm held by the servos' position control except {limp} (hardware error: "
                     "its servo cut its own torque and needs a reboot: support the arm, then "
-                    "power-cycle the servos; crane-hil park status --port P shows the error, "
-                    "park off --yes drops the held joints)")
+                    "crane-hil park reboot --port P reboots that motor alone (or power-cycle the "
+                    "servos); crane-hil park status --port P shows the error, park off --yes "
+                    "drops the held joints)")
         return ("arm held by the servos' position control (crane-hil park status | rest | off "
                 "--port P)")
     if experiment is not None and experiment.stopped_cleanly:

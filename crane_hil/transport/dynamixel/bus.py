@@ -445,8 +445,8 @@ class DynamixelArmBus(ArmBus):
         if faulted:
             raise MotorHardwareError(
                 f"{self.port_name}: hardware error on {faulted}: the motor needs a reboot (support "
-                "the arm, then power-cycle the servos) before a run; nothing was changed on the "
-                "arm (crane-hil park status --port P shows it)")
+                "the arm, then crane-hil park reboot --port P, or power-cycle the servos) before a "
+                "run; nothing was changed on the arm (crane-hil park status --port P shows it)")
 
     def _safe_start(self) -> None:
         """Torque off, watchdog cleared, RDT, mode 0 (current), goal current 0 *after* the mode
@@ -883,7 +883,8 @@ class DynamixelArmBus(ArmBus):
     def _check_error(self, dxl_id: int, what: str, error: int, alert_ok: bool = True) -> None:
         if error & _ALERT and not alert_ok:
             raise MotorHardwareError(f"{self.port_name}: ID {dxl_id}: {what}: hardware error "
-                                     f"(Alert); read Hardware Error Status (70) and reboot")
+                                     f"(Alert); read Hardware Error Status (70) and reboot "
+                                     f"(crane-hil park reboot)")
         if error & 0x7F:
             text = self._ph.getRxPacketError(error & 0x7F)
             raise TransportError(f"{self.port_name}: ID {dxl_id}: {what}: {text} "

@@ -190,7 +190,8 @@ class ModeSwitcher:
             )
         if not any(took):
             raise TransportError(f"{self.bus.port_name}: hand-over to position control: every "
-                                 "motor reports a hardware error (torque off until a reboot)")
+                                 "motor reports a hardware error (torque off until a reboot: "
+                                 "crane-hil park reboot)")
         self.left_out = [i for i, (ok, e) in enumerate(zip(took, errors, strict=True)) if not ok and e]
         self.left_out_errors = [errors[i] for i in self.left_out]
 
