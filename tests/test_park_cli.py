@@ -164,6 +164,10 @@ def test_reboot_reboots_only_the_motor_in_error_and_writes_nothing_else(faulted_
     now = emu.snapshot()
     assert now["write_log"] == [(6, -1, b"reboot")]
     assert now["hardware_error"] == [0] * 7
+    writes = now["write_log"]
+    after_reboot = writes[writes.index((6, -1, b"reboot")) + 1 :]
+    torque_enable = ARM.registers.torque_enable.address
+    assert (6, torque_enable, b"\x01") in after_reboot  # J5 had torque again for the move
     assert now["torque_on"] == before["torque_on"] and now["operating_mode"] == before["operating_mode"]
     report = " ".join(result.stdout.split())
     assert "J5" in report and "ID 6" in report and "0x20" in report and "0x00" in report
@@ -207,3 +211,24 @@ def test_park_help_lists_reboot_and_bad_input_is_one_line():
     no_port = _park("reboot", "--port", "/dev/crane-hil-no-such-port")
     assert no_port.returncode == 1 and no_port.stderr.count("\n") == 1
     assert "cannot open port" in no_port.stderr
+
+
+@pytest.mark.realtime  # park rest: ~10 s of servo motion on the wall clock (see the rest test above)
+def test_after_a_reboot_rest_carries_all_seven_joints_to_rest_and_switches_torque_off(faulted_emulator):
+    """The whole recovery from a hardware error: rest refuses, reboot clears J5, and rest then
+    takes every joint, the rebooted one included, into position control and to the rest posture,
+    then switches torque off (emulator's truth)."""
+    emu = faulted_emulator
+    assert _park("rest", "--port", emu.path).returncode == 1
+    rebooted = _park("reboot", "--port", emu.path)
+    assert rebooted.returncode == 0, rebooted.stderr
+    result = _park("rest", "--port", emu.path, timeout=180.0)
+    now = emu.snapshot()
+    assert result.returncode == 0, (result.stderr, now)
+    assert np.rad2deg(np.abs(now["q"])).max() < 2.0
+    assert not any(now["torque_on"])
+    assert now["hardware_error"] == [0] * 7
+    writes = now["write_log"]
+    after_reboot = writes[writes.index((6, -1, b"reboot")) + 1 :]
+    torque_enable = ARM.registers.torque_enable.address
+    assert (6, torque_enable, b"\x01") in after_reboot  # J5 had torque again for the move
