@@ -164,10 +164,6 @@ def test_reboot_reboots_only_the_motor_in_error_and_writes_nothing_else(faulted_
     now = emu.snapshot()
     assert now["write_log"] == [(6, -1, b"reboot")]
     assert now["hardware_error"] == [0] * 7
-    writes = now["write_log"]
-    after_reboot = writes[writes.index((6, -1, b"reboot")) + 1 :]
-    torque_enable = ARM.registers.torque_enable.address
-    assert (6, torque_enable, b"\x01") in after_reboot  # J5 had torque again for the move
     assert now["torque_on"] == before["torque_on"] and now["operating_mode"] == before["operating_mode"]
     report = " ".join(result.stdout.split())
     assert "J5" in report and "ID 6" in report and "0x20" in report and "0x00" in report
