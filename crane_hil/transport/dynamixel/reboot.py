@@ -8,7 +8,9 @@ latches Overheating again). The EEPROM (ID, baud, Operating Mode, limits) is kep
 
 It goes to one ID, never to the broadcast ID: a healthy motor that is rebooted drops the joint
 it holds. How long a real X-series motor takes to restart is not in the facts (UNVERIFIED): the
-motor is pinged every :data:`PING_INTERVAL_S` until it answers, for at most ``answer_within_s``.
+motor is pinged every :data:`PING_INTERVAL_S` until it answers, for at most ``answer_within_s``,
+and an error it then reports is read again until that time is up (only an error still there at
+the end counts as persisting).
 """
 
 from __future__ import annotations
@@ -58,8 +60,15 @@ def reboot_motor(bus, dxl_id: int, answer_within_s: float = ANSWER_WITHIN_S,
         if clock() >= deadline:
             return RebootOutcome(dxl_id, answered=False, waited_s=clock() - start)
     regs = bus.arm.registers
+    # an error read back is read again until the wait is over: a motor that answered before its
+    # restart took effect (its timing is not known) still shows the old bits; a cause that
+    # persists shows them to the end
+    hardware_error = bus._read(dxl_id, regs.hardware_error_status)
+    while hardware_error and clock() < deadline:
+        time.sleep(max(0.0, min(PING_INTERVAL_S, deadline - clock())))
+        hardware_error = bus._read(dxl_id, regs.hardware_error_status)
     return RebootOutcome(
         dxl_id, answered=True, waited_s=clock() - start,
-        hardware_error=bus._read(dxl_id, regs.hardware_error_status),
+        hardware_error=hardware_error,
         torque_enabled=bool(bus._read(dxl_id, regs.torque_enable)),
     )
