@@ -30,3 +30,7 @@ def test_emulator_fault_row_meets_its_expectation(case, tmp_path):
         assert all(not row.motors[i]["torque"] and row.motors[i]["current_A"] == 0.0
                    for i in case.limp_joints)
         assert row.force_after_n < 1.0
+    if case.name == "emu-disconnect":
+        # the port was gone before the close: what stopped the motors was their Bus Watchdog,
+        # and the driver's last line says so instead of claiming a zero current it never sent
+        assert "did not confirm the stop" in row.message, row.message
