@@ -255,7 +255,7 @@ def test_the_pipe_reader_holds_what_came_in_order_and_stops_at_its_limit():
     writer that falls behind holds the loop back as the pipe did; the end is b''."""
     import fcntl
 
-    from crane_hil.recording.writer_main import READ_BYTES, PipeReader
+    from crane_hil.recording.pipe_reader import READ_BYTES, PipeReader
 
     read_end, write_end = os.pipe()
     limit = 256 << 10

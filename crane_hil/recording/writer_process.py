@@ -41,9 +41,9 @@ import numpy as np
 import orjson
 
 from crane_hil.recording.held_signals import HeldSignals
+from crane_hil.recording.pipe_reader import PipeReader
 from crane_hil.recording.rows import LAYOUT
 from crane_hil.recording.sinks import RecordingError, Sinks
-from crane_hil.recording.writer_main import PipeReader
 
 INIT, ROWS, MESSAGE, FLUSH, CLOSE, ZERO = range(6)
 _HEADER = struct.Struct("<BQ")
@@ -207,7 +207,7 @@ class WriterProcess:
 
 
 class _Frames:
-    """Whole frames from what a :class:`~crane_hil.recording.writer_main.PipeReader` read."""
+    """Whole frames from what a :class:`~crane_hil.recording.pipe_reader.PipeReader` read."""
 
     def __init__(self, reader: PipeReader) -> None:
         self._reader = reader
