@@ -12,7 +12,13 @@ from test_dxl_plant import DecoupledPlant
 from waits import REPLY_WAIT_MS, REPLY_WAIT_S, SILENCE_WAIT_MS
 
 from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
-from crane_hil.errors import MotorModelMismatchError, PortError, StaleStateError, WatchdogTrippedError
+from crane_hil.errors import (
+    ConfigError,
+    MotorModelMismatchError,
+    PortError,
+    StaleStateError,
+    WatchdogTrippedError,
+)
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.transport import create_arm_bus
 from crane_hil.transport.dynamixel.bus import DynamixelArmBus
@@ -163,6 +169,23 @@ def test_watchdog_trip_is_reported_and_close_clears_it(emulator):
             bus.write_currents(np.zeros(7))
     for motor in emulator.motors.values():
         assert motor.value("bus_watchdog") == 0 and not motor.torque_on
+
+
+def test_reboot_refuses_a_motor_without_a_hardware_error_before_writing(emulator):
+    """The driver itself never reboots a healthy motor (its torque would go off and its joint
+    drop): refused with nothing sent; a motor in error is rebooted and comes back clean."""
+    bus = DynamixelArmBus(emulator.path, **LOOSE)
+    with bus:
+        bus.enable_torque()
+        emulator.write_log.clear()
+        with pytest.raises(ConfigError, match="ID 3 .*no hardware error.*nothing was sent"):
+            bus.reboot(3)
+        assert list(emulator.write_log) == [] and emulator.motors[3].torque_on
+        emulator.motors[6].raise_hardware_error(0x20)
+        outcome = bus.reboot(6)
+        assert outcome.answered and outcome.hardware_error == 0
+        assert [(i, a) for _, i, a, _ in emulator.write_log] == [(6, -1)]
+        assert all(emulator.motors[i].torque_on for i in ARM.ids if i != 6)
 
 
 def test_stale_error_class(emulator):

@@ -528,7 +528,7 @@ class DynamixelArmBus(ArmBus):
             self._release()
         if failed:
             self.close_confirmed = False
-            reasons = "; ".join(f"{', '.join(steps)}: {reason}" for reason, steps in failed.items())
+            reasons = "; ".join(f"{', '.join(what)}: {reason}" for reason, what in failed.items())
             log.warning("%s: close: the motors did not confirm the stop (%s); their Bus Watchdog "
                         "stops them within its time", self.port_name, reasons)
 
@@ -600,13 +600,19 @@ class DynamixelArmBus(ArmBus):
     def reboot(self, dxl_id: int, answer_within_s: float = ANSWER_WITHIN_S) -> RebootOutcome:
         """REBOOT motor ``dxl_id`` alone and wait until it answers again
         (:mod:`crane_hil.transport.dynamixel.reboot`): its RAM is back at power-on values,
-        torque off. Only for a motor in hardware error, whose torque is off already."""
+        torque off. Only for a motor in hardware error, whose torque is off already: a motor
+        that reports none is refused (ConfigError) before anything is written, since its reboot
+        would drop the joint it may hold."""
         self._require_open()
         if dxl_id not in self._ids:
             raise ConfigError(f"{self.port_name}: ID {dxl_id} is no motor of the arm; IDs: "
                               f"{', '.join(map(str, self._ids))}")
         i = self._ids.index(dxl_id)
         with self._port.margin(self.config_timeout_ms):
+            if not self._read(dxl_id, self._regs.hardware_error_status):
+                raise ConfigError(f"{self.port_name}: ID {dxl_id} ({self.arm.joints[i].name}) reports "
+                                  "no hardware error: a reboot would switch its torque off and drop "
+                                  "the joint it holds; nothing was sent")
             outcome = reboot_motor(self, dxl_id, answer_within_s)
         if outcome.answered:
             self._hw_error[i] = outcome.hardware_error
