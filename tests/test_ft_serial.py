@@ -9,7 +9,9 @@ import pytest
 from fakes import WrenchPlant
 from waits import REPLY_WAIT_S, newest_within
 
+from crane_hil.cli.emulate_cmd import _sensor_fault
 from crane_hil.emulator.dynpick_serial import DynPickSerialEmulator
+from crane_hil.emulator.faults import parse_fault
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
 from crane_hil.profiles.dynpick import load_dynpick_profile
 from crane_hil.transport.dynpick.serial import DynPickSerialSensor
@@ -185,6 +187,28 @@ def test_garbled_records_are_counted_never_parsed(emulator, mode):
         assert sensor.malformed_records >= 3
         assert len(values) >= 5
         assert np.all(np.abs(values) < 5.0 / np.asarray(EMULATED_SENSITIVITY))
+
+
+def test_garble_count_all_corrupts_every_record_until_cleared(emulator):
+    """``emulate --fault ft-garble:count=all`` (count math.inf) garbles every record from then on,
+    the emulator still serving, until the fault is cleared; it once crashed the emulator's bus
+    thread on int(inf)."""
+    fault = parse_fault("ft-garble:at=0,count=all")
+    with _sensor(emulator) as sensor:
+        _sensor_fault(emulator, fault)
+        for _ in range(8):
+            with pytest.raises(SensorTimeoutError):
+                sensor.read()
+        assert sensor.malformed_records >= 1  # none of the eight reads parsed a record
+        assert emulator.element.fault("garble")  # still armed: the count never runs out
+        emulator.clear_faults()
+        assert newest_within(sensor, 2.0) is not None
+
+
+@pytest.mark.parametrize("count", [0, 1.5, -1])
+def test_garble_rejects_a_count_that_is_not_whole_and_positive(emulator, count):
+    with pytest.raises(ValueError, match="garble needs a whole count"):
+        emulator.inject("garble", count=count)
 
 
 def test_hardware_zero_sends_o_three_times(emulator):

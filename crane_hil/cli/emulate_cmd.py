@@ -201,6 +201,6 @@ def _sensor_fault(ft, fault) -> None:
     if kind == "saturate":
         ft.inject(kind, axis=fault.axis, level=fault.level)
     elif kind == "garble":
-        ft.inject(kind, count=int(fault.count))
+        ft.inject(kind, count=fault.count)  # math.inf for count=all
     else:
         ft.inject(kind)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import errno
+import math
 import os
 import select
 import threading
@@ -105,7 +106,11 @@ class DynPickSensingElement:
                 self._faults.setdefault("saturate", {})[axis] = level
             return
         if kind == "garble":
-            options = {"count": int(options.get("count", 1))}
+            count = options.get("count", 1)
+            if not (count == math.inf or float(count).is_integer()) or count < 1:
+                raise ValueError(f"garble needs a whole count >= 1 or math.inf (all), got {count!r}")
+            # math.inf (count=all): every reply from now on; a count is whole, so it reaches 0
+            options = {"count": count if count == math.inf else int(count)}
         with self._lock:
             self._faults[kind] = options
 
