@@ -86,3 +86,30 @@ def test_a_sigkilled_run_is_summarised_as_cut_not_completed(tmp_path):
     last = recording.topics["/joint_state"][-1]["t"]
     assert summary["steady_state_note"].startswith(
         f"none: the run ended without a stop event (its log is cut at {last:.3f} s), ")
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_while_the_summary_is_written_waits_for_it(sig, code, tmp_path, monkeypatch, capsys):
+    """The run is over (arm held, recording closed) when the summary is computed: a signal then
+    waits until the summary is printed and written, then gives its exit code. It used to arrive
+    after the run's handlers were put back: SIGTERM killed the process with no summary."""
+    import os
+
+    from crane_hil.cli import main
+    from crane_hil.recording import summary as summary_module
+
+    summarize = summary_module.summarize_recorder
+
+    def summarize_then_signalled(recorder):
+        os.kill(os.getpid(), sig)  # delivered here, in the main thread, as from a terminal
+        return summarize(recorder)
+
+    monkeypatch.setattr(summary_module, "summarize_recorder", summarize_then_signalled)
+    log = tmp_path / "run.mcap"
+    code_seen = main(["run", "--sim", "--duration", "0.2", "--log", str(log)])
+    err = capsys.readouterr().err
+    assert code_seen == code, err
+    assert "while the summary was written; it is complete" in err
+    summary = json.loads(log.with_suffix(".summary.json").read_text())
+    assert summary["ended"] == "completed" and summary["ticks"] == 101
+    assert signal.getsignal(signal.SIGTERM) is not None  # the handlers are put back

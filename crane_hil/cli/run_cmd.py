@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as _dt
 import gc
 import signal
@@ -18,6 +19,7 @@ from crane_hil.cli.help import Formatter, exit_codes
 from crane_hil.config import Config, load_config
 from crane_hil.control.strategies import STRATEGIES, resolve_strategy
 from crane_hil.errors import ConfigError, CraneHilError, SafetyFault
+from crane_hil.recording.held_signals import HeldSignals
 from crane_hil.runtime.experiment import ClampExperiment
 from crane_hil.runtime.realtime import enter_realtime, leave_realtime, loop_clock
 from crane_hil.runtime.session import Session, bus_session, sim_session
@@ -353,7 +355,6 @@ def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from crane_hil.recording.log import Recorder
-    from crane_hil.recording.summary import format_summary, summarize_recorder, write_summary_json
 
     check_options(args)
     paths.file_name("--log", args.log)
@@ -441,12 +442,32 @@ def run(args: argparse.Namespace) -> int:
         )
         exit_code = 128 + ended.signum
     finally:
-        for number, handler in previous.items():
-            signal.signal(number, handler)
         if live is not None:  # the recorder closed it already, unless it never started
             live.close()
             print(f"live view: sent {live.sent} messages, dropped {live.dropped} (queue full)",
                   file=sys.stderr)
+    # the arm is held and the recording closed: a signal from here on waits until the summary is
+    # printed and written (the run's figures are the point of it), then gives its exit code
+    held = HeldSignals()
+    try:
+        with contextlib.suppress(Terminated, KeyboardInterrupt), held:
+            exit_code = _report(experiment, recorder, backend, log_path, summary_path, exit_code)
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+    if held.caught:
+        number = held.caught[0]
+        what = "interrupted (Ctrl-C)" if number == signal.SIGINT else Terminated(number).what
+        print(f"crane-hil run: {what} while the summary was written; it is complete", file=sys.stderr)
+        exit_code = exit_code or 128 + number
+    return exit_code
+
+
+def _report(experiment: ClampExperiment | None, recorder, backend: str,
+            log_path: Path, summary_path: Path, exit_code: int) -> int:
+    """Print the run's summary and write it as JSON; the command's exit code."""
+    from crane_hil.recording.summary import format_summary, summarize_recorder, write_summary_json
+
     if experiment is None or experiment.result is None or recorder is None or not log_path.exists():
         return exit_code or 1
     summary = summarize_recorder(recorder)
