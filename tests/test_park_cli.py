@@ -51,9 +51,35 @@ def test_status_prints_one_row_per_motor_and_changes_nothing(emulator):
     assert result.returncode == 0, result.stderr
     rows = result.stdout.strip().splitlines()[1:]
     assert [r.split()[0] for r in rows] == [j.name for j in ARM.joints]
-    assert all("current-pos" in r and " on " in r for r in rows)
+    assert all("current-pos" in r and " on " in r and r.endswith(" held") for r in rows)
     now = emulator.snapshot()
     assert all(now["torque_on"]) and now["operating_mode"] == [5] * 7
+
+
+def _tripped_in_current_control(emu, started: bool) -> None:
+    """As a driver killed mid-run leaves the arm: current control, torque on, every Bus Watchdog
+    tripped (so each servo has stopped and, in current control, lets its joint fall)."""
+    if not started:
+        return
+    for motor in emu.motors.values():
+        regs = motor.profile.registers
+        motor.write(regs["operating_mode"].address, bytes((0,)))
+        motor.write(regs["torque_enable"].address, bytes((1,)))
+        motor.mem[regs["bus_watchdog"].address] = 0xFF  # what a trip leaves: reads -1
+    emu._start_run(emu.now())
+    emu._update_torques()
+
+
+def test_status_says_a_tripped_joint_in_current_control_is_limp_though_torque_reads_on():
+    emu = EmulatorProcess(_tripped_in_current_control)
+    try:
+        result = _park("status", "--port", emu.path)
+        assert result.returncode == 0, result.stderr
+        rows = result.stdout.strip().splitlines()[1:]
+        assert len(rows) == 7
+        assert all(" on " in r and "TRIPPED" in r and r.endswith("limp (watchdog)") for r in rows)
+    finally:
+        assert emu.stop()["error"] is None
 
 
 def test_off_needs_yes_and_then_leaves_every_motor_torque_off(emulator):
@@ -137,7 +163,9 @@ def test_rest_refuses_while_a_motor_reports_a_hardware_error_and_changes_nothing
     status = _park("status", "--port", emu.path)
     assert status.returncode == 0, status.stderr
     j5 = status.stdout.strip().splitlines()[5]
-    assert j5.split()[0] == "J5" and " off " in j5 and j5.endswith("0x20")
+    assert j5.split()[0] == "J5" and " off " in j5 and " 0x20 " in j5
+    assert j5.endswith("limp (hardware error)")
+    assert all(row.endswith(" held") for row in status.stdout.strip().splitlines()[1:] if row != j5)
     refused = _park("rest", "--port", emu.path)
     assert refused.returncode == 1 and len(refused.stderr.strip().splitlines()) == 1
     assert "hardware error on J5 (ID 6): 0x20" in refused.stderr and "park reboot" in refused.stderr

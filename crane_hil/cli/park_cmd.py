@@ -2,7 +2,9 @@
 it.
 
 * ``status``: one row per motor: joint, ID, operating mode, torque, position (deg), Bus Watchdog
-  (off, armed ms, TRIPPED), hardware error. Changes nothing.
+  (off, armed ms, TRIPPED), hardware error, and what the joint does: held, braking (a tripped
+  watchdog in position control), limp (torque off, a hardware error, or a tripped watchdog in
+  current control: Torque Enable still reads 1 there), or in current control. Changes nothing.
 * ``rest``: the servos' own position control carries the arm to ``stop.rest_posture_deg`` at
   ``stop.rest_speed_deg_s`` (Profile Velocity), then torque off (IEC 60204-1 stop category 1).
   It refuses, changing nothing, while a motor reports a hardware error (its joint has no torque
@@ -113,13 +115,34 @@ def _watchdog(value: int) -> str:
     return "off" if value == 0 else f"{value * 20} ms"
 
 
+#: Operating Modes in which a stopped servo brakes (position control) rather than going free
+_POSITION_MODES = (3, 4, 5)
+
+
+def _joint_state(r) -> str:
+    """What the joint does, from its registers: whether it carries its link or lets it fall.
+    Torque Enable alone does not say it: after a Bus Watchdog trip it still reads 1, and in
+    current control the stopped servo is then free (facts: a trip stops the servo; stopped, it
+    goes limp in current control and brakes in position control)."""
+    if r.hardware_error:
+        return "limp (hardware error)"
+    if not r.torque_enabled:
+        return "limp (torque off)"
+    if r.operating_mode in _POSITION_MODES:
+        return "braking (watchdog)" if r.watchdog < 0 else "held"
+    if r.watchdog < 0:
+        return "limp (watchdog)"
+    return "current control"
+
+
 def _print_status(rows) -> None:
-    print(f"{'joint':<5} {'ID':>3}  {'mode':<12} {'torque':<6} {'pos deg':>8}  {'watchdog':<8} hw_error")
+    print(f"{'joint':<5} {'ID':>3}  {'mode':<12} {'torque':<6} {'pos deg':>8}  {'watchdog':<8} "
+          f"{'hw_error':<8}  state")
     for r in rows:
         print(
             f"{r.joint:<5} {r.dxl_id:>3}  {operating_mode_name(r.operating_mode):<12} "
             f"{'on' if r.torque_enabled else 'off':<6} {np.rad2deg(r.q):>8.1f}  "
-            f"{_watchdog(r.watchdog):<8} 0x{r.hardware_error:02X}"
+            f"{_watchdog(r.watchdog):<8} 0x{r.hardware_error:02X}      {_joint_state(r)}"
         )
 
 
