@@ -9,6 +9,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -95,12 +96,19 @@ def test_off_needs_yes_and_then_leaves_every_motor_torque_off(emulator):
 
 @pytest.mark.realtime  # ~10 s of servo motion on the wall clock: a park process silent for longer
 # than the Bus Watchdog (100 ms, README "Stops") stops the move by design, and so does a VM freeze
-def test_rest_moves_slowly_to_the_rest_posture_then_switches_torque_off(emulator):
+def test_rest_moves_slowly_to_the_rest_posture_and_holds_it_there(emulator):
     result = _park("rest", "--port", emulator.path, timeout=180.0)
     now = emulator.snapshot()
     assert result.returncode == 0, (result.stderr, now)
     assert np.rad2deg(np.abs(now["q"])).max() < 2.0  # the default rest posture: upright, all zeros
-    assert not any(now["torque_on"])
+    assert all(now["torque_on"]) and now["operating_mode"] == [5] * 7
+    assert "held by the servos' position control" in result.stderr and "park off --yes" in result.stderr
+    # upright is a balance point: with torque off the emulated arm creeps off it within seconds
+    # and falls; held, it is still there long after park has exited (its watchdog tripped: braking)
+    time.sleep(5.0)
+    later = emulator.snapshot()
+    assert np.rad2deg(np.abs(np.asarray(later["q"]) - now["q"])).max() < 0.5, later["q"]
+    assert all(later["torque_on"])
     # the servos carried it at the configured cap (10 deg/s): Profile Velocity was set to it
     speed = set(now["profile_velocity"])
     unit = ARM.joints[0].motor.velocity_unit_rad_s
@@ -238,10 +246,10 @@ def test_park_help_lists_reboot_and_bad_input_is_one_line():
 
 
 @pytest.mark.realtime  # park rest: ~10 s of servo motion on the wall clock (see the rest test above)
-def test_after_a_reboot_rest_carries_all_seven_joints_to_rest_and_switches_torque_off(faulted_emulator):
+def test_after_a_reboot_rest_carries_all_seven_joints_to_rest_and_holds_them(faulted_emulator):
     """The whole recovery from a hardware error: rest refuses, reboot clears J5, and rest then
     takes every joint, the rebooted one included, into position control and to the rest posture,
-    then switches torque off (emulator's truth)."""
+    and holds it there (emulator's truth)."""
     emu = faulted_emulator
     assert _park("rest", "--port", emu.path).returncode == 1
     rebooted = _park("reboot", "--port", emu.path)
@@ -250,7 +258,7 @@ def test_after_a_reboot_rest_carries_all_seven_joints_to_rest_and_switches_torqu
     now = emu.snapshot()
     assert result.returncode == 0, (result.stderr, now)
     assert np.rad2deg(np.abs(now["q"])).max() < 2.0
-    assert not any(now["torque_on"])
+    assert all(now["torque_on"])
     assert now["hardware_error"] == [0] * 7
     writes = now["write_log"]
     after_reboot = writes[writes.index((6, -1, b"reboot")) + 1 :]

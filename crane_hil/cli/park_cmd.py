@@ -6,7 +6,13 @@ it.
   watchdog in position control), limp (torque off, a hardware error, or a tripped watchdog in
   current control: Torque Enable still reads 1 there), or in current control. Changes nothing.
 * ``rest``: the servos' own position control carries the arm to ``stop.rest_posture_deg`` at
-  ``stop.rest_speed_deg_s`` (Profile Velocity), then torque off (IEC 60204-1 stop category 1).
+  ``stop.rest_speed_deg_s`` (Profile Velocity) and holds it there, torque on (IEC 60204-1 stop
+  category 2; the rt-net ROS 2 driver also leaves its servos on). It does not switch torque off:
+  the upright rest posture is a balance point, not a support. Its gravity torque is small but not
+  zero (0.055 N m on J2 in the model), and it grows as the arm tips. The emulated arm, its gears'
+  friction as modelled, creeps off it within seconds of a torque off and falls to 90 deg; a real
+  one may stand until it is bumped. Cutting the power is a person's decision: support the arm,
+  then ``park off --yes``, or switch the servos' supply off.
   It refuses, changing nothing, while a motor reports a hardware error (its joint has no torque
   until a reboot: ``park reboot``, or a power cycle of the servos).
   While it waits for the arm, park polls it with the run's real-time hygiene (``--no-rt`` skips
@@ -42,8 +48,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Show what the arm's motors do now, and leave the arm safely. 'status' prints "
         "one row per motor (joint, ID, operating mode, torque, position in degrees, Bus Watchdog, "
         "hardware error) and changes nothing. 'rest' lets the servos' own position control carry "
-        "the arm slowly to the rest posture (stop.rest_posture_deg at stop.rest_speed_deg_s), "
-        "then switches torque off (IEC 60204-1 stop category 1); it refuses while a motor "
+        "the arm slowly to the rest posture (stop.rest_posture_deg at stop.rest_speed_deg_s) "
+        "and holds it there, torque on (stop category 2: upright is a balance point, and with "
+        "torque off the arm tips and falls; support it, then 'park off --yes'); it refuses while a motor "
         "reports a hardware error (that joint has no torque until the motor is rebooted: "
         "'park reboot', or a power cycle of the servos). 'off' switches torque off now "
         "(category 0): the CRANE-X7's gears are back-drivable, so unless the arm rests on "
@@ -51,7 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "hardware error (and no other: rebooting a healthy motor would drop the joint it holds), "
         "one at a time, waits until it answers again and reports its error before and after; "
         "the rebooted joint is then torque off (limp) and its RAM settings (Bus Watchdog "
-        "included) are back at power-on values: 'park rest' brings the arm down, or 'run' "
+        "included) are back at power-on values: 'park rest' takes the arm to rest, or 'run' "
         "starts the next run. With no motor in error it sends nothing.",
         epilog=exit_codes().replace(
             "a device, port or file error (one line on stderr says which)",
@@ -62,8 +69,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "action",
         choices=("status", "rest", "off", "reboot"),
-        help="status: read only; rest: move slowly to the rest posture, then "
-        "torque off; off: torque off now (the arm falls; needs --yes); reboot: reboot the "
+        help="status: read only; rest: move slowly to the rest posture and hold it there "
+        "(torque on); off: torque off now (the arm falls; needs --yes); reboot: reboot the "
         "motors in hardware error (only those)",
     )
     parser.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
@@ -185,7 +192,7 @@ def _reboot_faulted(bus, rows) -> int:
     if answered:
         print("crane-hil park: a rebooted joint is torque off (limp) and its RAM settings (Bus "
               "Watchdog included) are back at power-on values"
-              + ("" if failed else "; next: crane-hil park rest --port P brings the arm down, or "
+              + ("" if failed else "; next: crane-hil park rest --port P takes the arm to rest, or "
                  "crane-hil run starts the next run"))
     if failed:
         raise MotorHardwareError(f"park reboot: {'; '.join(failed)}; support the arm (park status "
@@ -237,8 +244,11 @@ def run(args: argparse.Namespace) -> int:
             )
         finally:
             leave_realtime(rt)
-        bus.disable_torque()
+        # held, not switched off: see the module docstring (rest is a balance point)
         _print_status(bus.status())
+        print("crane-hil park: the arm rests at the rest posture, held by the servos' position "
+              "control (torque on). With torque off it would tip and fall: support it, then "
+              "'crane-hil park off --yes' or switch the servos' supply off.", file=sys.stderr)
         return 0
     finally:
         bus.close()

@@ -304,7 +304,7 @@ class StopConfig:
     rest_posture_deg: np.ndarray = setting(
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         posture_deg,
-        "`park rest` posture, deg: upright, no gravity torque on any joint",
+        "`park rest` posture, deg (held there): upright, nearly no gravity load",
     )
     rest_speed_deg_s: float = setting(10.0, number(0.0, True, 60.0), "`park rest` joint speed cap, deg/s")
 

@@ -3,21 +3,23 @@
 * **Category 0**, power cut at once: goal current 0 and torque off (``ArmBus.close``). The
   CRANE-X7's gears are back-drivable, so **the arm falls**. Kept only where there is no choice: a
   bus that does not answer, non-finite values (nothing can be trusted to command), ``park off``.
-* **Category 1**, controlled stop, then power cut: ``park rest`` (the servos carry the arm slowly
-  to a rest posture, then torque off).
-* **Category 2**, controlled stop, power kept: every other stop whose bus still works (the run's
-  end, Ctrl-C, SIGTERM, the hold and release reactions). :class:`ControlledStop` first leaves the
-  contact (it never moves toward it): what the reshaping already retreated is kept, and if the last
-  contact force was above ``stop.contact_force_n`` the tool backs off ``stop.backoff_m`` against
-  that force, in current mode, with gravity compensation and a joint-space PD on the way; then it
-  hands the arm to the servos' own position control holding the present posture
-  (:meth:`~crane_hil.transport.base.ArmBus.hold_position`): soft (factory gains, Goal Current a
-  little above the gravity load, so a person can push it away), without sagging (the goal is
-  droop-compensated by the gravity load), with the Bus Watchdog armed: a host that dies later leaves
-  the servos braking, i.e. holding, not limp. A motor hardware error (the servo cut its own
-  torque) is such a stop too: the bus answers for the others, so they back off and hold, and the
-  faulted motor is left as its servo put it, torque off until a reboot (the operator's business,
-  not the stop's); :attr:`StopReport.limp_joints` names it.
+* **Category 1**, controlled stop, then power cut: none in crane-hil. Cutting the power of a held
+  arm drops it wherever it stands; that is a person's act (``park off --yes``, the supply switch).
+* **Category 2**, controlled stop, power kept: every stop whose bus still works (the run's end,
+  Ctrl-C, SIGTERM, the hold and release reactions, and ``park rest``, which carries the arm slowly
+  to the upright rest posture and holds it there: a balance point, not a support).
+  :class:`ControlledStop` first leaves the contact (it never moves toward it): what the reshaping
+  already retreated is kept, and if the last contact force was above ``stop.contact_force_n`` the
+  tool backs off ``stop.backoff_m`` against that force, in current mode, with gravity compensation
+  and a joint-space PD on the way; then it hands the arm to the servos' own position control
+  holding the present posture (:meth:`~crane_hil.transport.base.ArmBus.hold_position`): soft
+  (factory gains, Goal Current a little above the gravity load, so a person can push it away),
+  without sagging (the goal is droop-compensated by the gravity load), with the Bus Watchdog
+  armed: a host that dies later leaves the servos braking, i.e. holding, not limp. A motor
+  hardware error (the servo cut its own torque) is such a stop too: the bus answers for the
+  others, so they back off and hold, and the faulted motor is left as its servo put it, torque off
+  until a reboot (the operator's business, not the stop's); :attr:`StopReport.limp_joints` names
+  it.
 
 Category 2 is not an emergency stop (IEC 60204-1 allows only 0 or 1 there): the lab's emergency
 stop must cut the servos' supply, and then the arm falls.
