@@ -36,12 +36,17 @@ DESCRIPTION = """\
 Emulate the CRANE-X7's seven Dynamixel motors (Protocol 2.0) and its DynPick force sensor on
 pseudo-terminals, backed by one MuJoCo plant of the arm, the impactor and the dummy.
 
-Once both are listening it prints exactly one JSON line on stdout and nothing else:
+Once both are listening it prints one JSON line on stdout:
 
   {"arm": "/dev/pts/N", "ft": "/dev/pts/M"}
 
 (no "ft" with --no-ft). Give those paths to the driver: crane-hil run --port /dev/pts/N --ft-port
-/dev/pts/M. It then serves until you stop it: Ctrl-C (exit 130) or SIGTERM (exit 143).
+/dev/pts/M. It then serves until you stop it: Ctrl-C (exit 130) or SIGTERM (exit 143). When it
+stops it prints one more line, its replies and their latency:
+
+  {"stopped": true, "replies": N, "reply_latency_us": {"p50": .., "p99": .., "max": ..}}
+
+Nothing else goes to stdout (messages go to stderr).
 
 The arm rests at the start posture until the first torque enable; that moment is t = 0 of the
 run clock that --fault at=T and the ground-truth log (--log) use.
@@ -54,10 +59,11 @@ Writes):
   ft-silent:at=T               ft-freeze:at=T             ft-saturate:axis=2,at=T
   ft-garble:at=T,count=N
 
-Each kind takes only the keys of its form, each once, and either at or tick; id is one of the
-arm's Dynamixel IDs, ms at most """ + f"{MAX_DELAY_MS:g}." + """ A hwerror is cleared by a reboot
-of its motor unless it has persist=1 (the cause stays, e.g. still too hot: the reboot latches the
-bits again)."""
+Each kind takes only the keys of its form, each once, and at or tick (neither: at once,
+before the first torque enable too); id is one of the arm's Dynamixel IDs (without it: any reply,
+or for voltage every motor); count defaults to 1 (count=all: every reply from then on); ms is
+at most """ + f"{MAX_DELAY_MS:g}." + """ A hwerror is cleared by a reboot of its motor unless it has
+persist=1 (the cause stays, e.g. still too hot: the reboot latches the bits again)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
