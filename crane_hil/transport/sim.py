@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from crane_hil.clock import Clock
-from crane_hil.errors import BusTimeoutError, SensorTimeoutError, TransportError
+from crane_hil.errors import BusTimeoutError, MotorHardwareError, SensorTimeoutError, TransportError
 from crane_hil.profiles.dynpick import DynPickProfile, load_dynpick_profile
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.sim.interface import Plant
@@ -298,13 +298,17 @@ class SimArmBus(ArmBus):
 
 
     def enable_torque(self) -> None:
+        """Torque on; a motor in hardware error refuses it (its servo keeps it off until a
+        reboot) and MotorHardwareError names it, while the healthy ones are on, as on the
+        Dynamixel bus: a stop must then hold them."""
         self._require_open()
-        if any(self._hw_error):
-            raise TransportError(
-                "torque cannot come on: a motor reports a hardware error (reboot it first)"
-            )
         self._torque_on = True
         self._apply()
+        faulted = [f"{j.name} (ID {j.dxl_id}): 0x{e:02X}"
+                   for j, e in zip(self.profile.joints, self._hw_error, strict=True) if e]
+        if faulted:
+            raise MotorHardwareError(f"sim bus: torque cannot come on: hardware error on "
+                                     f"{', '.join(faulted)} (reboot it first)")
 
     def disable_torque(self) -> None:
         self._require_open()

@@ -92,6 +92,10 @@ _STUFFED = b"\xff\xff\xfd\xfd"
 #: attempts of one state read within a tick; on a real port one attempt already fills most of a 2 ms
 #: period, so the second fits only after an early failure (a bad CRC)
 MAX_READ_ATTEMPTS = 2
+#: Sync Writes of Torque Enable = 1 that :meth:`DynamixelArmBus.enable_torque` sends while the read
+#: back shows a healthy motor still off (a request lost on the wire); each read back is tried
+#: :data:`~crane_hil.transport.dynamixel.modes.READ_ATTEMPTS` times
+TORQUE_ON_ATTEMPTS = 3
 SDK_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
              1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
@@ -373,7 +377,8 @@ class DynamixelArmBus(ArmBus):
 
     @property
     def torque_enabled(self) -> tuple[bool, ...]:
-        """Torque Enable per joint as last written, or read back by the error poll."""
+        """Torque Enable per joint as last written (a Torque Enable = 1 counts from when it was
+        sent, before its read back), or read back by the error poll."""
         return self._torque_enabled
 
     @property
@@ -541,12 +546,38 @@ class DynamixelArmBus(ArmBus):
 
     # -- torque ------------------------------------------------------------------------------
     def enable_torque(self) -> None:
+        """Torque on for every motor at once: one Sync Write of Torque Enable = 1, then read
+        back (torque enable, hardware error), as the mode switches do.
+
+        One broadcast packet, not a write per motor: no joint hangs limp while another already
+        carries the arm, and there is no status packet to lose. The read back is retried (a late
+        or corrupt reply); a healthy motor that is still off gets the write again (Torque Enable
+        = 1 twice is harmless), up to :data:`TORQUE_ON_ATTEMPTS` writes. Every motor counts as
+        torque on (:attr:`torque_enabled`) from the first write: a stop must treat them as
+        carrying the arm even if the read back fails. A motor in hardware error refuses torque:
+        MotorHardwareError names it (the others are on)."""
         self._require_open()
         if self._fatal is not None:
             raise self._fatal
+        n = len(self._ids)
         with self._port.margin(self.config_timeout_ms):
-            self._write_all(self._regs.torque_enable, 1)
-        self._torque_enabled = (True,) * len(self._ids)
+            for _ in range(TORQUE_ON_ATTEMPTS):
+                self._torque_enabled = (True,) * n
+                self.modes.sync_write("torque_enable", [1] * n)
+                on = self.modes.sync_read("torque_enable")
+                if all(on):
+                    return
+                errors = self.modes.sync_read("hardware_error_status")
+                faulted = [(j, e) for j, e in zip(self.arm.joints, errors, strict=True) if e]
+                if faulted:
+                    self._hw_error = list(errors)
+                    raise MotorHardwareError(
+                        f"{self.port_name}: torque cannot come on: hardware error on "
+                        + ", ".join(f"{j.name} (ID {j.dxl_id}): 0x{e:02X}" for j, e in faulted)
+                        + "; the motor needs a reboot (crane-hil park reboot)")
+        off = [j.name for j, t in zip(self.arm.joints, on, strict=True) if not t]
+        raise TransportError(f"{self.port_name}: torque did not come on on {', '.join(off)} after "
+                             f"{TORQUE_ON_ATTEMPTS} Sync Writes of Torque Enable (read back off)")
 
     def disable_torque(self) -> None:
         self._require_open()
