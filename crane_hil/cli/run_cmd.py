@@ -345,6 +345,9 @@ def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
                     "drops the held joints)")
         return ("arm held by the servos' position control (crane-hil park status | rest | off "
                 "--port P)")
+    if report is not None and report.end_state == "untouched":
+        # the start-up ended before any torque came on: the arm did not fall because of the run
+        return "torque never came on: the arm is as the run found it (torque off)"
     if experiment is not None and experiment.stopped_cleanly:
         return "motors at zero current, torque off (the arm falls)"
     return (

@@ -131,6 +131,8 @@ class ClampExperiment:
         self._last_output: ControlOutput | None = None
         self.stop_report: StopReport | None = None
         self.reaction_ticks = 0
+        #: the loop is under way (the start-up switched torque on for every joint)
+        self.started = False
 
     # ---------------------------------------------------------------------------------------------
     def run(self, on_open: Callable[[], None] | None = None) -> RunResult:
@@ -144,7 +146,7 @@ class ClampExperiment:
         result_fault: str | None = None
         reaction: Reaction | None = None
         interrupted = False
-        category = CATEGORY_0  # until the run is under way, an error leaves the arm as it was
+        category = CATEGORY_0  # until the run is under way: _start_up_category() decides
         try:
             s.bus.open()
             if s.sensor is not None:
@@ -165,11 +167,13 @@ class ClampExperiment:
             if s.recorder is not None and not isinstance(s.clock, SimulatedClock):
                 s.recorder.start_writer(s.clock.now)  # encodes while the loop sleeps
             self._start()
+            self.started = True
             category = CATEGORY_2
             loop.run(self._tick, max_ticks=n_ticks, on_timing=self._on_timing)
         except SafetyFault as fault:
             result_fault, reaction = str(fault), self.supervisor.reaction
-            category = STOP_CATEGORY.get(reaction, CATEGORY_0)
+            category = (STOP_CATEGORY.get(reaction, CATEGORY_0) if self.started
+                        else self._start_up_category())
             self._event(
                 "fault", str(fault), reaction=reaction, detected_at=self.supervisor.detected_at,
                 category=category,
@@ -179,7 +183,14 @@ class ClampExperiment:
             raise
         except CraneHilError as exc:
             result_fault = str(exc)
-            category = CATEGORY_0
+            category = CATEGORY_0 if self.started else self._start_up_category()
+            if category == CATEGORY_2:
+                # torque may be on: a fault of the start-up (a motor in hardware error, a torque
+                # enable the bus did not confirm) is a safety stop like one in the loop, and
+                # the servos hold the arm where it is
+                result_fault = f"start-up stopped while switching torque on: {exc}"
+                self._event("fault", result_fault, category=category)
+                raise SafetyFault(result_fault) from exc
             self._event("fault", str(exc), reaction=Reaction.TORQUE_OFF, category=category)
             raise
         except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's Terminated), or a bug
@@ -189,6 +200,8 @@ class ClampExperiment:
                 self._event("fault", result_fault, reaction=Reaction.TORQUE_OFF, category=category)
             else:
                 interrupted = True
+                if not self.started:
+                    category = self._start_up_category()
                 self._event("stop", "interrupted by signal", category=category)
             raise
         finally:
@@ -222,6 +235,13 @@ class ClampExperiment:
                             "limp until the servos took it")
             # no reaction ran (the loop had ended): the hand-over itself was the stop
             self._event("fault", result_fault, category=CATEGORY_2)
+        limp = self.stop_report.limp_joints if self.stop_report is not None else ()
+        if limp and result_fault is None:  # a hardware error after the loop's last look
+            ids = [s.arm_profile.joints[i].dxl_id for i in s.bus.limp_joints]
+            result_fault = (f"hardware error on {', '.join(limp)} (ID(s) {ids}) found by the "
+                            "end-of-run stop: its servo cut its own torque (limp until a reboot); "
+                            "the other joints are held")
+            self._event("fault", result_fault, category=CATEGORY_2, limp_joints=list(limp))
         stats = loop.stats.summary()
         stats["stale_ticks"] = self.supervisor.stale_ticks
         stats["stale_sensor_ticks"] = self.supervisor.stale_samples
@@ -253,6 +273,18 @@ class ClampExperiment:
     # ---------------------------------------------------------------------------------------------
     def _t(self) -> float:
         return self.s.clock.now() - self._t0
+
+    def _start_up_category(self) -> int:
+        """The stop category of a run that ends in its start-up (a signal, an error): 2 once a
+        motor may have torque on from this start-up (a Torque Enable = 1 was sent; a lost reply
+        does not mean it did not land): the motors that are on carry the arm and the others
+        let it hang, so the servos hold it where it is, as at any other stop. 0 before that:
+        nothing of this run powered the arm, so nothing is cut either (``_end_state``: a held
+        arm stays held, a limp one untouched)."""
+        bus = self.s.bus
+        if bus.is_open and not bus.held and any(bus.torque_enabled):
+            return CATEGORY_2
+        return CATEGORY_0
 
     def _start(self) -> None:
         """Check the start posture, tare, hold the pose with torque still off, then enable torque.
@@ -545,6 +577,12 @@ class ClampExperiment:
             self._event("stop-category", "category 2: the arm stays held by the servos' position "
                         f"control{_except(self.stop_report)}", category=2,
                         limp_joints=list(self.stop_report.limp_joints))
+            return
+        if category != CATEGORY_2 and not self.started and not any(s.bus.torque_enabled):
+            # the start-up ended before any torque came on: the arm is as the run found it
+            self.stop_report = StopReport(CATEGORY_0, "untouched")
+            self._event("stop-category", "no stop needed: torque never came on, the arm is as the "
+                        "run found it (torque off)", category=0)
             return
         if category != CATEGORY_2 or not s.bus.is_open:
             self.stop_report = StopReport(CATEGORY_0, "limp")
