@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from crane_hil.errors import BusTimeoutError, TransportError
+from crane_hil.errors import BusTimeoutError, MotorHardwareError, TransportError
 from crane_hil.transport.base import ArmBus, ArmState, PositionHold
 
 
@@ -31,7 +31,9 @@ class BackendHandle:
     drop_next_reads(n): make the device ignore the next n state reads (each attempt counts);
     torque_on(): per joint, True where the device has torque on;
     goal_currents(): per joint, the goal current the device holds, A;
-    q_true(): the device's joint angles, rad (7,)."""
+    q_true(): the device's joint angles, rad (7,);
+    hardware_error(joint, bits): the motor of joint index ``joint`` (J1 = 0) latches Hardware Error
+    Status ``bits`` from the next transaction on (its servo cuts its torque)."""
 
     bus: ArmBus
     period: float
@@ -39,6 +41,7 @@ class BackendHandle:
     torque_on: Callable[[], list[bool]]
     goal_currents: Callable[[], np.ndarray]
     q_true: Callable[[], np.ndarray]
+    hardware_error: Callable[[int, int], None]
 
 
 class ArmBusContract:
@@ -154,3 +157,21 @@ class ArmBusContract:
         finally:
             bus.close()
         assert not any(backend.torque_on())
+
+    def test_a_motor_in_hardware_error_refuses_torque_and_the_others_come_on_and_hold(self, backend):
+        """Torque on with J4 in hardware error: MotorHardwareError names it, and the six healthy
+        motors are on, carrying the arm (the bus says so: a stop must hold them); the hold that
+        follows holds them and leaves J4 out, named in ``limp_joints``."""
+        bus = backend.bus
+        healthy = [True, True, True, False, True, True, True]
+        with bus:
+            backend.hardware_error(3, 0x20)
+            bus.read_state()
+            with pytest.raises(MotorHardwareError, match="J4"):
+                bus.enable_torque()
+            assert backend.torque_on() == healthy
+            assert all(on for on, ok in zip(bus.torque_enabled, healthy, strict=True) if ok)
+            q = bus.read_state().q
+            bus.hold_position(PositionHold(q=q, current_limit=np.full(7, 1.0), p_gain=800,
+                                           i_gain=0, d_gain=0))
+            assert bus.limp_joints == (3,) and backend.torque_on() == healthy

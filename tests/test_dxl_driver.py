@@ -65,6 +65,8 @@ class TestDynamixelOnEmulator(ArmBusContract):
         bus = DynamixelArmBus(emulator.path, fast_sync_read=request.param == "fast", **LOOSE)
         yield BackendHandle(bus=bus, period=LOOSE["period"],
                             drop_next_reads=lambda n: emulator.inject("drop", dxl_id=2, count=n),
+                            hardware_error=lambda joint, bits: emulator.inject(
+                                "hwerror", dxl_id=ARM.ids[joint], bits=bits),
                             **_truth(emulator))
         bus.close()
 

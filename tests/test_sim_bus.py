@@ -36,6 +36,7 @@ class TestSimArmBus(ArmBusContract):
             torque_on=lambda: list(bus.torque_enabled),
             goal_currents=lambda: bus.goal_currents,
             q_true=plant.joint_positions,
+            hardware_error=lambda joint, bits: setattr(faults, "hardware_error", (-np.inf, joint, bits)),
         )
         bus.close()
 

@@ -276,3 +276,68 @@ def test_a_close_the_motors_do_not_confirm_is_not_reported_as_a_stop(confirmed):
     assert experiment.stopped_cleanly is confirmed
     said = _motor_state(experiment, "dynamixel")
     assert said.startswith("motors at zero current" if confirmed else "the bus did not confirm")
+
+
+def test_a_hardware_error_at_torque_on_holds_the_six_healthy_joints_and_is_a_safety_stop():
+    """J4 reports a hardware error as the start-up switches torque on: the six healthy motors
+    are on and carry the arm, so the start-up's stop holds them where they are (category 2) and
+    leaves J4 limp, named; the run is a safety stop, not an error that cuts all seven."""
+    session, experiment, fault = _run("III", 2.0, hardware_error=(0.0, 3, 0x20))
+    assert fault is not None and "start-up stopped while switching torque on" in str(fault)
+    assert "J4 (ID 5): 0x20" in str(fault) and not experiment.started
+    report = experiment.result.stop
+    assert (report.category, report.end_state, report.limp_joints) == (2, "held", ("J4",))
+    assert session.bus.held and session.bus.torque_enabled == (True, True, True, False, True, True, True)
+    travel, _ = _after(session.plant)
+    # J2 holds (a limp one falls tens of degrees); the soft hold gives a little as J4, limp as
+    # the policy accepts, folds from the horizontal forearm of the start posture
+    assert travel[0] < 5.0 and travel[1] > 5.0
+
+
+@pytest.mark.parametrize(("torque_sent", "end_state"), [(False, "untouched"), (True, "held")])
+def test_ctrl_c_in_the_start_up_holds_the_arm_once_torque_may_be_on(monkeypatch, torque_sent, end_state):
+    """Ctrl-C as the start-up switches torque on: before anything that powers the arm, the arm
+    is as the run found it (limp: nothing to cut, nothing to claim); once the torque-on has been
+    sent, the motors may carry the arm and the servos hold it where it is."""
+    from crane_hil.cli.run_cmd import _motor_state
+    from crane_hil.transport.sim import SimArmBus
+
+    enable = SimArmBus.enable_torque
+
+    def interrupted(self):
+        if torque_sent:
+            enable(self)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(SimArmBus, "enable_torque", interrupted)
+    cfg = load_config(None, env={}, overrides={"control.pattern": "III", "experiment.duration": 1.0})
+    session = sim_session(cfg)
+    experiment = ClampExperiment(session, 1.0)
+    with pytest.raises(KeyboardInterrupt):
+        experiment.run()
+    assert experiment.result.interrupted and experiment.stop_report.end_state == end_state
+    assert session.bus.held is torque_sent and any(session.bus.torque_enabled) is torque_sent
+    said = _motor_state(experiment, "dynamixel")
+    assert "falls" not in said
+    assert said.startswith("arm held" if torque_sent else "torque never came on")
+    if torque_sent:
+        travel, force = _after(session.plant)
+        assert travel.max() < 2.0 and force < 1.0
+
+
+def test_a_hardware_error_the_end_of_run_stop_finds_makes_the_run_a_safety_stop(monkeypatch):
+    """J4's servo cuts its torque after the loop's last look, during the stop: the hand-over
+    holds the six and leaves J4 out; the run that looked complete is a safety stop naming J4."""
+    from crane_hil.runtime.stopping import ControlledStop
+
+    stop = ControlledStop.run
+
+    def faulted_in_the_stop(self, contact_force):
+        self.bus.faults.hardware_error = (0.0, 3, 0x20)  # the stop's first read finds it
+        return stop(self, contact_force)
+
+    monkeypatch.setattr(ControlledStop, "run", faulted_in_the_stop)
+    session, experiment, fault = _run("III", 2.0)
+    assert fault is not None and "hardware error on J4 (ID(s) [5]) found by the end-of-run stop" in str(fault)
+    assert experiment.result.fault == str(fault)
+    assert (experiment.result.stop.end_state, experiment.result.stop.limp_joints) == ("held", ("J4",))
