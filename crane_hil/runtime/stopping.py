@@ -19,7 +19,15 @@
   hardware error (the servo cut its own torque) is such a stop too: the bus answers for the
   others, so they back off and hold, and the faulted motor is left as its servo put it, torque off
   until a reboot (the operator's business, not the stop's); :attr:`StopReport.limp_joints` names
-  it.
+  it. One found by the end-of-run stop (after the loop's last look) makes the run a safety stop
+  all the same.
+
+The start-up is no exception: from the moment a Torque Enable = 1 has been sent (its read back may
+fail, the write may have landed all the same) the motors may carry the arm, so a signal or an
+error there is a category-2 stop holding the arm where it is (a torque-on that a motor in hardware
+error refuses: the others are held, it is named). Before that nothing of the run has powered the
+arm: nothing is cut, and the end state is ``"untouched"`` (a limp arm stays as it was; one a
+previous run left held stays held).
 
 Category 2 is not an emergency stop (IEC 60204-1 allows only 0 or 1 there): the lab's emergency
 stop must cut the servos' supply, and then the arm falls.
@@ -60,7 +68,8 @@ SETTLED_RAD_S = 0.01
 
 @dataclass(frozen=True)
 class StopReport:
-    """What a controlled stop did: category, end state ("held" | "limp"), back-off distance (m),
+    """What a controlled stop did: category, end state ("held" | "limp" | "untouched": the
+    start-up ended before any torque came on, the arm is as the run found it), back-off distance (m),
     the torque-off window of the hand-over (s, None where unknown), if it failed, why, the
     motors whose Bus Watchdog had tripped before the hand-over (the arm was limp until then), and
     the joints a held arm does not hold (``limp_joints``, e.g. ("J5",): their motors report a
