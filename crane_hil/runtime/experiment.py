@@ -11,8 +11,8 @@ contact, then the servos hold the arm) wherever the bus still works, category 0 
 torque off: the arm falls) where it does not; the bus is closed after it and the recorder after
 that. Torque comes on only after the first command (gravity compensation at the held pose) has been
 written, and from then on a start-up that ends (a signal, a motor refusing torque) holds the arm
-too; one that ends before leaves the arm as it found it. The supervisor (:mod:`crane_hil.runtime.supervisor`) decides *when* to stop; this module
-guarantees *how*.
+too; one that ends before leaves the arm as it found it. The supervisor
+(:mod:`crane_hil.runtime.supervisor`) decides *when* to stop; this module guarantees *how*.
 """
 
 from __future__ import annotations
