@@ -37,6 +37,11 @@ class BusCorruptError(TransportError):
     """A bus answer arrived but failed its checks (CRC, framing, unexpected ID)."""
 
 
+class BusLateError(TransportError):
+    """A bus answer arrived, but too late to act on, or it answers an earlier request (a reply
+    that came after its own request had timed out): the bus answers, slowly."""
+
+
 class MotorModelMismatchError(TransportError):
     """A motor answered a ping with another model number than the arm profile expects."""
 

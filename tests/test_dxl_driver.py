@@ -118,7 +118,8 @@ def test_stuffed_fast_sync_read_is_decoded():
     """A stuffed Fast Sync Read reply (current -1, velocity -3) decodes; the bare SDK cannot."""
     plant = DecoupledPlant(damping=1e-9)
     with DynamixelBusEmulator(plant, lockstep=True) as emu:
-        bus = DynamixelArmBus(emu.path, fast_sync_read=True, **LOOSE)
+        # lock-step: the emulator's Realtime Tick runs on plant time, not the wall clock
+        bus = DynamixelArmBus(emu.path, fast_sync_read=True, check_replies=False, **LOOSE)
         with bus:
             bus.read_state()
             bus.enable_torque()
@@ -376,7 +377,7 @@ def test_state_is_the_profiles_conversion_of_the_reply_bit_for_bit():
     pos, vel, cur = (rng.integers(lo, hi, 7).tolist() for lo, hi in
                      ((0, 4096), (-300, 300), (-1200, 1200)))
     reply = build_fast_sync_status(
-        [(i, 0, struct.pack("<hii", c, v, p)) for i, c, v, p in
+        [(i, 0, struct.pack("<H4xhii", 100, c, v, p)) for i, c, v, p in  # tick 100, skipped 4
          zip(arm.ids, cur, vel, pos, strict=True)],
         stuff=True)
     bus = DynamixelArmBus("answering", fast_sync_read=True)

@@ -22,6 +22,8 @@ ARM = load_arm_profile("crane_x7")
 #: reply can take (tests/waits.py), and the period holds the driver's two read attempts
 WAITS = {"timeout_margin_ms": REPLY_WAIT_MS, "config_timeout_ms": REPLY_WAIT_MS,
          "period": 2.4 * REPLY_WAIT_S}
+#: against the emulator in lock-step, whose Realtime Tick runs on plant time: no reply is judged
+STEPPED = {**WAITS, "check_replies": False}
 XM430 = load_motor_profile("xm430_w350")
 
 
@@ -136,7 +138,7 @@ def _gravity_hold(bus, model):
 
 def test_hand_over_is_one_burst_of_writes_and_the_arm_stays_held_after_the_driver(lockstep):
     emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, **WAITS)
+    bus = DynamixelArmBus(emu.path, **STEPPED)
     bus.open()
     state = _gravity_hold(bus, model)
     q_before = emu.plant.joint_positions()
@@ -174,7 +176,7 @@ def test_hand_over_is_one_burst_of_writes_and_the_arm_stays_held_after_the_drive
     assert np.linalg.norm(emu.plant.contact_force()) < 1.0
 
     # the next run finds the arm held and takes it back to current mode without a drop
-    bus2 = DynamixelArmBus(emu.path, **WAITS)
+    bus2 = DynamixelArmBus(emu.path, **STEPPED)
     bus2.open()
     assert bus2.held and all(m.torque_on for m in emu.motors.values())
     state = bus2.read_state()
@@ -195,7 +197,7 @@ def test_a_hold_far_from_the_present_posture_needs_a_profile_velocity(lockstep):
     from crane_hil.errors import TransportError
 
     emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, **WAITS)
+    bus = DynamixelArmBus(emu.path, **STEPPED)
     bus.open()
     state = _gravity_hold(bus, model)
     with pytest.raises(TransportError, match="without a profile velocity"):
@@ -210,7 +212,7 @@ def test_a_tripped_arm_is_restarted_or_handed_over_with_torque_off_before_the_tr
     from crane_hil.errors import WatchdogTrippedError
 
     emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, watchdog_ms=100, **WAITS)
+    bus = DynamixelArmBus(emu.path, watchdog_ms=100, **STEPPED)
     bus.open()
     _gravity_hold(bus, model)
     _step(emu, 0.3)  # silent for 300 ms: every watchdog trips, the arm goes limp
@@ -248,7 +250,7 @@ def test_a_hand_over_with_one_motor_in_hardware_error_holds_the_other_six(lockst
     its torque off (it refuses torque until a reboot), the other six hold, and the driver names
     J5 instead of failing the hand-over."""
     emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, **WAITS)
+    bus = DynamixelArmBus(emu.path, **STEPPED)
     bus.open()
     _gravity_hold(bus, model)
     emu.motors[6].raise_hardware_error(0x20)  # Shutdown has Overload: the servo cuts its torque
@@ -274,7 +276,7 @@ def test_a_hand_over_with_one_motor_in_hardware_error_holds_the_other_six(lockst
 
     emu.write_log.clear()
     with pytest.raises(MotorHardwareError, match=r"hardware error on J5 \(ID 6\): 0x20"):
-        DynamixelArmBus(emu.path, **WAITS).open()
+        DynamixelArmBus(emu.path, **STEPPED).open()
     assert not emu.write_log
     assert all(m.operating_mode == 5 and m.torque_on for m in healthy)
 
@@ -286,7 +288,7 @@ def test_a_hand_over_where_a_healthy_motor_does_not_take_still_raises(lockstep, 
     from crane_hil.errors import TransportError
 
     emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, **WAITS)
+    bus = DynamixelArmBus(emu.path, **STEPPED)
     bus.open()
     _gravity_hold(bus, model)
     emu.motors[6].raise_hardware_error(0x20)

@@ -152,6 +152,7 @@ class ArmRegisters:
     hardware_error_status: Register
     bus_watchdog: Register
     goal_current: Register
+    realtime_tick: Register
     present_current: Register
     present_velocity: Register
     present_position: Register
@@ -173,6 +174,14 @@ class ArmRegisters:
     def state(self) -> RegisterBlock:
         """Present Current, Velocity and Position: the per-tick read."""
         return RegisterBlock(self.present_current, self.present_velocity, self.present_position)
+
+    @functools.cached_property
+    def timed_state(self) -> RegisterBlock:
+        """Realtime Tick, then the state: the Dynamixel driver's per-tick read, whose tick tells
+        whether a reply answers the request just sent (transport/dynamixel/freshness.py). The
+        four bytes between them (Moving, Moving Status, Present PWM) are read and skipped."""
+        return RegisterBlock(self.realtime_tick, self.present_current, self.present_velocity,
+                             self.present_position)
 
     @functools.cached_property
     def status(self) -> RegisterBlock:

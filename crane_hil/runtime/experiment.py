@@ -28,7 +28,7 @@ from crane_hil.clock import SimulatedClock
 from crane_hil.config.schema import Config, start_posture_rad
 from crane_hil.control.pipeline import ControlOutput, SafetyController
 from crane_hil.control.trajectory import ClampTrajectory
-from crane_hil.errors import CraneHilError, SafetyFault, TransportError
+from crane_hil.errors import BusLateError, CraneHilError, SafetyFault, TransportError
 from crane_hil.profiles.motors import ArmProfile
 from crane_hil.recording import rows
 from crane_hil.recording.held_signals import HeldSignals
@@ -376,9 +376,10 @@ class ClampExperiment:
             # the bus stopped answering or the host froze (before or inside this read)
             try:
                 state = s.bus.read_state()
-            except TRANSIENT_BUS_ERRORS:
+            except TRANSIENT_BUS_ERRORS as exc:
                 now = s.clock.now()
-                self.supervisor.check_state_age(now - self._t0, now - self._last_state_at)
+                late = exc if isinstance(exc, BusLateError) else None
+                self.supervisor.check_state_age(now - self._t0, now - self._last_state_at, late=late)
                 raise
             read_at = s.clock.now()
             self.supervisor.check_state_age(
@@ -571,8 +572,8 @@ class ClampExperiment:
             # a previous stop left the arm held and the start-up ended before taking it over
             # (Ctrl-C while the servos carry it to the start posture, say): it stays held, its
             # goal where it is now, so an interrupted move stops there
-            with contextlib.suppress(CraneHilError):  # else close() leaves it as it was: held
-                state = read_state(s.bus)
+            with contextlib.suppress(CraneHilError), s.bus.patient():  # else close() leaves it
+                state = read_state(s.bus)                                # as it was: held
                 s.bus.hold_position(hold_for(s.model, s.arm_profile, s.config.stop, state.q))
             self.stop_report = StopReport(CATEGORY_2, "held", limp_joints=limp_joint_names(s.bus))
             self._event("stop-category", "category 2: the arm stays held by the servos' position "

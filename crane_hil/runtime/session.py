@@ -146,7 +146,9 @@ def bus_session(
     stepped: dict = {}
     sensor_timeout = 2 * cfg.loop.period
     if lockstep:
-        stepped = {"clock": clock.now, "timeout_margin_ms": STEPPED_REPLY_TIMEOUT_S * 1e3}
+        # the emulator's Realtime Tick runs on plant time there: no reply is judged by it
+        stepped = {"clock": clock.now, "timeout_margin_ms": STEPPED_REPLY_TIMEOUT_S * 1e3,
+                   "check_replies": False}
         sensor_timeout = STEPPED_REPLY_TIMEOUT_S
     bus = create_arm_bus(
         "dynamixel",

@@ -174,9 +174,10 @@ class ControlledStop:
                     # trip found meanwhile: hand over where it is, then let the servos back off
                     # (they need no host timing)
                     servo_backoff = direction
-        state = read_state(self.bus)
-        self._check(state)
-        self.bus.hold_position(hold_for(self.model, self.profile, self.cfg, state.q))
+        with self.bus.patient():  # the hand-over may wait: no period to keep from here on
+            state = read_state(self.bus)
+            self._check(state)
+            self.bus.hold_position(hold_for(self.model, self.profile, self.cfg, state.q))
         modes = getattr(self.bus, "modes", None)
         switch = getattr(modes, "last_switch_s", None)
         tripped = tuple(getattr(modes, "tripped_at_hand_over", ()))

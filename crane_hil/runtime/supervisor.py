@@ -28,6 +28,7 @@ from crane_hil.config.schema import SafetyConfig
 from crane_hil.control.pipeline import ControlOutput
 from crane_hil.errors import (
     BusCorruptError,
+    BusLateError,
     BusTimeoutError,
     MotorHardwareError,
     SafetyFault,
@@ -51,8 +52,10 @@ HOLD, RELEASE, TORQUE_OFF = Reaction.HOLD, Reaction.RELEASE, Reaction.TORQUE_OFF
 _all, _any = np.logical_and.reduce, np.logical_or.reduce
 
 #: read failures a later tick may recover from: the run goes on until the state is too old. Any
-#: other TransportError (the port gone, a watchdog trip, a hardware error) stops at once.
-TRANSIENT_BUS_ERRORS = (BusTimeoutError, BusCorruptError)
+#: other TransportError (the port gone, a watchdog trip, a hardware error) stops at once. A late
+#: reply (BusLateError: too late for the period, or the answer to an earlier request) is such a
+#: stale state; replies late for ``max_state_age`` on end stop the run (check_state_age)
+TRANSIENT_BUS_ERRORS = (BusTimeoutError, BusCorruptError, BusLateError)
 
 
 class State(enum.Enum):
@@ -248,13 +251,15 @@ class Supervisor:
             self.present_force = math.sqrt(f_hat.dot(f_hat))
 
     def check_state_age(
-        self, t: float, age: float, force_n: float | None = None, bus_answers: bool = False
+        self, t: float, age: float, force_n: float | None = None, bus_answers: bool = False,
+        late: BusLateError | None = None,
     ) -> None:
         """The timing policy's stop: ``age`` (s) is how old the newest valid arm state is, on the
         loop's clock; ``force_n`` (N) the present contact force (0 without contact; default
         :attr:`present_force`, from the ticks observed). With ``bus_answers`` (a fresh state came
         in after a blind interval: the host froze) the reaction is a release; while the bus does
-        not answer, torque off."""
+        not answer, torque off. ``late``: the tick's read got a reply, too late to use (the
+        bus answers, slowly): a release too, and the message names the likely cause."""
         cfg = self.config
         if force_n is None:
             force_n = self.present_force
@@ -263,6 +268,11 @@ class Supervisor:
             why = (f"safety.max_state_age {self.max_state_age * 1e3:.1f} ms"
                    if limit >= self.max_state_age else
                    f"{cfg.max_blind_impulse:g} N*s at the present {force_n:.1f} N")
+            if late is not None:
+                self._trip(t, f"newest valid arm state is {age * 1e3:.1f} ms old (limit "
+                              f"{limit * 1e3:.1f} ms: {why}): the bus answers too late to "
+                              f"control ({late})", RELEASE)
+                return
             self._trip(t, f"newest valid arm state is {age * 1e3:.1f} ms old (limit "
                           f"{limit * 1e3:.1f} ms: {why}); the Bus Watchdog may have stopped the "
                           "motors", RELEASE if bus_answers else TORQUE_OFF)

@@ -24,6 +24,7 @@ refusal to write after a failed read (``_require_fresh_state()``, with the backe
 from __future__ import annotations
 
 import abc
+import contextlib
 from dataclasses import dataclass, field
 from typing import Self
 
@@ -311,6 +312,12 @@ class ArmBus(Device):
     #: False when the last close() could not confirm its writes (goal current 0, torque off): the
     #: device had gone, so the motors' Bus Watchdog is what stops them
     close_confirmed: bool = True
+
+    def patient(self) -> contextlib.AbstractContextManager:
+        """A context for a stop's transactions, which have no control period to keep: a bus
+        whose replies may come late (the Dynamixel driver) waits longer for them, and for late
+        replies to earlier requests to go by first. Others need nothing."""
+        return contextlib.nullcontext()
 
     def poll_watchdog(self) -> bool:
         """Ask the motors now whether a Bus Watchdog tripped (:attr:`watchdog_tripped`); a bus

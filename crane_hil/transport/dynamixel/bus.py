@@ -65,6 +65,7 @@ import serial
 
 from crane_hil.errors import (
     BusCorruptError,
+    BusLateError,
     BusTimeoutError,
     ConfigError,
     MotorHardwareError,
@@ -76,6 +77,7 @@ from crane_hil.errors import (
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile, motor_by_model_number
 from crane_hil.profiles.registers import Register
 from crane_hil.transport.base import ArmBus, ArmState, MotorStatus, PositionHold
+from crane_hil.transport.dynamixel.freshness import ReplyClock
 from crane_hil.transport.dynamixel.modes import READ_ATTEMPTS as SETUP_ATTEMPTS
 from crane_hil.transport.dynamixel.modes import ModeSwitcher
 from crane_hil.transport.dynamixel.protocol import FastPacketHandler
@@ -96,6 +98,24 @@ MAX_READ_ATTEMPTS = 2
 #: back shows a healthy motor still off (a request lost on the wire); each read back is tried
 #: :data:`~crane_hil.transport.dynamixel.modes.READ_ATTEMPTS` times
 TORQUE_ON_ATTEMPTS = 3
+#: the least time a state reply may take, s; otherwise one control period (the loop reads,
+#: computes and writes within a period, so a bus whose answer takes longer cannot carry the
+#: loop's rate). At 1 kHz on a pseudo-terminal the emulator's own scheduling takes up to about
+#: 1 ms; 2 ms keeps those replies. README "Timing policy"
+MIN_REPLY_S = 0.002
+#: a stop transaction on a bus that has answered late first waits for the line to be silent
+#: this long, ms: longer than a late reply lags behind the one before it (tens of ms)
+QUIET_MS = 40.0
+#: ... but no longer than this, ms; a line that never goes quiet fails the transaction
+DRAIN_BUDGET_MS = 2000.0
+#: timeout margin of a stop transaction on a bus that has answered late, ms: a Sync Read's seven
+#: status packets may each come tens of ms late (the stop has no period to keep)
+LATE_MARGIN_MS = 200.0
+#: transaction results of the driver's own, beside dynamixel-sdk's COMM_* codes (all > -9000)
+COMM_LATE, COMM_STALE = -9001, -9002
+#: what a late bus most likely is, for the messages
+LATE_CAUSE = ("the bus answers, but late: a slow adapter? The U2D2's USB latency timer must be "
+              "1 ms, not the default 16 (cat /sys/bus/usb-serial/devices/ttyUSB*/latency_timer)")
 SDK_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000,
              1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
 
@@ -146,6 +166,29 @@ class BoundedPortHandler(sdk.PortHandler):
 
     def timeout_ms(self, packet_length: int) -> float:
         return self.tx_time_per_byte * packet_length + 2.0 * self.latency_ms + self.margin_ms
+
+    def drain(self, quiet_ms: float, budget_ms: float) -> tuple[bool, int]:
+        """Read and discard what arrives until the line has been silent for ``quiet_ms``, for at
+        most ``budget_ms``; returns (went quiet, bytes discarded). What arrives then is late
+        replies to requests that timed out: a transaction after the drain gets its own."""
+        self.clearPort()
+        fd = getattr(self.ser, "fd", None)
+        quiet_s = quiet_ms / 1000.0
+        deadline = time.monotonic() + budget_ms / 1000.0
+        discarded = 0
+        while True:
+            wait_s = min(quiet_s, deadline - time.monotonic())
+            if wait_s <= 0:
+                return False, discarded
+            if fd is None:  # no descriptor to wait on (a pyserial URL handler): poll
+                time.sleep(wait_s)
+                data = self.ser.read(4096)
+            else:
+                ready = select.select([fd], [], [], wait_s)[0]
+                data = _read_now(fd, 4096, ready=True) if ready else b""
+            if not data:
+                return wait_s >= quiet_s, discarded
+            discarded += len(data)
 
     @contextlib.contextmanager
     def margin(self, margin_ms: float):
@@ -285,7 +328,9 @@ class DynamixelArmBus(ArmBus):
     timeouts (None = read it for ttyUSB ports, else 0); timeout_margin_ms: added to each loop
     transaction's wire time (None: 1 ms, or one period on a pseudo-terminal, see
     :func:`loop_margin_ms`); config_timeout_ms: margin for set-up transactions (open/close/torque);
-    clock: time source of ArmState.t (s).
+    clock: time source of ArmState.t (s); check_replies: judge every state reply by its Realtime
+    Tick and its round trip (:meth:`_judge`); False only against an emulator in lock-step, whose
+    tick runs on plant time while replies take wall time (``run --lockstep``, tests).
     """
 
     name = "dynamixel"
@@ -295,7 +340,7 @@ class DynamixelArmBus(ArmBus):
                  fast_sync_read: bool | str = "auto", error_poll_period: float = 0.02,
                  latency_ms: float | None = None, timeout_margin_ms: float | None = None,
                  config_timeout_ms: float = 50.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, check_replies: bool = True) -> None:
         if fast_sync_read not in ("auto", True, False):
             raise ConfigError(f"fast_sync_read={fast_sync_read!r}; allowed: 'auto', True, False")
         self.port_name = port
@@ -309,6 +354,7 @@ class DynamixelArmBus(ArmBus):
         self.timeout_margin_ms = timeout_margin_ms
         self.config_timeout_ms = config_timeout_ms
         self.clock = clock
+        self.check_replies = check_replies
         self._ids = list(self.arm.ids)
         self._port: BoundedPortHandler | None = None
         self._ph = FastPacketHandler()
@@ -328,7 +374,13 @@ class DynamixelArmBus(ArmBus):
         self._attached = False
         self.modes = ModeSwitcher(self)
         self.stats = {"reads": 0, "read_retries": 0, "read_failures": 0, "writes": 0, "polls": 0,
-                      "poll_failures": 0}
+                      "poll_failures": 0, "late_replies": 0, "stale_replies": 0, "drained_bytes": 0}
+        #: the longest a state reply may take in the loop, s (see MIN_REPLY_S)
+        self.max_reply_s = max(self.period, MIN_REPLY_S)
+        self._reply_clock = ReplyClock(len(self._ids))
+        self._patient = False  # inside patient(): a stop's transactions
+        self._late_seen = False  # a reply came late or answered an earlier request
+        self._in_flight = False  # the last transaction failed: its reply may still come
         # per-tick constants. The goal current is converted in scalar Python math (cheaper than
         # numpy for 7 values with a range check each), the state by two numpy operations on the
         # (3, 7) counts; both bit-identical to ArmProfile's counts_to_* / current_to_counts
@@ -347,7 +399,7 @@ class DynamixelArmBus(ArmBus):
         # velocity, position), the goal, and the error polls in round-robin order
         regs = arm.registers
         self._regs = regs
-        self._state = regs.state
+        self._state = regs.timed_state
         self._goal = regs.goal_current
         if self._goal.size != 2:  # write_currents packs two bytes per motor
             raise ConfigError(f"{self.arm.name}: goal_current is {self._goal.size} bytes, the driver "
@@ -357,7 +409,8 @@ class DynamixelArmBus(ArmBus):
                                       arm.current_limit_counts.tolist(), strict=True))
         self._nan = np.full(n, np.nan)  # read-only: every state without a poll shares it
         self._nan.setflags(write=False)
-        # Fast Sync Read reply after its 8-byte header: per ID ERR ID DATA CRC(2)
+        # Fast Sync Read reply after its 8-byte header: per ID ERR ID DATA CRC(2), DATA = TICK
+        # (4 bytes skipped) CUR VEL POS
         self._fast_state = struct.Struct("<" + ("BB" + self._state.format + "H") * n)
         self._fast_state_len = 8 + n * (self._state.length + 4)
 
@@ -393,6 +446,8 @@ class DynamixelArmBus(ArmBus):
         if margin is None:
             margin = loop_margin_ms(self.port_name, self.period)
         self._port = open_port(self.port_name, self.baud, self.latency_ms, margin)
+        self._reply_clock.reset()  # the motors may have been power-cycled since the last open
+        self._late_seen = self._in_flight = False
         try:
             with self._port.margin(self.config_timeout_ms):
                 self._check_models()
@@ -493,7 +548,11 @@ class DynamixelArmBus(ArmBus):
     def _probe_fast_sync_read(self) -> bool:
         if self.fast_sync_read_option is False:
             return False
-        comm, _ = self._transact_state(fast=True)
+        self._patient = True  # set-up: no period to keep; the first reply starts the ReplyClock
+        try:
+            comm, _ = self._transact_state(fast=True)
+        finally:
+            self._patient = False
         if comm == sdk.COMM_SUCCESS:
             return True
         if self.fast_sync_read_option is True:
@@ -591,8 +650,7 @@ class DynamixelArmBus(ArmBus):
     # -- operating modes ---------------------------------------------------------------------
     def hold_position(self, hold: PositionHold) -> None:
         self._require_open()
-        self._port.is_using = False
-        with self._port.margin(self.config_timeout_ms):
+        with self.patient():
             self.modes.hold(hold)
         self.held = True
         self._fatal = None  # a tripped watchdog was cleared
@@ -645,6 +703,7 @@ class DynamixelArmBus(ArmBus):
                                   "no hardware error: a reboot would switch its torque off and drop "
                                   "the joint it holds; nothing was sent")
             outcome = reboot_motor(self, dxl_id, answer_within_s)
+        self._reply_clock.reset()  # its Realtime Tick starts again from 0
         if outcome.answered:
             self._hw_error[i] = outcome.hardware_error
         self._torque_enabled = tuple(t and j != i for j, t in enumerate(self._torque_enabled))
@@ -699,7 +758,7 @@ class DynamixelArmBus(ArmBus):
         round-robin poll of the loop may not come round to it for a few ticks."""
         self._require_open()
         if self._fatal is None and not self.held:
-            with self._port.margin(self.config_timeout_ms):
+            with self.patient():
                 values = self.modes.sync_read("bus_watchdog")
             tripped = [i for i, v in zip(self._ids, values, strict=True) if v < 0]
             if tripped:
@@ -714,23 +773,36 @@ class DynamixelArmBus(ArmBus):
         return self._fatal
 
     def read_state(self) -> ArmState:
-        """One group read of current/velocity/position (plus an error poll when due)."""
+        """One group read of current/velocity/position (plus an error poll when due).
+
+        A reply is taken only if it answers this request (its Realtime Tick is not older than
+        the request: :mod:`~crane_hil.transport.dynamixel.freshness`) and, in the loop, came
+        within :attr:`max_reply_s`; otherwise the read fails with BusLateError, a stale state
+        for the timing policy. Inside :meth:`patient` (a stop) a fresh reply is taken however
+        late it came within the stop's timeout."""
         self._require_open()
         t_start = time.perf_counter()
         attempts = 0
         while True:
             attempts += 1
+            if self._patient:
+                self._settle()
             comm, result = self._transact_state(self._fast)
             if comm == sdk.COMM_SUCCESS:
+                self._in_flight = False  # replies come in order: none of an earlier one is due
                 break
+            self._in_flight = True
             elapsed_ms = (time.perf_counter() - t_start) * 1000.0
             retry_ms = self._port.timeout_ms((11 + self._state.length) * len(self._ids))
-            if attempts >= MAX_READ_ATTEMPTS or elapsed_ms + retry_ms > self.period * 1000.0:
+            if (attempts >= MAX_READ_ATTEMPTS or elapsed_ms + retry_ms > self.period * 1000.0
+                    or self._patient):
                 self._stale = True
                 self.stats["read_failures"] += 1
-                raise _comm_error(self.port_name, f"{'fast ' if self._fast else ''}sync read "
-                                  f"of IDs {self._ids} failed after {attempts} attempt(s), "
-                                  f"{elapsed_ms:.1f} ms", self._ph, comm)
+                what = (f"{'fast ' if self._fast else ''}sync read of IDs {self._ids} failed after "
+                        f"{attempts} attempt(s), {elapsed_ms:.1f} ms")
+                if comm in (COMM_LATE, COMM_STALE):
+                    raise BusLateError(f"{self.port_name}: {what}: {result}; {LATE_CAUSE}")
+                raise _comm_error(self.port_name, what, self._ph, comm)
             self.stats["read_retries"] += 1
         t = self.clock()
         self._stale = False
@@ -768,6 +840,7 @@ class DynamixelArmBus(ArmBus):
         self.stats["polls"] += 1
         if comm != sdk.COMM_SUCCESS:
             # the tick's state read succeeded; a lost poll is retried on the next tick
+            self._in_flight = True
             self.stats["poll_failures"] += 1
             self._next_poll = now
             return None
@@ -790,16 +863,22 @@ class DynamixelArmBus(ArmBus):
     # -- transactions ------------------------------------------------------------------------
     def _transact_state(self, fast: bool):
         """The state group read; returns (comm, (current, velocity, position, errors) counts
-        per ID, or None)."""
+        per ID), or (comm, None) on a failed transaction, or (COMM_LATE | COMM_STALE, why) for a
+        reply that came too late or answers an earlier request (:meth:`_judge`)."""
         block = self._state
+        t_send = time.monotonic()
         if not fast:
             comm, rows = self._sync_read(block.address, block.length, False)
+            t_recv = time.monotonic()
             if comm != sdk.COMM_SUCCESS:
                 return comm, None
             decode = block.decode
             values = [decode(r) for r, _ in rows]
-            return comm, ([v[0] for v in values], [v[1] for v in values],
-                          [v[2] for v in values], [e for _, e in rows])
+            verdict = self._judge(t_send, t_recv, [v[0] for v in values])
+            if verdict is not None:
+                return verdict
+            return comm, ([v[1] for v in values], [v[2] for v in values],
+                          [v[3] for v in values], [e for _, e in rows])
         # _sync_read(block.address, block.length, True) with the reply decoded in one unpack
         ph = self._ph
         comm = self._guard(ph.syncReadTx, block.address, block.length, self._ids, len(self._ids),
@@ -807,6 +886,7 @@ class DynamixelArmBus(ArmBus):
         if comm != sdk.COMM_SUCCESS:
             return comm, None
         packet, comm = self._guard(ph.rxPacket, True)
+        t_recv = time.monotonic()
         if comm != sdk.COMM_SUCCESS:
             return comm, None
         if packet[4] != sdk.BROADCAST_ID:
@@ -816,10 +896,73 @@ class DynamixelArmBus(ArmBus):
             raw = bytes(ph.removeStuffing(packet))
         if len(raw) < self._fast_state_len:
             return sdk.COMM_RX_CORRUPT, None
-        v = self._fast_state.unpack_from(raw, 8)  # per ID: ERR ID CUR VEL POS CRC
-        if v[1::6] != self._ids_tuple:
+        v = self._fast_state.unpack_from(raw, 8)  # per ID: ERR ID TICK CUR VEL POS CRC
+        if v[1::7] != self._ids_tuple:
             return sdk.COMM_RX_CORRUPT, None
-        return comm, (v[2::6], v[3::6], v[4::6], v[0::6])
+        verdict = self._judge(t_send, t_recv, v[2::7])
+        if verdict is not None:
+            return verdict
+        return comm, (v[3::7], v[4::7], v[5::7], v[0::7])
+
+    def _judge(self, t_send: float, t_recv: float, ticks) -> tuple[int, str] | None:
+        """None if a state reply sent at ``t_send`` and received at ``t_recv`` (s, monotonic)
+        with Realtime Tick ``ticks`` answers its request in time, else (COMM_STALE | COMM_LATE,
+        why). In the loop a fresh reply must come within :attr:`max_reply_s`; in a stop
+        (:meth:`patient`) within the transaction's timeout."""
+        if not self.check_replies:
+            return None
+        stale_ms = self._reply_clock.stale_by_ms(t_send * 1000.0, t_recv * 1000.0, ticks)
+        if stale_ms > 0:
+            self.stats["stale_replies"] += 1
+            self._late_seen = True
+            return COMM_STALE, (f"a reply taken {stale_ms:.0f} ms or more before its request was "
+                                f"sent (the late answer to an earlier request)")
+        took = t_recv - t_send
+        if took > self.max_reply_s and not self._patient:
+            self.stats["late_replies"] += 1
+            self._late_seen = True
+            return COMM_LATE, (f"the reply took {took * 1e3:.1f} ms, more than the "
+                               f"{self.max_reply_s * 1e3:.1f} ms a state read may take in the "
+                               f"loop (one control period)")
+        return None
+
+    @contextlib.contextmanager
+    def patient(self):
+        """The transactions of a stop: no control period to keep, so a reply may come late. On
+        a bus that has answered late (or with the answer to an earlier request), each
+        transaction first waits for the line to go quiet (:meth:`_settle`) and then waits up to
+        :data:`LATE_MARGIN_MS` for its reply; otherwise with the set-up timeout."""
+        self._require_open()
+        saved = self._patient
+        self._patient = True
+        self._port.is_using = False  # a transaction cut short (Ctrl-C) must not block these
+        try:
+            with self._port.margin(self.config_timeout_ms):
+                yield
+        finally:
+            self._patient = saved
+
+    def _settle(self) -> None:
+        """Before a patient transaction: after a failed one, discard what arrives until the
+        line has been silent for :data:`QUIET_MS` (the late replies to requests that timed out;
+        after a success none is due: replies come in order); on a bus that has answered late,
+        wait up to :data:`LATE_MARGIN_MS` for the answer. BusLateError if the line does not go
+        quiet within :data:`DRAIN_BUDGET_MS`."""
+        if not self._patient:
+            return
+        if self._late_seen:
+            self._port.margin_ms = max(self._port.margin_ms, LATE_MARGIN_MS)
+        if not self._in_flight:
+            return
+        quiet, discarded = self._port.drain(QUIET_MS, DRAIN_BUDGET_MS)
+        self.stats["drained_bytes"] += discarded
+        if discarded:
+            self._late_seen = True
+            self._port.margin_ms = max(self._port.margin_ms, LATE_MARGIN_MS)
+        if not quiet:
+            raise BusLateError(f"{self.port_name}: the line did not go quiet for {QUIET_MS:g} ms "
+                               f"within {DRAIN_BUDGET_MS / 1000:g} s ({discarded} bytes of late "
+                               f"replies discarded); {LATE_CAUSE}")
 
     def _sync_read(self, address: int, length: int, fast: bool):
         """Sync Read (or Fast Sync Read) of all IDs; returns (comm, [(data, error) per ID])."""

@@ -80,7 +80,9 @@ class ModeSwitcher:
         bus = self.bus
         reg = self.register(name)
         for _ in range(READ_ATTEMPTS):  # set-up reads: a late reply is worth one more try
+            bus._settle()  # in a stop on a late bus: the late replies out of the way first
             comm, rows = bus._sync_read(reg.address, reg.size, fast=False)
+            bus._in_flight = comm != sdk.COMM_SUCCESS
             if comm == sdk.COMM_SUCCESS:
                 break
         if comm != sdk.COMM_SUCCESS:
