@@ -132,3 +132,30 @@ def test_force_sensor_silent_at_3_s_exits_3_and_the_arm_is_held_off_the_dummy(tm
     travel, force, last = _held_after_exit(truth, _exit_time(truth))
     assert travel < 2.0 and force < 1.0
     _assert_held(last)
+
+
+@pytest.mark.realtime  # the delay is wall-clock; the stepped mode would wait it out
+@pytest.mark.parametrize("fault", ["delay:ms=10,at=1.5,count=all", "delay:ms=5,id=4,at=1.5,count=all"])
+def test_a_late_bus_stops_the_run_with_its_cause_and_the_arm_is_held_not_dropped(tmp_path, fault):
+    """Every reply late from 1.5 s on (the U2D2's latency timer at 16 ms would do it): the loop
+    must not take a late reply for the present one, the run must stop on the state age naming
+    the cause, and the stop must hold the arm on the slow bus; torque off would drop it."""
+    truth_path = tmp_path / "truth.mcap"
+    emu = Emulator("--log", str(truth_path), "--fault", fault)
+    try:
+        run = subprocess.run(_run_args(emu, tmp_path / "run.mcap", "--duration", "4"),
+                             capture_output=True, text=True, timeout=120)
+        time.sleep(AFTER_S + 0.3)
+    finally:
+        emu.stop()
+    assert run.returncode == 3, run.stderr
+    assert "the bus answers too late to control" in run.stderr
+    assert "latency timer" in run.stderr
+    assert "arm held by the servos' position control" in run.stderr
+    assert "torque off" not in run.stderr
+    truth = read_log(truth_path)
+    travel, force, last = _held_after_exit(truth, _exit_time(truth))
+    assert travel < 2.0 and force < 1.0
+    _assert_held(last)
+    states = truth.messages("/joint_state")
+    assert max(np.abs(s["dq"]).max() for s in states) < 1.0  # no instability before the stop

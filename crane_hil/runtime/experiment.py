@@ -359,6 +359,8 @@ class ClampExperiment:
         if s.recorder is not None:
             s.recorder.start_clock(unix_time_ns())
         self._last_state_at = self._t0
+        #: the last BusLateError since the newest valid state: the bus answers, too late
+        self._late_reply: BusLateError | None = None
         self._torque_enable_s = self._t0 - enabling
 
     def _tick(self, tick: int, deadline: float) -> bool:
@@ -378,13 +380,16 @@ class ClampExperiment:
                 state = s.bus.read_state()
             except TRANSIENT_BUS_ERRORS as exc:
                 now = s.clock.now()
-                late = exc if isinstance(exc, BusLateError) else None
-                self.supervisor.check_state_age(now - self._t0, now - self._last_state_at, late=late)
+                if isinstance(exc, BusLateError):  # it answers: a late bus, not a silent one
+                    self._late_reply = exc
+                self.supervisor.check_state_age(now - self._t0, now - self._last_state_at,
+                                                late=self._late_reply)
                 raise
             read_at = s.clock.now()
             self.supervisor.check_state_age(
                 read_at - self._t0, read_at - self._last_state_at, bus_answers=True)
             self._last_state_at = read_at
+            self._late_reply = None
             self.supervisor.check_state(t, state)  # a bad state never reaches the model
             if s.sensor is not None:
                 # read before the control step: the force cap needs it. The read never waits:
