@@ -350,6 +350,9 @@ def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
         return "torque never came on: the arm is as the run found it (torque off)"
     if experiment is not None and experiment.stopped_cleanly:
         return "motors at zero current, torque off (the arm falls)"
+    if experiment is not None and experiment.close_writes_sent:
+        return ("the bus did not confirm the stop, but the torque-off writes were sent (their "
+                "replies lost): the arm is most likely limp, torque off (it falls); check the arm")
     return (
         "the bus did not confirm the stop: the Bus Watchdog stops the motors within its "
         "time; check the arm"

@@ -54,6 +54,10 @@ from crane_hil.transport.base import ArmState, WrenchSample
 #: this many periods old (a record that is simply not due yet, at the sensor's own rate); older,
 #: the force cap and the sensor impulse fall back to F̂ (README "Timing policy")
 HELD_SAMPLE_PERIODS = 2
+#: what a close whose torque-off writes went out but were not confirmed leaves: the driver's own
+#: writes, not the Bus Watchdog, most likely stopped the motors
+TORQUE_OFF_SENT = ("the torque-off writes were sent, their replies lost: the arm is most likely "
+                   "limp (torque off)")
 
 
 class StartPostureError(CraneHilError):
@@ -129,6 +133,8 @@ class ClampExperiment:
         #: whether closing the bus confirmed goal current 0 and torque off (else the Bus Watchdog
         #: is what stops the motors); False until the run has shut down
         self.stopped_cleanly = False
+        #: with stopped_cleanly False: whether the torque-off writes went out (replies lost)
+        self.close_writes_sent = False
         self._last_output: ControlOutput | None = None
         self.stop_report: StopReport | None = None
         self.reaction_ticks = 0
@@ -634,7 +640,9 @@ class ClampExperiment:
                     self.stopped_cleanly = False
                 self._event("fault", f"closing {device.name} failed: {exc}")
                 continue
-            if device is s.bus and not s.bus.close_confirmed:  # the port had gone
+            if device is s.bus and not s.bus.close_confirmed:  # replies lost, or the port gone
                 self.stopped_cleanly = False
+                self.close_writes_sent = s.bus.close_writes_sent
                 self._event("fault", f"closing {device.name}: the motors did not confirm the stop; "
-                            "their Bus Watchdog stops them")
+                            + (TORQUE_OFF_SENT if self.close_writes_sent else
+                               "their Bus Watchdog stops them"))

@@ -312,6 +312,10 @@ class ArmBus(Device):
     #: False when the last close() could not confirm its writes (goal current 0, torque off): the
     #: device had gone, so the motors' Bus Watchdog is what stops them
     close_confirmed: bool = True
+    #: with ``close_confirmed`` False: True if close() did send its torque-off writes and only
+    #: their confirmation was lost (then the arm is most likely limp, and the Bus Watchdog has
+    #: nothing to stop), False if the port failed before they went out
+    close_writes_sent: bool = True
 
     def patient(self) -> contextlib.AbstractContextManager:
         """A context for a stop's transactions, which have no control period to keep: a bus

@@ -307,6 +307,14 @@ def _reason(exc: BaseException) -> str:
     return text.splitlines()[0] if text else type(exc).__name__
 
 
+def _only_replies_lost(exc: BaseException) -> bool:
+    """True if ``exc`` (from :meth:`DynamixelArmBus._write_all`, strict=False: every motor's
+    failure joined) says only status packets were lost or garbled: the writes went out."""
+    text = str(exc)
+    lost = ("There is no status packet", "Incorrect status packet")
+    return all(any(x in part for x in lost) for part in text.split("; ") if part.strip())
+
+
 def _comm_error(port: str, what: str, ph, comm: int) -> TransportError:
     text = ph.getTxRxResult(comm)
     if comm == sdk.COMM_RX_TIMEOUT:
@@ -569,7 +577,7 @@ class DynamixelArmBus(ArmBus):
             self._opened = False
             return
         self._port.is_using = False  # a transaction cut short (Ctrl-C) must not block these
-        self.close_confirmed = True
+        self.close_confirmed = self.close_writes_sent = True
         if self.held or self._attached:
             self._attached = False
             self._release()
@@ -588,13 +596,19 @@ class DynamixelArmBus(ArmBus):
                         step()
                     except Exception as exc:  # the device may be gone: keep going, never raise
                         failed.setdefault(_first_reason(exc, self.port_name), []).append(what)
+                        # a lost or garbled status packet: the write itself went out
+                        if what == "torque off" and not _only_replies_lost(exc):
+                            self.close_writes_sent = False
         finally:
             self._release()
         if failed:
             self.close_confirmed = False
             reasons = "; ".join(f"{', '.join(what)}: {reason}" for reason, what in failed.items())
-            log.warning("%s: close: the motors did not confirm the stop (%s); their Bus Watchdog "
-                        "stops them within its time", self.port_name, reasons)
+            outcome = ("the torque-off writes were sent, their replies lost: the arm is most likely "
+                       "limp" if self.close_writes_sent else
+                       "their Bus Watchdog stops them within its time")
+            log.warning("%s: close: the motors did not confirm the stop (%s); %s", self.port_name,
+                        reasons, outcome)
 
     def _release(self) -> None:
         port, self._port = self._port, None
