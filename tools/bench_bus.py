@@ -179,7 +179,8 @@ def driver_cycles(path: str, n: int, fast: bool) -> np.ndarray:
 
 class BareSdk:
     """The same cycle with bare dynamixel-sdk: a GroupSyncWrite of Goal Current and a
-    GroupSyncRead of current/velocity/position, on a PortHandler of its own on the same port
+    GroupSyncRead of the driver's block (Realtime Tick .. Present Position, 16 bytes: the same
+    bytes on the wire, so the ratio compares code, not packets), on a PortHandler of its own on the same port
     (the driver's lock is advisory; the SDK takes none), so it talks to the motors the driver
     has just set up (current mode, Bus Watchdog armed, torque on) and the emulator does the same
     work per packet for both."""
@@ -192,7 +193,8 @@ class BareSdk:
         ph = sdk.PacketHandler(2.0)
         self.write = sdk.GroupSyncWrite(self.port, ph, regs.goal_current.address,
                                         regs.goal_current.size)
-        self.read = sdk.GroupSyncRead(self.port, ph, regs.state.address, regs.state.length)
+        self.read = sdk.GroupSyncRead(self.port, ph, regs.timed_state.address,
+                                      regs.timed_state.length)
         for i in IDS:
             self.write.addParam(i, [0, 0])
             self.read.addParam(i)
@@ -258,6 +260,19 @@ class CannedReplies:
         port.readPort, port.writePort = self.readPort, self.writePort
 
 
+class _FrozenMonotonic:
+    """The ``time`` module with ``monotonic`` standing still at ``at``."""
+
+    def __init__(self, real, at: float) -> None:
+        self._real, self._at = real, at
+
+    def monotonic(self) -> float:
+        return self._at
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+
 def code_cost(path: str, n: int) -> tuple[float, float]:
     """CPU of one Sync Write + Fast Sync Read of the driver and of the bare SDK, s, with the
     port's reads answered at once from a reply the emulator gave (:class:`CannedReplies`): what
@@ -270,6 +285,13 @@ def code_cost(path: str, n: int) -> tuple[float, float]:
         bus._port.readPort = lambda length: reply.append(read(length)) or reply[-1]
         bus.read_state()
         canned = CannedReplies(b"".join(reply))
+        # the canned reply's Realtime Tick stands still: on the host's clock it grows old and
+        # the driver would rightly refuse it. Its check still runs, on a clock that stands still
+        # too (the same arithmetic, the same cost)
+        bus_module = sys.modules[DynamixelArmBus.__module__]
+        frozen = time.monotonic()
+        real_time = bus_module.time
+        bus_module.time = _FrozenMonotonic(real_time, frozen)
         other = BareSdk(path, True)
         try:
             canned.serve(bus._port)
@@ -285,6 +307,7 @@ def code_cost(path: str, n: int) -> tuple[float, float]:
                         other.cycle()
                 costs.append((side, (time.thread_time() - t) / (n // 10)))
         finally:
+            bus_module.time = real_time
             other.close()
             del bus._port.readPort, bus._port.writePort  # the class's own again, for close()
     if other.failures:
@@ -293,8 +316,9 @@ def code_cost(path: str, n: int) -> tuple[float, float]:
 
 
 def wire_cycle_s(fast: bool) -> float:
-    """Sync Write (35 B) + Fast Sync Read (21 + 106 B) or Sync Read (21 + 7 x 21 B), 10 bit/B."""
-    nbytes = 35 + 21 + (106 if fast else 147)
+    """Sync Write (35 B) + Fast Sync Read (21 + 148 B) or Sync Read (21 + 7 x 27 B), 10 bit/B
+    (16 bytes per motor: Realtime Tick .. Present Position)."""
+    nbytes = 35 + 21 + (148 if fast else 189)
     return nbytes * 10 / BAUD
 
 

@@ -6,6 +6,10 @@ do, and stops only when what it knows about the arm is too old to act on:
 * a failed or timed-out read is retried within the tick while the period allows (the Dynamixel
   driver); a tick that still has no fresh state writes nothing (the servos hold the last goal
   current, as they do anyway) and is counted;
+* a reply that answers an earlier request (its Realtime Tick is older than the request), or that
+  took longer than one period (at least 2 ms), is such a stale state too
+  (:mod:`crane_hil.transport.dynamixel.freshness`): the bus answers, too late to control with;
+  lasting ``max_state_age`` it stops the run with a release, not torque off;
 * deadlines that passed while the host was frozen are skipped, counted and reported
   (:mod:`crane_hil.runtime.loop`); the control blocks integrate over the real interval;
 * the run stops (torque off) when the newest valid arm state is older than
