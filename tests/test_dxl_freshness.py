@@ -97,6 +97,34 @@ def test_the_driver_refuses_the_late_answer_to_an_earlier_request():
     bus.read_state()  # the bus is in time again
 
 
+def test_a_late_answer_ahead_of_the_fresh_one_is_skipped_within_the_same_read():
+    """The late answer to an earlier request arrives first, this request's own right behind it
+    (replies come in order): the read skips the first and takes the second, in one attempt,
+    instead of failing the tick (a new request would flush the fresh answer with the port)."""
+    now_ms = lambda: int(time.monotonic() * 1000.0)  # noqa: E731 - the motors' clock
+    serial = _LateSerial(now_ms)
+    bus = _bus(serial)
+    bus.read_state()
+    time.sleep(0.01)
+    bus.read_state()
+    position_counts = [2048]
+
+    def late_then_fresh(packet):
+        n = len(packet)
+        if n > 7 and packet[7] == 0x8A:
+            fresh = build_fast_sync_status(
+                [(i, 0, struct.pack("<H4xhii", now_ms() % TICK_WRAP_MS, 0, 0, position_counts[0]))
+                 for i in ARM.ids], stuff=True)
+            serial.buffer = serial.reply(now_ms() - 20) + fresh  # 20 ms old, then fresh
+        return n
+
+    serial.write = late_then_fresh
+    position_counts[0] = 3072  # only the fresh reply carries this position
+    state = bus.read_state()
+    assert bus.stats["stale_replies"] == 1 and bus.stats["read_retries"] == 0
+    assert np.allclose(state.q, ARM.counts_to_q([3072] * 7))
+
+
 def test_a_fresh_reply_slower_than_the_period_is_late_in_the_loop_but_taken_in_a_stop():
     serial = _LateSerial(lambda: int(time.monotonic() * 1000.0))
     bus = _bus(serial)

@@ -899,24 +899,36 @@ class DynamixelArmBus(ArmBus):
                            True)
         if comm != sdk.COMM_SUCCESS:
             return comm, None
-        packet, comm = self._guard(ph.rxPacket, True)
-        t_recv = time.monotonic()
-        if comm != sdk.COMM_SUCCESS:
-            return comm, None
-        if packet[4] != sdk.BROADCAST_ID:
-            return sdk.COMM_RX_CORRUPT, None
-        raw = bytes(packet)
-        if _STUFFED in raw:  # the SDK does not un-stuff fast replies
-            raw = bytes(ph.removeStuffing(packet))
-        if len(raw) < self._fast_state_len:
-            return sdk.COMM_RX_CORRUPT, None
-        v = self._fast_state.unpack_from(raw, 8)  # per ID: ERR ID TICK CUR VEL POS CRC
-        if v[1::7] != self._ids_tuple:
-            return sdk.COMM_RX_CORRUPT, None
-        verdict = self._judge(t_send, t_recv, v[2::7])
-        if verdict is not None:
-            return verdict
-        return comm, (v[3::7], v[4::7], v[5::7], v[0::7])
+        stale = None  # the verdict on a late answer to an earlier request, read before this one's
+        while True:
+            packet, comm = self._guard(ph.rxPacket, True)
+            t_recv = time.monotonic()
+            if comm != sdk.COMM_SUCCESS:
+                return stale or (comm, None)  # no answer of its own: late, if a late one came
+            if packet[4] != sdk.BROADCAST_ID:
+                return sdk.COMM_RX_CORRUPT, None
+            raw = bytes(packet)
+            if _STUFFED in raw:  # the SDK does not un-stuff fast replies
+                raw = bytes(ph.removeStuffing(packet))
+            if len(raw) < self._fast_state_len:
+                return sdk.COMM_RX_CORRUPT, None
+            v = self._fast_state.unpack_from(raw, 8)  # per ID: ERR ID TICK CUR VEL POS CRC
+            if v[1::7] != self._ids_tuple:
+                return sdk.COMM_RX_CORRUPT, None
+            # one status packet for all seven motors, composed as the request passes along the
+            # chain: the first motor's tick dates it (an answer to an earlier request is old in
+            # every motor's data); a third of the cost of judging all seven, every tick
+            verdict = self._judge(t_send, t_recv, v[2:3])
+            if verdict is None:
+                return comm, (v[3::7], v[4::7], v[5::7], v[0::7])
+            if verdict[0] != COMM_STALE:
+                return verdict
+            stale = verdict
+            # the late answer to an earlier request: this request's own answer is behind it
+            # (replies come in order), so the wait goes on for it until the same deadline
+            # (rxPacket times out against the deadline the request set). A new request instead
+            # would flush that answer with the port and start over, and at 1 kHz one late reply
+            # then cost a run of ticks each refusing the answer to the one before
 
     def _judge(self, t_send: float, t_recv: float, ticks) -> tuple[int, str] | None:
         """None if a state reply sent at ``t_send`` and received at ``t_recv`` (s, monotonic)
