@@ -178,3 +178,27 @@ def test_pattern_ii_press_is_steady(runs):
     assert np.std(c["F_meas_x"][tail]) < 1.2
     assert s["e_band_x"] == pytest.approx(np.ptp(c["e_x"][tail]), abs=1e-6)
     assert s["F_meas_x_std"] == pytest.approx(np.std(c["F_meas_x"][tail]), rel=0.05)
+
+
+def test_a_recorder_failing_mid_run_ends_held_and_says_so(tmp_path, monkeypatch, capsys):
+    """An error of the run's own software mid-run (here the recorder) is no bus fault: the arm is
+    held, the error is one line (exit 1), and one line says where the arm is."""
+    from crane_hil.cli import main
+    from crane_hil.recording.sinks import RecordingError
+    from crane_hil.runtime.experiment import ClampExperiment
+
+    on_timing = ClampExperiment._on_timing
+    calls = [0]
+
+    def failing(self, timing):
+        calls[0] += 1
+        if calls[0] == 300:
+            raise RecordingError("no space left on device")
+        on_timing(self, timing)
+
+    monkeypatch.setattr(ClampExperiment, "_on_timing", failing)
+    code = main(["run", "--sim", "--duration", "2", "--log", str(tmp_path / "run.mcap")])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert "stopped by an error: simulated arm held by the servos' position control" in err
+    assert "error: no space left on device" in err and "Traceback" not in err

@@ -15,6 +15,7 @@ from crane_hil.config import load_config
 from crane_hil.errors import SafetyFault
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import load_arm_profile
+from crane_hil.recording.sinks import RecordingError
 from crane_hil.runtime.experiment import ClampExperiment
 from crane_hil.runtime.reactions import STOP_CATEGORY
 from crane_hil.runtime.session import sim_session
@@ -341,3 +342,27 @@ def test_a_hardware_error_the_end_of_run_stop_finds_makes_the_run_a_safety_stop(
     assert fault is not None and "hardware error on J4 (ID(s) [5]) found by the end-of-run stop" in str(fault)
     assert experiment.result.fault == str(fault)
     assert (experiment.result.stop.end_state, experiment.result.stop.limp_joints) == ("held", ("J4",))
+
+
+@pytest.mark.parametrize("error", [RecordingError("disk full"), KeyError("a bug")])
+def test_a_software_error_mid_run_holds_the_arm_the_bus_still_works(error):
+    """A failing recorder or a bug in the loop says nothing about the bus: the controlled stop
+    holds the arm (it used to cut the torque, and the arm fell)."""
+    cfg = load_config(None, env={}, overrides={"control.pattern": "III", "experiment.duration": 4.0})
+    session = sim_session(cfg)
+    experiment = ClampExperiment(session, 4.0)
+    calls = [0]
+
+    def failing_after_a_second(timing):
+        calls[0] += 1
+        if calls[0] == 500:
+            raise error
+
+    experiment._on_timing = failing_after_a_second
+    with pytest.raises(type(error)):
+        experiment.run()
+    report = experiment.result.stop
+    assert (report.category, report.end_state) == (2, "held")
+    assert session.bus.held and session.bus.operating_mode == 5
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0

@@ -447,6 +447,11 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         exit_code = 128 + ended.signum
+    except Exception:  # the run's own failure (a recorder that failed, a bug): where the arm is
+        if experiment is not None and experiment.started:
+            print(f"crane-hil run: stopped by an error: {_motor_state(experiment, backend)}",
+                  file=sys.stderr)
+        raise
     finally:
         if live is not None:  # the recorder closed it already, unless it never started
             live.close()

@@ -190,7 +190,14 @@ class ClampExperiment:
             raise
         except CraneHilError as exc:
             result_fault = str(exc)
-            category = CATEGORY_0 if self.started else self._start_up_category()
+            category = self._error_category(exc)
+            if category == CATEGORY_2 and self.started:
+                # the loop's ticks hand the bus's errors to the supervisor, so what reaches
+                # here is the software's own (the recorder failing, say) while the bus works:
+                # no reason to drop the arm. The controlled stop holds it; where that fails
+                # too, it falls back to torque off (_end_state)
+                self._event("fault", str(exc), reaction=Reaction.HOLD, category=category)
+                raise
             if category == CATEGORY_2:
                 # torque may be on: a fault of the start-up (a motor in hardware error, a torque
                 # enable the bus did not confirm) is a safety stop like one in the loop, and
@@ -203,8 +210,9 @@ class ClampExperiment:
         except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's Terminated), or a bug
             if isinstance(exc, Exception):
                 result_fault = f"internal error: {exc!r}"
-                category = CATEGORY_0
-                self._event("fault", result_fault, reaction=Reaction.TORQUE_OFF, category=category)
+                category = self._error_category(exc)
+                self._event("fault", result_fault, category=category,
+                            reaction=Reaction.HOLD if category == CATEGORY_2 else Reaction.TORQUE_OFF)
             else:
                 interrupted = True
                 if not self.started:
@@ -280,6 +288,18 @@ class ClampExperiment:
     # ---------------------------------------------------------------------------------------------
     def _t(self) -> float:
         return self.s.clock.now() - self._t0
+
+    def _error_category(self, exc: BaseException) -> int:
+        """The stop category of a run ended by an error that is no safety fault. In the start-up:
+        :meth:`_start_up_category`. In the loop: 2 (the controlled stop, which holds the arm)
+        while the bus is open and the error is not the bus's own (a port gone, say); 0 for a
+        bus error, whose stop could not be trusted. A bug in the software or a failing recorder
+        says nothing about the bus: the servos' own position control holds the arm."""
+        if not self.started:
+            return self._start_up_category()
+        if isinstance(exc, TransportError) or not self.s.bus.is_open:
+            return CATEGORY_0
+        return CATEGORY_2
 
     def _start_up_category(self) -> int:
         """The stop category of a run that ends in its start-up (a signal, an error): 2 once a
