@@ -366,3 +366,17 @@ def test_a_software_error_mid_run_holds_the_arm_the_bus_still_works(error):
     assert session.bus.held and session.bus.operating_mode == 5
     travel, force = _after(session.plant)
     assert travel.max() < 2.0 and force < 1.0
+
+
+def test_a_burst_of_lost_replies_longer_than_the_state_age_limit_ends_held_not_limp():
+    """80 lost read attempts (about 80 ms without a state) trip the timing policy's torque-off,
+    but the bus answers again at once: the stop asks it first, and the servos hold the arm (it
+    used to cut the power: J2 fell 70 deg). A bus that stays dead still ends limp (above)."""
+    session, experiment, fault = _run("III", 4.0, bus_drop_reads=(1.0, 80))
+    assert fault is not None and experiment.result.reaction == "torque-off"
+    assert "80.0 ms old" in str(fault)
+    report = experiment.result.stop
+    assert (report.category, report.end_state) == (2, "held")
+    assert session.bus.held and session.bus.operating_mode == 5
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0

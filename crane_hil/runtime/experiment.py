@@ -187,6 +187,13 @@ class ClampExperiment:
             )
             if not self._react(reaction):
                 category = CATEGORY_0
+                if self.started and self.supervisor.bus_silent and self._bus_answers_again():
+                    # a burst of lost replies, not a dead bus: cutting the power now would drop
+                    # an arm the servos can hold. The controlled stop holds it (torque off only
+                    # where that fails too)
+                    category = CATEGORY_2
+                    self._event("bus-answers", "the bus answers again: the controlled stop holds "
+                                "the arm instead of switching torque off", category=category)
             raise
         except CraneHilError as exc:
             result_fault = str(exc)
@@ -288,6 +295,19 @@ class ClampExperiment:
     # ---------------------------------------------------------------------------------------------
     def _t(self) -> float:
         return self.s.clock.now() - self._t0
+
+    def _bus_answers_again(self) -> bool:
+        """Whether the arm bus, whose silence ended the run, gives a valid state now (a stop's
+        read: retried, waiting out late replies). Nothing is written."""
+        bus = self.s.bus
+        if not bus.is_open:
+            return False
+        try:
+            with bus.patient():
+                read_state(bus)
+        except CraneHilError:
+            return False
+        return True
 
     def _error_category(self, exc: BaseException) -> int:
         """The stop category of a run ended by an error that is no safety fault. In the start-up:

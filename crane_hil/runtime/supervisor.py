@@ -100,6 +100,8 @@ class Supervisor:
     reaction: Reaction | None = None
     detected_at: float | None = None
     fault_kind: str | None = None
+    #: the last trip was a bus that stopped answering (see _trip)
+    bus_silent: bool = False
     fault_log: FaultLog = field(init=False)
 
     def __post_init__(self) -> None:
@@ -228,7 +230,7 @@ class Supervisor:
                 # arm, then the stop hands it to the servos
                 self._trip(t, f"arm bus: {error}", HOLD)
             else:
-                self._trip(t, f"arm bus failure: {error}", TORQUE_OFF)
+                self._trip(t, f"arm bus failure: {error}", TORQUE_OFF, bus_silent=True)
         if saturated is not None:
             if True not in np.asarray(saturated).tolist():
                 self._saturated_streak = 0
@@ -275,7 +277,8 @@ class Supervisor:
                 return
             self._trip(t, f"newest valid arm state is {age * 1e3:.1f} ms old (limit "
                           f"{limit * 1e3:.1f} ms: {why}); the Bus Watchdog may have stopped the "
-                          "motors", RELEASE if bus_answers else TORQUE_OFF)
+                          "motors", RELEASE if bus_answers else TORQUE_OFF,
+                       bus_silent=not bus_answers)
 
     def finish(self) -> None:
         self.state = State.STOPPED
@@ -403,10 +406,14 @@ class Supervisor:
             self._trip(t, f"force sensor stale or silent for {age * 1e3:.1f} ms (limit "
                                f"{limit * 1e3:.1f} ms): {why}", RELEASE)
 
-    def _trip(self, t: float, message: str, reaction: Reaction) -> None:
+    def _trip(self, t: float, message: str, reaction: Reaction, bus_silent: bool = False) -> None:
+        """Fault: raise SafetyFault with ``reaction``. ``bus_silent``: the cause is a bus that
+        stopped answering (no valid state, a failed transaction), nothing the arm did: the
+        run's stop then asks the bus once more before it cuts the power (:attr:`bus_silent`)."""
         if self.state is State.FAULTED:
             return
         self.state = State.FAULTED
+        self.bus_silent = bus_silent
         self.reaction = reaction
         self.detected_at = t
         self.fault_kind = message
