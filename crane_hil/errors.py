@@ -64,5 +64,10 @@ class SensorTimeoutError(TransportError):
     """The force sensor did not deliver a complete record within its deadline."""
 
 
+class SimulationDivergedError(CraneHilError):
+    """The simulated plant's state became non-finite or huge (MuJoCo reset it): the simulation
+    cannot go on."""
+
+
 class SafetyFault(CraneHilError):
     """The safety supervisor stopped the run."""

@@ -172,3 +172,18 @@ def test_a_summary_that_cannot_be_written_keeps_the_runs_exit_code_and_its_repor
     assert "cannot write summary /dev/full" in result.stderr and "Traceback" not in result.stderr
     assert "arm held by the servos' position control" in result.stderr
     assert "max |L_meas_z|" in result.stdout or "L_meas" in result.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        # MuJoCo diverged (pre-load m g / k huge) and the plant stepped for ever, deaf to signals
+        (["--dummy-stiffness", "1e-300"], "plant.dummy_stiffness = 1e-300: must be a number >= 0.03"),
+        (["--dummy-stiffness", "0.01"], "plant.dummy_stiffness = 0.01: must be a number >= 0.03"),
+    ],
+)
+def test_a_plant_that_cannot_be_simulated_is_refused_before_the_run(args, expected, tmp_path):
+    result = cli("run", "--sim", "--duration", "0.5", *args, "--log", str(tmp_path / "x.mcap"),
+                 cwd=tmp_path)
+    assert result.returncode == 2 and expected in one_line(result)
+    assert not (tmp_path / "x.mcap").exists()

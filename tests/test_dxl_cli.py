@@ -57,7 +57,7 @@ def test_emulate_refuses_bad_periods_and_faults_in_one_line_exit_2():
     for args, message in [
         (["--period", "inf"], "--period inf: must be a number > 0 and <= 0.1 (as loop.period)"),
         (["--period", "1e9"], "--period 1e+09: must be a number > 0 and <= 0.1 (as loop.period)"),
-        (["--dummy-stiffness", "nan"], "--dummy-stiffness nan: must be a number > 0"),
+        (["--dummy-stiffness", "nan"], "--dummy-stiffness nan: must be a number >= 0.03"),
         (["--fault", "drop:id=99,at=1"], "id=99 is no motor on the bus; IDs: 2, 3, 4, 5, 6, 7, 8"),
         (["--fault", "delay:ms=inf"], "a delay fault needs 0 < ms <= 10000"),
         (["--fault", "drop:at=1,at=2"], "'drop:at=1,at=2': at is given twice"),

@@ -5,7 +5,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from crane_hil.errors import ConfigError
+from crane_hil.errors import ConfigError, SimulationDivergedError
 from crane_hil.model.robot import START_POSTURE, RobotModel
 from crane_hil.sim.plant import MujocoClampPlant
 
@@ -164,6 +164,17 @@ def test_dummy_parameters_land_in_the_model():
 def test_invalid_or_unstable_parameters_are_config_errors(kwargs):
     with pytest.raises(ConfigError):
         MujocoClampPlant(**kwargs)
+
+
+@pytest.mark.parametrize("steps_per_call", [1, 50])
+def test_a_diverging_simulation_raises_instead_of_stepping_for_ever(steps_per_call):
+    # found by an audit of bad input: at 1e-300 N/m the spring's pre-load m g / k is huge, MuJoCo
+    # resets the state (time back to 0) at every step and advance_to never reached its target
+    plant = MujocoClampPlant(dummy_stiffness=1e-300)
+    plant.reset(START_POSTURE)
+    with pytest.raises(SimulationDivergedError, match=r"diverged near t = .*QACC at DOF 7"):
+        for k in range(1, 100):
+            plant.advance_to(k * steps_per_call * plant.timestep)
 
 
 def test_contact_force_sensor_equals_mj_contact_force_sum(robot):

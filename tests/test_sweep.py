@@ -174,7 +174,7 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise():
     "args, code, match",
     [
         (["--grid", "plant.stiffness=1"], 2, "unknown key"),
-        (["--grid", "plant.dummy_stiffness=-1"], 2, "plant.dummy_stiffness = -1: must be a number > 0"),
+        (["--grid", "plant.dummy_stiffness=-1"], 2, "plant.dummy_stiffness = -1: must be a number >= 0.03"),
         (["--grid", "plant.dummy_stiffness="], 2, "no values"),
         (["--grid", "loop.period=0.1", "--duration", "0.1"], 2, "safety.max_state_age"),
         ([], 2, "the following arguments are required: --grid"),

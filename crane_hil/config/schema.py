@@ -69,6 +69,11 @@ from crane_hil.model.postures import START_POSTURE_DEG
 #: the longest run, s: an hour (its rows, about 1 kB a tick, are reserved before it starts:
 #: 1.7 GB at 2 ms; on hardware they are also locked in memory)
 MAX_DURATION_S = 3600.0
+#: the softest simulated dummy, N/mm: its own weight (0.09 kg, sim/clamp_scene.xml) compresses a
+#: spring of 0.029 N/mm by its whole 30 mm height
+MIN_DUMMY_STIFFNESS = 0.03
+#: the finest physics step, s
+MIN_TIMESTEP = 0.0001
 
 
 def setting(default: Any, check: Check, doc: str) -> Any:
@@ -355,10 +360,19 @@ class PlantConfig:
     """The simulated arm and dummy."""
 
     dummy_stiffness: float = setting(
-        0.7, number(0.0, True), "N/mm; 0.7 fits the article's 5 N at 7 mm; ISO/TS 15066 hand: 75"
+        0.7,
+        number(MIN_DUMMY_STIFFNESS),
+        "N/mm; 0.7 fits the article's 5 N at 7 mm; ISO/TS 15066 hand: 75. At least 0.03: a softer "
+        "spring is pressed flat by the 0.09 kg dummy's own weight (m g / k > its 30 mm height; the "
+        "simulation diverges); the upper end is the plant's stability check (about 84 at 1 ms)",
     )
     dummy_damping: float | str = setting("auto", number_or_auto, 'N·s/m, or "auto" (the plant chooses)')
-    timestep: float = setting(0.001, number(0.0, True, 0.001), "physics timestep, s; also <= loop.period")
+    timestep: float = setting(
+        0.001,
+        number(MIN_TIMESTEP, False, 0.001),
+        "physics timestep, s; also <= loop.period; at least 0.0001 (a tenth of the default: finer "
+        "steps only multiply the computation)",
+    )
     sensor_noise_counts: float = setting(
         1.0, number(0.0), "standard deviation of the simulated sensor/encoder noise, counts"
     )

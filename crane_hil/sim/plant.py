@@ -16,7 +16,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from crane_hil.errors import ConfigError
+from crane_hil.errors import ConfigError, SimulationDivergedError
 from crane_hil.resources import data_file
 from crane_hil.sim.interface import Plant
 from crane_hil.vectors import clip, cross3
@@ -33,6 +33,12 @@ DUMMY_TOP_Z = 0.070
 DUMMY_HEIGHT = 0.030
 #: bound on (k dt^2 + 2 c dt) / m for the dummy (explicit damping is stable below 4)
 STABILITY_LIMIT = 3.0
+#: the warnings with which MuJoCo resets the simulation (mj_resetData: time back to 0)
+_RESET_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+)
 
 
 class MujocoClampPlant(Plant):
@@ -115,8 +121,8 @@ class MujocoClampPlant(Plant):
                 f"dummy stiffness {self.dummy_stiffness:g} N/m with damping {self.dummy_damping:g}"
                 f" N*s/m is unstable at timestep {timestep:g} s for the {self.dummy_mass:g} kg"
                 " dummy"
-                f" ((k dt^2 + 2 c dt) / m = {stability:.2f} > {STABILITY_LIMIT}); use a smaller"
-                " timestep or less damping"
+                f" ((k dt^2 + 2 c dt) / m = {stability:.3g} > {STABILITY_LIMIT}); use a smaller"
+                " timestep, less stiffness or less damping"
             )
         model.jnt_stiffness[self._dummy_joint] = self.dummy_stiffness
         model.dof_damping[self.dummy_dof_adr] = self.dummy_damping
@@ -158,6 +164,8 @@ class MujocoClampPlant(Plant):
         self._contact_force = [0.0, 0.0, 0.0]
         self._impulse = [0.0, 0.0, 0.0]
         self._next_law = 0.0
+        # MuJoCo's warning counters (views into MjData): mj_resetData, also self.reset, zeroes them
+        self._warning_views = {kind: data.warning[int(kind)] for kind in _RESET_WARNINGS}
         self.reset(np.zeros(7))
         # a sensor welded to the world with the world's axes: R^T v is v itself (finite v; the
         # counts it becomes are the same, signed zeros aside), so sensor_wrench skips the products
@@ -228,7 +236,9 @@ class MujocoClampPlant(Plant):
                     self.apply_joint_torques(law(self.joint_positions(), self.joint_velocities()))
                     self._next_law = time + self.torque_law_period
                 step(model, data)
-                time = data.time
+                before, time = time, data.time
+                if not time > before:  # MuJoCo reset a diverged state (time back to 0): no end
+                    raise self._diverged(before)
                 force = contact.tolist()
                 i0 += force[0] * dt
                 i1 += force[1] * dt
@@ -236,6 +246,25 @@ class MujocoClampPlant(Plant):
         finally:  # the steps taken count, also when a torque law raised
             self._impulse = [i0, i1, i2]
             self._contact_force = force
+        # a reset in the last step of a call does not yet show in the time: its warning does
+        if any(self._warning_views[kind].number for kind in _RESET_WARNINGS):
+            raise self._diverged(t)
+
+    def _diverged(self, at: float) -> SimulationDivergedError:
+        """The error for a state MuJoCo found non-finite or huge and reset (see mj_checkAcc)."""
+        found = [
+            f"{mujoco.mjtWarning(kind).name.removeprefix('mjWARN_BAD')} at DOF "
+            f"{self._warning_views[kind].lastinfo}"
+            for kind in _RESET_WARNINGS
+            if self._warning_views[kind].number
+        ]
+        what = ", ".join(found) if found else "the time stopped advancing"
+        return SimulationDivergedError(
+            f"the simulation diverged near t = {at:.4f} s (MuJoCo found a NaN, Inf or huge value: "
+            f"{what}, and reset its state): the plant's parameters (dummy stiffness "
+            f"{self.dummy_stiffness:g} N/m, damping {self.dummy_damping:g} N*s/m, timestep "
+            f"{self.timestep:g} s) or the torques applied make it unstable"
+        )
 
     def joint_positions(self) -> np.ndarray:
         return self.data.qpos[self._arm_qpos].copy()
