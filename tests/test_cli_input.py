@@ -187,3 +187,14 @@ def test_a_plant_that_cannot_be_simulated_is_refused_before_the_run(args, expect
                  cwd=tmp_path)
     assert result.returncode == 2 and expected in one_line(result)
     assert not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.parametrize("value", ["inf", "1e10", "nan", "0", "abc"])
+def test_a_sensor_deadline_must_be_finite_and_bounded(value):
+    # inf and 1e10 ended in an OverflowError traceback from Condition.wait; nan named the driver's
+    # internal setup_timeout
+    result = cli("ft", "read", "--port", "loop://", "--timeout", value)
+    assert result.returncode == 2
+    line = one_line(result)
+    assert f"--timeout must be a finite number > 0 and <= 10 s, got '{value}'" in line
+    assert "setup_timeout" not in line

@@ -265,6 +265,10 @@ def test_bad_port_names_it():
         ({"baud": 1234}, "921600"),
         ({"filter_points": 3}, "1, 2, 4, 8"),
         ({"timeout": 0.0}, "> 0"),
+        # an infinite deadline ended in OverflowError from Condition.wait
+        ({"timeout": float("inf")}, r"^timeout must be a number > 0 and <= 10 s, got inf$"),
+        ({"timeout": float("nan")}, r"^timeout must be a number > 0 and <= 10 s, got nan$"),
+        ({"setup_timeout": 1e10}, r"^setup_timeout must be a number > 0 and <= 10 s"),
         ({"profile": "dynpick_can"}, "serial"),
     ],
 )

@@ -11,8 +11,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+from crane_hil.cli.values import positive
 from crane_hil.errors import ConfigError
 from crane_hil.profiles.dynpick import AXES, DEFAULT_CAN_PROFILE, DEFAULT_SERIAL_PROFILE
+from crane_hil.transport.dynpick.base import MAX_TIMEOUT_S
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -76,7 +78,8 @@ def _sensor_arguments(parser: argparse.ArgumentParser) -> None:
         help="serial sampling: one request outstanding (default) or S/E streaming",
     )
     parser.add_argument(
-        "--timeout", type=float, default=0.05, help="deadline of one sample, s (default 0.05)"
+        "--timeout", type=positive("--timeout", MAX_TIMEOUT_S, "s"), default=0.05,
+        help=f"deadline of one sample, s, at most {MAX_TIMEOUT_S:g} (default 0.05)",
     )
 
 
@@ -86,8 +89,6 @@ def _usage(parser: argparse.ArgumentParser) -> int:
 
 
 def _open_sensor(args: argparse.Namespace):
-    if args.timeout <= 0:
-        raise ConfigError(f"--timeout must be > 0 s, got {args.timeout}")
     if args.can is not None:
         if args.baud is not None:
             raise ConfigError("--baud applies to --port only (the CAN bit rate is in the profile)")

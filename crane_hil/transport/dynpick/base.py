@@ -20,6 +20,9 @@ from crane_hil.transport.dynpick.protocol import WrenchConverter
 #: per-record wait while taring at rest (not the loop's deadline), s: a loaded host can hold an
 #: emulator's record back by 100 ms and more (seen in the suite with a core kept busy)
 TARE_TIMEOUT_S = 0.5
+#: the longest deadline of one read, s: a DynPick sends a record every millisecond or so; a longer
+#: wait finds a dead sensor no better (and an infinite one cannot be waited for: OverflowError)
+MAX_TIMEOUT_S = 10.0
 
 
 def load_profile(profile: str | DynPickProfile) -> DynPickProfile:
@@ -36,8 +39,8 @@ class DynPickSensor(ForceSensor):
 
     def __init__(self, profile: DynPickProfile, timeout: float, mounting_rotation=None,
                  mounting_offset=(0.0, 0.0, 0.0)) -> None:
-        if not timeout > 0:
-            raise ConfigError(f"timeout must be > 0 s, got {timeout}")
+        if not 0 < timeout <= MAX_TIMEOUT_S:
+            raise ConfigError(f"timeout must be a number > 0 and <= {MAX_TIMEOUT_S:g} s, got {timeout}")
         self.profile = profile
         self.timeout = float(timeout)
         self._rotation = np.eye(3) if mounting_rotation is None else mounting_rotation

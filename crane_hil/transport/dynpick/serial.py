@@ -36,7 +36,7 @@ import serial
 from crane_hil.errors import ConfigError, PortError, SensorTimeoutError
 from crane_hil.profiles.dynpick import DynPickProfile
 from crane_hil.transport.base import WrenchSample
-from crane_hil.transport.dynpick.base import DynPickSensor, load_profile
+from crane_hil.transport.dynpick.base import MAX_TIMEOUT_S, DynPickSensor, load_profile
 from crane_hil.transport.dynpick.protocol import RecordParser, parse_sensitivity_reply
 
 MODES = ("pipelined", "stream", "request")
@@ -86,8 +86,10 @@ class DynPickSerialSensor(DynPickSensor):
         if self.baud not in self.profile.other_bauds:
             allowed = ", ".join(map(str, self.profile.other_bauds))
             raise ConfigError(f"DynPick baud {self.baud}; allowed: {allowed}")
-        if not timeout > 0 or not setup_timeout > 0:
-            raise ConfigError(f"timeout ({timeout}) and setup_timeout ({setup_timeout}) must be > 0 s")
+        if not 0 < setup_timeout <= MAX_TIMEOUT_S:  # (the base checks timeout)
+            raise ConfigError(
+                f"setup_timeout must be a number > 0 and <= {MAX_TIMEOUT_S:g} s, got {setup_timeout}"
+            )
         if filter_points is not None and filter_points not in self.profile.filter_points:
             allowed = ", ".join(map(str, self.profile.filter_points))
             raise ConfigError(f"DynPick filter_points {filter_points}; allowed: {allowed}")
