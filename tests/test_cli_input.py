@@ -14,6 +14,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_recording import TICKS, write_synthetic_run  # noqa: E402
 
 from crane_hil.config import load_config  # noqa: E402
+from crane_hil.errors import SafetyFault  # noqa: E402
 from crane_hil.recording import log as rec  # noqa: E402
 from crane_hil.runtime.experiment import ClampExperiment, StartPostureError  # noqa: E402
 from crane_hil.runtime.session import sim_session  # noqa: E402
@@ -198,3 +199,28 @@ def test_a_sensor_deadline_must_be_finite_and_bounded(value):
     line = one_line(result)
     assert f"--timeout must be a finite number > 0 and <= 10 s, got '{value}'" in line
     assert "setup_timeout" not in line
+
+
+def test_a_model_mass_scale_out_of_range_is_refused_before_the_run(tmp_path):
+    # 1e300 made the model's terms NaN: a ValueError traceback from the simulated bus at torque on
+    # and a recording without ticks
+    config = tmp_path / "heavy.toml"
+    config.write_text("[model]\nmass_scale = 1e300\n")
+    result = cli("run", "--sim", "--config", str(config), "--duration", "0.2", "--log", "x.mcap",
+                 cwd=tmp_path)
+    assert result.returncode == 2
+    assert one_line(result).endswith("model.mass_scale = 1e+300: must be a number >= 0.1 and <= 10")
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_a_non_finite_first_command_is_a_safety_stop_with_torque_off(monkeypatch):
+    session = sim_session(load_config(None, env={}))
+    experiment = ClampExperiment(session, 0.1)
+    step = experiment.controller.step
+
+    def nan_step(*args, **kwargs):
+        return step(*args, **kwargs)._replace(tau=np.full(7, np.nan))
+
+    monkeypatch.setattr(experiment.controller, "step", nan_step)
+    with pytest.raises(SafetyFault, match=r"^non-finite command .* at t = 0.000 s"):
+        experiment.run()

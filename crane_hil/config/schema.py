@@ -385,9 +385,10 @@ class ModelConfig:
 
     mass_scale: float = setting(
         1.0,
-        number(0.0, True),
+        number(0.1, False, 10.0),
         "scales every link mass and inertia (the modelling error η of [23]; 1.0 = "
-        "exact model), applied by RobotModel.from_mjcf(mass_scale=...)",
+        "exact model), applied by RobotModel.from_mjcf(mass_scale=...); 0.1..10: a model off by "
+        "more than a factor of 10 is another arm, not a modelling error of this one",
     )
 
 

@@ -397,7 +397,10 @@ class ClampExperiment:
         )
         # the first command: what the controller wants at the held pose, written before torque on
         out = self.controller.step(terms, state.dq, self.trajectory.sample(0.0))
-        amps, _ = s.arm_profile.torque_to_current(out.tau)
+        amps, saturated = s.arm_profile.torque_to_current(out.tau)
+        # the loop's checks of a command before it is written (a NaN from the model is a safety
+        # stop with torque still off, not a bus that refuses the write)
+        self.supervisor.check_command(0.0, state, out, amps, saturated)
         enabling = s.clock.now()
         s.bus.start_current_control(amps)  # a held arm: a torque-off window of a few ms
         self.controller.reset(terms, state.dq)
