@@ -291,6 +291,36 @@ def test_a_crashed_cell_is_run_again_and_its_new_row_counts(tmp_path):
         ResultsFile(tmp_path, ["experiment.speed"])
 
 
+@pytest.mark.parametrize(
+    "damage, expected",
+    [
+        # a figure that is no number ended in a ValueError traceback from the heat maps
+        (b"article,0.7,0,completed,abc,,,,,,,,aaaaaaaaaaaaaaaa\r\n",
+         "results.csv: line 3 (cell aaaaaaaaaaaaaaaa): max_L_meas_z = 'abc' is not a number"),
+        # bytes that are not UTF-8 ended in a UnicodeDecodeError traceback
+        (b"article,0.7,0,completed,\xff\xfe,,,,,,,,aaaaaaaaaaaaaaaa\r\n",
+         "results.csv: line 3: not UTF-8 text (byte 0xff)"),
+    ],
+)
+def test_a_damaged_results_file_is_named_with_its_line_and_runs_nothing(tmp_path, damage, expected):
+    out = tmp_path / "out"
+    out.mkdir()
+    with open(out / "results.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, COLUMNS)
+        writer.writeheader()
+        writer.writerow({"controller": "article", "plant.dummy_stiffness": "0.7", "seed": "0",
+                         "outcome": "completed", "max_L_meas_z": "1.5", "cell": "b" * 16})
+    with open(out / "results.csv", "ab") as fh:
+        fh.write(damage)
+    before = (out / "results.csv").read_bytes()
+    done = sweep("--grid", "plant.dummy_stiffness=0.7", "--duration", "0.2", "--out", str(out),
+                 cwd=tmp_path)
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert expected in line and "the file is damaged" in line
+    assert (out / "results.csv").read_bytes() == before
+
+
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_keeps_every_finished_row(tmp_path, signum, code):
     out = tmp_path / "out"

@@ -8,6 +8,7 @@ write the same text.
 from __future__ import annotations
 
 import csv
+import io
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -57,15 +58,7 @@ class ResultsFile:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             if self.path.exists() and self.path.stat().st_size > 0:
-                with open(self.path, newline="") as fh:
-                    reader = csv.DictReader(fh)
-                    if reader.fieldnames != self.columns:
-                        raise ConfigError(
-                            f"{self.path} has the columns {','.join(reader.fieldnames or [])}, this "
-                            f"sweep writes {','.join(self.columns)}: give another --out"
-                        )
-                    # a row cut off by a kill lacks its key (16 hex digits, the last column)
-                    self.rows = [row for row in reader if len(row.get("cell") or "") == 16]
+                self.rows = self._read()
                 self._fh = open(self.path, "a", newline="")  # noqa: SIM115 - closed by close()
                 self._writer = csv.DictWriter(self._fh, self.columns)
                 self._ensure_line_end()
@@ -76,6 +69,44 @@ class ResultsFile:
                 self._fh.flush()
         except OSError as exc:
             raise CraneHilError(f"cannot write {self.path}: {exc.strerror}") from exc
+
+    def _read(self) -> list[dict[str, str]]:
+        """The complete rows already in the file; CraneHilError naming the file and the line of a
+        damaged one (bytes that are not UTF-8, a figure that is not a number)."""
+        data = self.path.read_bytes()
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            line = data.count(b"\n", 0, exc.start) + 1
+            raise CraneHilError(
+                f"{self.path}: line {line}: not UTF-8 text (byte "
+                f"0x{data[exc.start]:02x}): the file is damaged; repair or remove that row, or "
+                "give another --out"
+            ) from None
+        reader = csv.DictReader(io.StringIO(text, newline=""))
+        if reader.fieldnames != self.columns:
+            raise ConfigError(
+                f"{self.path} has the columns {','.join(reader.fieldnames or [])}, this "
+                f"sweep writes {','.join(self.columns)}: give another --out"
+            )
+        rows = []
+        for row in reader:
+            # a row cut off by a kill lacks its key (16 hex digits, the last column)
+            if len(row.get("cell") or "") == 16:
+                self._check_figures(row, reader.line_num)
+                rows.append(row)
+        return rows
+
+    def _check_figures(self, row: dict[str, str], line: int) -> None:
+        for key in (*FIGURES, "wall_s"):
+            try:
+                number(row[key] or "")
+            except ValueError:
+                raise CraneHilError(
+                    f"{self.path}: line {line} (cell {row['cell']}): {key} = {row[key]!r} is not "
+                    "a number (a figure is a number or empty): the file is damaged; repair or "
+                    "remove that row, or give another --out"
+                ) from None
 
     def _ensure_line_end(self) -> None:
         """A row cut off by a kill has no line end; start the next row on a line of its own."""
