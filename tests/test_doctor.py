@@ -81,10 +81,14 @@ def test_json_is_one_object_and_the_exit_code_follows_the_verdict(tmp_path):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--seconds", "0"], "--seconds must be > 0 and <= 3600"),
-        (["--seconds", "-3"], "--seconds must be > 0 and <= 3600"),
+        (["--seconds", "0"], "--seconds must be >= 0.4 and <= 3600"),
+        (["--seconds", "-3"], "--seconds must be >= 0.4 and <= 3600"),
+        # too short to measure a tick: all figures 0.0 us and "verdict: fit"
+        (["--seconds", "1e-9"], "--seconds must be >= 0.4 and <= 3600 (at least 100 ticks"),
+        (["--seconds", "0.001"], "--seconds must be >= 0.4 and <= 3600 (at least 100 ticks"),
+        (["--seconds", "nan"], "--seconds must be >= 0.4"),
         (["--seconds", "soon"], "invalid float value"),
-        (["--port", "/dev/no-such-u2d2", "--seconds", "0.1"], "--port /dev/no-such-u2d2: no such device"),
+        (["--port", "/dev/no-such-u2d2", "--seconds", "0.4"], "--port /dev/no-such-u2d2: no such device"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args, message):

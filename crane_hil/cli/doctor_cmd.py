@@ -25,6 +25,11 @@ PERIOD = 0.002
 P99_LIMIT_S = PERIOD / 2
 #: ... and its worst lateness below this, s: the default max_state_age (80 ms) less two periods
 MAX_LIMIT_S = 0.080 - 2 * PERIOD
+#: the fewest wakes measured at each priority: a p99 of fewer is the worst of a handful (a
+#: measurement of 1 ns had none and reported 0.0 us, "fit")
+MIN_TICKS = 100
+#: the shortest --seconds, s: MIN_TICKS periods at each of the two priorities
+MIN_SECONDS = 2 * MIN_TICKS * PERIOD
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,7 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--seconds",
         type=float,
         default=10.0,
-        help="measuring time, s, split between normal and real-time priority (default 10; 0 < S <= 3600)",
+        help="measuring time, s, split between normal and real-time priority (default 10; "
+        f"{MIN_SECONDS:g} <= S <= 3600: at least {MIN_TICKS} ticks at each priority)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -169,8 +175,11 @@ def _port_check(port: str) -> tuple[int | None, str]:
 def run(args: argparse.Namespace) -> int:
     from crane_hil.runtime.realtime import set_fifo_priority, set_normal_priority
 
-    if not (0 < args.seconds <= 3600):
-        raise ConfigError(f"--seconds must be > 0 and <= 3600, got {args.seconds:g}")
+    if not (MIN_SECONDS <= args.seconds <= 3600):
+        raise ConfigError(
+            f"--seconds must be >= {MIN_SECONDS:g} and <= 3600 (at least {MIN_TICKS} ticks of "
+            f"{PERIOD * 1e3:g} ms at each priority, which a p99 needs), got {args.seconds:g}"
+        )
     latency_timer, port_text = (None, None)
     if args.port:
         latency_timer, port_text = _port_check(args.port)
