@@ -125,3 +125,25 @@ def test_an_error_between_two_keys_names_the_one_the_user_supplied(tmp_path):
     env = {"CRANE_HIL_SAFETY_WORKSPACE_MAX_M": "[0.5, 0.5, 0.5]"}
     message = one_line_error(path=path, env=env)
     assert message.startswith("environment CRANE_HIL_SAFETY_WORKSPACE_MAX_M: safety.workspace_max_m = ")
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "allowed"),
+    [
+        # 1e300 reached the supervisor: an overflow, then a safety stop (exit 3) mid-run
+        ("reshaping.max_speed", 1e300, "must be a number > 0 and <= 1"),
+        ("reshaping.max_angular_speed", 100.0, "must be a number > 0 and <= 3.14"),
+        ("reshaping.predict_s", 1e300, "must be a number >= 0 and <= 1"),
+        ("experiment.max_accel", 1e300, "must be a number > 0 and <= 10"),
+        ("baseline.retreat_speed", 5.0, "must be a number > 0 and <= 1"),
+        ("model.mass_scale", 1e300, "must be a number >= 0.1 and <= 10"),
+        ("plant.dummy_stiffness", 1e-300, "must be a number >= 0.03"),
+        ("plant.timestep", 1e-300, "must be a number >= 0.0001 and <= 0.001"),
+    ],
+)
+def test_speeds_scales_and_plant_parameters_have_physical_bounds(tmp_path, key, value, allowed):
+    section, name = key.split(".")
+    path = tmp_path / "bounds.toml"
+    path.write_text(f"[{section}]\n{name} = {value!r}\n")
+    message = one_line_error(path=path, env={})
+    assert message.startswith(f"{path}: {key} = ") and message.endswith(allowed)

@@ -74,6 +74,10 @@ MAX_DURATION_S = 3600.0
 MIN_DUMMY_STIFFNESS = 0.03
 #: the finest physics step, s
 MIN_TIMESTEP = 0.0001
+#: the fastest commanded tool speed, m/s: the fastest approach, and no retreat may be faster
+MAX_TCP_SPEED = 1.0
+#: the fastest commanded tool rotation, rad/s: J2's velocity limit (sim/crane_x7.xml), the lowest
+MAX_TCP_ANGULAR_SPEED = 3.14
 
 
 def setting(default: Any, check: Check, doc: str) -> Any:
@@ -165,7 +169,10 @@ class ReshapingConfig:
         "contact pushes (control/reshaping.py; README: Where crane-hil departs from the article)",
     )
     predict_s: float = setting(
-        0.05, number(0.0), "budget law: the impulse is judged this far ahead, L + predict_s·F, s"
+        0.05,
+        number(0.0, False, 1.0),
+        "budget law: the impulse is judged this far ahead, L + predict_s·F, s; at most 1 s (a "
+        "clamping contact builds up in tenths of a second: further ahead predicts nothing)",
     )
     impulse_source: str = setting(
         "auto",
@@ -196,13 +203,17 @@ class ReshapingConfig:
     )
     max_speed: float = setting(
         0.25,
-        number(0.0, True),
+        number(0.0, True, MAX_TCP_SPEED),
         "NOT in the article: the retreat is no faster than this, m/s; 0.25 is the approach speed and "
         "ISO 10218's reduced speed. Without it the observer's overshoot after release drives the "
-        "command ~0.8 m/s and ~125 mm up",
+        "command ~0.8 m/s and ~125 mm up. At most 1 m/s, the fastest approach (experiment.speed): "
+        "a faster retreat is no cap",
     )
     max_angular_speed: float = setting(
-        0.5, number(0.0, True), "the same cap on the rotational part of the retreat, rad/s"
+        0.5,
+        number(0.0, True, MAX_TCP_ANGULAR_SPEED),
+        "the same cap on the rotational part of the retreat, rad/s; at most 3.14, the velocity "
+        "limit of J2, the arm's slowest joint",
     )
 
 
@@ -342,12 +353,15 @@ class ExperimentConfig:
 
     start_posture_deg: np.ndarray = setting(START_POSTURE_DEG, posture_deg, "joints 1..7, degrees")
     hold_s: float = setting(2.2, number(0.0), "hold the start pose, s")
-    speed: float = setting(0.25, number(0.0, True, 1.0), "descent speed, m/s")
+    speed: float = setting(0.25, number(0.0, True, MAX_TCP_SPEED), "descent speed, m/s")
     target_z: float = setting(
         0.060, number(-1.0, False, 1.0), "commanded TCP z at the end of the descent, m (10 mm into the dummy)"
     )
     max_accel: float = setting(
-        5.0, number(0.0, True), "trapezoidal velocity profile's acceleration bound, m/s²"
+        5.0,
+        number(0.0, True, 10.0),
+        "trapezoidal velocity profile's acceleration bound, m/s²; at most 10 (about 1 g: 1 m/s "
+        "within 0.1 s; more is a step the current-limited motors cannot follow)",
     )
     duration: float = setting(
         8.0, number(0.0, True, MAX_DURATION_S),
@@ -418,7 +432,11 @@ class BaselineConfig:
     retreat_distance: float = setting(
         0.03, number(0.0, True), "residual-reflex: how far the command backs off along the contact force, m"
     )
-    retreat_speed: float = setting(0.1, number(0.0, True), "residual-reflex: its speed, m/s")
+    retreat_speed: float = setting(
+        0.1,
+        number(0.0, True, MAX_TCP_SPEED),
+        "residual-reflex: its speed, m/s; at most 1 (as reshaping.max_speed)",
+    )
 
 
 @dataclass(frozen=True, eq=False)
