@@ -147,3 +147,36 @@ def test_speeds_scales_and_plant_parameters_have_physical_bounds(tmp_path, key, 
     path.write_text(f"[{section}]\n{name} = {value!r}\n")
     message = one_line_error(path=path, env={})
     assert message.startswith(f"{path}: {key} = ") and message.endswith(allowed)
+
+
+def test_a_start_posture_outside_the_joint_limits_is_a_config_error(tmp_path):
+    # J7 = 300 deg passed and the run stopped at t = 0 (exit 3) for a joint at its limit
+    path = tmp_path / "posture.toml"
+    path.write_text("[experiment]\nstart_posture_deg = [0, -20, 0, -90, 0, -70, 300]\n")
+    message = one_line_error(path=path, env={})
+    assert message.startswith(f"{path}: experiment.start_posture_deg = [")
+    assert message.endswith("J7 = 300 deg must be within -164.0 .. 164.0 deg (J7's limits -167.0 .. 167.0 "
+                            "deg less 3 deg)")
+    result = subprocess.run([sys.executable, "-m", "crane_hil", "run", "--sim", "--config", str(path),
+                             "--log", str(tmp_path / "x.mcap")], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "J7 = 300 deg" in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_a_margin_that_leaves_the_start_posture_outside_names_the_margin():
+    message = one_line_error(env={"CRANE_HIL_SAFETY_JOINT_LIMIT_MARGIN_DEG": "30"})
+    assert message.startswith("environment CRANE_HIL_SAFETY_JOINT_LIMIT_MARGIN_DEG: "
+                              "safety.joint_limit_margin_deg = 30.0: leaves")
+    assert "J6 = -70 deg" in message and "the margin must be at most 20.0 deg" in message
+
+
+def test_the_joint_limits_read_from_the_mjcf_are_the_models():
+    import numpy as np
+
+    from crane_hil.model.postures import joint_limits_deg
+    from crane_hil.model.robot import RobotModel
+
+    robot = RobotModel.from_mjcf()
+    limits = np.array(joint_limits_deg())
+    np.testing.assert_allclose(np.deg2rad(limits[:, 0]), robot.q_lower, atol=1e-9)
+    np.testing.assert_allclose(np.deg2rad(limits[:, 1]), robot.q_upper, atol=1e-9)

@@ -33,6 +33,7 @@ from crane_hil.config.checks import Invalid, show
 from crane_hil.config.schema import SECTIONS, BaselineConfig, Config, LoopConfig, checks
 from crane_hil.control.params import observer_pole_radius, resolve_strategy
 from crane_hil.errors import ConfigError
+from crane_hil.model.postures import joint_limits_deg
 from crane_hil.resources import data_file
 
 ENV_PREFIX = "CRANE_HIL_"
@@ -243,8 +244,35 @@ def _across(layers: _Layers, rules: Mapping[str, tuple[Any, str]], why: str = ""
     return ConfigError(f"{where}: {key} = {show(value)}: {allowed}" + (f" ({why})" if why else ""))
 
 
+def _check_start_posture(layers: _Layers, config: Config) -> None:
+    """Every joint of the start posture inside its limits less the supervisor's margin (else the
+    run stops at t = 0 for a joint at its limit)."""
+    margin = config.safety.joint_limit_margin_deg
+    posture = config.experiment.start_posture_deg
+    for joint, (angle, (low, high)) in enumerate(zip(posture, joint_limits_deg(), strict=True), 1):
+        if low + margin <= angle <= high - margin:
+            continue
+        allowed = f"{low + margin:.1f} .. {high - margin:.1f} deg"
+        limits = f"J{joint}'s limits {low:.1f} .. {high:.1f} deg less {margin:g} deg"
+        raise _across(
+            layers,
+            {
+                "experiment.start_posture_deg": (
+                    posture, f"J{joint} = {angle:g} deg must be within {allowed} ({limits})"
+                ),
+                "safety.joint_limit_margin_deg": (
+                    margin,
+                    f"leaves experiment.start_posture_deg's J{joint} = {angle:g} deg outside "
+                    f"{allowed} ({limits}); the margin must be at most "
+                    f"{max(0.0, min(angle - low, high - angle)):.1f} deg",
+                ),
+            },
+        )
+
+
 def _check_across_keys(layers: _Layers, config: Config) -> None:
     _check_observer(layers, config)
+    _check_start_posture(layers, config)
     step, period = config.plant.timestep, config.loop.period
     if step > period:
         raise _across(
