@@ -224,3 +224,21 @@ def test_a_non_finite_first_command_is_a_safety_stop_with_torque_off(monkeypatch
     monkeypatch.setattr(experiment.controller, "step", nan_step)
     with pytest.raises(SafetyFault, match=r"^non-finite command .* at t = 0.000 s"):
         experiment.run()
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        # said "defaults: loop.period = 0.002 s is too long ... so the period must be below 0 s"
+        (["--watchdog-ms", "20"],
+         "--watchdog-ms 20: safety.max_state_age 'auto' is the Bus Watchdog less one 20 ms unit, 0 ms, "
+         "and must exceed 2 periods (4 ms at loop.period = 0.002 s): give --max-state-age above 0.004 "
+         "and below 0.02 s, or --watchdog-ms 40 or more"),
+        (["--watchdog-ms", "20", "--period", "0.01"], "give --watchdog-ms 60 or more"),
+    ],
+)
+def test_a_short_watchdog_names_the_options_that_would_work(args, expected, tmp_path):
+    result = cli("run", "--port", str(tmp_path / "no-such-port"), *args)
+    assert result.returncode == 2
+    line = one_line(result)
+    assert line.endswith(expected) and "defaults" not in line

@@ -4,6 +4,7 @@ on a bus (``--port``)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,7 +15,12 @@ from crane_hil.errors import ConfigError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile
 from crane_hil.recording.log import Recorder
-from crane_hil.runtime.timing import DEFAULT_WATCHDOG_S, default_max_state_age, resolve_max_state_age
+from crane_hil.runtime.timing import (
+    DEFAULT_WATCHDOG_S,
+    WATCHDOG_UNIT_S,
+    default_max_state_age,
+    resolve_max_state_age,
+)
 from crane_hil.sim.interface import Plant
 from crane_hil.transport.base import ArmBus, ForceSensor
 from crane_hil.transport.registry import create_arm_bus, create_force_sensor
@@ -63,14 +69,26 @@ def safety_config(cfg: Config, watchdog_s: float = DEFAULT_WATCHDOG_S) -> Safety
     2, naming where the value came from)."""
     where = cfg.sources.get("safety.max_state_age", "defaults")
     period = cfg.loop.period
-    if cfg.safety.max_state_age == "auto" and default_max_state_age(watchdog_s) <= 2.0 * period:
-        # the user chose the period (the age is the default's): say what the period runs into
-        auto = default_max_state_age(watchdog_s)
+    auto = default_max_state_age(watchdog_s)
+    if cfg.safety.max_state_age == "auto" and auto <= 2.0 * period:
+        if watchdog_s == DEFAULT_WATCHDOG_S:
+            # the user chose the period (the age and the watchdog are the defaults): say what the
+            # period runs into
+            raise ConfigError(
+                f"{cfg.sources.get('loop.period', 'defaults')}: loop.period = {period:g} s is too "
+                f"long for the state-age limit: safety.max_state_age 'auto' is {auto:g} s (the Bus "
+                f"Watchdog {watchdog_s:g} s less one 20 ms unit) and must exceed 2 periods, so the "
+                f"period must be below {auto / 2:g} s (or a longer --watchdog-ms on an arm)"
+            )
+        # a short watchdog leaves 'auto' too little: say what would work with it
+        units = math.floor((2.0 * period + WATCHDOG_UNIT_S) / WATCHDOG_UNIT_S + 1e-9) + 1
+        fixes = [f"--watchdog-ms {units * WATCHDOG_UNIT_S * 1e3:g} or more"]
+        if 2.0 * period < watchdog_s:  # a number between 2 periods and the watchdog exists
+            fixes.insert(0, f"--max-state-age above {2.0 * period:g} and below {watchdog_s:g} s")
         raise ConfigError(
-            f"{cfg.sources.get('loop.period', 'defaults')}: loop.period = {period:g} s is too long "
-            f"for the state-age limit: safety.max_state_age 'auto' is {auto:g} s (the Bus Watchdog "
-            f"{watchdog_s:g} s less one 20 ms unit) and must exceed 2 periods, so the period must "
-            f"be below {auto / 2:g} s (or a longer --watchdog-ms on an arm)"
+            f"--watchdog-ms {watchdog_s * 1e3:g}: safety.max_state_age 'auto' is the Bus Watchdog "
+            f"less one 20 ms unit, {auto * 1e3:g} ms, and must exceed 2 periods ("
+            f"{2e3 * period:g} ms at loop.period = {period:g} s): give {', or '.join(fixes)}"
         )
     age = resolve_max_state_age(cfg.safety.max_state_age, period, watchdog_s, where)
     return dataclasses.replace(cfg.safety, max_state_age=age)
