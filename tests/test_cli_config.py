@@ -55,7 +55,7 @@ def test_bad_environment_value_names_the_variable(tmp_path):
 
 @pytest.mark.parametrize(
     "args",
-    [["--period", "-1"], ["--pattern", "IV"], ["--duration", "x"], ["--config", "missing.toml"]],
+    [["--period", "-1"], ["--pattern", "IV"], ["--duration", "x"]],
 )
 def test_bad_command_line_is_one_line_exit_2(args, tmp_path):
     done = run("run", "--sim", *args, cwd=tmp_path)

@@ -242,3 +242,14 @@ def test_a_short_watchdog_names_the_options_that_would_work(args, expected, tmp_
     assert result.returncode == 2
     line = one_line(result)
     assert line.endswith(expected) and "defaults" not in line
+
+
+@pytest.mark.parametrize("command", [["run", "--sim"], ["park", "status", "--port", "/dev/null"],
+                                     ["sweep", "--grid", "plant.dummy_stiffness=1", "--out", "o"]])
+@pytest.mark.parametrize(("name", "reason"), [("nope.toml", "No such file or directory"),
+                                              ("adir", "Is a directory")])
+def test_a_config_file_that_cannot_be_read_is_a_file_error_exit_1(command, name, reason, tmp_path):
+    (tmp_path / "adir").mkdir()
+    result = cli(*command, "--config", name, cwd=tmp_path)
+    assert result.returncode == 1  # was 2, as for a bad value
+    assert one_line(result).endswith(f"error: {name}: cannot read: {reason}")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from crane_hil.config import Config, load_config, parse_assignment
-from crane_hil.errors import ConfigError
+from crane_hil.errors import ConfigError, CraneHilError
 from crane_hil.resources import data_file
 
 
@@ -76,8 +76,9 @@ def test_messages_say_what_is_allowed(tmp_path):
         load_config(write(tmp_path, "[control]\nk1 = [49, 49, 0, 49, 49, 49]\n"), env={})
     with pytest.raises(ConfigError, match=r"not valid TOML"):
         load_config(write(tmp_path, "[control\n"), env={})
-    with pytest.raises(ConfigError, match=r"cannot read"):
+    with pytest.raises(CraneHilError, match=r"missing.toml: cannot read: No such file") as missing:
         load_config(tmp_path / "missing.toml", env={})
+    assert not isinstance(missing.value, ConfigError)  # a file error (exit 1), not a bad value
 
 
 def test_exact_zoh_observer_is_stable_at_the_largest_period(tmp_path):

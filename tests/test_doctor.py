@@ -88,10 +88,17 @@ def test_json_is_one_object_and_the_exit_code_follows_the_verdict(tmp_path):
         (["--seconds", "0.001"], "--seconds must be >= 0.4 and <= 3600 (at least 100 ticks"),
         (["--seconds", "nan"], "--seconds must be >= 0.4"),
         (["--seconds", "soon"], "invalid float value"),
-        (["--port", "/dev/no-such-u2d2", "--seconds", "0.4"], "--port /dev/no-such-u2d2: no such device"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args, message):
     done = subprocess.run(CLI + ["doctor", *args], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_a_port_that_is_not_there_is_a_device_error_exit_1():
+    done = subprocess.run(CLI + ["doctor", "--port", "/dev/no-such-u2d2", "--seconds", "0.4"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1  # was 2, as for bad input
+    assert "--port /dev/no-such-u2d2: no such device" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1

@@ -5,7 +5,7 @@ with SCHED_FIFO (when it can be had), and with ``--port`` checks the serial adap
 timer. The verdict follows the timing policy (README "Timing policy"): the host is fit when the
 typical tick is on time (p99 lateness at most half a period) and its worst freeze stays well inside
 ``safety.max_state_age`` (80 ms at the default watchdog, less two periods for the read in flight).
-``--json`` prints one object. Exit 0 fit, 1 not fit, 2 bad input.
+``--json`` prints one object. Exit 0 fit, 1 not fit or a port that is not there, 2 bad input.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crane_hil.errors import ConfigError
+from crane_hil.errors import ConfigError, PortError
 
 PERIOD = 0.002
 #: a fit host: p99 lateness at most this, s (half a period)
@@ -162,8 +162,8 @@ def verdict(
 def _port_check(port: str) -> tuple[int | None, str]:
     from crane_hil.transport.dynamixel.bus import is_pseudo_terminal, usb_latency_timer_ms
 
-    if not os.path.exists(port):
-        raise ConfigError(f"--port {port}: no such device")
+    if not os.path.exists(port):  # a device error, exit 1
+        raise PortError(f"--port {port}: no such device")
     if is_pseudo_terminal(port):
         return None, "a pseudo-terminal (an emulator): no USB latency timer"
     latency = usb_latency_timer_ms(port)

@@ -15,7 +15,9 @@ Precedence, highest first: command line > environment > file > defaults.
 - command line: ``overrides={"control.pattern": "II", ...}`` with dotted keys and typed values
   (:func:`parse_assignment` turns ``"control.kp=3000"`` into one such pair).
 
-Every invalid value raises :class:`~crane_hil.errors.ConfigError` with one line naming where it came
+A file that cannot be read (missing, a folder, no permission) raises
+:class:`~crane_hil.errors.CraneHilError` (a file error, exit code 1). Every invalid value raises
+:class:`~crane_hil.errors.ConfigError` with one line naming where it came
 from (the file, ``environment CRANE_HIL_...`` or ``command line``), the dotted key, the value and
 what is allowed, e.g. ``config/bad.toml: control.kp = -5.0: must be a number >= 0 or a list of 6
 such numbers``. Unknown sections and keys are refused with the allowed ones listed.
@@ -32,7 +34,7 @@ from typing import Any
 from crane_hil.config.checks import Invalid, show
 from crane_hil.config.schema import SECTIONS, BaselineConfig, Config, LoopConfig, checks
 from crane_hil.control.params import observer_pole_radius, resolve_strategy
-from crane_hil.errors import ConfigError
+from crane_hil.errors import ConfigError, CraneHilError
 from crane_hil.model.postures import joint_limits_deg
 from crane_hil.resources import data_file
 
@@ -95,8 +97,8 @@ def _read_file(layers: _Layers, path: Path, kind: str = "file") -> None:
     where = str(path)
     try:
         data = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"{where}: cannot read: {exc.strerror}") from None
+    except OSError as exc:  # missing, a folder, unreadable: a file error (exit 1), not bad values
+        raise CraneHilError(f"{where}: cannot read: {exc.strerror}") from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
