@@ -253,3 +253,23 @@ def test_a_config_file_that_cannot_be_read_is_a_file_error_exit_1(command, name,
     result = cli(*command, "--config", name, cwd=tmp_path)
     assert result.returncode == 1  # was 2, as for a bad value
     assert one_line(result).endswith(f"error: {name}: cannot read: {reason}")
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        # infinities said "must be > 0, got 'inf'"
+        (["--sim", "--duration", "inf"], "--duration must be a finite number > 0, got 'inf'"),
+        (["--sim", "--force-cap", "inf"], "--force-cap must be a finite number > 0, got 'inf'"),
+        (["--sim", "--period", "nan"], "--period must be a finite number > 0, got 'nan'"),
+        (["--sim", "--duration", "soon"], "--duration must be a finite number > 0, got 'soon'"),
+        (["--port", "P", "--start-tolerance-deg", "inf"],
+         "--start-tolerance-deg must be a finite number > 0 and <= 90 deg, got 'inf'"),
+        # accepted, and a start 1e9 deg off the start posture was no check at all
+        (["--port", "P", "--start-tolerance-deg", "1e9"],
+         "--start-tolerance-deg must be a finite number > 0 and <= 90 deg, got '1e9'"),
+    ],
+)
+def test_run_numbers_must_be_finite_and_bounded(args, expected, tmp_path):
+    result = cli("run", *args, "--log", str(tmp_path / "x.mcap"), cwd=tmp_path)
+    assert result.returncode == 2 and expected in one_line(result)

@@ -11,12 +11,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from crane_hil import __version__
 from crane_hil.cli import paths
 from crane_hil.cli.help import Formatter, exit_codes
+from crane_hil.cli.values import positive
 from crane_hil.config import Config, load_config
+from crane_hil.config.schema import MAX_START_DEG
 from crane_hil.control.strategies import STRATEGIES, resolve_strategy
 from crane_hil.errors import ConfigError, CraneHilError, SafetyFault
 from crane_hil.recording.held_signals import HeldSignals
@@ -57,23 +57,12 @@ def _watchdog_ms(text: str) -> int:
     return value
 
 
-def _positive(kind: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{kind} must be a number, got {text!r}") from None
-        if not (value > 0 and np.isfinite(value)):
-            raise argparse.ArgumentTypeError(f"{kind} must be > 0, got {text!r}")
-        return value
-
-    return parse
-
-
 #: the arm-bus options' defaults (hardware only; None on the command line means "not given")
 DEFAULT_BAUD = 3_000_000
 DEFAULT_WATCHDOG_MS = 100
 DEFAULT_START_TOLERANCE_DEG = 5.0
+#: the most it may be, deg: the bound of stop.start_max_deg too
+MAX_START_TOLERANCE_DEG = MAX_START_DEG
 DEFAULT_LIVE_PORT = 8765
 DEFAULT_LIVE_HOST = "127.0.0.1"
 #: options that need a real bus (``--port``), and those that need the simulation (``--sim``)
@@ -118,25 +107,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="contact-safety strategy (control.strategy; default: the pattern's own): the "
         "article's patterns or a baseline; giving it with a --pattern it does not run is an error",
     )
-    p.add_argument("--duration", type=_positive("--duration"), metavar="S", help="seconds (default 8)")
-    p.add_argument("--period", type=_positive("--period"), metavar="S", help="loop period, s (default 0.002)")
+    p.add_argument("--duration", type=positive("--duration"), metavar="S", help="seconds (default 8)")
+    p.add_argument("--period", type=positive("--period"), metavar="S", help="loop period, s (default 0.002)")
     p.add_argument(
         "--l-index",
-        type=_positive("--l-index"),
+        type=positive("--l-index"),
         dest="l_index",
         metavar="N*s",
         help="momentum limit on all six axes, N*s (default 10)",
     )
     p.add_argument(
         "--dummy-stiffness",
-        type=_positive("--dummy-stiffness"),
+        type=positive("--dummy-stiffness"),
         dest="dummy_stiffness",
         metavar="N/mm",
         help="sim only: dummy stiffness, N/mm (default 0.7; ISO/TS 15066 hand: 75)",
     )
     p.add_argument(
         "--force-cap",
-        type=_positive("--force-cap"),
+        type=positive("--force-cap"),
         dest="force_cap",
         metavar="N",
         help="retreat when the measured contact force exceeds this, N (default 140, the "
@@ -179,7 +168,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="arm only: DynPick on CAN, INTERFACE:CHANNEL (default: no sensor)")
     p.add_argument(
         "--max-state-age",
-        type=_positive("--max-state-age"),
+        type=positive("--max-state-age"),
         metavar="S",
         dest="max_state_age",
         help="stop when the newest valid arm state is older than this, s (default: the Bus "
@@ -200,11 +189,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--start-tolerance-deg",
-        type=_positive("--start-tolerance-deg"),
+        type=positive("--start-tolerance-deg", MAX_START_TOLERANCE_DEG, "deg"),
         dest="start_tolerance_deg",
         metavar="DEG",
-        help="arm only: largest joint distance from the start posture to start from, degrees "
-        f"(default {DEFAULT_START_TOLERANCE_DEG:g})",
+        help="arm only: largest joint distance from the start posture to start from, degrees, at "
+        f"most {MAX_START_TOLERANCE_DEG:g} (as stop.start_max_deg; default {DEFAULT_START_TOLERANCE_DEG:g})",
     )
     live = p.add_argument_group(
         "live view", "Serve the run while it happens over the Foxglove WebSocket protocol: open "

@@ -74,6 +74,9 @@ MAX_DURATION_S = 3600.0
 MIN_DUMMY_STIFFNESS = 0.03
 #: the finest physics step, s
 MIN_TIMESTEP = 0.0001
+#: the furthest a joint may be from the start posture for a run to start from there (a held arm
+#: moved there, stop.start_max_deg, or one within run --start-tolerance-deg), deg
+MAX_START_DEG = 90.0
 #: the fastest commanded tool speed, m/s: the fastest approach, and no retreat may be faster
 MAX_TCP_SPEED = 1.0
 #: the fastest commanded tool rotation, rad/s: J2's velocity limit (sim/crane_x7.xml), the lowest
@@ -313,7 +316,7 @@ class StopConfig:
     )
     start_max_deg: float = setting(
         30.0,
-        number(0.0, False, 90.0),
+        number(0.0, False, MAX_START_DEG),
         "a held arm within this of the start posture is moved there by the servos before a run, deg",
     )
     start_speed_deg_s: float = setting(10.0, number(0.0, True, 60.0), "that move's joint speed, deg/s")
