@@ -273,3 +273,15 @@ def test_a_config_file_that_cannot_be_read_is_a_file_error_exit_1(command, name,
 def test_run_numbers_must_be_finite_and_bounded(args, expected, tmp_path):
     result = cli("run", *args, "--log", str(tmp_path / "x.mcap"), cwd=tmp_path)
     assert result.returncode == 2 and expected in one_line(result)
+
+
+@pytest.mark.skipif(not Path("/proc/sys").is_dir(), reason="needs Linux's /proc/sys (not writable)")
+@pytest.mark.parametrize(("option", "what"), [("--summary", "summary"), ("--log", "recording")])
+def test_an_output_that_cannot_be_written_is_found_before_the_run(option, what, tmp_path):
+    # a --summary on a read-only file system was found only after the whole run
+    args = {"--log": str(tmp_path / "x.mcap"), option: "/proc/sys/crane/out"}
+    result = cli("run", "--sim", "--duration", "4", *[a for kv in args.items() for a in kv], cwd=tmp_path)
+    assert result.returncode == 1
+    assert one_line(result).endswith(f"cannot write {what} /proc/sys/crane/out: the folder /proc/sys "
+                                     "may not be written (permission)")
+    assert not (tmp_path / "x.mcap").exists() and not list(tmp_path.iterdir())

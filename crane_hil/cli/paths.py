@@ -1,13 +1,14 @@
 """Checks of the file paths a command is given, before it does any work: a name that is no file
-name, and two of a command's files that are one and the same (writing one would destroy the
-other: a recording overwritten by its own summary or export)."""
+name, two of a command's files that are one and the same (writing one would destroy the
+other: a recording overwritten by its own summary or export), and an output that cannot be
+written (a folder, a read-only file system, a folder without write permission)."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from crane_hil.errors import ConfigError
+from crane_hil.errors import ConfigError, CraneHilError
 
 
 def file_name(option: str, path: str | os.PathLike | None) -> Path | None:
@@ -34,3 +35,29 @@ def distinct(*named: tuple[str, str | os.PathLike | None]) -> None:
                 "destroy the other"
             )
         seen[where] = option
+
+
+def writable(what: str, path: str | os.PathLike) -> None:
+    """CraneHilError (a file error, exit 1) now, not after the work, when ``path`` cannot be
+    written: it is a folder, or it (or the nearest folder above it that exists: the writers make
+    the missing ones) may not be written. ``what`` names it in the error ("summary")."""
+    path = Path(path).expanduser()
+    if path.is_dir():
+        raise CraneHilError(f"cannot write {what} {path}: it is a folder")
+    if path.exists():
+        target, kind = path, "file"
+    else:
+        target = path.absolute().parent
+        while not target.exists():
+            target = target.parent
+        if not target.is_dir():
+            raise CraneHilError(f"cannot write {what} {path}: {target} is not a folder")
+        kind = "folder"
+    if os.access(target, os.W_OK | (os.X_OK if kind == "folder" else 0)):
+        return
+    try:
+        read_only = bool(os.statvfs(target).f_flag & os.ST_RDONLY)
+    except OSError:
+        read_only = False
+    why = "is on a read-only file system" if read_only else "may not be written (permission)"
+    raise CraneHilError(f"cannot write {what} {path}: the {kind} {target} {why}")

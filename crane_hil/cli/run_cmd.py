@@ -357,8 +357,11 @@ def run(args: argparse.Namespace) -> int:
     if args.log is not None:  # (a default log has a fresh name)
         paths.distinct(("--log", args.log),
                        ("--summary", args.summary or args.log.with_suffix(".summary.json")))
-    if args.summary is not None and args.summary.is_dir():  # found now, not after the run
-        raise CraneHilError(f"cannot write summary {args.summary}: it is a folder")
+    # found now, not after the run (the default summary goes beside the log)
+    if args.log is not None:
+        paths.writable("recording", args.log)
+    if args.summary is not None:
+        paths.writable("summary", args.summary)
     cfg = load_config(args.config, overrides=_overrides(args))
     # the live view first: a simulated plant on the wall clock (--realtime) runs from the moment
     # its session exists, and the view takes a moment to start (its own model, the server)
