@@ -285,3 +285,13 @@ def test_an_output_that_cannot_be_written_is_found_before_the_run(option, what, 
     assert one_line(result).endswith(f"cannot write {what} /proc/sys/crane/out: the folder /proc/sys "
                                      "may not be written (permission)")
     assert not (tmp_path / "x.mcap").exists() and not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("log", [None, "given.mcap"])
+def test_a_run_whose_port_does_not_open_leaves_no_recording(log, tmp_path):
+    # a .mcap without a tick was left behind (one more in runs/ at every try)
+    result = cli("run", "--port", str(tmp_path / "no-such-port"), *(["--log", log] if log else []),
+                 cwd=tmp_path)
+    assert result.returncode == 1
+    assert "cannot open port" in one_line(result)
+    assert not list(tmp_path.rglob("*.mcap")) and not list(tmp_path.rglob("*.json"))

@@ -425,6 +425,12 @@ def run(args: argparse.Namespace) -> int:
             finally:
                 if rt is not None:
                     leave_realtime(rt)
+    except CraneHilError:
+        # the run never started (a port that does not open, an arm off the start posture): a
+        # recording without a tick holds nothing to read; the error line says what happened
+        if recorder is not None and recorder.rows.count == 0:
+            log_path.unlink(missing_ok=True)
+        raise
     except KeyboardInterrupt:
         print(
             f"crane-hil run: interrupted (Ctrl-C): {_motor_state(experiment, backend)}; recording "
