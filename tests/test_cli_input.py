@@ -295,3 +295,13 @@ def test_a_run_whose_port_does_not_open_leaves_no_recording(log, tmp_path):
     assert result.returncode == 1
     assert "cannot open port" in one_line(result)
     assert not list(tmp_path.rglob("*.mcap")) and not list(tmp_path.rglob("*.json"))
+
+
+@pytest.mark.parametrize("option", ["--summary", "--csv"])
+def test_export_checks_its_output_before_printing_anything(option, logs, tmp_path):
+    # export rec.mcap --summary adir printed the whole summary table, then failed
+    (tmp_path / "adir").mkdir()
+    result = cli("export", str(logs["whole"]), option, str(tmp_path / "adir"))
+    assert result.returncode == 1 and result.stdout == ""
+    what = {"--summary": "summary", "--csv": "CSV"}[option]
+    assert one_line(result).endswith(f"cannot write {what} {tmp_path / 'adir'}: it is a folder")

@@ -43,6 +43,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.csv and not args.summary:
         raise ConfigError("nothing to do: give --csv OUT and/or --summary OUT.json")
     paths.distinct(("LOG", args.log), ("--csv", args.csv), ("--summary", args.summary))
+    for what, path in (("CSV", args.csv), ("summary", args.summary)):  # now, not after the table
+        if path:
+            paths.writable(what, path)
     log = read_whole_log(args.log, salvage=args.salvage)
     if log.truncated:
         print(f"note: salvaged: {log.describe_cut()}")
