@@ -362,7 +362,7 @@ def test_parse_fault_grammar():
     assert (f.kind, f.dxl_id, f.at, f.count) == ("drop", 3, 2.5, 5)
     assert parse_fault("hwerror:id=5,bits=0x20,at=4").bits == 0x20
     assert parse_fault("delay:ms=10,at=3,count=all").count == float("inf")
-    for bad in ("explode:id=1", "drop:id=x", "drop:speed=3", "hwerror:bits=0x20", "delay:at=1"):
+    for bad in ("explode:id=1", "drop:id=x", "hwerror:bits=0x20", "delay:at=1"):
         with pytest.raises(ConfigError, match="allowed forms: drop:id=3"):
             parse_fault(bad)
     # found by an audit of bad input: each of these was taken without a word
@@ -377,6 +377,12 @@ def test_parse_fault_grammar():
         ("drop:tick=-1", "tick must be >= 0"),
         ("drop:ms=5", "drop takes no ms"),
         ("ft-freeze:axis=2", "ft-freeze takes no axis"),
+        # said "'foo=2'" with every form, not which key is unknown
+        ("drop:id=3,at=1,foo=2", "unknown key 'foo'; drop takes id, count, at, tick$"),
+        ("drop:speed=3", "unknown key 'speed'; drop takes id, count, at, tick$"),
+        # said "at must be >= 0 s"
+        ("disconnect:at=1e400", "at must be a finite number >= 0 s"),
+        ("disconnect:at=nan", "at must be a finite number >= 0 s"),
     ]:
         with pytest.raises(ConfigError, match=match):
             parse_fault(bad)
@@ -384,6 +390,20 @@ def test_parse_fault_grammar():
     with pytest.raises(ConfigError, match="id=99 is no motor on the bus; IDs: 2, 3, 4, 5, 6, 7, 8"):
         parse_fault("drop:id=99,at=1", arm)
     assert parse_fault("drop:id=8,at=1", arm).dxl_id == 8 and parse_fault("disconnect:at=1", arm).at == 1
+    # 1e300 V was taken and wrapped to 0.0 V in the 2-byte register of 0.1 V counts
+    too_many = r"v=1e\+300 is more than Present Input Voltage holds: 0 < v <= 6553.5 V"
+    with pytest.raises(ConfigError, match=too_many):
+        parse_fault("voltage:v=1e300,at=0.5", arm, 6553.5)
+    assert parse_fault("voltage:v=6553.5,at=0.5", arm, 6553.5).volts == 6553.5
+
+
+def test_the_voltage_bound_is_what_each_motors_register_holds():
+    from crane_hil.emulator.faults import register_max_volts
+    from crane_hil.profiles.motors import load_arm_profile
+
+    register = load_arm_profile("crane_x7").registers.present_input_voltage
+    assert register.size == 2 and not register.signed
+    assert register_max_volts(register) == pytest.approx(6553.5)
 
 
 def test_client_closing_its_port_does_not_kill_the_emulator(emu):

@@ -101,15 +101,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from crane_hil.emulator.dxl_bus import DynamixelBusEmulator, parse_fault
-    from crane_hil.emulator.faults import SENSOR_KINDS
+    from crane_hil.emulator.faults import SENSOR_KINDS, register_max_volts
     from crane_hil.profiles.motors import load_arm_profile
     from crane_hil.transport.dynamixel.bus import SDK_BAUDS
 
     if args.baud not in SDK_BAUDS:  # the driver talks only at these (and --wire-time divides)
         raise ConfigError(f"--baud {args.baud} is not a rate dynamixel-sdk accepts; allowed: "
                           f"{', '.join(map(str, SDK_BAUDS))}")
-    ids = load_arm_profile("crane_x7").ids  # the emulated arm's (DynamixelBusEmulator's default)
-    faults = tuple(parse_fault(spec, ids) for spec in args.fault)
+    arm_profile = load_arm_profile("crane_x7")  # the emulated arm's (DynamixelBusEmulator's default)
+    max_volts = register_max_volts(arm_profile.registers.present_input_voltage)
+    faults = tuple(parse_fault(spec, arm_profile.ids, max_volts) for spec in args.fault)
     # bounded as the run's keys are (one definition: the schema)
     for option, value, section, key in (
         ("--period", args.period, "loop", "period"),

@@ -103,7 +103,7 @@ class Fault:
         if not (count == math.inf or count.is_integer()) or count < 1:
             raise ConfigError("fault count must be a whole number >= 1 (or 'all')")
         if self.at is not None and not (math.isfinite(self.at) and self.at >= 0):
-            raise ConfigError("at must be >= 0 s (since the first torque enable)")
+            raise ConfigError("at must be a finite number >= 0 s (since the first torque enable)")
         if self.tick is not None and self.tick < 0:
             raise ConfigError("tick must be >= 0 (Goal Current Sync Writes)")
         if self.at is not None and self.tick is not None:
@@ -139,9 +139,13 @@ class Fault:
         return f"{self.kind}:{','.join(parts)}"
 
 
-def parse_fault(spec: str, ids: tuple[int, ...] | None = None) -> Fault:
+def parse_fault(
+    spec: str, ids: tuple[int, ...] | None = None, max_volts: float | None = None
+) -> Fault:
     """Parse ``kind:key=value,...`` (see :data:`FAULT_FORMS`); ConfigError lists every form.
-    ``ids``: the Dynamixel IDs on the bus, which ``id`` must be one of (None: not checked)."""
+    ``ids``: the Dynamixel IDs on the bus, which ``id`` must be one of (None: not checked);
+    ``max_volts``: the most the motors' Present Input Voltage register holds, V (None: not
+    checked; :func:`register_max_volts`)."""
     allowed = f"allowed forms: {'; '.join(FAULT_FORMS)} ({TIME_BASE})"
     m = re.fullmatch(r"\s*([\w-]+)\s*:?\s*(.*)", spec)
     if not m or m.group(1) not in FAULT_KINDS:
@@ -151,10 +155,12 @@ def parse_fault(spec: str, ids: tuple[int, ...] | None = None) -> Fault:
     for item in filter(None, (s.strip() for s in rest.split(","))):
         key, sep, value = item.partition("=")
         key, value = key.strip(), value.strip()
-        if not sep or key not in _KEYS:
+        if not sep:
             raise ConfigError(f"bad fault {spec!r}: {item!r}; {allowed}")
+        takes = ", ".join((*_KIND_KEYS[kind], *_WHEN))
+        if key not in _KEYS:
+            raise ConfigError(f"bad fault {spec!r}: unknown key {key!r}; {kind} takes {takes}")
         if key not in (*_KIND_KEYS[kind], *_WHEN):
-            takes = ", ".join((*_KIND_KEYS[kind], *_WHEN))
             raise ConfigError(f"bad fault {spec!r}: {kind} takes no {key} (it takes {takes})")
         if _FIELD.get(key, key) in args:
             raise ConfigError(f"bad fault {spec!r}: {key} is given twice")
@@ -174,6 +180,18 @@ def parse_fault(spec: str, ids: tuple[int, ...] | None = None) -> Fault:
             f"{', '.join(map(str, ids))}"
         )
     try:
-        return Fault(kind, **args)  # type: ignore[arg-type]
+        fault = Fault(kind, **args)  # type: ignore[arg-type]
     except ConfigError as exc:
         raise ConfigError(f"bad fault {spec!r}: {exc}; {allowed}") from None
+    if kind == "voltage" and max_volts is not None and fault.volts > max_volts:
+        raise ConfigError(
+            f"bad fault {spec!r}: v={fault.volts:g} is more than Present Input Voltage holds: "
+            f"0 < v <= {max_volts:g} V"
+        )
+    return fault
+
+
+def register_max_volts(register) -> float:
+    """The largest voltage an unsigned Present Input Voltage register (a profile's
+    :class:`~crane_hil.profiles.registers.Register`) can hold, V."""
+    return (2 ** (8 * register.size) - 1) * register.scale
