@@ -64,6 +64,8 @@ def test_emulate_refuses_bad_periods_and_faults_in_one_line_exit_2():
         (["--fault", "drop:at=1,tick=2"], "give at or tick, not both"),
         (["--fault", "disconnect:at=1,id=3"], "disconnect takes no id (it takes at, tick)"),
         (["--baud", "0"], "--baud 0 is not a rate dynamixel-sdk accepts; allowed: 9600,"),
+        # accepted, where run refuses a period below the physics step
+        (["--period", "0.0005"], "--period 0.0005: must be >= plant.timestep = 0.001 s (as loop.period)"),
         (["--fault", "voltage:v=1e300,at=0.5"], "v=1e+300 is more than Present Input Voltage holds"),
         (["--fault", "drop:id=3,at=1,foo=2"], "unknown key 'foo'; drop takes id, count, at, tick"),
     ]:

@@ -23,7 +23,7 @@ import threading
 
 from crane_hil.cli.help import Formatter, exit_codes
 from crane_hil.config.checks import Invalid
-from crane_hil.config.schema import checks
+from crane_hil.config.schema import PlantConfig, checks
 from crane_hil.emulator.faults import MAX_DELAY_MS
 from crane_hil.errors import ConfigError
 
@@ -120,12 +120,17 @@ def run(args: argparse.Namespace) -> int:
             checks(section)[key](value)
         except Invalid as exc:
             raise ConfigError(f"{option} {value:g}: {exc} (as {section}.{key})") from None
+    timestep = PlantConfig().timestep  # the emulated plant's step, as a run's default
+    if args.period < timestep:  # as the run's loop.period >= plant.timestep
+        raise ConfigError(
+            f"--period {args.period:g}: must be >= plant.timestep = {timestep:g} s (as loop.period)"
+        )
     if args.no_ft and any(f.kind in SENSOR_KINDS for f in faults):
         raise ConfigError("ft-* faults need the force sensor; drop --no-ft")
     from crane_hil.sim.plant import MujocoClampPlant
 
     sys.setswitchinterval(SWITCH_INTERVAL)
-    plant = MujocoClampPlant(dummy_stiffness=args.dummy_stiffness * 1000.0)
+    plant = MujocoClampPlant(dummy_stiffness=args.dummy_stiffness * 1000.0, timestep=timestep)
     truth = None
     if args.log:
         from crane_hil.emulator.truth import TruthLog
