@@ -305,3 +305,23 @@ def test_export_checks_its_output_before_printing_anything(option, logs, tmp_pat
     assert result.returncode == 1 and result.stdout == ""
     what = {"--summary": "summary", "--csv": "CSV"}[option]
     assert one_line(result).endswith(f"cannot write {what} {tmp_path / 'adir'}: it is a folder")
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        # each "" was taken as the default (a folder, no log, no port, the default profile/host)
+        (["emulate", "--no-rt", "--log", ""], "--log needs a file name, got ''"),
+        (["plot", "x.mcap", "--out", ""], "--out needs a folder name, got ''"),
+        (["sweep", "--grid", "plant.dummy_stiffness=1", "--out", ""], "--out needs a folder name, got ''"),
+        (["bench", "--keep", ""], "--keep needs a folder name, got ''"),
+        (["doctor", "--port", ""], "--port needs a device path, got ''"),
+        (["ft", "read", "--port", "loop://", "--profile", ""], "--profile needs a profile name, got ''"),
+        (["run", "--sim", "--live", "--live-host", ""], "--live-host needs an address, got ''"),
+        (["run", "--port", "P", "--ft-port", " "], "--ft-port needs a device path, got ' '"),
+    ],
+)
+def test_an_empty_value_is_refused_not_taken_as_the_default(args, expected, tmp_path):
+    result = cli(*args, cwd=tmp_path)
+    assert result.returncode == 2 and expected in one_line(result)
+    assert result.stdout == "" and not list(tmp_path.iterdir())

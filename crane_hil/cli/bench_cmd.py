@@ -10,6 +10,7 @@ import tempfile
 from pathlib import Path
 
 from crane_hil.cli.help import exit_codes
+from crane_hil.cli.values import given
 from crane_hil.errors import ConfigError, CraneHilError
 
 
@@ -33,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="all",
         help="which rows to run (default all)",
     )
-    p.add_argument("--keep", type=Path, metavar="DIR",
+    p.add_argument("--keep", type=given("--keep", "a folder name", Path), metavar="DIR",
                    help="keep the recordings of every row in this folder (default: deleted)")
     p.add_argument("--list", action="store_true", help="list the rows and exit")
     p.set_defaults(func=run)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from crane_hil.cli.values import given
 from crane_hil.errors import ConfigError, PortError
 
 PERIOD = 0.002
@@ -42,7 +43,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "adapter's USB latency timer. The verdict follows the timing policy: fit when p99 is at "
         "most 1 ms and the worst lateness stays below safety.max_state_age less two periods.",
     )
-    p.add_argument("--port", help="also check this serial adapter's USB latency timer (default: none)")
+    p.add_argument("--port", type=given("--port", "a device path"),
+                   help="also check this serial adapter's USB latency timer (default: none)")
     p.add_argument(
         "--seconds",
         type=float,

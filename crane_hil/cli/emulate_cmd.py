@@ -22,6 +22,7 @@ import sys
 import threading
 
 from crane_hil.cli.help import Formatter, exit_codes
+from crane_hil.cli.paths import file_name
 from crane_hil.config.checks import Invalid
 from crane_hil.config.schema import PlantConfig, checks
 from crane_hil.emulator.faults import MAX_DELAY_MS
@@ -125,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--period {args.period:g}: must be >= plant.timestep = {timestep:g} s (as loop.period)"
         )
+    file_name("--log", args.log)
     if args.no_ft and any(f.kind in SENSOR_KINDS for f in faults):
         raise ConfigError("ft-* faults need the force sensor; drop --no-ft")
     from crane_hil.sim.plant import MujocoClampPlant

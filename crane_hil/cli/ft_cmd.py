@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from crane_hil.cli.values import positive
+from crane_hil.cli.values import given, positive
 from crane_hil.errors import ConfigError
 from crane_hil.profiles.dynpick import AXES, DEFAULT_CAN_PROFILE, DEFAULT_SERIAL_PROFILE
 from crane_hil.transport.dynpick.base import MAX_TIMEOUT_S
@@ -57,10 +57,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _sensor_arguments(parser: argparse.ArgumentParser) -> None:
     where = parser.add_mutually_exclusive_group(required=True)
-    where.add_argument("--port", help="serial device or pyserial URL (e.g. /dev/ttyUSB0); "
+    where.add_argument("--port", type=given("--port", "a device path or URL"),
+                       help="serial device or pyserial URL (e.g. /dev/ttyUSB0); "
                        "one of --port and --can is needed")
     where.add_argument(
-        "--can", metavar="INTERFACE:CHANNEL",
+        "--can", type=given("--can", "INTERFACE:CHANNEL"), metavar="INTERFACE:CHANNEL",
         help="CAN bus, e.g. socketcan:can0, pcan:PCAN_USBBUS1; one of --port and --can is needed"
     )
     parser.add_argument(
@@ -68,6 +69,7 @@ def _sensor_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--profile",
+        type=given("--profile", "a profile name"),
         help=f"sensor profile (default {DEFAULT_SERIAL_PROFILE}, "
         f"or {DEFAULT_CAN_PROFILE} with --can)",
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from crane_hil.cli.help import EXIT_CODES_RECORDING, Formatter
+from crane_hil.cli.values import given
 from crane_hil.recording import plot
 from crane_hil.recording.log import read_whole_log
 
@@ -24,6 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("logs", metavar="LOG", nargs="+", help="recording (.mcap) written by crane-hil run")
     parser.add_argument(
         "--out",
+        type=given("--out", "a folder name"),
         metavar="DIR",
         help="folder for the PNGs (default: beside the first LOG, named after the logs: "
         "runs/a.mcap -> runs/a/; runs/a.mcap runs/b.mcap -> runs/a+b/)",

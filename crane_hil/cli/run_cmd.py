@@ -14,7 +14,7 @@ from typing import Any
 from crane_hil import __version__
 from crane_hil.cli import paths
 from crane_hil.cli.help import Formatter, exit_codes
-from crane_hil.cli.values import positive
+from crane_hil.cli.values import given, positive
 from crane_hil.config import Config, load_config
 from crane_hil.config.schema import MAX_START_DEG
 from crane_hil.control.strategies import STRATEGIES, resolve_strategy
@@ -94,7 +94,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--sim", action="store_true", help="MuJoCo plant behind the simulated bus")
-    where.add_argument("--port", help="U2D2 serial port of the arm (or an emulator's pty)")
+    where.add_argument("--port", type=given("--port", "a device path"),
+                       help="U2D2 serial port of the arm (or an emulator's pty)")
     p.add_argument(
         "--pattern",
         choices=("I", "II", "III"),
@@ -162,9 +163,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"switched off (default {DEFAULT_WATCHDOG_MS})",
     )
     sensor = p.add_mutually_exclusive_group()
-    sensor.add_argument("--ft-port", dest="ft_port", metavar="PORT",
+    sensor.add_argument("--ft-port", type=given("--ft-port", "a device path"), dest="ft_port", metavar="PORT",
                         help="arm only: DynPick serial port (default: no sensor)")
-    sensor.add_argument("--ft-can", dest="ft_can", metavar="INTERFACE:CHANNEL",
+    sensor.add_argument("--ft-can", type=given("--ft-can", "INTERFACE:CHANNEL"), dest="ft_can",
+                        metavar="INTERFACE:CHANNEL",
                         help="arm only: DynPick on CAN, INTERFACE:CHANNEL (default: no sensor)")
     p.add_argument(
         "--max-state-age",
@@ -204,7 +206,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     live.add_argument("--live-port", type=_port, dest="live_port", metavar="N",
                       help=f"TCP port of the live view, 0 = any free one (default "
                       f"{DEFAULT_LIVE_PORT})")
-    live.add_argument("--live-host", dest="live_host", metavar="HOST",
+    live.add_argument("--live-host", type=given("--live-host", "an address"), dest="live_host",
+                      metavar="HOST",
                       help=f"address to listen on (default {DEFAULT_LIVE_HOST}, this machine "
                       "only; 0.0.0.0 serves every network the machine is on)")
     p.set_defaults(func=run)

@@ -8,6 +8,7 @@ import signal
 import sys
 from pathlib import Path
 
+from crane_hil.cli.values import given
 from crane_hil.errors import ConfigError
 
 
@@ -90,7 +91,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(default: RAY_ADDRESS; none: a local Ray of --workers CPUs)",
     )
     p.add_argument("--config", type=Path, help="TOML file under the grid (as for run; default: none)")
-    p.add_argument("--out", type=Path, required=True, help="folder for results.csv, maps, summary.md")
+    p.add_argument("--out", type=given("--out", "a folder name", Path), required=True,
+                   help="folder for results.csv, maps, summary.md")
     p.set_defaults(func=sweep)
 
 

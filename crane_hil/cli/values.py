@@ -23,3 +23,15 @@ def positive(option: str, high: float | None = None, unit: str = "") -> Callable
         return value
 
     return parse
+
+
+def given(option: str, what: str, convert: Callable[[str], object] = str) -> Callable[[str], object]:
+    """A value that is not empty (nor only blanks), passed to ``convert`` (e.g. ``Path``, which
+    would make "" the current folder): an empty one is refused, not taken as the default."""
+
+    def parse(text: str) -> object:
+        if not text.strip():
+            raise argparse.ArgumentTypeError(f"{option} needs {what}, got {text!r}")
+        return convert(text)
+
+    return parse
