@@ -147,7 +147,7 @@ def test_max_state_age_default_is_below_the_watchdog_and_validated():
     [
         (["--max-state-age", "0.001"], {}, "command line: safety.max_state_age = 0.001 s: must be"),
         (["--max-state-age", "0.1"], {}, "less than the Bus Watchdog (0.1 s)"),
-        (["--max-state-age", "soon"], {}, "--max-state-age must be a number"),
+        (["--max-state-age", "soon"], {}, "--max-state-age must be a finite number > 0, got 'soon'"),
         ([], {"CRANE_HIL_SAFETY_MAX_STATE_AGE": "-1"}, "safety.max_state_age"),
         ([], {"CRANE_HIL_SAFETY_OVERRUN_STREAK": "20"}, "overrun_streak"),
     ],
