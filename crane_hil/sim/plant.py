@@ -237,7 +237,10 @@ class MujocoClampPlant(Plant):
                     self._next_law = time + self.torque_law_period
                 step(model, data)
                 before, time = time, data.time
-                if not time > before:  # MuJoCo reset a diverged state (time back to 0): no end
+                # MuJoCo resets a diverged state (time back to 0, then one step): the time stops
+                # advancing, by the next step at the latest. Checked here, not by its warning
+                # counters after the loop: this runs every tick, a float comparison is free
+                if not time > before:
                     raise self._diverged(before)
                 force = contact.tolist()
                 i0 += force[0] * dt
@@ -246,9 +249,6 @@ class MujocoClampPlant(Plant):
         finally:  # the steps taken count, also when a torque law raised
             self._impulse = [i0, i1, i2]
             self._contact_force = force
-        # a reset in the last step of a call does not yet show in the time: its warning does
-        if any(self._warning_views[kind].number for kind in _RESET_WARNINGS):
-            raise self._diverged(t)
 
     def _diverged(self, at: float) -> SimulationDivergedError:
         """The error for a state MuJoCo found non-finite or huge and reset (see mj_checkAcc)."""
