@@ -351,6 +351,14 @@ def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
     )
 
 
+def _say_where_the_arm_is(experiment: ClampExperiment | None, backend: str) -> None:
+    """After a run that an error ended once its loop was under way: one line on the arm's state
+    (the error's own line follows)."""
+    if experiment is not None and experiment.started:
+        print(f"crane-hil run: stopped by an error: {_motor_state(experiment, backend)}",
+              file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
     from crane_hil.recording.log import Recorder
 
@@ -433,6 +441,7 @@ def run(args: argparse.Namespace) -> int:
         # recording without a tick holds nothing to read; the error line says what happened
         if recorder is not None and recorder.rows.count == 0:
             log_path.unlink(missing_ok=True)
+        _say_where_the_arm_is(experiment, backend)
         raise
     except KeyboardInterrupt:
         print(
@@ -448,10 +457,8 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         exit_code = 128 + ended.signum
-    except Exception:  # the run's own failure (a recorder that failed, a bug): where the arm is
-        if experiment is not None and experiment.started:
-            print(f"crane-hil run: stopped by an error: {_motor_state(experiment, backend)}",
-                  file=sys.stderr)
+    except Exception:  # a bug: where the arm is, then the traceback
+        _say_where_the_arm_is(experiment, backend)
         raise
     finally:
         if live is not None:  # the recorder closed it already, unless it never started

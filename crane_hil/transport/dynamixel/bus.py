@@ -980,7 +980,8 @@ class DynamixelArmBus(ArmBus):
             self._port.margin_ms = max(self._port.margin_ms, LATE_MARGIN_MS)
         if not self._in_flight:
             return
-        quiet, discarded = self._port.drain(QUIET_MS, DRAIN_BUDGET_MS)
+        # through _guard: a port that has gone (termios/OSError in its flush) is a PortError
+        quiet, discarded = self._guard(type(self._port).drain, QUIET_MS, DRAIN_BUDGET_MS)
         self.stats["drained_bytes"] += discarded
         if discarded:
             self._late_seen = True
