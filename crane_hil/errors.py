@@ -39,7 +39,12 @@ class BusCorruptError(TransportError):
 
 class BusLateError(TransportError):
     """A bus answer arrived, but too late to act on, or it answers an earlier request (a reply
-    that came after its own request had timed out): the bus answers, slowly."""
+    that came after its own request had timed out): the bus answers, slowly. ``stale_s``: how
+    long before its request the data of such an answer was taken, s (None: not known)."""
+
+    def __init__(self, message: str, stale_s: float | None = None) -> None:
+        super().__init__(message)
+        self.stale_s = stale_s
 
 
 class MotorModelMismatchError(TransportError):

@@ -298,13 +298,13 @@ class ClampExperiment:
 
     def _bus_answers_again(self) -> bool:
         """Whether the arm bus, whose silence ended the run, gives a valid state now (a stop's
-        read: retried, waiting out late replies). Nothing is written."""
+        read, retried, each on the loop's timeout: a burst of lost replies is over, a bus that
+        answers 150 ms late still counts as silent). Nothing is written."""
         bus = self.s.bus
         if not bus.is_open:
             return False
-        try:
-            with bus.patient():
-                read_state(bus)
+        try:  # the loop's own timing, retried: a bus that answers only far too late is silent
+            read_state(bus)
         except CraneHilError:
             return False
         return True
@@ -429,7 +429,11 @@ class ClampExperiment:
                 state = s.bus.read_state()
             except TRANSIENT_BUS_ERRORS as exc:
                 now = s.clock.now()
-                if isinstance(exc, BusLateError):  # it answers: a late bus, not a silent one
+                if isinstance(exc, BusLateError) and (
+                        exc.stale_s is None or exc.stale_s < self.supervisor.max_state_age):
+                    # it answers: a late bus, not a silent one. An answer staler than the
+                    # state-age limit is no sign of life the stop could use: that bus counts
+                    # as silent (the reaction then does not hang on whether one arrived first)
                     self._late_reply = exc
                 self.supervisor.check_state_age(now - self._t0, now - self._last_state_at,
                                                 late=self._late_reply)

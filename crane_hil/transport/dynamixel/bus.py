@@ -389,6 +389,7 @@ class DynamixelArmBus(ArmBus):
         self._patient = False  # inside patient(): a stop's transactions
         self._late_seen = False  # a reply came late or answered an earlier request
         self._in_flight = False  # the last transaction failed: its reply may still come
+        self._stale_s = 0.0  # how stale the last answer to an earlier request was, s
         # per-tick constants. The goal current is converted in scalar Python math (cheaper than
         # numpy for 7 values with a range check each), the state by two numpy operations on the
         # (3, 7) counts; both bit-identical to ArmProfile's counts_to_* / current_to_counts
@@ -815,7 +816,8 @@ class DynamixelArmBus(ArmBus):
                 what = (f"{'fast ' if self._fast else ''}sync read of IDs {self._ids} failed after "
                         f"{attempts} attempt(s), {elapsed_ms:.1f} ms")
                 if comm in (COMM_LATE, COMM_STALE):
-                    raise BusLateError(f"{self.port_name}: {what}: {result}; {LATE_CAUSE}")
+                    raise BusLateError(f"{self.port_name}: {what}: {result}; {LATE_CAUSE}",
+                                       self._stale_s if comm == COMM_STALE else None)
                 raise _comm_error(self.port_name, what, self._ph, comm)
             self.stats["read_retries"] += 1
         t = self.clock()
@@ -939,6 +941,7 @@ class DynamixelArmBus(ArmBus):
             return None
         stale_ms = self._reply_clock.stale_by_ms(t_send * 1000.0, t_recv * 1000.0, ticks)
         if stale_ms > 0:
+            self._stale_s = stale_ms / 1000.0
             self.stats["stale_replies"] += 1
             self._late_seen = True
             return COMM_STALE, (f"a reply taken {stale_ms:.0f} ms or more before its request was "
