@@ -253,7 +253,15 @@ def move_held(
     emulator steps its plant once per read), until every joint is within :data:`ARRIVED_RAD` and
     still; returns the posture reached. Raises SafetyFault if it does not arrive within 1.5 x
     the planned time + 2 s."""
-    q0 = bus.read_state().q
+    # no control period to keep: the reads wait for a reply however slow (a loaded host's, a
+    # freeze's), as a stop's do, instead of the loop's one-period bound
+    with bus.patient():
+        return _move_held(bus, model, profile, clock, cfg, q_goal, speed_rad_s, poll_s)
+
+
+def _move_held(bus: ArmBus, model: RobotModel, profile: ArmProfile, clock: Clock, cfg: StopConfig,
+               q_goal: np.ndarray, speed_rad_s: float, poll_s: float) -> np.ndarray:
+    q0 = read_state(bus).q
     path = np.linspace(q0, q_goal, 8)
     bus.hold_position(
         hold_for(model, profile, cfg, np.asarray(q_goal, dtype=float), path=path, speed_rad_s=speed_rad_s)
