@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from crane_hil.config import load_config
-from crane_hil.errors import SafetyFault
+from crane_hil.errors import SafetyFault, SensorTimeoutError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.recording.sinks import RecordingError
@@ -87,6 +87,36 @@ def test_reaction_lasts_its_time_without_the_sensor_then_holds(faults, reaction)
     assert experiment.result.stop.end_state == "held"
     travel, force = _after(session.plant)
     assert travel.max() < 2.0 and force < 1.0
+
+
+def test_the_reaction_stops_asking_a_sensor_that_did_not_answer():
+    """A sensor read waits up to its timeout (a stepped run's request mode waits on every call):
+    once one read in the release reaction has timed out, the reaction's other 249 ticks do
+    without the sensor instead of waiting on it each tick."""
+    cfg = load_config(None, env={}, overrides={"control.pattern": "III", "experiment.duration": 4.0})
+    session = sim_session(cfg, faults=SimFaults(sensor_silent_from=3.0))
+    experiment = ClampExperiment(session, 4.0)
+    sensor, unanswered, phase = session.sensor, [], ["loop"]
+    read, react = sensor.read, experiment._react
+
+    def counted_read():
+        try:
+            return read()
+        except SensorTimeoutError:
+            unanswered.append(phase[0])
+            raise
+
+    def reacting(reaction):
+        phase[0] = "reaction"
+        return react(reaction)
+
+    sensor.read, experiment._react = counted_read, reacting
+    with pytest.raises(SafetyFault, match="force sensor stale or silent"):
+        experiment.run()
+    assert experiment.result.reaction == "release"
+    assert experiment.reaction_ticks == round(0.5 / PERIOD)
+    # the loop's stale ticks up to the trip (80 ms), then one read in the reaction
+    assert unanswered.count("loop") >= 0.08 / PERIOD and unanswered.count("reaction") == 1
 
 
 @pytest.mark.parametrize("faults", [{"bus_dead_from": 3.0}, {"nan_state_from": 3.0}])

@@ -28,7 +28,7 @@ from crane_hil.clock import SimulatedClock
 from crane_hil.config.schema import Config, start_posture_rad
 from crane_hil.control.pipeline import ControlOutput, SafetyController
 from crane_hil.control.trajectory import ClampTrajectory
-from crane_hil.errors import BusLateError, CraneHilError, SafetyFault, TransportError
+from crane_hil.errors import BusLateError, CraneHilError, SafetyFault, SensorTimeoutError, TransportError
 from crane_hil.profiles.motors import ArmProfile
 from crane_hil.recording import rows
 from crane_hil.recording.held_signals import HeldSignals
@@ -567,6 +567,7 @@ class ClampExperiment:
                 self._event("watchdog-restart", "a Bus Watchdog had tripped (the arm went limp): "
                             "current control restarted, the hold reaction damps the arm")
             failures = 0
+            sensor = s.sensor
             for k in range(ticks):
                 clock.sleep_until(start + (k + 1) * self.period)
                 try:
@@ -578,9 +579,15 @@ class ClampExperiment:
                         raise
                     continue
                 sample = None
-                if s.sensor is not None:
-                    with contextlib.suppress(TransportError):  # the reaction does not need it
-                        sample = s.sensor.read_newest()
+                if sensor is not None:
+                    try:
+                        sample = sensor.read_newest()
+                    except SensorTimeoutError:
+                        # it did not answer within its timeout: the rest of the reaction does
+                        # without it (a stepped run's read would wait that long on every tick)
+                        sensor = None
+                    except TransportError:  # a garbled record: the reaction does not need it
+                        pass
                 if sample is not None:
                     self.L_meas = self.L_meas + sample.force * self.period
                     self.last_sample = sample
