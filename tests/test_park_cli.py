@@ -246,15 +246,18 @@ def test_park_help_lists_reboot_and_bad_input_is_one_line():
 
 
 @pytest.mark.realtime  # park rest: ~10 s of servo motion on the wall clock (see the rest test above)
-def test_after_a_reboot_rest_carries_all_seven_joints_to_rest_and_holds_them(faulted_emulator):
+def test_after_a_reboot_rest_carries_all_seven_joints_to_rest_and_holds_them(faulted_emulator, tmp_path):
     """The whole recovery from a hardware error: rest refuses, reboot clears J5, and rest then
     takes every joint, the rebooted one included, into position control and to the rest posture,
-    and holds it there (emulator's truth)."""
+    and holds it there (emulator's truth). At 40 deg/s (a --config file): the default speed's
+    slow move is the test above's."""
     emu = faulted_emulator
+    config = tmp_path / "fast_rest.toml"
+    config.write_text("[stop]\nrest_speed_deg_s = 40.0\n")
     assert _park("rest", "--port", emu.path).returncode == 1
     rebooted = _park("reboot", "--port", emu.path)
     assert rebooted.returncode == 0, rebooted.stderr
-    result = _park("rest", "--port", emu.path, timeout=180.0)
+    result = _park("rest", "--port", emu.path, "--config", str(config), timeout=180.0)
     now = emu.snapshot()
     assert result.returncode == 0, (result.stderr, now)
     assert np.rad2deg(np.abs(now["q"])).max() < 2.0
