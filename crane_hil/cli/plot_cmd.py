@@ -6,7 +6,6 @@ import argparse
 
 from crane_hil.cli.help import EXIT_CODES_RECORDING, Formatter
 from crane_hil.cli.values import given
-from crane_hil.recording import plot
 from crane_hil.recording.log import read_whole_log
 
 
@@ -40,6 +39,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # matplotlib takes half a second to import: every other command's start would pay it
+    from crane_hil.recording import plot
+
     logs = [read_whole_log(path, salvage=args.salvage) for path in args.logs]
     for log in logs:
         if log.truncated:
