@@ -66,6 +66,19 @@ class ArmBusContract:
         finally:
             bus.close()
 
+    def test_a_motor_read_alone_is_where_the_group_read_puts_it(self, backend: BackendHandle):
+        """read_motor (a stop's read where the group read fails) gives each joint in the same
+        SI units as read_state, and refuses a closed bus."""
+        bus = backend.bus
+        with bus:
+            state = bus.read_state()
+            readings = [bus.read_motor(i) for i in range(7)]
+        assert np.abs([r.q for r in readings] - state.q).max() < 0.01
+        assert np.abs([r.dq for r in readings] - state.dq).max() < 0.05
+        assert [r.hardware_error for r in readings] == [0] * 7
+        with pytest.raises(TransportError):
+            bus.read_motor(0)
+
     def test_torque_on_off_and_write(self, backend: BackendHandle):
         bus = backend.bus
         with bus:

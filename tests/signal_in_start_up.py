@@ -49,8 +49,8 @@ def _arm(signum: int, when: str) -> None:
             sent.append(True)
             os.kill(os.getpid(), signum)
 
-    def signalled_sync_write(self, name, values):
-        sync_write(self, name, values)
+    def signalled_sync_write(self, name, values, *args, **kwargs):
+        sync_write(self, name, values, *args, **kwargs)
         torque_sent(name, all(values))
 
     def signalled_write(self, dxl_id, reg, value, *args, **kwargs):

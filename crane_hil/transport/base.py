@@ -199,6 +199,13 @@ class PositionHold:
         goal is then set past ``q`` by torque / stiffness of the proportional loop, so the servo
         delivers that torque at ``q`` instead of sagging until the error does (droop
         compensation; as good as the torque constant and the gain's unit).
+    unconfirmed: joints (indices, J1 = 0) whose motors do not answer (a stop's read found them
+        silent): their entry of ``q`` is their posture in the last good state, and they get the
+        same writes as the others, but nothing of theirs is read back (the hold is sent, not
+        confirmed).
+    left_alone: joints whose motors do not answer and that get nothing at all (no posture recent
+        enough to hold them at): their entry of ``q`` is not used, and they keep whatever they
+        were doing (no torque off either). At least one joint must be neither.
     """
 
     q: np.ndarray
@@ -208,6 +215,8 @@ class PositionHold:
     d_gain: int
     profile_velocity: float = 0.0
     torque: np.ndarray | None = None
+    unconfirmed: tuple[int, ...] = ()
+    left_alone: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "q", _frozen(self.q, (N_JOINTS,), "q"))
@@ -225,6 +234,32 @@ class PositionHold:
             object.__setattr__(self, "torque", _frozen(self.torque, (N_JOINTS,), "torque"))
             if not np.isfinite(self.torque).all():
                 raise ValueError("torque must be finite")
+        for name in ("unconfirmed", "left_alone"):
+            joints = tuple(int(i) for i in getattr(self, name))
+            if any(not 0 <= i < N_JOINTS for i in joints):
+                raise ValueError(f"{name} must be joint indices 0..{N_JOINTS - 1}, got {joints}")
+            object.__setattr__(self, name, joints)
+        silent = set(self.unconfirmed) | set(self.left_alone)
+        if set(self.unconfirmed) & set(self.left_alone) or len(silent) == N_JOINTS:
+            raise ValueError("unconfirmed and left_alone must not share a joint, and one joint at "
+                             "least must answer")
+
+    @property
+    def answering(self) -> tuple[int, ...]:
+        """The joints whose motors answer: those the hold is read back from."""
+        silent = set(self.unconfirmed) | set(self.left_alone)
+        return tuple(i for i in range(N_JOINTS) if i not in silent)
+
+
+@dataclass(frozen=True)
+class MotorReading:
+    """One motor read alone (:meth:`ArmBus.read_motor`): q, rad; dq, rad/s; current, A; its
+    Hardware Error Status (0 = fine), as far as the bus knows it."""
+
+    q: float
+    dq: float
+    current: float
+    hardware_error: int = 0
 
 
 @dataclass(frozen=True)
@@ -309,6 +344,10 @@ class ArmBus(Device):
     #: report a hardware error (the servo cut its own torque; only a reboot brings it back), so
     #: they are limp while the others hold
     limp_joints: tuple[int, ...] = ()
+    #: the joints whose motors did not answer the last :meth:`hold_position` (its
+    #: ``unconfirmed`` and ``left_alone``) or, for ``park``, the ping of ``attach()``; status()
+    #: leaves them out
+    silent_joints: tuple[int, ...] = ()
     #: False when the last close() could not confirm its writes (goal current 0, torque off): the
     #: device had gone, so the motors' Bus Watchdog is what stops them
     close_confirmed: bool = True
@@ -354,6 +393,14 @@ class ArmBus(Device):
         """
 
     @abc.abstractmethod
+    def read_motor(self, joint: int) -> MotorReading:
+        """Read the motor of joint ``joint`` (J1 = 0) alone, in a transaction of its own (the
+        state registers of that one motor). For a stop whose group read failed: which motors
+        still answer, and where they are. Raises a :class:`~crane_hil.errors.TransportError`
+        subclass when that motor gives no valid reply; a success does not make the bus's state
+        fresh (``write_currents`` still needs a :meth:`read_state`)."""
+
+    @abc.abstractmethod
     def write_currents(self, current: np.ndarray) -> None:
         """Send goal currents (A, (7,)) to all joints at once. Values beyond a joint's current
         limit are clamped by the backend (as the servo would)."""
@@ -373,6 +420,9 @@ class ArmBus(Device):
         torque on, as one burst so the torque-off window is a few ms; the Bus Watchdog stays
         armed. A motor that reports a hardware error is left as its servo put it (torque off)
         and named in :attr:`limp_joints`; a healthy motor that does not take the hold raises.
+        Motors that do not answer (``hold.unconfirmed``, ``hold.left_alone``) are not read: the
+        first get the same writes unconfirmed, the second nothing; both are named in
+        :attr:`silent_joints`.
         Afterwards ``held`` is True and only :meth:`read_state`, :meth:`status`,
         :meth:`hold_position`, :meth:`start_current_control`, :meth:`disable_torque` and
         :meth:`close` apply (``write_currents`` raises)."""
@@ -387,7 +437,8 @@ class ArmBus(Device):
 
     @abc.abstractmethod
     def status(self) -> list[MotorStatus]:
-        """One :class:`MotorStatus` per joint, J1..J7 (set-up speed, not per tick)."""
+        """One :class:`MotorStatus` per joint, J1..J7, but those of :attr:`silent_joints` (set-up
+        speed, not per tick)."""
 
     @property
     @abc.abstractmethod

@@ -46,6 +46,7 @@ from crane_hil.transport.base import (
     ArmBus,
     ArmState,
     ForceSensor,
+    MotorReading,
     MotorStatus,
     PositionHold,
     WrenchSample,
@@ -74,6 +75,9 @@ class SimFaults:
     freeze: (t, seconds): the first read at or after t takes that long, once (the host froze the
         process, as a VM or SIGSTOP does); needs a clock with ``advance``.
     weak_motors: (t, scale): from t on the motors make ``scale`` x the torque asked (brown-out).
+    silent_motor: (t, joint index): from t on that motor's replies are lost while it still hears
+        the bus (a damaged reply line): every group read fails, and so does a read of that motor
+        alone; its writes still act.
     """
 
     bus_dead_from: float | None = None
@@ -89,6 +93,7 @@ class SimFaults:
     stall: tuple[float, float] | None = None
     freeze: tuple[float, float] | None = None
     weak_motors: tuple[float, float] | None = None
+    silent_motor: tuple[float, int] | None = None
     _dropped: int = field(default=0, repr=False)
     _frozen: bool = field(default=False, repr=False)
     #: whether any fault field is set (kept by ``__setattr__``; not a dataclass field)
@@ -158,6 +163,7 @@ class SimArmBus(ArmBus):
         self._pos_unit = self.profile.position_units.tolist()
         self._zero = self.profile.zero_counts.tolist()
         self._hold_registers: list[PositionRegisters] = []
+        self._left_alone: frozenset[int] = frozenset()  # joints a hold left in current control
         # the plant's joints are copied here on each read (then quantised into a new array)
         self._joints = np.empty((2, N_JOINTS))
         self._q_raw, self._dq_raw = self._joints
@@ -207,6 +213,7 @@ class SimArmBus(ArmBus):
 
     def _connect(self) -> None:
         """Torque off with goal current 0, unless the arm is held (it stays held)."""
+        self.silent_joints = ()
         if not self.held:
             self._goal_counts[:] = 0
             self._torque_on = False
@@ -223,7 +230,9 @@ class SimArmBus(ArmBus):
     def hold_position(self, hold: PositionHold) -> None:
         """The servos' position loop holds every joint whose motor reports no hardware error; a
         faulted one stays torque-off (its servo cut it; a reboot brings it back) and is named in
-        ``limp_joints``."""
+        ``limp_joints``. A joint of ``hold.unconfirmed`` is held like the others (a silent motor
+        here still hears the bus); one of ``hold.left_alone`` keeps driving its Goal Current in
+        current control."""
         self._require_open()
         if all(self._hw_error):
             raise TransportError("sim bus: cannot hold: every motor reports a hardware error")
@@ -254,6 +263,8 @@ class SimArmBus(ArmBus):
         self._torque_on = True
         self.held = True
         self.limp_joints = tuple(i for i, error in enumerate(self._hw_error) if error)
+        self.silent_joints = tuple(sorted((*hold.unconfirmed, *hold.left_alone)))
+        self._left_alone = frozenset(hold.left_alone)
         with self.plant.lock:
             self.plant.set_torque_law(self._servo_torques, SERVO_PERIOD_S)
 
@@ -263,6 +274,8 @@ class SimArmBus(ArmBus):
             with self.plant.lock:
                 self.plant.set_torque_law(None)
             self.held = False
+            self._left_alone = frozenset()
+            self.silent_joints = ()
             self._mode = CURRENT_MODE
             self._torque_on = False
         self.write_currents(current)
@@ -274,11 +287,12 @@ class SimArmBus(ArmBus):
             self.plant.advance_to(self.clock.now())
             q = self.plant.joint_positions()
         return [
-            MotorStatus(joint=j.name, dxl_id=j.dxl_id, operating_mode=self._mode,
+            MotorStatus(joint=j.name, dxl_id=j.dxl_id,
+                        operating_mode=CURRENT_MODE if i in self._left_alone else self._mode,
                         torque_enabled=self._torque_on and not self._hw_error[i], q=float(q[i]),
                         watchdog=0,
                         hardware_error=self._hw_error[i])
-            for i, j in enumerate(self.profile.joints)
+            for i, j in enumerate(self.profile.joints) if i not in self.silent_joints
         ]
 
     def _servo_torques(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
@@ -290,7 +304,10 @@ class SimArmBus(ArmBus):
         tau = [0.0] * N_JOINTS
         for i, (servo, regs, qi, dqi) in enumerate(zip(self._servos, self._hold_registers,
                                                        q.tolist(), dq.tolist(), strict=True)):
-            if self._torque_on and not self._hw_error[i]:
+            if i in self._left_alone:  # still in current control, on its last Goal Current
+                if self._torque_on and not self._hw_error[i]:
+                    tau[i] = float(self.goal_currents[i] * self._kt_true[i])
+            elif self._torque_on and not self._hw_error[i]:
                 d = self._direction[i]
                 counts = d * (qi + offset[i]) / self._pos_unit[i] + self._zero[i]
                 tau[i] = d * servo.torque(regs, counts, d * dqi)
@@ -316,6 +333,7 @@ class SimArmBus(ArmBus):
             with self.plant.lock:
                 self.plant.set_torque_law(None)
             self.held = False
+            self._left_alone = frozenset()
         self._torque_on = False
         self._apply()
 
@@ -359,6 +377,10 @@ class SimArmBus(ArmBus):
         if faults.bus_dead_from is not None and t >= faults.bus_dead_from:
             self._stale = True
             raise BusTimeoutError("sim bus: no status packet (injected: bus dead)")
+        if faults.silent_motor is not None and t >= faults.silent_motor[0]:
+            self._stale = True
+            raise BusTimeoutError(f"sim bus: no status packet from J{faults.silent_motor[1] + 1} "
+                                  "(injected: silent motor)")
         # the retry within the period is lost too
         if faults.bus_drop_reads is not None and faults._drop(t) and faults._drop(t):
             self._stale = True
@@ -388,6 +410,31 @@ class SimArmBus(ArmBus):
                 self._hw_error[joint] = int(bits)
                 self._hw_error_tuple = tuple(self._hw_error)
                 self._apply()  # a shutdown error cuts that motor's torque
+
+    def read_motor(self, joint: int) -> MotorReading:
+        """Joint ``joint`` alone, as :meth:`read_state` reads it (quantised, with the injected
+        faults on the readings); a silent motor (``silent_motor``), a dead bus or a dropped reply
+        (each attempt takes one of ``bus_drop_reads``) raises BusTimeoutError."""
+        self._require_open()
+        t = self.clock.now()
+        faults = self.faults
+        silent = faults.silent_motor
+        if faults.bus_dead_from is not None and t >= faults.bus_dead_from:
+            raise BusTimeoutError("sim bus: no status packet (injected: bus dead)")
+        if silent is not None and t >= silent[0] and silent[1] == joint:
+            raise BusTimeoutError(f"sim bus: no status packet from J{joint + 1} (injected: silent "
+                                  "motor)")
+        if faults.bus_drop_reads is not None and faults._drop(t):  # one attempt, one lost reply
+            raise BusTimeoutError("sim bus: no status packet (injected: dropped replies)")
+        with self.plant.lock:
+            self.plant.advance_to(t)
+            self.plant.read_joints(self._q_raw, self._dq_raw)
+        if faults.armed:
+            self._faults_on_joints(t)
+        q, dq = self.profile.quantise_joints(self._joints)
+        currents = self._held_currents() if self.held else self._motor_currents
+        return MotorReading(q=float(q[joint]), dq=float(dq[joint]), current=float(currents[joint]),
+                            hardware_error=self._hw_error[joint])
 
     def write_currents(self, current: np.ndarray) -> None:
         if not self._opened:

@@ -76,7 +76,7 @@ from crane_hil.errors import (
 )
 from crane_hil.profiles.motors import ArmProfile, load_arm_profile, motor_by_model_number
 from crane_hil.profiles.registers import Register
-from crane_hil.transport.base import ArmBus, ArmState, MotorStatus, PositionHold
+from crane_hil.transport.base import ArmBus, ArmState, MotorReading, MotorStatus, PositionHold
 from crane_hil.transport.dynamixel.freshness import ReplyClock
 from crane_hil.transport.dynamixel.modes import READ_ATTEMPTS as SETUP_ATTEMPTS
 from crane_hil.transport.dynamixel.modes import ModeSwitcher
@@ -457,6 +457,7 @@ class DynamixelArmBus(ArmBus):
         self._port = open_port(self.port_name, self.baud, self.latency_ms, margin)
         self._reply_clock.reset()  # the motors may have been power-cycled since the last open
         self._late_seen = self._in_flight = False
+        self.silent_joints = ()
         try:
             with self._port.margin(self.config_timeout_ms):
                 self._check_models()
@@ -673,6 +674,9 @@ class DynamixelArmBus(ArmBus):
         self.limp_joints = tuple(self.modes.left_out)
         for i, error in zip(self.modes.left_out, self.modes.left_out_errors, strict=True):
             self._hw_error[i] = error
+        # a silent motor is as it was sent (torque on) or as it was left (torque on, in current
+        # control): nothing switched it off
+        self.silent_joints = tuple(sorted((*hold.unconfirmed, *hold.left_alone)))
         self._torque_enabled = tuple(i not in self.limp_joints for i in range(len(self._ids)))
 
     def start_current_control(self, current: np.ndarray) -> None:
@@ -683,6 +687,7 @@ class DynamixelArmBus(ArmBus):
         with self._port.margin(self.config_timeout_ms):
             self.modes.to_current(current)
         self.held = False
+        self.silent_joints = ()  # every motor took the switch (to_current reads all seven)
         self._fatal = None
         self._stale = False
         self._torque_enabled = (True,) * len(self._ids)
@@ -786,6 +791,29 @@ class DynamixelArmBus(ArmBus):
             f"than {self.watchdog_ms} ms and the arm went limp; goal writes are ignored until the "
             f"hand-over to position control")
         return self._fatal
+
+    def read_motor(self, joint: int) -> MotorReading:
+        """A plain Read of the state block (Realtime Tick ... Present Position) of the motor of
+        joint ``joint`` alone. Inside :meth:`patient` it first lets late replies go by, as the
+        group read does; the SDK takes only a status packet of that motor's ID. Its Alert bit
+        makes the driver read that motor's Hardware Error Status."""
+        self._require_open()
+        dxl_id, block = self._ids[joint], self._state
+        if self._patient:
+            self._settle()
+        data, comm, error = self._guard(self._ph.readTxRx, dxl_id, block.address, block.length)
+        if comm == sdk.COMM_SUCCESS and len(data) != block.length:  # short: corrupt, no crash
+            comm = sdk.COMM_RX_CORRUPT
+        self._in_flight = comm != sdk.COMM_SUCCESS
+        if comm != sdk.COMM_SUCCESS:
+            raise _comm_error(self.port_name, f"read of ID {dxl_id} ({self.arm.joints[joint].name}) "
+                              "alone", self._ph, comm)
+        _, cur, vel, pos = block.decode(data)
+        if error & _ALERT and not self._hw_error[joint]:
+            self._hw_error[joint] = self._read(dxl_id, self._regs.hardware_error_status)
+        zeros, units = self._count_zeros[:, joint], self._count_units[:, joint]
+        return MotorReading(q=float((pos - zeros[0]) * units[0]), dq=float(vel * units[1]),
+                            current=float(cur * units[2]), hardware_error=self._hw_error[joint])
 
     def read_state(self) -> ArmState:
         """One group read of current/velocity/position (plus an error poll when due).
@@ -994,15 +1022,17 @@ class DynamixelArmBus(ArmBus):
                                f"within {DRAIN_BUDGET_MS / 1000:g} s ({discarded} bytes of late "
                                f"replies discarded); {LATE_CAUSE}")
 
-    def _sync_read(self, address: int, length: int, fast: bool):
-        """Sync Read (or Fast Sync Read) of all IDs; returns (comm, [(data, error) per ID])."""
-        ph, n = self._ph, len(self._ids)
-        comm = self._guard(ph.syncReadTx, address, length, self._ids, n, fast)
+    def _sync_read(self, address: int, length: int, fast: bool, ids: list[int] | None = None):
+        """Sync Read (or Fast Sync Read) of ``ids`` (default all); returns (comm, [(data, error)
+        per ID])."""
+        ids = self._ids if ids is None else ids
+        ph, n = self._ph, len(ids)
+        comm = self._guard(ph.syncReadTx, address, length, ids, n, fast)
         if comm != sdk.COMM_SUCCESS:
             return comm, None
         if not fast:
             rows = []
-            for dxl_id in self._ids:
+            for dxl_id in ids:
                 data, comm, error = self._guard(ph.readRx, dxl_id, length)
                 if comm != sdk.COMM_SUCCESS:
                     return comm, None
@@ -1021,7 +1051,7 @@ class DynamixelArmBus(ArmBus):
         base = 8
         if len(packet) < base + n * block:
             return sdk.COMM_RX_CORRUPT, None
-        for k, dxl_id in enumerate(self._ids):
+        for k, dxl_id in enumerate(ids):
             at = base + k * block
             if packet[at + 1] != dxl_id:
                 return sdk.COMM_RX_CORRUPT, None

@@ -59,29 +59,31 @@ class ModeSwitcher:
             raise TransportError(f"register {name!r} differs between the arm's motors")
         return regs[0]
 
-    def sync_write(self, name: str, values) -> None:
-        """One Sync Write of ``values`` (raw, one per joint) to register ``name``."""
+    def sync_write(self, name: str, values, ids: list[int] | None = None) -> None:
+        """One Sync Write of ``values`` (raw, one per ID of ``ids``, default every motor of the
+        arm) to register ``name``."""
         import dynamixel_sdk as sdk
 
         bus = self.bus
         reg = self.register(name)
         param: list[int] = []
-        for dxl_id, value in zip(bus._ids, values, strict=True):
+        for dxl_id, value in zip(bus._ids if ids is None else ids, values, strict=True):
             param.append(dxl_id)
             param += reg.to_unsigned(int(value)).to_bytes(reg.size, "little")
         comm = bus._guard(bus._ph.syncWriteTxOnly, reg.address, reg.size, param, len(param))
         if comm != sdk.COMM_SUCCESS:
             raise bus._comm_failure(f"sync write of {name}", comm)
 
-    def sync_read(self, name: str) -> list[int]:
-        """Register ``name`` of every joint (signed where the register is)."""
+    def sync_read(self, name: str, ids: list[int] | None = None) -> list[int]:
+        """Register ``name`` of the motors ``ids`` (default every motor of the arm), signed where
+        the register is, in the order of ``ids``."""
         import dynamixel_sdk as sdk
 
         bus = self.bus
         reg = self.register(name)
         for _ in range(READ_ATTEMPTS):  # set-up reads: a late reply is worth one more try
             bus._settle()  # in a stop on a late bus: the late replies out of the way first
-            comm, rows = bus._sync_read(reg.address, reg.size, fast=False)
+            comm, rows = bus._sync_read(reg.address, reg.size, fast=False, ids=ids)
             bus._in_flight = comm != sdk.COMM_SUCCESS
             if comm == sdk.COMM_SUCCESS:
                 break
@@ -89,46 +91,64 @@ class ModeSwitcher:
             raise bus._comm_failure(f"sync read of {name}", comm)
         return [reg.to_signed(int.from_bytes(bytes(data), "little")) for data, _ in rows]
 
+    def answering(self) -> tuple[list[int], list[int]]:
+        """(joint indices, IDs) of the motors that answer: all but the bus's ``silent_joints``."""
+        silent = self.bus.silent_joints
+        joints = [i for i in range(len(self.bus._ids)) if i not in silent]
+        return joints, [self.bus._ids[i] for i in joints]
+
     def status(self) -> list[MotorStatus]:
-        modes = self.sync_read("operating_mode")
-        torque = self.sync_read("torque_enable")
-        watchdog = self.sync_read("bus_watchdog")
-        errors = self.sync_read("hardware_error_status")
-        q = self.arm.counts_to_q(self.sync_read("present_position"))
-        return [
-            MotorStatus(
-                joint=j.name,
-                dxl_id=j.dxl_id,
-                operating_mode=modes[i],
-                torque_enabled=bool(torque[i]),
-                q=float(q[i]),
-                watchdog=watchdog[i],
-                hardware_error=errors[i],
-            )
-            for i, j in enumerate(self.arm.joints)
-        ]
+        """One row per motor that answers (the bus's ``silent_joints`` are left out)."""
+        joints, ids = self.answering()
+        modes = self.sync_read("operating_mode", ids)
+        torque = self.sync_read("torque_enable", ids)
+        watchdog = self.sync_read("bus_watchdog", ids)
+        errors = self.sync_read("hardware_error_status", ids)
+        counts = self.sync_read("present_position", ids)
+        arm = self.arm
+        rows = []
+        for k, i in enumerate(joints):
+            j = arm.joints[i]
+            q = arm.directions[i] * (counts[k] - arm.zero_counts[i]) * arm.position_units[i]
+            rows.append(MotorStatus(joint=j.name, dxl_id=j.dxl_id, operating_mode=modes[k],
+                                    torque_enabled=bool(torque[k]), q=float(q), watchdog=watchdog[k],
+                                    hardware_error=errors[k]))
+        return rows
 
     def is_held(self) -> bool:
-        """Every motor torque-on in a position mode: a previous stop left the arm held."""
-        modes = self.sync_read("operating_mode")
-        torque = self.sync_read("torque_enable")
+        """Every motor that answers torque-on in a position mode: a previous stop left the arm
+        held."""
+        _, ids = self.answering()
+        modes = self.sync_read("operating_mode", ids)
+        torque = self.sync_read("torque_enable", ids)
         return all(torque) and all(m in POSITION_MODES for m in modes)
 
-    def clear_watchdog(self) -> None:
-        """Bus Watchdog 0 on every motor: clears a trip (goals writable again) and disarms it."""
-        self.sync_write("bus_watchdog", [0] * len(self.bus._ids))
+    def clear_watchdog(self, ids: list[int] | None = None) -> None:
+        """Bus Watchdog 0 on the motors ``ids`` (default every one): clears a trip (goals
+        writable again) and disarms it."""
+        ids = self.bus._ids if ids is None else ids
+        self.sync_write("bus_watchdog", [0] * len(ids), ids)
 
-    def arm_watchdog(self) -> None:
+    def arm_watchdog(self, ids: list[int] | None = None) -> None:
         from crane_hil.profiles.motors import watchdog_counts
 
+        ids = self.bus._ids if ids is None else ids
         if self.bus.watchdog_ms:
-            self.sync_write("bus_watchdog", [watchdog_counts(self.bus.watchdog_ms)] * len(self.bus._ids))
+            self.sync_write("bus_watchdog", [watchdog_counts(self.bus.watchdog_ms)] * len(ids), ids)
 
     # -- the switches ------------------------------------------------------------------------
     def hold(self, hold: PositionHold) -> None:
         """Hand the arm to mode 5 holding ``hold.q`` (see the module docstring); an arm already
-        held in mode 5 only gets its new goal, limits and gains, with no torque-off window."""
-        arm, n = self.arm, len(self.bus._ids)
+        held in mode 5 only gets its new goal, limits and gains, with no torque-off window.
+
+        Motors that do not answer (``hold.unconfirmed``) are in the same Sync Writes (no status
+        packet to lose) and left out of every read: their goal cannot be checked against their
+        posture, nor their hold read back. Those of ``hold.left_alone`` are in no packet at all.
+        """
+        arm, bus = self.arm, self.bus
+        sent = [i for i in range(len(bus._ids)) if i not in hold.left_alone]  # joints written
+        read = [i for i in sent if i not in hold.unconfirmed]  # joints read (they answer)
+        sent_ids, read_ids = [bus._ids[i] for i in sent], [bus._ids[i] for i in read]
         goal = arm.directions * np.asarray(hold.q) / arm.position_units + arm.zero_counts
         if hold.torque is not None and hold.p_gain > 0:
             stiffness = np.array(
@@ -144,58 +164,66 @@ class ModeSwitcher:
             min(int(round(hold.profile_velocity / u)), lim)
             for u, lim in zip(arm.velocity_units, speed_limit, strict=True)
         ]
-        present_counts = np.asarray(self.sync_read("present_position"), dtype=float)
-        jump = np.max(np.abs(goal - present_counts)) * float(np.max(arm.position_units))
+        present_counts = np.asarray(self.sync_read("present_position", read_ids), dtype=float)
+        jump = np.max(np.abs(goal[read] - present_counts)) * float(np.max(arm.position_units))
         if hold.profile_velocity <= 0 and jump > MAX_STEP_RAD:
             raise TransportError(
-                f"{self.bus.port_name}: refusing a hold {np.rad2deg(jump):.1f} "
+                f"{bus.port_name}: refusing a hold {np.rad2deg(jump):.1f} "
                 f"deg from the present posture without a profile velocity"
             )
-        already = self.bus.held and all(m == HOLD_MODE for m in self.sync_read("operating_mode"))
-        watchdog = self.sync_read("bus_watchdog")
+        already = bus.held and all(m == HOLD_MODE for m in self.sync_read("operating_mode", read_ids))
+        watchdog = self.sync_read("bus_watchdog", read_ids)
         self.tripped_at_hand_over = (
-            [] if already else [i for i, v in zip(self.bus._ids, watchdog, strict=True) if v < 0]
+            [] if already else [i for i, v in zip(read_ids, watchdog, strict=True) if v < 0]
         )
+
+        def write(name: str, values) -> None:  # the joints of ``sent``, in one Sync Write
+            self.sync_write(name, [values[i] for i in sent], sent_ids)
+
+        n = len(bus._ids)
         start = time.perf_counter()
         if not already:
             # torque off before the watchdog is cleared: a tripped motor in current control may
             # still hold its last Goal Current, which must not act again once the trip is gone
-            self.sync_write("torque_enable", [0] * n)
-        self.clear_watchdog()  # a tripped watchdog refuses goal writes
+            write("torque_enable", [0] * n)
+        self.clear_watchdog(sent_ids)  # a tripped watchdog refuses goal writes
         if not already:
-            self.sync_write("operating_mode", [HOLD_MODE] * n)
+            write("operating_mode", [HOLD_MODE] * n)
         # what the mode change reset, then the goals
-        self.sync_write("position_p_gain", [hold.p_gain] * n)
-        self.sync_write("position_i_gain", [hold.i_gain] * n)
-        self.sync_write("position_d_gain", [hold.d_gain] * n)
-        self.sync_write("profile_acceleration", [0] * n)
-        self.sync_write("profile_velocity", speed)
-        self.sync_write("goal_current", limit)
-        self.sync_write("goal_position", goal_counts)
+        write("position_p_gain", [hold.p_gain] * n)
+        write("position_i_gain", [hold.i_gain] * n)
+        write("position_d_gain", [hold.d_gain] * n)
+        write("profile_acceleration", [0] * n)
+        write("profile_velocity", speed)
+        write("goal_current", limit)
+        write("goal_position", goal_counts)
         if not already:
-            self.sync_write("torque_enable", [1] * n)
+            write("torque_enable", [1] * n)
             self.last_switch_s = time.perf_counter() - start
-        self.arm_watchdog()
-        modes, torque = self.sync_read("operating_mode"), self.sync_read("torque_enable")
-        goals = self.sync_read("goal_position")
-        errors = self.sync_read("hardware_error_status")
-        took = [m == HOLD_MODE and bool(t) and g == want
-                for m, t, g, want in zip(modes, torque, goals, goal_counts, strict=True)]
+        self.arm_watchdog(sent_ids)
+        modes = self.sync_read("operating_mode", read_ids)
+        torque = self.sync_read("torque_enable", read_ids)
+        goals = self.sync_read("goal_position", read_ids)
+        errors = self.sync_read("hardware_error_status", read_ids)
+        took = [m == HOLD_MODE and bool(t) and g == goal_counts[i]
+                for i, m, t, g in zip(read, modes, torque, goals, strict=True)]
         # a motor in shutdown (Hardware Error Status set) refuses torque until it is rebooted:
         # it is left out of the check and stays as its servo put it; any other one must take
-        wrong = [j.name for j, ok, e in zip(arm.joints, took, errors, strict=True) if not ok and not e]
+        wrong = [arm.joints[i].name for i, ok, e in zip(read, took, errors, strict=True)
+                 if not ok and not e]
         if wrong:
             raise TransportError(
-                f"{self.bus.port_name}: hand-over to position control did not "
+                f"{bus.port_name}: hand-over to position control did not "
                 f"take on {', '.join(wrong)} (mode, torque or goal read back "
                 f"wrong)"
             )
         if not any(took):
-            raise TransportError(f"{self.bus.port_name}: hand-over to position control: every "
-                                 "motor reports a hardware error (torque off until a reboot: "
-                                 "crane-hil park reboot)")
-        self.left_out = [i for i, (ok, e) in enumerate(zip(took, errors, strict=True)) if not ok and e]
-        self.left_out_errors = [errors[i] for i in self.left_out]
+            raise TransportError(f"{bus.port_name}: hand-over to position control: every "
+                                 "motor that answers reports a hardware error (torque off until "
+                                 "a reboot: crane-hil park reboot)")
+        faulted = [(i, e) for i, ok, e in zip(read, took, errors, strict=True) if not ok and e]
+        self.left_out = [i for i, _ in faulted]
+        self.left_out_errors = [e for _, e in faulted]
 
     def to_current(self, current: np.ndarray) -> None:
         """Take a held arm back to current control with ``current`` (A, (7,)) as the first goal:
