@@ -18,9 +18,10 @@ def test_emulator_fault_row_meets_its_expectation(case, tmp_path):
     # the ground truth, not the driver, says how the arm ended: a torque-off reaction (category
     # 0) leaves every motor without output; hold and release (category 2) leave every motor held
     # in a position mode (but one in hardware error: torque off), with under 1 N on the dummy
-    # over the 3 s after the driver exited
+    # over the 3 s after the driver exited. One silent motor leaves the bus answering for the
+    # others: the stop holds them, and the silent one, which still hears the bus, holds too
     assert len(row.motors) == 7
-    if case.reaction == "torque-off":
+    if case.end_state == "limp":
         assert row.arm_after == "limp"
         assert all(not m["torque"] and m["current_A"] == 0.0 for m in row.motors)
     else:  # a motor in hardware error is left as its servo put it: torque off, no current

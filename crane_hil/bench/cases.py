@@ -32,6 +32,9 @@ class FaultCase:
     overrides: config overrides (dotted keys); duration: run length, s; at: injection time, s.
     limp_joints: joints (indices, J1 = 0) a held end state leaves limp: their motors are in
     hardware error (torque off until a reboot); the others must be held.
+    silent_joints: joints whose motors stop answering while the others answer: whatever the
+    reaction, the stop holds the others, and sends the silent one its hold unconfirmed; the
+    emulator's silent motor still hears the bus, so the whole arm must end held.
     realtime: an emulator row that runs on the wall clock (its fault is about time); the others
     run stepped (``--lockstep``), so their outcome does not depend on the host's scheduling.
     """
@@ -47,7 +50,14 @@ class FaultCase:
     duration: float = 2.5
     at: float = FAULT_AT
     limp_joints: tuple[int, ...] = ()
+    silent_joints: tuple[int, ...] = ()
     realtime: bool = False
+
+    @property
+    def end_state(self) -> str:
+        """The arm's end state the case expects: its reaction's (:data:`END_STATE`), but held
+        where a silent motor leaves the bus answering for the others."""
+        return "held" if self.silent_joints else END_STATE.get(self.reaction, "limp")
 
 
 @dataclass
@@ -97,7 +107,7 @@ def _check(
         failures.append(
             f"detected after {(detected - at) * 1e3:.1f} ms (bound {case.detect_within_s * 1e3:.1f} ms)"
         )
-    expected = END_STATE.get(case.reaction, "limp")
+    expected = case.end_state
     if expected == "limp":
         # NaN current (no ground truth) counts as energised
         if any(m["torque"] or abs(m["current_A"]) != 0.0 for m in motors):
@@ -139,7 +149,7 @@ def judge(
     held = _held(motors, case.limp_joints)
     limp = bool(motors) and not any(m["torque"] for m in motors)
     arm_after = "held" if held else "limp" if limp else "mixed"
-    if END_STATE.get(case.reaction) == "held":
+    if case.end_state == "held":
         if force_after_n is None:
             failures.append("no ground truth after the stop")
         elif force_after_n >= AFTER_FORCE_N:

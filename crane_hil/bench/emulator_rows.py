@@ -42,10 +42,11 @@ EMULATOR_CASES: tuple[FaultCase, ...] = (
     FaultCase(
         "emu-dropped-replies",
         "ID 4 (J3) stops replying",
-        "torque-off",
+        "torque-off",  # the state is too old; the stop finds the six that answer and holds them
         MAX_STATE_AGE_S + 2 * PERIOD,
         backend="emulator",
         emulator_faults=(f"drop:id=4,at={T},count=all",),
+        silent_joints=(2,),
     ),
     FaultCase(
         "emu-corrupt-crc",
@@ -54,6 +55,7 @@ EMULATOR_CASES: tuple[FaultCase, ...] = (
         MAX_STATE_AGE_S + 2 * PERIOD,
         backend="emulator",
         emulator_faults=(f"corrupt:id=5,at={T},count=all",),
+        silent_joints=(3,),
     ),
     FaultCase(
         "emu-delayed-replies",

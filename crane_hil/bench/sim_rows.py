@@ -36,10 +36,12 @@ SIM_CASES: tuple[FaultCase, ...] = (
     ),
     FaultCase(
         "bus-dropped-replies",
-        "replies lost for 0.1 s (every retry too)",
+        # 82 attempts until the state is too old, 10 of the stop's group reads, 35 of its reads
+        # of each motor alone: the bus is still silent when the stop asks
+        "150 replies lost in a row, every retry too",
         "torque-off",
         MAX_STATE_AGE_S + 2 * PERIOD,
-        sim_faults={"bus_drop_reads": (T, 100)},
+        sim_faults={"bus_drop_reads": (T, 150)},
     ),
     FaultCase(
         "motor-hardware-error",

@@ -39,12 +39,16 @@ from crane_hil.runtime.session import Session
 from crane_hil.runtime.stopping import (
     CATEGORY_0,
     CATEGORY_2,
+    SILENT_GOAL_STATE_AGES,
     STOP_READ_ATTEMPTS,
     ControlledStop,
     StopReport,
+    StopState,
     hold_for,
+    joint_names,
     limp_joint_names,
     move_held,
+    read_for_stop,
     read_state,
 )
 from crane_hil.runtime.supervisor import TRANSIENT_BUS_ERRORS, Supervisor
@@ -91,11 +95,24 @@ def safety_controller(config: Config, arm_profile: ArmProfile | None = None) -> 
 
 
 def _except(report: StopReport) -> str:
-    """The words a stop event adds for a held arm with limp joints (e.g. ", except J5 (hardware
-    error: torque off)"); empty for none."""
-    if not report.limp_joints:
-        return ""
-    return f", except {', '.join(report.limp_joints)} (hardware error: torque off)"
+    """The words a stop event adds for a held arm with limp or silent joints (e.g. ", except J5
+    (hardware error: torque off)"); empty for none."""
+    parts = []
+    if report.limp_joints:
+        parts.append(f"{', '.join(report.limp_joints)} (hardware error: torque off)")
+    sent = [j for j in report.silent_joints if j not in report.left_alone]
+    if sent:
+        parts.append(f"{', '.join(sent)} (did not answer: hold sent, not confirmed)")
+    if report.left_alone:
+        parts.append(f"{', '.join(report.left_alone)} (did not answer, its last state too old to "
+                     "hold it at: nothing sent, limp once its Bus Watchdog trips)")
+    return f", except {'; '.join(parts)}" if parts else ""
+
+
+def _with_ids(joints: tuple[str, ...], profile: ArmProfile) -> str:
+    """Joint names with their Dynamixel IDs, e.g. "J3 (ID 4)"."""
+    ids = {j.name: j.dxl_id for j in profile.joints}
+    return ", ".join(f"{name} (ID {ids[name]})" for name in joints)
 
 
 def _vec(a: np.ndarray) -> list[float]:
@@ -128,6 +145,10 @@ class ClampExperiment:
         self._last_control_tick = -1  # the tick the control blocks last ran
         self._last_sample_tick = -1  # the tick that read the last force sample
         self._last_state_at = 0.0  # loop-clock time of the newest valid arm state
+        #: the newest valid arm state (the posture a stop holds a silent motor at)
+        self._last_state: ArmState | None = None
+        #: what the stop's read before the stop found, when it had to read motor by motor
+        self._stop_found: StopState | None = None
         #: how the run ended; set when run() returns or raises
         self.result: RunResult | None = None
         #: whether closing the bus confirmed goal current 0 and torque off (else the Bus Watchdog
@@ -192,8 +213,18 @@ class ClampExperiment:
                     # an arm the servos can hold. The controlled stop holds it (torque off only
                     # where that fails too)
                     category = CATEGORY_2
-                    self._event("bus-answers", "the bus answers again: the controlled stop holds "
-                                "the arm instead of switching torque off", category=category)
+                    found = self._stop_found
+                    if found is None:
+                        self._event("bus-answers", "the bus answers again: the controlled stop "
+                                    "holds the arm instead of switching torque off",
+                                    category=category)
+                    else:  # one silent motor (or a few) fails every group read
+                        silent = joint_names(found.silent)
+                        self._event("bus-answers", f"the bus answers but for "
+                                    f"{_with_ids(silent, s.arm_profile)}, whose motor does not "
+                                    "answer even alone: the controlled stop holds the others "
+                                    "instead of switching torque off",
+                                    category=category, silent_joints=list(silent))
             raise
         except CraneHilError as exc:
             result_fault = str(exc)
@@ -257,6 +288,11 @@ class ClampExperiment:
                             "limp until the servos took it")
             # no reaction ran (the loop had ended): the hand-over itself was the stop
             self._event("fault", result_fault, category=CATEGORY_2)
+        silent = self.stop_report.silent_joints if self.stop_report is not None else ()
+        if silent and result_fault is None:  # a motor that went silent after the loop's end
+            result_fault = (f"{_with_ids(silent, s.arm_profile)} did not answer the end-of-run "
+                            "stop (its hold was sent, not confirmed); the other joints are held")
+            self._event("fault", result_fault, category=CATEGORY_2, silent_joints=list(silent))
         limp = self.stop_report.limp_joints if self.stop_report is not None else ()
         if limp and result_fault is None:  # a hardware error after the loop's last look
             ids = [s.arm_profile.joints[i].dxl_id for i in s.bus.limp_joints]
@@ -297,16 +333,19 @@ class ClampExperiment:
         return self.s.clock.now() - self._t0
 
     def _bus_answers_again(self) -> bool:
-        """Whether the arm bus, whose silence ended the run, gives a valid state now (a stop's
-        read, retried, each on the loop's timeout: a burst of lost replies is over, a bus that
-        answers 150 ms late still counts as silent). Nothing is written."""
+        """Whether the arm bus, whose silence ended the run, answers now (a stop's read, retried,
+        each on the loop's timeout: a burst of lost replies is over, a bus that answers 150 ms
+        late still counts as silent): the group read, or where it fails, one motor at least read
+        alone (one silent motor fails every group read; the others still answer, and the stop
+        holds them: it is given what was found). Nothing is written."""
         bus = self.s.bus
         if not bus.is_open:
             return False
         try:  # the loop's own timing, retried: a bus that answers only far too late is silent
-            read_state(bus)
+            found = read_for_stop(bus)
         except CraneHilError:
             return False
+        self._stop_found = found if found.silent else None
         return True
 
     def _error_category(self, exc: BaseException) -> int:
@@ -408,6 +447,7 @@ class ClampExperiment:
         if s.recorder is not None:
             s.recorder.start_clock(unix_time_ns())
         self._last_state_at = self._t0
+        self._last_state = state
         #: the last BusLateError since the newest valid state: the bus answers, too late
         self._late_reply: BusLateError | None = None
         self._torque_enable_s = self._t0 - enabling
@@ -442,6 +482,7 @@ class ClampExperiment:
             self.supervisor.check_state_age(
                 read_at - self._t0, read_at - self._last_state_at, bus_answers=True)
             self._last_state_at = read_at
+            self._last_state = state
             self._late_reply = None
             self.supervisor.check_state(t, state)  # a bad state never reaches the model
             if s.sensor is not None:
@@ -573,6 +614,7 @@ class ClampExperiment:
                 try:
                     state = s.bus.read_state()
                     failures = 0
+                    self._last_state, self._last_state_at = state, clock.now()
                 except TransportError:  # a late reply: this tick writes nothing
                     failures += 1
                     if failures >= STOP_READ_ATTEMPTS:
@@ -665,7 +707,10 @@ class ClampExperiment:
                 s.recorder.commit()
 
         stop = ControlledStop(s.bus, s.model, s.arm_profile, s.clock, self.period,
-                              s.config.stop, record=record)
+                              s.config.stop, record=record, last_state=self._last_state,
+                              last_state_at=self._last_state_at,
+                              silent_max_age=SILENT_GOAL_STATE_AGES * self.supervisor.max_state_age,
+                              found=self._stop_found)
         try:
             self.stop_report = stop.run(self._contact_force())
         except CraneHilError as exc:
@@ -674,9 +719,12 @@ class ClampExperiment:
                         reaction=Reaction.TORQUE_OFF, category=CATEGORY_0)
             return
         r = self.stop_report
-        self._event("stop-category", "category 2: backed off, held by the servos' position "
+        how = ("held where it stood (no back-off: it needs every joint's state)" if r.silent_joints
+               else "backed off, held")
+        self._event("stop-category", f"category 2: {how} by the servos' position "
                     f"control{_except(r)}", category=2, backoff_m=r.backoff_m, switch_s=r.switch_s,
-                    limp_joints=list(r.limp_joints))
+                    limp_joints=list(r.limp_joints), silent_joints=list(r.silent_joints),
+                    left_alone=list(r.left_alone))
 
     def _shutdown(self) -> None:
         """Close the bus (a held arm stays held; any other gets goal current 0 and torque off)

@@ -21,6 +21,17 @@
   until a reboot (the operator's business, not the stop's); :attr:`StopReport.limp_joints` names
   it. One found by the end-of-run stop (after the loop's last look) makes the run a safety stop
   all the same.
+  So is a motor that stops answering while the others answer (one silent motor makes every group
+  read fail): where the group read fails, the stop reads the motors one by one
+  (:func:`read_for_stop`). One that answers is enough for a category-2 stop: those that answer
+  are held at their present posture; a silent one, which may still hear the bus (a reply lost
+  on a damaged line, a motor whose replies come garbled or late), gets the same hold in the
+  same Sync Writes (they have no reply to lose) with its posture from the loop's last good
+  state, if that is at most :data:`SILENT_GOAL_STATE_AGES` state-age limits old; its hold
+  cannot be confirmed. With an older one it gets nothing (no torque off either): it keeps its
+  last Goal Current until its Bus Watchdog stops it once the driver has gone (limp).
+  :attr:`StopReport.silent_joints` names them. There is no back-off then: it needs every
+  joint's state.
 
 The start-up is no exception: from the moment a Torque Enable = 1 has been sent (its read back may
 fail, the write may have landed all the same) the motors may carry the arm, so a signal or an
@@ -36,17 +47,17 @@ stop must cut the servos' supply, and then the arm falls.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from crane_hil.clock import Clock
 from crane_hil.config.schema import StopConfig
-from crane_hil.errors import SafetyFault, TransportError
+from crane_hil.errors import PortError, SafetyFault, TransportError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import ArmProfile
-from crane_hil.transport.base import ArmBus, ArmState, PositionHold
+from crane_hil.transport.base import N_JOINTS, ArmBus, ArmState, PositionHold
 
 CATEGORY_0, CATEGORY_1, CATEGORY_2 = 0, 1, 2
 #: joint-space PD of the back-off: bandwidth, rad/s, and damping ratio, per joint from diag(M)
@@ -64,6 +75,15 @@ STOP_READ_ATTEMPTS = 5
 #: rest)
 ARRIVED_RAD = np.deg2rad(1.0)
 SETTLED_RAD_S = 0.01
+#: a silent motor's hold goes out only if the loop's last good state, its goal, is at most this
+#: many state-age limits (safety.max_state_age) old when the hold is sent. One limit is what the
+#: loop tolerates blind before it stops, so a stop for a silent motor always begins with a state
+#: just past it; the second is for the stop to find which motor is silent (each motor's read,
+#: retried) and hand over. Meanwhile that motor drives the loop's last Goal Current, as every
+#: motor does through a blind interval: at the joint speeds of the clamping runs (under 1 rad/s)
+#: its joint is then within a few degrees of that state (160 ms at 1 rad/s: 9 deg, the hold's
+#: largest step being 10 deg)
+SILENT_GOAL_STATE_AGES = 2.0
 
 
 @dataclass(frozen=True)
@@ -82,11 +102,48 @@ class StopReport:
     error: str | None = None
     watchdog_tripped: tuple[int, ...] = ()
     limp_joints: tuple[str, ...] = ()
+    #: the joints whose motors did not answer the stop (e.g. ("J3",)): "held" is true of the
+    #: others; each was sent the hold without a reply to confirm it, but those of ``left_alone``
+    silent_joints: tuple[str, ...] = ()
+    #: the silent joints that were sent nothing: no posture recent enough to hold them at
+    #: (:data:`SILENT_GOAL_STATE_AGES`); they keep their last Goal Current until their Bus
+    #: Watchdog stops them, limp
+    left_alone: tuple[str, ...] = ()
+
+
+def joint_names(joints: Sequence[int]) -> tuple[str, ...]:
+    """Joint indices (J1 = 0) as "J1".."J7"."""
+    return tuple(f"J{i + 1}" for i in joints)
 
 
 def limp_joint_names(bus: ArmBus) -> tuple[str, ...]:
     """The joints the bus's last hold left limp (motors in hardware error), as "J1".."J7"."""
-    return tuple(f"J{i + 1}" for i in bus.limp_joints)
+    return joint_names(bus.limp_joints)
+
+
+@dataclass(frozen=True)
+class StopState:
+    """The arm as a stop reads it: in one group read, or, where that fails, motor by motor.
+
+    q, dq: rad, rad/s (7,), NaN for a joint whose motor did not answer; hardware_error: Hardware
+    Error Status per joint (0 where not known); silent: the joints (indices, J1 = 0) whose motors
+    did not answer (empty when the group read worked).
+    """
+
+    q: np.ndarray
+    dq: np.ndarray
+    hardware_error: tuple[int, ...]
+    silent: tuple[int, ...] = ()
+
+    @classmethod
+    def of(cls, state: ArmState) -> StopState:
+        """Every motor answered: ``state`` (an :class:`ArmState` of the group read)."""
+        return cls(state.q, state.dq, state.hardware_error)
+
+    @property
+    def answering(self) -> tuple[int, ...]:
+        """The joints whose motors answered."""
+        return tuple(i for i in range(N_JOINTS) if i not in self.silent)
 
 
 def read_state(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> ArmState:
@@ -101,6 +158,50 @@ def read_state(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> ArmState:
     raise AssertionError("unreachable")
 
 
+def read_each_motor(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS,
+                    known_silent: Sequence[int] = ()) -> StopState:
+    """Every motor alone (:meth:`ArmBus.read_motor`), each tried up to ``attempts`` times in a
+    row, as :func:`read_state` tries the group read: which motors answer, and where they are.
+    A motor of ``known_silent`` (found silent by an earlier search of the same stop) is not
+    asked again. Raises the last failure if none answers, and a PortError (the port has gone)
+    at once."""
+    q, dq = np.full(N_JOINTS, np.nan), np.full(N_JOINTS, np.nan)
+    errors = [0] * N_JOINTS
+    silent: list[int] = []
+    failure: TransportError | None = None
+    for i in range(N_JOINTS):
+        reading = None
+        for _ in range(attempts if i not in known_silent else 0):
+            try:
+                reading = bus.read_motor(i)
+                break
+            except PortError:
+                raise
+            except TransportError as exc:
+                failure = exc
+        if reading is None:
+            silent.append(i)
+            continue
+        q[i], dq[i], errors[i] = reading.q, reading.dq, reading.hardware_error
+    if len(silent) == N_JOINTS:
+        raise failure or TransportError(f"{bus.where}: no motor answers")
+    for array in (q, dq):
+        array.setflags(write=False)
+    return StopState(q, dq, tuple(errors), tuple(silent))
+
+
+def read_for_stop(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> StopState:
+    """The arm for a stop: the group read (:func:`read_state`); where it keeps failing, each
+    motor alone (:func:`read_each_motor`), so that one silent motor does not hide the others.
+    Raises a PortError (the port has gone) at once, and the last failure if no motor answers."""
+    try:
+        return StopState.of(read_state(bus, attempts))
+    except PortError:
+        raise
+    except TransportError:
+        return read_each_motor(bus, attempts)
+
+
 def hold_for(
     model: RobotModel,
     profile: ArmProfile,
@@ -108,10 +209,13 @@ def hold_for(
     q: np.ndarray,
     path: np.ndarray | None = None,
     speed_rad_s: float = 0.0,
+    unconfirmed: Sequence[int] = (),
+    left_alone: Sequence[int] = (),
 ) -> PositionHold:
     """The :class:`PositionHold` of posture ``q``: Goal Current = scale x the largest gravity
     current on ``path`` (postures (n, 7), default just ``q``) + margin; droop compensated by the
-    gravity torque at ``q``."""
+    gravity torque at ``q``. ``unconfirmed``, ``left_alone``: the joints of silent motors (see
+    :class:`PositionHold`)."""
     postures = np.atleast_2d(q if path is None else path)
     zero = np.zeros(len(q))
     gravity_current = np.max(
@@ -126,6 +230,8 @@ def hold_for(
         d_gain=cfg.d_gain,
         profile_velocity=speed_rad_s,
         torque=model.terms(q, zero).gravity,
+        unconfirmed=tuple(unconfirmed),
+        left_alone=tuple(left_alone),
     )
 
 
@@ -133,6 +239,11 @@ class ControlledStop:
     """Category-2 stop of a bus that still works: back off from the contact, then hold.
 
     record(state, tau, amps): called for every tick of the back-off (the run's recorder).
+    last_state, last_state_at: the loop's last good state and when it was read (s on ``clock``),
+    the posture a silent motor is held at; silent_max_age: how old that state may be when the
+    hold is sent, s (:data:`SILENT_GOAL_STATE_AGES` x the run's max_state_age; 0: never);
+    found: what a read just before the stop found (:func:`read_for_stop`), if it had to read
+    motor by motor: with silent motors there the stop holds the others at once.
     """
 
     def __init__(
@@ -144,16 +255,27 @@ class ControlledStop:
         period: float,
         cfg: StopConfig,
         record: Callable[[ArmState, np.ndarray, np.ndarray], None] | None = None,
+        last_state: ArmState | None = None,
+        last_state_at: float | None = None,
+        silent_max_age: float = 0.0,
+        found: StopState | None = None,
     ) -> None:
         self.bus, self.model, self.profile, self.clock = bus, model, profile, clock
         self.period = float(period)
         self.cfg = cfg
         self.record = record
+        self.last_state, self.last_state_at = last_state, last_state_at
+        self.silent_max_age = float(silent_max_age)
+        self.found = found
 
     def run(self, contact_force: np.ndarray | None) -> StopReport:
         """Back off against ``contact_force`` (the force the robot last exerted, N, base frame,
-        None if unknown) if it is above the threshold, then hand over. Raises what the bus raises
-        (the caller then cuts the power: category 0)."""
+        None if unknown) if it is above the threshold, then hand over; where motors do not
+        answer, hold the others where they are (see the module docstring). Raises what the bus
+        raises (the caller then cuts the power: category 0)."""
+        if self.found is not None and self.found.silent:
+            with self.bus.patient():
+                return self._hold_answering(self.found)
         moved = 0.0
         force = None if contact_force is None else np.asarray(contact_force, dtype=float)[:3]
         servo_backoff = None
@@ -175,16 +297,44 @@ class ControlledStop:
                     # (they need no host timing)
                     servo_backoff = direction
         with self.bus.patient():  # the hand-over may wait: no period to keep from here on
-            state = read_state(self.bus)
+            state = read_for_stop(self.bus)
+            if state.silent:  # no back-off by the servos either: it needs every joint's state
+                return self._hold_answering(state)
             self._check(state)
             self.bus.hold_position(hold_for(self.model, self.profile, self.cfg, state.q))
-        modes = getattr(self.bus, "modes", None)
-        switch = getattr(modes, "last_switch_s", None)
-        tripped = tuple(getattr(modes, "tripped_at_hand_over", ()))
+        switch, tripped = self._hand_over_figures()
         if servo_backoff is not None:
             moved = self._servo_back_off(state.q, servo_backoff)
         return StopReport(CATEGORY_2, "held", backoff_m=moved, switch_s=switch,
                           watchdog_tripped=tripped, limp_joints=limp_joint_names(self.bus))
+
+    def _hand_over_figures(self) -> tuple[float | None, tuple[int, ...]]:
+        """The last hand-over's torque-off window (s, None where unknown) and the IDs whose Bus
+        Watchdog it found tripped."""
+        modes = getattr(self.bus, "modes", None)
+        return getattr(modes, "last_switch_s", None), tuple(getattr(modes, "tripped_at_hand_over", ()))
+
+    def _hold_answering(self, found: StopState) -> StopReport:
+        """Hold the motors that answer at their posture in ``found``; send each silent one the
+        same hold at its posture in the loop's last good state if that is recent enough, else
+        nothing (see the module docstring)."""
+        self._check(found)
+        silent = list(found.silent)
+        q = np.array(found.q)
+        last = self.last_state
+        age = (np.inf if last is None or self.last_state_at is None
+               else self.clock.now() - self.last_state_at)
+        # the last known posture also stands in for a left-alone joint in the gravity load of the
+        # others' hold (0 where none is known)
+        q[silent] = last.q[silent] if last is not None else 0.0
+        fresh = age <= self.silent_max_age
+        hold = hold_for(self.model, self.profile, self.cfg, q,
+                        unconfirmed=silent if fresh else (), left_alone=() if fresh else silent)
+        self.bus.hold_position(hold)
+        switch, tripped = self._hand_over_figures()
+        return StopReport(CATEGORY_2, "held", switch_s=switch, watchdog_tripped=tripped,
+                          limp_joints=limp_joint_names(self.bus), silent_joints=joint_names(silent),
+                          left_alone=joint_names(() if fresh else silent))
 
     def _servo_back_off(self, q: np.ndarray, direction: np.ndarray) -> float:
         """The back-off by the servos' own position control (the arm already held): the goal
@@ -233,8 +383,11 @@ class ControlledStop:
         return float(np.linalg.norm(model.fk(state.q)[0] - x0))
 
     @staticmethod
-    def _check(state: ArmState) -> None:
-        if not (np.isfinite(state.q).all() and np.isfinite(state.dq).all()):
+    def _check(state: ArmState | StopState) -> None:
+        """Finite q and dq, of the joints that answered (a :class:`StopState`'s silent joints
+        are NaN)."""
+        answering = list(state.answering) if isinstance(state, StopState) else slice(None)
+        if not (np.isfinite(state.q[answering]).all() and np.isfinite(state.dq[answering]).all()):
             raise SafetyFault("non-finite joint state during the controlled stop")
 
 

@@ -1,0 +1,140 @@
+"""One motor silent while the others answer (a reply line damaged, a motor whose replies come
+garbled or late): one missing reply fails every group read, so the stop reads the motors one by
+one, holds those that answer where they are, and sends the silent one the same hold, unconfirmed,
+at its posture in the loop's last good state while that is recent enough
+(crane_hil.runtime.stopping). In-process and deterministic: the simulated bus in simulated time,
+and the driver against the byte-level emulator in lock-step (the plant moves only when the test
+steps it)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_servo_modes import STEPPED, _gravity_hold, _step, lockstep  # noqa: F401 - a fixture
+from test_stopping import _after
+
+from crane_hil.clock import SimulatedClock
+from crane_hil.config import load_config
+from crane_hil.errors import BusTimeoutError, SafetyFault
+from crane_hil.model.robot import RobotModel
+from crane_hil.profiles.motors import load_arm_profile
+from crane_hil.runtime.experiment import ClampExperiment
+from crane_hil.runtime.session import sim_session
+from crane_hil.runtime.stopping import ControlledStop, read_each_motor, read_for_stop
+from crane_hil.transport.base import PositionHold
+from crane_hil.transport.dynamixel.bus import DynamixelArmBus
+from crane_hil.transport.sim import SimFaults
+
+ARM = load_arm_profile("crane_x7")
+J3, ID_J3 = 2, 4
+SIX = [i for i in range(7) if i != J3]
+#: the registers of the hand-over burst (test_servo_modes: one burst of Sync Writes)
+BURST = {"torque_enable", "bus_watchdog", "operating_mode", "position_p_gain", "position_i_gain",
+         "position_d_gain", "profile_acceleration", "profile_velocity", "goal_current",
+         "goal_position"}
+
+
+def test_a_motor_silent_mid_run_ends_with_the_six_held_and_it_named():
+    """J3's replies stop at 1.5 s (before the descent): the loop's state grows too old and the
+    supervisor's reaction is torque off, but the stop finds the six that answer alone, so it is
+    a category-2 stop: the arm is held (the simulated silent motor still hears the bus, so its
+    hold takes too), and the report names J3. It used to cut the torque of all seven."""
+    cfg = load_config(None, env={}, overrides={"control.pattern": "III", "experiment.duration": 2.5})
+    session = sim_session(cfg, faults=SimFaults(silent_motor=(1.5, J3)))
+    experiment = ClampExperiment(session, 2.5)
+    with pytest.raises(SafetyFault, match="newest valid arm state"):
+        experiment.run()
+    report = experiment.result.stop
+    assert experiment.result.reaction == "torque-off"  # what the loop saw: no state at all
+    assert (report.category, report.end_state) == (2, "held")
+    assert (report.silent_joints, report.left_alone, report.limp_joints) == (("J3",), (), ())
+    bus = session.bus
+    assert bus.held and bus.operating_mode == 5 and bus.silent_joints == (J3,)
+    assert all(bus.torque_enabled)
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0
+
+
+def test_a_bus_where_no_motor_answers_is_still_silent():
+    """Every motor silent (a dead bus): nothing answers alone either, the stop read raises, and
+    the run's stop is torque off as before."""
+    cfg = load_config(None, env={})
+    session = sim_session(cfg, faults=SimFaults(bus_dead_from=0.0))
+    with session.bus as bus, pytest.raises(BusTimeoutError):
+        read_for_stop(bus)
+
+
+def test_read_for_stop_finds_the_silent_motor_and_reads_the_others_alone(lockstep):  # noqa: F811
+    emu, model = lockstep, RobotModel.from_mjcf()
+    bus = DynamixelArmBus(emu.path, **STEPPED)
+    bus.open()
+    state = _gravity_hold(bus, model)  # the plant is still from here (no goal write steps it)
+    emu.inject("drop", dxl_id=ID_J3, count=float("inf"))
+    found = read_for_stop(bus, attempts=1)
+    assert found.silent == (J3,) and found.answering == tuple(SIX)
+    assert np.isnan(found.q[J3]) and np.isnan(found.dq[J3])
+    # each motor read alone is converted exactly as the group read converts it
+    assert np.array_equal(found.q[SIX], state.q[SIX])
+    assert np.array_equal(found.dq[SIX], state.dq[SIX])
+    emu.clear_faults()
+    bus.close()
+
+
+@pytest.mark.parametrize(("age_s", "sent"), [(0.1, True), (0.3, False)])
+def test_the_silent_motor_gets_the_hold_only_from_a_recent_posture(lockstep, age_s, sent):  # noqa: F811
+    """The six are held either way. J3, silent, gets the whole hand-over burst in the same Sync
+    Writes when the loop's last good state is within the stop's bound (here 0.16 s, twice an
+    80 ms state-age limit): it holds, and keeps holding (braking) once the driver has gone.
+    With an older state it gets no packet at all, no torque off either: it stays in current
+    control on its last goal current, and goes limp only when its Bus Watchdog trips after the
+    driver has gone."""
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **STEPPED)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    silent = emu.motors[ID_J3]
+    goal_current_before = silent.value("goal_current")
+    emu.inject("drop", dxl_id=ID_J3, count=float("inf"))
+    found = read_each_motor(bus, attempts=1)
+    clock = SimulatedClock()
+    clock.sleep_until(1.0)
+    stop = ControlledStop(bus, model, ARM, clock, 0.002, cfg.stop, last_state=state,
+                          last_state_at=1.0 - age_s, silent_max_age=0.16, found=found)
+    emu.write_log.clear()
+    report = stop.run(None)
+    assert (report.category, report.end_state, report.silent_joints) == (2, "held", ("J3",))
+    assert report.left_alone == (() if sent else ("J3",))
+    assert bus.held and bus.silent_joints == (J3,)
+    held = [m for dxl_id, m in emu.motors.items() if dxl_id != ID_J3]
+    assert all(m.operating_mode == 5 and m.torque_on and m.holds_position for m in held)
+    names = {ARM.joints[0].motor.registers.at(address).name
+             for _, dxl_id, address, _ in emu.write_log if dxl_id == ID_J3}
+    if sent:
+        assert names == BURST
+        assert silent.operating_mode == 5 and silent.torque_on and silent.holds_position
+        # its goal: its posture in the last good state (the plant has not moved since), droop
+        # compensated like the others'
+        assert abs(silent.value("goal_position") - silent.value("present_position")) < 20
+    else:
+        assert names == set()
+        assert silent.operating_mode == 0 and silent.torque_on
+        assert silent.value("goal_current") == goal_current_before
+    bus.close()  # the driver goes away: every Bus Watchdog trips 100 ms later
+    q_held = emu.plant.joint_positions()
+    _step(emu, 0.5)
+    assert all(m.watchdog_tripped and m.holds_position for m in held)
+    assert silent.watchdog_tripped
+    if sent:  # braking in position control: the whole arm holds
+        assert silent.holds_position
+        assert np.rad2deg(np.abs(emu.plant.joint_positions() - q_held)).max() < 1.0
+    else:  # stopped in current control: free
+        assert silent.effective_goal_current() == 0
+
+
+def test_a_hold_needs_one_motor_that_answers():
+    with pytest.raises(ValueError, match="one joint at least must answer"):
+        PositionHold(q=np.zeros(7), current_limit=np.ones(7), p_gain=800, i_gain=0, d_gain=0,
+                     unconfirmed=(0, 1, 2), left_alone=(3, 4, 5, 6))
+    with pytest.raises(ValueError, match="must not share"):
+        PositionHold(q=np.zeros(7), current_limit=np.ones(7), p_gain=800, i_gain=0, d_gain=0,
+                     unconfirmed=(2,), left_alone=(2,))
