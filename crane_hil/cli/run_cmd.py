@@ -321,13 +321,43 @@ def _live_view(args: argparse.Namespace):
     return view
 
 
+def _silent_motors(experiment: ClampExperiment, backend: str) -> str:
+    """What a held arm's line adds for the joints whose motors did not answer the stop (empty for
+    none): which joint and ID, what was sent to it, what to do."""
+    report = experiment.stop_report
+    if not report.silent_joints:
+        return ""
+    ids = {j.name: j.dxl_id for j in experiment.s.arm_profile.joints}
+    sent = [j for j in report.silent_joints if j not in report.left_alone]
+    named = [f"{j} (ID {ids[j]})" for j in report.silent_joints]
+    parts = []
+    if sent:
+        parts.append(f"{', '.join(f'{j} (ID {ids[j]})' for j in sent)} did not answer: its hold "
+                     "was sent with the others' (Sync Writes, which have no reply) but could not "
+                     "be confirmed: it holds if the motor still hears the bus, else it is limp")
+    if report.left_alone:
+        parts.append(f"{', '.join(f'{j} (ID {ids[j]})' for j in report.left_alone)} did not "
+                     "answer, and its last known posture was too old to hold it at: nothing was "
+                     "sent to it; it keeps its last goal current until its Bus Watchdog stops it "
+                     "once this driver has exited, then it is limp")
+    if backend == "sim":
+        return "; " + "; ".join(parts)
+    return ("; " + "; ".join(parts) + f"; support the arm, check the cable and power of "
+            f"{' and '.join(named)}, then crane-hil park status --port P")
+
+
 def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
     report = getattr(experiment, "stop_report", None)
     if report is not None and report.end_state == "held" and experiment.stopped_cleanly:
         limp = ", ".join(report.limp_joints)
+        silent = _silent_motors(experiment, backend)
         if backend == "sim":  # nothing is left holding once the process ends
             return ("simulated arm held by the servos' position control when the run ended"
-                    + (f" except {limp} (hardware error: torque off)" if limp else ""))
+                    + (f" except {limp} (hardware error: torque off)" if limp else "") + silent)
+        if silent:
+            return ("arm held by the servos' position control, but not every joint"
+                    + (f": {limp} is limp (hardware error: crane-hil park reboot --port P once "
+                       "the arm is supported)" if limp else "") + silent)
         if limp:
             # park rest refuses until then (that joint cannot reach the rest posture)
             return (f"arm held by the servos' position control except {limp} (hardware error: "
@@ -495,6 +525,12 @@ def _report(experiment: ClampExperiment | None, recorder, backend: str,
         key: value for key, value in experiment.result.loop_stats.items()
         if key not in ("ticks", "overruns", "compute_median_ms", "compute_p99_ms")
     }
+    stop = experiment.result.stop
+    if stop is not None:  # how the arm was left: the joints a held arm does not hold for sure
+        summary["stop"] = {"category": stop.category, "end_state": stop.end_state,
+                           "limp_joints": list(stop.limp_joints),
+                           "silent_joints": list(stop.silent_joints),
+                           "left_alone": list(stop.left_alone)}
     print(format_summary(summary))
     if exit_code in (0, 3):
         print(f"crane-hil run: {_motor_state(experiment, backend)}", file=sys.stderr)
