@@ -133,11 +133,43 @@ def _j4_answers_as_15(emu, started: bool) -> None:
 
 
 def test_wrong_ids_are_a_one_line_error():
+    """J4's motor answers at another ID: at ID 5 it is silent, and status says which ID it
+    expected there and how to find the IDs that answer."""
     with EmulatorProcess(_j4_answers_as_15) as emu:
         result = _park("status", "--port", emu.path)
     assert result.returncode == 1
-    assert result.stderr.count("\n") == 1 and "wrong motors" in result.stderr
-    assert "J4=5" in result.stderr
+    assert result.stderr.count("\n") == 1 and "J4 (ID 5) does not answer" in result.stderr
+    assert "J4=5" in result.stderr and "crane-hil scan" in result.stderr
+
+
+def _held_with_j3_silent(emu, started: bool) -> None:
+    """Held at the start posture (as a finished run leaves it), then ID 4 (J3) stops replying
+    (its replies are lost; it still hears the bus)."""
+    _held_at_start(emu, started)
+    if started:
+        emu.inject("drop", dxl_id=4, count=float("inf"))
+
+
+def test_status_with_one_motor_silent_shows_the_six_and_names_the_silent_one():
+    """The audit's case: one silent motor used to fail the whole status ("wrong motors"). Now
+    the six that answer are shown with their state, J3's row says it does not answer, one
+    line on stderr names it and what to check, the exit code is 1, and nothing is written."""
+    with EmulatorProcess(_held_with_j3_silent) as emu:
+        result = _park("status", "--port", emu.path)
+        rest = _park("rest", "--port", emu.path)
+        now = emu.snapshot()
+    assert result.returncode == 1, result.stderr
+    rows = result.stdout.strip().splitlines()[1:]
+    assert [r.split()[0] for r in rows] == [j.name for j in ARM.joints]
+    answering = [r for r in rows if not r.startswith("J3 ")]
+    assert all("current-pos" in r and " on " in r and r.endswith(" held") for r in answering)
+    assert "no answer" in rows[2] and rows[2].split()[1] == "4"
+    assert result.stderr.count("\n") == 1, result.stderr
+    assert "J3 (ID 4) does not answer" in result.stderr and "cable and power" in result.stderr
+    assert "Traceback" not in result.stderr
+    # rest refuses (the arm's state is not known in full), before any write
+    assert rest.returncode == 1 and "park rest refuses" in rest.stderr, rest.stderr
+    assert now["write_log"] == [] and all(now["torque_on"]) and now["operating_mode"] == [5] * 7
 
 
 def test_a_busy_port_is_a_one_line_error(emulator):

@@ -5,6 +5,9 @@ it.
   (off, armed ms, TRIPPED), hardware error, and what the joint does: held, braking (a tripped
   watchdog in position control), limp (torque off, a hardware error, or a tripped watchdog in
   current control: Torque Enable still reads 1 there), or in current control. Changes nothing.
+  A motor that does not answer while the others do (a cut cable or supply, a damaged line, a
+  wrong ID) gets a row saying so, and one line on stderr names it and what to check (exit 1).
+  The other actions refuse then, changing nothing: the arm's state is not known in full.
 * ``rest``: the servos' own position control carries the arm to ``stop.rest_posture_deg`` at
   ``stop.rest_speed_deg_s`` (Profile Velocity) and holds it there, torque on (IEC 60204-1 stop
   category 2; the rt-net ROS 2 driver also leaves its servos on). It does not switch torque off:
@@ -47,7 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="show or end the arm's state after a run",
         description="Show what the arm's motors do now, and leave the arm safely. 'status' prints "
         "one row per motor (joint, ID, operating mode, torque, position in degrees, Bus Watchdog, "
-        "hardware error) and changes nothing. 'rest' lets the servos' own position control carry "
+        "hardware error) and changes nothing; a motor that does not answer while the others do "
+        "gets a row saying so and one error line naming it (exit 1), and the other actions "
+        "refuse then. 'rest' lets the servos' own position control carry "
         "the arm slowly to the rest posture (stop.rest_posture_deg at stop.rest_speed_deg_s) "
         "and holds it there, torque on (stop category 2: upright is a balance point, and with "
         "torque off the arm tips and falls; support it, then 'park off --yes'); it refuses while a motor "
@@ -98,7 +103,7 @@ def _attach(port: str, baud: int):
     arm = load_arm_profile("crane_x7")
     bus = DynamixelArmBus(port, baud=baud, profile=arm)
     try:
-        bus.attach()
+        bus.attach()  # a motor that does not answer while others do: bus.silent_joints
     except TransportError as exc:
         if "busy" in str(exc) or "cannot open" in str(exc):
             raise
@@ -142,15 +147,36 @@ def _joint_state(r) -> str:
     return "current control"
 
 
-def _print_status(rows) -> None:
+def _print_status(rows, silent=()) -> None:
+    """The status table: ``rows`` (MotorStatus of the motors that answer) and a row for each
+    joint of the arm profile ``silent`` (joint profiles) whose motor does not."""
     print(f"{'joint':<5} {'ID':>3}  {'mode':<12} {'torque':<6} {'pos deg':>8}  {'watchdog':<8} "
           f"{'hw_error':<8}  state")
+    lines = {}
     for r in rows:
-        print(
+        lines[r.joint] = (
             f"{r.joint:<5} {r.dxl_id:>3}  {operating_mode_name(r.operating_mode):<12} "
             f"{'on' if r.torque_enabled else 'off':<6} {np.rad2deg(r.q):>8.1f}  "
             f"{_watchdog(r.watchdog):<8} 0x{r.hardware_error:02X}      {_joint_state(r)}"
         )
+    for j in silent:
+        lines[j.name] = (f"{j.name:<5} {j.dxl_id:>3}  {'?':<12} {'?':<6} {'?':>8}  {'?':<8} "
+                         f"{'?':<8}  no answer (state unknown)")
+    for name in sorted(lines, key=lambda name: int(name.lstrip("J"))):
+        print(lines[name])
+
+
+def _silent_error(bus, action: str) -> TransportError:
+    """The one-line error for a motor that does not answer (``bus.silent_joints``)."""
+    joints = [bus.arm.joints[i] for i in bus.silent_joints]
+    named = ", ".join(f"{j.name} (ID {j.dxl_id})" for j in joints)
+    expected = ", ".join(f"{j.name}={j.dxl_id}" for j in bus.arm.joints)
+    done = ("its state is unknown (the others' rows above)" if action == "status" else
+            f"park {action} refuses while the arm's state is not known in full; nothing was changed")
+    return TransportError(
+        f"{named} {'does' if len(joints) == 1 else 'do'} not answer on {bus.port_name} while the "
+        f"other motors do: {done}. Support the arm, check that motor's cable and power (or its "
+        f"ID: expected IDs {expected}; crane-hil scan --port P lists those that answer)")
 
 
 def _refuse_rest_with_hardware_errors(rows) -> None:
@@ -212,8 +238,12 @@ def run(args: argparse.Namespace) -> int:
     bus = _attach(args.port, args.baud)
     try:
         if args.action == "status":
-            _print_status(bus.status())
+            _print_status(bus.status(), [bus.arm.joints[i] for i in bus.silent_joints])
+            if bus.silent_joints:
+                raise _silent_error(bus, "status")
             return 0
+        if bus.silent_joints:
+            raise _silent_error(bus, args.action)
         if args.action == "reboot":
             return _reboot_faulted(bus, bus.status())
         if args.action == "off":

@@ -474,14 +474,16 @@ class DynamixelArmBus(ArmBus):
 
     def attach(self) -> None:
         """Connect and check every motor's model, changing nothing on the motors (for ``park``);
-        ``held`` says whether a previous stop left the arm held. ``close()`` then releases the
-        port with no writes unless a method here changed the arm's state."""
+        ``held`` says whether a previous stop left the arm held. A motor that does not answer
+        its ping while others do is named in :attr:`silent_joints` (``status()`` shows the
+        others); none answering raises. ``close()`` then releases the port with no writes unless
+        a method here changed the arm's state."""
         if self.is_open:
             return
         self._port = open_port(self.port_name, self.baud, self.latency_ms, self.config_timeout_ms)
         try:
             with self._port.margin(self.config_timeout_ms):
-                self._check_models()
+                self.silent_joints = self._check_models(allow_silent=True)
                 self.held = self.modes.is_held()
         except BaseException:
             self._release()
@@ -489,15 +491,23 @@ class DynamixelArmBus(ArmBus):
         self._attached = True
         self._opened = True
 
-    def _check_models(self) -> None:
-        for joint in self.arm.joints:
+    def _check_models(self, allow_silent: bool = False) -> tuple[int, ...]:
+        """Ping every motor and check its model (and read its firmware version). A motor that
+        does not answer raises, unless ``allow_silent`` and another one answers: then the joints
+        (indices) that did not answer are returned."""
+        silent, failure = [], None
+        for i, joint in enumerate(self.arm.joints):
             for _ in range(SETUP_ATTEMPTS):  # set-up: a late reply is worth another try
                 model, comm, _ = self._guard(self._ph.ping, joint.dxl_id)
                 if comm == sdk.COMM_SUCCESS:
                     break
             if comm != sdk.COMM_SUCCESS:
-                raise _comm_error(self.port_name, f"motor ID {joint.dxl_id} ({joint.name}) "
-                                  f"does not answer ping", self._ph, comm)
+                failure = _comm_error(self.port_name, f"motor ID {joint.dxl_id} ({joint.name}) "
+                                      f"does not answer ping", self._ph, comm)
+                if not allow_silent:
+                    raise failure
+                silent.append(i)
+                continue
             if model != joint.motor.model_number:
                 found = motor_by_model_number(model)
                 raise MotorModelMismatchError(
@@ -505,6 +515,9 @@ class DynamixelArmBus(ArmBus):
                     f"{joint.motor.model_number} ({joint.motor.name}), found {model} "
                     f"({found.name if found else 'unknown model'})")
             self._firmware[joint.dxl_id] = self._read(joint.dxl_id, self._regs.firmware_version)
+        if len(silent) == len(self.arm.joints):
+            raise failure
+        return tuple(silent)
 
     def _refuse_hardware_errors(self) -> None:
         """A motor in hardware error refuses torque until it is rebooted, and the safe start's
