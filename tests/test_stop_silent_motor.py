@@ -55,6 +55,27 @@ def test_a_motor_silent_mid_run_ends_with_the_six_held_and_it_named():
     assert travel.max() < 2.0 and force < 1.0
 
 
+def test_a_motor_that_goes_silent_in_the_end_of_run_stop_makes_the_run_a_safety_stop(monkeypatch):
+    """The run completes, and J3 stops answering just as the stop reads the arm: the stop holds
+    the six and sends J3 its hold, and the run, which the loop saw end cleanly, is a safety stop
+    all the same (exit 3 on the command line) naming J3 and its ID."""
+    stop = ControlledStop.run
+
+    def silent_in_the_stop(self, contact_force):
+        self.bus.faults.silent_motor = (0.0, J3)
+        return stop(self, contact_force)
+
+    monkeypatch.setattr(ControlledStop, "run", silent_in_the_stop)
+    cfg = load_config(None, env={}, overrides={"control.pattern": "III", "experiment.duration": 2.0})
+    session = sim_session(cfg)
+    experiment = ClampExperiment(session, 2.0)
+    with pytest.raises(SafetyFault, match=r"J3 \(ID 4\) did not answer the end-of-run stop "
+                       r"\(its hold was sent, not confirmed\)"):
+        experiment.run()
+    assert experiment.result.stop.silent_joints == ("J3",) and experiment.result.stop.left_alone == ()
+    assert session.bus.held and session.bus.silent_joints == (J3,)
+
+
 def test_a_bus_where_no_motor_answers_is_still_silent():
     """Every motor silent (a dead bus): nothing answers alone either, the stop read raises, and
     the run's stop is torque off as before."""

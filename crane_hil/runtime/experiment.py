@@ -290,8 +290,10 @@ class ClampExperiment:
             self._event("fault", result_fault, category=CATEGORY_2)
         silent = self.stop_report.silent_joints if self.stop_report is not None else ()
         if silent and result_fault is None:  # a motor that went silent after the loop's end
+            sent = ("nothing was sent to it: its last state was too old" if self.stop_report.left_alone
+                    else "its hold was sent, not confirmed")
             result_fault = (f"{_with_ids(silent, s.arm_profile)} did not answer the end-of-run "
-                            "stop (its hold was sent, not confirmed); the other joints are held")
+                            f"stop ({sent}); the other joints are held")
             self._event("fault", result_fault, category=CATEGORY_2, silent_joints=list(silent))
         limp = self.stop_report.limp_joints if self.stop_report is not None else ()
         if limp and result_fault is None:  # a hardware error after the loop's last look

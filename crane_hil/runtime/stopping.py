@@ -158,20 +158,17 @@ def read_state(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> ArmState:
     raise AssertionError("unreachable")
 
 
-def read_each_motor(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS,
-                    known_silent: Sequence[int] = ()) -> StopState:
+def read_each_motor(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> StopState:
     """Every motor alone (:meth:`ArmBus.read_motor`), each tried up to ``attempts`` times in a
     row, as :func:`read_state` tries the group read: which motors answer, and where they are.
-    A motor of ``known_silent`` (found silent by an earlier search of the same stop) is not
-    asked again. Raises the last failure if none answers, and a PortError (the port has gone)
-    at once."""
+    Raises the last failure if none answers, and a PortError (the port has gone) at once."""
     q, dq = np.full(N_JOINTS, np.nan), np.full(N_JOINTS, np.nan)
     errors = [0] * N_JOINTS
     silent: list[int] = []
     failure: TransportError | None = None
     for i in range(N_JOINTS):
         reading = None
-        for _ in range(attempts if i not in known_silent else 0):
+        for _ in range(attempts):
             try:
                 reading = bus.read_motor(i)
                 break
@@ -183,8 +180,8 @@ def read_each_motor(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS,
             silent.append(i)
             continue
         q[i], dq[i], errors[i] = reading.q, reading.dq, reading.hardware_error
-    if len(silent) == N_JOINTS:
-        raise failure or TransportError(f"{bus.where}: no motor answers")
+    if failure is not None and len(silent) == N_JOINTS:
+        raise failure
     for array in (q, dq):
         array.setflags(write=False)
     return StopState(q, dq, tuple(errors), tuple(silent))
