@@ -76,13 +76,14 @@ STOP_READ_ATTEMPTS = 5
 ARRIVED_RAD = np.deg2rad(1.0)
 SETTLED_RAD_S = 0.01
 #: a silent motor's hold goes out only if the loop's last good state, its goal, is at most this
-#: many state-age limits (safety.max_state_age) old when the hold is sent. One limit is what the
-#: loop tolerates blind before it stops, so a stop for a silent motor always begins with a state
-#: just past it; the second is for the stop to find which motor is silent (each motor's read,
-#: retried) and hand over. Meanwhile that motor drives the loop's last Goal Current, as every
-#: motor does through a blind interval: at the joint speeds of the clamping runs (under 1 rad/s)
-#: its joint is then within a few degrees of that state (160 ms at 1 rad/s: 9 deg, the hold's
-#: largest step being 10 deg)
+#: many state-age limits (safety.max_state_age) old when the hand-over starts. One limit is what
+#: the loop tolerates blind before it stops, so a stop for a silent motor always begins with a
+#: state just past it; the second is for the stop to find which motor is silent (each motor's
+#: read, retried) and hand over: against the emulator on the wall clock (2 ms, pty timeouts of
+#: 4.4 ms) the hand-over started 134 ms after the last good state, J3 or J7 silent; in lock-step
+#: no clock time passes in the stop. Meanwhile that motor drives the loop's last Goal Current, as
+#: every motor does through a blind interval: at the clamping runs' joint speeds (1.05 rad/s at
+#: most, J4 in pattern III) its joint is then within 10 deg of that state, the hold's largest step
 SILENT_GOAL_STATE_AGES = 2.0
 
 
