@@ -172,6 +172,23 @@ def test_status_with_one_motor_silent_shows_the_six_and_names_the_silent_one():
     assert now["write_log"] == [] and all(now["torque_on"]) and now["operating_mode"] == [5] * 7
 
 
+def test_off_with_one_motor_silent_switches_every_motor_off_and_says_one_is_unconfirmed():
+    """Torque off needs no state: every motor gets it, past the silent J3 too (its write's reply
+    is lost, but it hears the bus and takes it); the six that answer read back torque off, J3's
+    row says it does not answer, one line says its torque off is not confirmed, exit 1."""
+    with EmulatorProcess(_held_with_j3_silent) as emu:
+        result = _park("off", "--yes", "--port", emu.path)
+        now = emu.snapshot()
+    assert result.returncode == 1, result.stderr
+    assert not any(now["torque_on"])  # the emulator's truth: all seven, J3 and those after it
+    rows = result.stdout.strip().splitlines()[1:]
+    assert all(" off " in r for r in rows if not r.startswith("J3 ")) and "no answer" in rows[2]
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 2 and "the arm falls" in lines[0], result.stderr
+    assert "J3 (ID 4) does not answer" in lines[1] and "torque off was sent to it too" in lines[1]
+    assert "Traceback" not in result.stderr
+
+
 def test_a_busy_port_is_a_one_line_error(emulator):
     fd = os.open(emulator.path, os.O_RDWR | os.O_NOCTTY)
     try:

@@ -7,7 +7,8 @@ it.
   current control: Torque Enable still reads 1 there), or in current control. Changes nothing.
   A motor that does not answer while the others do (a cut cable or supply, a damaged line, a
   wrong ID) gets a row saying so, and one line on stderr names it and what to check (exit 1).
-  The other actions refuse then, changing nothing: the arm's state is not known in full.
+  ``rest`` and ``reboot`` refuse then, changing nothing (the arm's state is not known in full);
+  ``off`` sends torque off to every motor, the silent one too, and says it is not confirmed.
 * ``rest``: the servos' own position control carries the arm to ``stop.rest_posture_deg`` at
   ``stop.rest_speed_deg_s`` (Profile Velocity) and holds it there, torque on (IEC 60204-1 stop
   category 2; the rt-net ROS 2 driver also leaves its servos on). It does not switch torque off:
@@ -51,8 +52,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Show what the arm's motors do now, and leave the arm safely. 'status' prints "
         "one row per motor (joint, ID, operating mode, torque, position in degrees, Bus Watchdog, "
         "hardware error) and changes nothing; a motor that does not answer while the others do "
-        "gets a row saying so and one error line naming it (exit 1), and the other actions "
-        "refuse then. 'rest' lets the servos' own position control carry "
+        "gets a row saying so and one error line naming it (exit 1); 'rest' and 'reboot' refuse "
+        "then, and 'off' sends torque off to it too, unconfirmed. 'rest' lets the servos' own "
+        "position control carry "
         "the arm slowly to the rest posture (stop.rest_posture_deg at stop.rest_speed_deg_s) "
         "and holds it there, torque on (stop category 2: upright is a balance point, and with "
         "torque off the arm tips and falls; support it, then 'park off --yes'); it refuses while a motor "
@@ -171,8 +173,12 @@ def _silent_error(bus, action: str) -> TransportError:
     joints = [bus.arm.joints[i] for i in bus.silent_joints]
     named = ", ".join(f"{j.name} (ID {j.dxl_id})" for j in joints)
     expected = ", ".join(f"{j.name}={j.dxl_id}" for j in bus.arm.joints)
-    done = ("its state is unknown (the others' rows above)" if action == "status" else
-            f"park {action} refuses while the arm's state is not known in full; nothing was changed")
+    done = {
+        "status": "its state is unknown (the others' rows above)",
+        "off": "torque off was sent to it too but could not be confirmed; the others are torque "
+               "off (rows above)",
+    }.get(action, f"park {action} refuses while the arm's state is not known in full; nothing "
+                  "was changed")
     return TransportError(
         f"{named} {'does' if len(joints) == 1 else 'do'} not answer on {bus.port_name} while the "
         f"other motors do: {done}. Support the arm, check that motor's cable and power (or its "
@@ -242,15 +248,22 @@ def run(args: argparse.Namespace) -> int:
             if bus.silent_joints:
                 raise _silent_error(bus, "status")
             return 0
+        if args.action == "off":  # needs no state: every motor gets it, a silent one too
+            print("crane-hil park: torque off: the arm falls unless it rests on something", file=sys.stderr)
+            silent = bus.silent_joints
+            try:
+                bus.disable_torque()
+            except TransportError:
+                if not silent:
+                    raise
+            _print_status(bus.status(), [bus.arm.joints[i] for i in silent])
+            if silent:
+                raise _silent_error(bus, "off")
+            return 0
         if bus.silent_joints:
             raise _silent_error(bus, args.action)
         if args.action == "reboot":
             return _reboot_faulted(bus, bus.status())
-        if args.action == "off":
-            print("crane-hil park: torque off: the arm falls unless it rests on something", file=sys.stderr)
-            bus.disable_torque()
-            _print_status(bus.status())
-            return 0
         _refuse_rest_with_hardware_errors(bus.status())
         from crane_hil.model.robot import RobotModel
         from crane_hil.runtime.realtime import enter_realtime, leave_realtime, loop_clock

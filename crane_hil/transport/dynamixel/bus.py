@@ -668,13 +668,21 @@ class DynamixelArmBus(ArmBus):
                              f"{TORQUE_ON_ATTEMPTS} Sync Writes of Torque Enable (read back off)")
 
     def disable_torque(self) -> None:
+        """Torque Enable = 0 to every motor, also past one whose write fails (a silent motor may
+        still take it: its reply is what is lost); then the failures, if any, as one error."""
         self._require_open()
+        failure = None
         with self._port.margin(self.config_timeout_ms):
-            self._write_all(self._regs.torque_enable, 0)
-            if self.held:  # leave it as a fresh start would: watchdog off
+            try:
+                self._write_all(self._regs.torque_enable, 0, strict=False)
+            except TransportError as exc:
+                failure = exc
+            if self.held:  # leave it as a fresh start would: watchdog off (a Sync Write)
                 self.modes.clear_watchdog()
         self._torque_enabled = (False,) * len(self._ids)
         self.held = False
+        if failure is not None:
+            raise failure
 
     # -- operating modes ---------------------------------------------------------------------
     def hold_position(self, hold: PositionHold) -> None:
