@@ -574,6 +574,7 @@ class DynamixelBusEmulator(PtyServer):
         if broadcast or motor is None or motor.status_return_level < 1 or len(params) != 4:
             return
         address, length = _word(params, 0), _word(params, 2)
+        self._step_if_position_read(address, length)
         self._refresh_if_present(address, length, now)
         error, data = motor.read(address, length)
         self._send([(dxl_id, p2.build_status(dxl_id, error, data, self.stuff_replies))], now)
@@ -610,16 +611,20 @@ class DynamixelBusEmulator(PtyServer):
             motor.reboot(now)
             self.write_log.append((now, i, -1, b"reboot"))
 
+    def _step_if_position_read(self, address: int, length: int) -> None:
+        """Stepped mode with the servos in charge (a held arm, moved or watched by polling): each
+        read of the present position, a group's or one motor's, steps the plant one period, as a
+        Goal Current write does."""
+        position = self.arm.registers.present_position.address
+        if self.lockstep and address <= position < address + length and self._all_held():
+            self._advance_plant(self.plant.time + self.period)
+
     def _sync_read(self, inst, dxl_id, params, broadcast, now) -> None:
         if not broadcast or len(params) < 5:
             return
         address, length = _word(params, 0), _word(params, 2)
         ids = list(params[4:])
-        position = self.arm.registers.present_position.address
-        if (self.lockstep and address <= position < address + length and self._all_held()):
-            # stepped mode with the servos in charge (a held arm, moved or watched by polling):
-            # each read of the position steps the plant one period, as a Goal Current write does
-            self._advance_plant(self.plant.time + self.period)
+        self._step_if_position_read(address, length)
         self._refresh_if_present(address, length, now)
         blocks = [self._block(i, address, length) for i in ids]
         self._send_blocks(inst == p2.FAST_SYNC_READ, blocks, now)
