@@ -417,7 +417,8 @@ class Supervisor:
         self.reaction = reaction
         self.detected_at = t
         self.fault_kind = message
-        raise SafetyFault(f"{message} at t = {t:.3f} s; reaction: {reaction}")
+        unless = " unless the bus answers again (then the stop holds the arm)" if bus_silent else ""
+        raise SafetyFault(f"{message} at t = {t:.3f} s; reaction: {reaction}{unless}")
 
 
 def _finite(values: np.ndarray) -> bool:
