@@ -1,9 +1,11 @@
-"""One motor goes silent mid-run, as a user meets it: ``crane-hil emulate --lockstep --fault
+"""One motor goes silent in the press, as a user meets it: ``crane-hil emulate --lockstep --fault
 drop:id=4,...,count=all`` (J3's status packets are lost from then on; the motor still hears the
-bus) and ``crane-hil run --port --lockstep``. Every Fast Sync Read fails with it, the run stops on
-the state age, and the stop reads the motors one by one: the six that answer are held, and J3 is
-sent the same hold from the loop's last good state, unconfirmed. Judged, after the driver has
-exited, by the emulator's ground truth (as tests/test_e2e_stops.py judges every stop).
+bus) and ``crane-hil run --port --lockstep --pattern I`` (pressing the dummy from about 2.5 s on).
+Every Fast Sync Read fails with it, the run stops on the state age, and the stop reads the motors
+one by one: the six that answer are held, J3 is sent the same hold from the loop's last good
+state, unconfirmed, and the six back off the dummy by their servos, J3 kept still. Judged, after
+the driver has exited, by the emulator's ground truth (as tests/test_e2e_stops.py judges every
+stop).
 
 Stepped on both sides, so the outcome does not depend on how the host schedules the two
 processes. The shorter state-age limit (20 ms) only shortens the blind interval the stepped run
@@ -24,12 +26,13 @@ from crane_hil.recording.log import read_log
 J3 = 2
 
 
-def test_one_motor_silent_mid_run_ends_with_six_held_and_names_it(tmp_path):
+def test_one_motor_silent_in_the_press_ends_with_the_hand_released_six_held_and_it_named(tmp_path):
     truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
-    emu = Emulator("--lockstep", "--log", str(truth_path), "--fault", "drop:id=4,at=1.0,count=all")
+    emu = Emulator("--lockstep", "--log", str(truth_path), "--fault", "drop:id=4,at=3.0,count=all")
     try:
         run = subprocess.run(
-            _run_args(emu, run_path, "--lockstep", "--duration", "2", "--max-state-age", "0.02"),
+            _run_args(emu, run_path, "--lockstep", "--pattern", "I", "--duration", "3.5",
+                      "--max-state-age", "0.02"),
             capture_output=True,
             text=True,
             timeout=120,
@@ -41,9 +44,12 @@ def test_one_motor_silent_mid_run_ends_with_six_held_and_names_it(tmp_path):
     assert run.returncode == 3, run.stderr
     assert "J3 (ID 4) did not answer" in run.stderr
     assert "could not be confirmed" in run.stderr
+    assert "the joints that answer backed the tool off" in run.stderr
     assert "cable and power" in run.stderr and "crane-hil park status" in run.stderr
     assert "torque off" not in run.stderr
     truth = read_log(truth_path)
+    pressed = [np.linalg.norm(m["F"]) for m in truth.messages("/sensor") if 2.8 <= m["t"] <= 3.0]
+    assert min(pressed) > 3.0  # the tool was on the dummy when J3 went silent
     exited_at = _exit_time(truth)
     travel, force, last = _held_after_exit(truth, exited_at)
     assert travel < 2.0 and force < 1.0
@@ -61,5 +67,7 @@ def test_one_motor_silent_mid_run_ends_with_six_held_and_names_it(tmp_path):
     # the recording and the summary name it too
     stops = [e for e in read_log(run_path).messages("/events") if e["kind"] == "stop-category"]
     assert stops[-1]["data"]["category"] == 2 and stops[-1]["data"]["silent_joints"] == ["J3"]
+    assert "the joints that answer backed the tool off" in stops[-1]["message"]
+    assert 0.01 < stops[-1]["data"]["backoff_m"] < 0.025
     summary = json.loads(run_path.with_suffix(".summary.json").read_text())
     assert summary["stop"]["silent_joints"] == ["J3"] and summary["stop"]["left_alone"] == []

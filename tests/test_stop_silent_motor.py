@@ -16,11 +16,11 @@ from test_stopping import _after
 from crane_hil.clock import SimulatedClock
 from crane_hil.config import load_config
 from crane_hil.errors import BusTimeoutError, SafetyFault
-from crane_hil.model.robot import RobotModel
+from crane_hil.model.robot import START_POSTURE, RobotModel
 from crane_hil.profiles.motors import load_arm_profile
 from crane_hil.runtime.experiment import ClampExperiment
 from crane_hil.runtime.session import sim_session
-from crane_hil.runtime.stopping import ControlledStop, read_each_motor, read_for_stop
+from crane_hil.runtime.stopping import ControlledStop, backoff_step, read_each_motor, read_for_stop
 from crane_hil.transport.base import PositionHold
 from crane_hil.transport.dynamixel.bus import DynamixelArmBus
 from crane_hil.transport.sim import SimFaults
@@ -159,3 +159,86 @@ def test_a_hold_needs_one_motor_that_answers():
     with pytest.raises(ValueError, match="must not share"):
         PositionHold(q=np.zeros(7), current_limit=np.ones(7), p_gain=800, i_gain=0, d_gain=0,
                      unconfirmed=(2,), left_alone=(2,))
+
+
+def test_a_motor_silent_in_the_press_leaves_the_others_backing_off_the_hand():
+    """Pattern I presses the dummy from about 2.5 s on; J3's replies stop at 5 s, in the press.
+    The six that answer are held, J3 gets its hold unconfirmed, and the six then back off by
+    their servos alone, J3 kept at its goal: the hand is released, not left pressed under the
+    held tool (7.5 N on the dummy when the stop only held)."""
+    cfg = load_config(None, env={}, overrides={"control.pattern": "I", "experiment.duration": 5.5})
+    session = sim_session(cfg, faults=SimFaults(silent_motor=(5.0, J3)))
+    experiment = ClampExperiment(session, 5.5)
+    with pytest.raises(SafetyFault, match="newest valid arm state"):
+        experiment.run()
+    report = experiment.result.stop
+    assert (report.category, report.end_state, report.silent_joints, report.left_alone) == (
+        2, "held", ("J3",), ())
+    assert cfg.stop.backoff_m * 0.75 < report.backoff_m < cfg.stop.backoff_m * 1.25
+    bus = session.bus
+    assert bus.held and bus.silent_joints == (J3,) and all(bus.torque_enabled)
+    q_last = experiment._last_state.q
+    q = session.plant.joint_positions()
+    assert abs(np.rad2deg(q[J3] - q_last[J3])) < 1.0  # kept at its goal while the others moved
+    assert np.rad2deg(np.abs(q - q_last)).max() > 1.0
+    travel, force = _after(session.plant)
+    assert travel.max() < 2.0 and force < 1.0
+
+
+@pytest.mark.parametrize(("age_s", "backs_off"), [(0.1, True), (0.3, False)])
+def test_the_back_off_without_a_silent_motor_moves_only_the_others(lockstep, age_s, backs_off):  # noqa: F811
+    """Against the emulator, J3 silent, the tool last pressing down (10 N): the stop holds the
+    six, sends J3 its hold, and the six carry the tool 20 mm up by their servos (read one by one
+    on the way), J3 where it was. With J3's last posture too old to hold it at, it may still be
+    moving, so there is no back-off: the six are only held."""
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **STEPPED)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    x0 = model.fk(emu.plant.joint_positions())[0]
+    emu.inject("drop", dxl_id=ID_J3, count=float("inf"))
+    found = read_each_motor(bus, attempts=1)
+    clock = SimulatedClock()
+    clock.sleep_until(1.0)
+    stop = ControlledStop(bus, model, ARM, clock, 0.002, cfg.stop, last_state=state,
+                          last_state_at=1.0 - age_s, silent_max_age=0.16, found=found)
+    report = stop.run(np.array([0.0, 0.0, -10.0]))
+    assert (report.category, report.end_state, report.silent_joints) == (2, "held", ("J3",))
+    _step(emu, 0.5)  # the servos finish the last degree (the stop counts it arrived within 1 deg)
+    q = emu.plant.joint_positions()
+    lift = model.fk(q)[0] - x0
+    if backs_off:
+        assert cfg.stop.backoff_m * 0.5 < report.backoff_m < cfg.stop.backoff_m * 1.25
+        assert lift[2] == pytest.approx(cfg.stop.backoff_m, abs=0.003)
+        assert np.hypot(lift[0], lift[1]) < 0.005
+        assert abs(np.rad2deg(q[J3] - state.q[J3])) < 1.0
+    else:
+        assert report.backoff_m == 0.0 and np.linalg.norm(lift) < 0.002
+    held = [m for dxl_id, m in emu.motors.items() if dxl_id != ID_J3]
+    assert all(m.operating_mode == 5 and m.torque_on and m.holds_position for m in held)
+    bus.close()
+
+
+def test_backoff_step_keeps_the_silent_joints_still_or_gives_up():
+    """The step of the joints that answer: exact where they can make the whole twist; the
+    translation alone where they cannot keep the orientation too; None where they cannot move
+    the tool that way, or only by a large swing."""
+    model = RobotModel.from_mjcf()
+    jacobian = model.jacobian(START_POSTURE)
+    twist = np.array([0.0, 0.0, 0.02, 0.0, 0.0, 0.0])
+    assert np.array_equal(backoff_step(jacobian, twist), np.linalg.pinv(jacobian) @ twist)
+    step = backoff_step(jacobian, twist, still=[J3])
+    assert step[J3] == 0.0
+    np.testing.assert_allclose(jacobian @ step, twist, atol=1e-9)  # six joints, six directions
+    # two joints: the orientation is given up, the translation is made
+    two = np.zeros((6, 7))
+    two[:, 0] = [0.0, 0.0, 0.3, 1.0, 0.0, 0.0]
+    two[:, 1] = [0.3, 0.0, 0.0, 0.0, 1.0, 0.0]
+    step = backoff_step(two, np.array([0.01, 0.0, 0.01, 0.0, 0.0, 0.0]), still=[2, 3, 4, 5, 6])
+    np.testing.assert_allclose(two[:3] @ step, [0.01, 0.0, 0.01], atol=1e-12)
+    assert not np.any(step[2:])
+    # no joint left that moves the tool along z; one that does, but 100 mm per 10 rad
+    assert backoff_step(two, twist, still=[0, 2, 3, 4, 5, 6]) is None
+    weak = np.zeros((6, 7))
+    weak[2, 0] = 0.002
+    assert backoff_step(weak, twist, still=[1, 2, 3, 4, 5, 6]) is None

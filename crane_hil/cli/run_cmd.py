@@ -355,7 +355,9 @@ def _motor_state(experiment: ClampExperiment | None, backend: str) -> str:
             return ("simulated arm held by the servos' position control when the run ended"
                     + (f" except {limp} (hardware error: torque off)" if limp else "") + silent)
         if silent:
-            return ("arm held by the servos' position control, but not every joint"
+            backed = (f" (the joints that answer backed the tool off {report.backoff_m * 1e3:.0f} mm "
+                      "first)" if report.backoff_m > 0 else "")
+            return (f"arm held by the servos' position control{backed}, but not every joint"
                     + (f": {limp} is limp (hardware error: crane-hil park reboot --port P once "
                        "the arm is supported)" if limp else "") + silent)
         if limp:

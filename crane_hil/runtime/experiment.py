@@ -721,10 +721,12 @@ class ClampExperiment:
                         reaction=Reaction.TORQUE_OFF, category=CATEGORY_0)
             return
         r = self.stop_report
-        how = ("held where it stood (no back-off: it needs every joint's state)" if r.silent_joints
-               else "backed off, held")
-        self._event("stop-category", f"category 2: {how} by the servos' position "
-                    f"control{_except(r)}", category=2, backoff_m=r.backoff_m, switch_s=r.switch_s,
+        message = (f"category 2: {'held where it stood' if r.silent_joints else 'backed off, held'} "
+                   f"by the servos' position control{_except(r)}")
+        if r.silent_joints and r.backoff_m > 0:
+            message += (f"; then the joints that answer backed the tool off {r.backoff_m * 1e3:.0f} mm "
+                        "by their servos, the silent ones kept at their goal")
+        self._event("stop-category", message, category=2, backoff_m=r.backoff_m, switch_s=r.switch_s,
                     limp_joints=list(r.limp_joints), silent_joints=list(r.silent_joints),
                     left_alone=list(r.left_alone))
 

@@ -30,8 +30,11 @@
   state, if that is at most :data:`SILENT_GOAL_STATE_AGES` state-age limits old; its hold
   cannot be confirmed. With an older one it gets nothing (no torque off either): it keeps its
   last Goal Current until its Bus Watchdog stops it once the driver has gone (limp).
-  :attr:`StopReport.silent_joints` names them. There is no back-off then: it needs every
-  joint's state.
+  :attr:`StopReport.silent_joints` names them. If the hand was pressed (the last contact force
+  above ``stop.contact_force_n``) and every silent motor was sent its hold, the answering joints
+  then back off by the servos alone (:func:`backoff_step`: the silent joints kept still, the
+  orientation given up if six joints cannot keep it), read one by one, so that a hand clamped
+  when a motor went silent is not left pressed under the held tool.
 
 The start-up is no exception: from the moment a Torque Enable = 1 has been sent (its read back may
 fail, the write may have landed all the same) the motors may carry the arm, so a signal or an
@@ -85,6 +88,13 @@ SETTLED_RAD_S = 0.01
 #: every motor does through a blind interval: at the clamping runs' joint speeds (1.05 rad/s at
 #: most, J4 in pattern III) its joint is then within 10 deg of that state, the hold's largest step
 SILENT_GOAL_STATE_AGES = 2.0
+#: a back-off without some joints (:func:`backoff_step`): directions the others move the tool
+#: less than this fraction of their best are left out of the solve (the pseudo-inverse's rtol),
+#: the tool must come within this fraction of the back-off distance of the point it should
+#: reach, and no joint may move more than this, rad
+BACKOFF_RTOL = 1e-2
+BACKOFF_REACH = 0.25
+BACKOFF_MAX_JOINT_RAD = np.deg2rad(30.0)
 
 
 @dataclass(frozen=True)
@@ -159,15 +169,20 @@ def read_state(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> ArmState:
     raise AssertionError("unreachable")
 
 
-def read_each_motor(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> StopState:
+def read_each_motor(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS,
+                    known_silent: Sequence[int] = ()) -> StopState:
     """Every motor alone (:meth:`ArmBus.read_motor`), each tried up to ``attempts`` times in a
     row, as :func:`read_state` tries the group read: which motors answer, and where they are.
+    ``known_silent``: joints a read has just found silent, not asked again (silent here too).
     Raises the last failure if none answers, and a PortError (the port has gone) at once."""
     q, dq = np.full(N_JOINTS, np.nan), np.full(N_JOINTS, np.nan)
     errors = [0] * N_JOINTS
     silent: list[int] = []
     failure: TransportError | None = None
     for i in range(N_JOINTS):
+        if i in known_silent:
+            silent.append(i)
+            continue
         reading = None
         for _ in range(attempts):
             try:
@@ -181,8 +196,8 @@ def read_each_motor(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> StopStat
             silent.append(i)
             continue
         q[i], dq[i], errors[i] = reading.q, reading.dq, reading.hardware_error
-    if failure is not None and len(silent) == N_JOINTS:
-        raise failure
+    if len(silent) == N_JOINTS:
+        raise failure or TransportError("no motor to read: every one is known silent")
     for array in (q, dq):
         array.setflags(write=False)
     return StopState(q, dq, tuple(errors), tuple(silent))
@@ -198,6 +213,26 @@ def read_for_stop(bus: ArmBus, attempts: int = STOP_READ_ATTEMPTS) -> StopState:
         raise
     except TransportError:
         return read_each_motor(bus, attempts)
+
+
+def backoff_step(jacobian: np.ndarray, twist: np.ndarray, still: Sequence[int] = ()) -> np.ndarray | None:
+    """The joint step (rad, (7,)) that moves the tool by ``twist`` ((6,): m then rad, base
+    frame) at the posture of ``jacobian`` ((6, 7)): the least-squares step of all joints, or, with
+    joints kept ``still`` (silent motors: held at their last posture), the step of the others,
+    which give up the orientation where they cannot keep it too. None if they cannot move the
+    tool that way (:data:`BACKOFF_RTOL`, :data:`BACKOFF_REACH`, :data:`BACKOFF_MAX_JOINT_RAD`)."""
+    if not still:
+        return np.linalg.pinv(jacobian) @ twist
+    movable = np.array(jacobian, dtype=float)
+    movable[:, list(still)] = 0.0  # the least-norm step then leaves those joints where they are
+    reach = BACKOFF_REACH * float(np.linalg.norm(twist[:3]))
+    for rows in (slice(None), slice(0, 3)):  # the whole twist, then the translation alone
+        step = np.linalg.pinv(movable[rows], rtol=BACKOFF_RTOL) @ twist[rows]
+        step[list(still)] = 0.0  # exactly (the SVD leaves rounding there)
+        if (np.linalg.norm(movable[:3] @ step - twist[:3]) <= reach
+                and np.max(np.abs(step)) <= BACKOFF_MAX_JOINT_RAD):
+            return step
+    return None
 
 
 def hold_for(
@@ -271,19 +306,13 @@ class ControlledStop:
         None if unknown) if it is above the threshold, then hand over; where motors do not
         answer, hold the others where they are (see the module docstring). Raises what the bus
         raises (the caller then cuts the power: category 0)."""
+        direction = self._backoff_direction(contact_force)
         if self.found is not None and self.found.silent:
             with self.bus.patient():
-                return self._hold_answering(self.found)
+                return self._hold_answering(self.found, direction)
         moved = 0.0
-        force = None if contact_force is None else np.asarray(contact_force, dtype=float)[:3]
         servo_backoff = None
-        if (
-            force is not None
-            and np.all(np.isfinite(force))
-            and self.cfg.backoff_m > 0
-            and np.linalg.norm(force) > self.cfg.contact_force_n
-        ):
-            direction = -force / np.linalg.norm(force)
+        if direction is not None:
             if self.bus.poll_watchdog():  # the motors refuse goal currents: hand over first
                 servo_backoff = direction
             else:
@@ -296,8 +325,8 @@ class ControlledStop:
                     servo_backoff = direction
         with self.bus.patient():  # the hand-over may wait: no period to keep from here on
             state = read_for_stop(self.bus)
-            if state.silent:  # no back-off by the servos either: it needs every joint's state
-                return self._hold_answering(state)
+            if state.silent:  # the others hold, then back off by the servos if still due
+                return self._hold_answering(state, servo_backoff)
             self._check(state)
             self.bus.hold_position(hold_for(self.model, self.profile, self.cfg, state.q))
         switch, tripped = self._hand_over_figures()
@@ -306,16 +335,29 @@ class ControlledStop:
         return StopReport(CATEGORY_2, "held", backoff_m=moved, switch_s=switch,
                           watchdog_tripped=tripped, limp_joints=limp_joint_names(self.bus))
 
+    def _backoff_direction(self, contact_force: np.ndarray | None) -> np.ndarray | None:
+        """The unit vector the tool backs off along (against the force it last exerted), or
+        None if no back-off is due (no finite force above ``stop.contact_force_n``, or
+        ``stop.backoff_m`` 0)."""
+        if contact_force is None or self.cfg.backoff_m <= 0:
+            return None
+        force = np.asarray(contact_force, dtype=float)[:3]
+        magnitude = float(np.linalg.norm(force))
+        if not np.isfinite(magnitude) or magnitude <= self.cfg.contact_force_n:
+            return None
+        return -force / magnitude
+
     def _hand_over_figures(self) -> tuple[float | None, tuple[int, ...]]:
         """The last hand-over's torque-off window (s, None where unknown) and the IDs whose Bus
         Watchdog it found tripped."""
         modes = getattr(self.bus, "modes", None)
         return getattr(modes, "last_switch_s", None), tuple(getattr(modes, "tripped_at_hand_over", ()))
 
-    def _hold_answering(self, found: StopState) -> StopReport:
+    def _hold_answering(self, found: StopState, direction: np.ndarray | None) -> StopReport:
         """Hold the motors that answer at their posture in ``found``; send each silent one the
         same hold at its posture in the loop's last good state if that is recent enough, else
-        nothing (see the module docstring)."""
+        nothing (see the module docstring). Then, with a back-off ``direction`` and every silent
+        motor sent its hold, the answering joints back off by the servos."""
         self._check(found)
         silent = list(found.silent)
         q = np.array(found.q)
@@ -330,22 +372,27 @@ class ControlledStop:
                         unconfirmed=silent if fresh else (), left_alone=() if fresh else silent)
         self.bus.hold_position(hold)
         switch, tripped = self._hand_over_figures()
-        return StopReport(CATEGORY_2, "held", switch_s=switch, watchdog_tripped=tripped,
+        # a left-alone joint may still be moving under its last Goal Current: no back-off, whose
+        # step depends on where it is
+        moved = 0.0 if direction is None or not fresh else self._servo_back_off(q, direction, silent)
+        return StopReport(CATEGORY_2, "held", backoff_m=moved, switch_s=switch, watchdog_tripped=tripped,
                           limp_joints=limp_joint_names(self.bus), silent_joints=joint_names(silent),
                           left_alone=joint_names(() if fresh else silent))
 
-    def _servo_back_off(self, q: np.ndarray, direction: np.ndarray) -> float:
+    def _servo_back_off(self, q: np.ndarray, direction: np.ndarray, still: Sequence[int] = ()) -> float:
         """The back-off by the servos' own position control (the arm already held): the goal
-        moves to the backed-off posture at the back-off speed. A failure leaves it held where it
-        is. Returns how far the tool moved, m."""
+        moves to the backed-off posture at the back-off speed; the joints ``still`` (silent
+        motors) keep their goal, and the others are read one by one (:func:`backoff_step`). A
+        failure leaves the arm held where it is. Returns how far the tool moved, m."""
         model, cfg = self.model, self.cfg
         x0 = model.fk(q)[0]
-        dq = np.linalg.pinv(model.jacobian(q)) @ np.concatenate([cfg.backoff_m * direction, np.zeros(3)])
+        dq = backoff_step(model.jacobian(q), np.concatenate([cfg.backoff_m * direction, np.zeros(3)]), still)
+        if dq is None:
+            return 0.0
         speed = float(np.max(np.abs(dq))) / (cfg.backoff_m / cfg.backoff_speed)
         with contextlib.suppress(TransportError, SafetyFault):
-            reached = move_held(
-                self.bus, model, self.profile, self.clock, cfg, q + dq, max(speed, 1e-3), poll_s=self.period
-            )
+            reached = move_held(self.bus, model, self.profile, self.clock, cfg, q + dq, max(speed, 1e-3),
+                                poll_s=self.period, silent=still)
             return float(np.linalg.norm(model.fk(reached)[0] - x0))
         return 0.0
 
@@ -398,32 +445,47 @@ def move_held(
     q_goal: np.ndarray,
     speed_rad_s: float,
     poll_s: float = 0.02,
+    silent: Sequence[int] = (),
 ) -> np.ndarray:
     """Let the servos carry a held arm to ``q_goal`` at ``speed_rad_s`` (Profile Velocity) and
     wait, reading the arm every ``poll_s`` of ``clock`` (a run passes its period: a stepped
     emulator steps its plant once per read), until every joint is within :data:`ARRIVED_RAD` and
-    still; returns the posture reached. Raises SafetyFault if it does not arrive within 1.5 x
-    the planned time + 2 s."""
+    still; returns the posture reached. ``silent``: joints whose motors do not answer; their goal
+    is sent unconfirmed, the others are read one by one, and the posture returned has the goal
+    for them. Raises SafetyFault if it does not arrive within 1.5 x the planned time + 2 s, and
+    TransportError if another motor stops answering."""
     # no control period to keep: the reads wait for a reply however slow (a loaded host's, a
     # freeze's), as a stop's do, instead of the loop's one-period bound
     with bus.patient():
-        return _move_held(bus, model, profile, clock, cfg, q_goal, speed_rad_s, poll_s)
+        return _move_held(bus, model, profile, clock, cfg, np.asarray(q_goal, dtype=float), speed_rad_s,
+                          poll_s, list(silent))
 
 
 def _move_held(bus: ArmBus, model: RobotModel, profile: ArmProfile, clock: Clock, cfg: StopConfig,
-               q_goal: np.ndarray, speed_rad_s: float, poll_s: float) -> np.ndarray:
-    q0 = read_state(bus).q
+               q_goal: np.ndarray, speed_rad_s: float, poll_s: float, silent: list[int]) -> np.ndarray:
+    def where() -> tuple[np.ndarray, np.ndarray]:
+        if not silent:
+            state = read_state(bus)
+            return state.q, state.dq
+        found = read_each_motor(bus, known_silent=silent)
+        if len(found.silent) > len(silent):
+            raise TransportError(f"{', '.join(joint_names(sorted(set(found.silent) - set(silent))))} "
+                                 "stopped answering too")
+        q, dq = np.array(found.q), np.array(found.dq)
+        q[silent], dq[silent] = q_goal[silent], 0.0  # not read: taken as held at its goal
+        return q, dq
+
+    q0 = where()[0]
     path = np.linspace(q0, q_goal, 8)
     bus.hold_position(
-        hold_for(model, profile, cfg, np.asarray(q_goal, dtype=float), path=path, speed_rad_s=speed_rad_s)
+        hold_for(model, profile, cfg, q_goal, path=path, speed_rad_s=speed_rad_s, unconfirmed=silent)
     )
-    planned = float(np.max(np.abs(np.asarray(q_goal) - q0))) / speed_rad_s
+    planned = float(np.max(np.abs(q_goal - q0))) / speed_rad_s
     deadline = clock.now() + 1.5 * planned + 2.0
     while True:
         clock.sleep_until(clock.now() + poll_s)
-        state = read_state(bus)
-        q = state.q
-        if np.max(np.abs(q - q_goal)) < ARRIVED_RAD and np.max(np.abs(state.dq)) < SETTLED_RAD_S:
+        q, dq = where()
+        if np.max(np.abs(q - q_goal)) < ARRIVED_RAD and np.max(np.abs(dq)) < SETTLED_RAD_S:
             return q
         if clock.now() > deadline:
             worst = int(np.argmax(np.abs(q - q_goal)))
