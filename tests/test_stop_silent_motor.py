@@ -34,16 +34,23 @@ BURST = {"torque_enable", "bus_watchdog", "operating_mode", "position_p_gain", "
          "goal_position"}
 
 
+def _silent_from(pattern: str, at: float, duration: float):
+    """A simulated run of ``pattern`` whose J3 stops answering at ``at`` s: it ends in the
+    state-age safety stop. Returns (config, session, experiment)."""
+    cfg = load_config(None, env={}, overrides={"control.pattern": pattern, "experiment.duration": duration})
+    session = sim_session(cfg, faults=SimFaults(silent_motor=(at, J3)))
+    experiment = ClampExperiment(session, duration)
+    with pytest.raises(SafetyFault, match="newest valid arm state"):
+        experiment.run()
+    return cfg, session, experiment
+
+
 def test_a_motor_silent_mid_run_ends_with_the_six_held_and_it_named():
     """J3's replies stop at 1.5 s (before the descent): the loop's state grows too old and the
     supervisor's reaction is torque off, but the stop finds the six that answer alone, so it is
     a category-2 stop: the arm is held (the simulated silent motor still hears the bus, so its
     hold takes too), and the report names J3. It used to cut the torque of all seven."""
-    cfg = load_config(None, env={}, overrides={"control.pattern": "III", "experiment.duration": 2.5})
-    session = sim_session(cfg, faults=SimFaults(silent_motor=(1.5, J3)))
-    experiment = ClampExperiment(session, 2.5)
-    with pytest.raises(SafetyFault, match="newest valid arm state"):
-        experiment.run()
+    _, session, experiment = _silent_from("III", 1.5, 2.5)
     report = experiment.result.stop
     assert experiment.result.reaction == "torque-off"  # what the loop saw: no state at all
     assert (report.category, report.end_state) == (2, "held")
@@ -166,11 +173,7 @@ def test_a_motor_silent_in_the_press_leaves_the_others_backing_off_the_hand():
     The six that answer are held, J3 gets its hold unconfirmed, and the six then back off by
     their servos alone, J3 kept at its goal: the hand is released, not left pressed under the
     held tool (7.5 N on the dummy when the stop only held)."""
-    cfg = load_config(None, env={}, overrides={"control.pattern": "I", "experiment.duration": 5.5})
-    session = sim_session(cfg, faults=SimFaults(silent_motor=(5.0, J3)))
-    experiment = ClampExperiment(session, 5.5)
-    with pytest.raises(SafetyFault, match="newest valid arm state"):
-        experiment.run()
+    cfg, session, experiment = _silent_from("I", 5.0, 5.5)
     report = experiment.result.stop
     assert (report.category, report.end_state, report.silent_joints, report.left_alone) == (
         2, "held", ("J3",), ())
