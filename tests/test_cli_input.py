@@ -85,6 +85,8 @@ def test_salvage_of_a_file_without_ticks_still_fails(logs, tmp_path):
         (["--sim", "--baud", "1000000"], "--baud applies to --port only"),
         (["--sim", "--watchdog-ms", "200", "--ft-can", "socketcan:can0"], "--watchdog-ms, --ft-can"),
         (["--sim", "--start-tolerance-deg", "3"], "--start-tolerance-deg"),
+        (["--sim", "--bus-wait", "spin"], "--bus-wait applies to --port only"),
+        (["--port", "/dev/null", "--bus-wait", "poll"], "invalid choice: 'poll' (choose from 'block', 'spin')"),
         (["--port", "/dev/null", "--realtime"], "--realtime applies to --sim only"),
         (["--port", "/dev/null", "--dummy-stiffness", "75"], "--dummy-stiffness applies to --sim"),
     ],

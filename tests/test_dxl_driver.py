@@ -60,9 +60,10 @@ def emulator():
 
 
 class TestDynamixelOnEmulator(ArmBusContract):
-    @pytest.fixture(params=["fast", "sync"])
+    @pytest.fixture(params=["fast", "sync", "fast-spin"])
     def backend(self, request, emulator):
-        bus = DynamixelArmBus(emulator.path, fast_sync_read=request.param == "fast", **LOOSE)
+        bus = DynamixelArmBus(emulator.path, fast_sync_read=request.param.startswith("fast"),
+                              wait="spin" if request.param.endswith("spin") else "block", **LOOSE)
         yield BackendHandle(bus=bus, period=LOOSE["period"],
                             drop_next_reads=lambda n: emulator.inject("drop", dxl_id=2, count=n),
                             hardware_error=lambda joint, bits: emulator.inject(
@@ -291,6 +292,38 @@ def test_reads_wait_in_select_not_in_a_spin(emulator):
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     bus.close()
     assert wall >= 0.1 and cpu < 0.3 * wall
+
+
+@pytest.mark.parametrize("wait", ["block", "spin"])
+def test_a_spinning_driver_polls_the_port_and_a_blocking_one_sleeps_in_select(emulator, monkeypatch,
+                                                                               wait):
+    """loop.bus_wait: "spin" takes a delayed reply by polling the port, as dynamixel-sdk does,
+    and never sleeps in select; "block" (the default) waits for it in select."""
+    import select
+
+    from crane_hil.transport.dynamixel import bus as driver
+
+    bus = DynamixelArmBus(emulator.path, wait=wait, **LOOSE)
+    bus.open()
+    fd, waits, real_select = bus._port.ser.fd, [], select.select
+
+    def counted(readable, *args):  # the emulator, in this process, selects too: its own fds
+        if readable == [fd]:
+            waits.append(args)
+        return real_select(readable, *args)
+
+    monkeypatch.setattr(driver.select, "select", counted)
+    emulator.inject("delay", ms=5, count=3)
+    states = [bus.read_state() for _ in range(3)]
+    monkeypatch.undo()
+    bus.close()
+    assert all(np.isfinite(s.q).all() for s in states)
+    assert (len(waits) == 0) == (wait == "spin")
+
+
+def test_the_wait_is_block_or_spin():
+    with pytest.raises(ConfigError, match=r"wait='poll'; allowed: 'block', 'spin'"):
+        DynamixelArmBus("/dev/null", wait="poll")
 
 
 def test_pty_ports_get_a_period_based_timeout_margin(emulator):

@@ -393,19 +393,22 @@ def test_a_1_khz_run_limits_the_impulse_and_releases_the_hand(tmp_path):
     assert np.max(np.linalg.norm(force[released], axis=1)) < 0.2  # the hand is free
 
 
-def test_a_run_without_a_force_sensor_completes(tmp_path):
+@pytest.mark.parametrize("wait", ["block", "spin"])
+def test_a_run_without_a_force_sensor_completes(tmp_path, wait):
     """``--ft-port`` is optional: without a sensor no record can be late (the force cap uses F̂),
-    so the run goes past the 80 ms sensor-age limit and completes."""
+    so the run goes past the 80 ms sensor-age limit and completes; the same with the driver
+    polling for replies (``--bus-wait spin``), which the recording's configuration says."""
     run_path = tmp_path / "run.mcap"
     emu = Emulator("--lockstep", "--no-ft")
     try:
         run = subprocess.run(CLI + ["run", "--port", emu.paths["arm"], "--log", str(run_path),
-                                    "--duration", "1", "--lockstep"],
+                                    "--duration", "1", "--lockstep", "--bus-wait", wait],
                              capture_output=True, text=True, timeout=300)
     finally:
         emu.stop()
     assert run.returncode == 0, run.stderr
     driver = read_log(run_path)
+    assert driver.meta["config"]["loop"]["bus_wait"] == wait
     assert driver.messages("/joint_state")[-1]["t"] >= 0.99
     assert not _events(driver, "fault")
 

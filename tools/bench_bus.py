@@ -8,9 +8,11 @@ runs. It prints one line per figure:
 
 * the driver's bus cycle (Sync Write + Fast Sync Read, and + Sync Read) against the bare
   dynamixel-sdk doing the same packets to the same motors, alternating cycle by cycle
-  (target <= 1.15x);
+  (target <= 1.15x); the Fast Sync Read twice, the driver waiting for each reply as it does by
+  default (blocking in select) and as the SDK does (spinning: ``loop.bus_wait = "spin"``);
 * the loop rate with the emulator's wire-time emulation at 3 Mbps against what the wire allows;
-* ``crane-hil run --port ... --period 0.001`` (pattern III, 8 s, with the emulated DynPick):
+* ``crane-hil run --port ... --period 0.001`` (pattern III, 8 s, with the emulated DynPick),
+  as it runs by default and with ``--bus-wait spin``:
   whether it completed, the missed ticks at 1 kHz on the emulator (skipped deadlines), the ticks
   without state or without a new force record, the tick compute, and the emulator's ground truth
   (peak contact impulse, force over 6-8 s) and reply latency.
@@ -83,10 +85,11 @@ def stop_emulator(proc: subprocess.Popen, grace_s: float = 20.0) -> str:
     return out or ""
 
 
-def khz_run() -> str:
-    """One pattern-III run at 1 kHz against ``crane-hil emulate`` (arm and DynPick, wall clock):
-    a one-line verdict with the missed ticks, the ticks without state, and the emulator's own
-    figures: its ground truth (peak contact impulse, force over 6-8 s) and its reply latency."""
+def khz_run(*options: str) -> str:
+    """One pattern-III run at 1 kHz against ``crane-hil emulate`` (arm and DynPick, wall clock),
+    ``crane-hil run`` given ``options`` too: a one-line verdict with the missed ticks, the ticks
+    without state, and the emulator's own figures: its ground truth (peak contact impulse, force
+    over 6-8 s) and its reply latency."""
     with tempfile.TemporaryDirectory() as tmp:
         truth_path = Path(tmp) / "truth.mcap"
         log, summary_path = Path(tmp) / "khz.mcap", Path(tmp) / "khz.json"
@@ -115,6 +118,7 @@ def khz_run() -> str:
                     str(log),
                     "--summary",
                     str(summary_path),
+                    *options,
                 ],
                 capture_output=True,
                 text=True,
@@ -218,12 +222,14 @@ class BareSdk:
         self.port.closePort()
 
 
-def interleaved_cycles(path: str, n: int, fast: bool) -> tuple[np.ndarray, np.ndarray, int]:
-    """``n`` driver cycles and ``n`` bare-SDK cycles, alternating cycle by cycle (and which of
-    the two goes first), so that the host's changes of speed, which here come within fractions
-    of a second, hit both alike. Returns (driver s, bare s, bare cycles that timed out)."""
+def interleaved_cycles(path: str, n: int, fast: bool,
+                       wait: str = "block") -> tuple[np.ndarray, np.ndarray, int]:
+    """``n`` driver cycles (waiting for replies as ``wait`` says: loop.bus_wait) and ``n``
+    bare-SDK cycles, alternating cycle by cycle (and which of the two goes first), so that the
+    host's changes of speed, which here come within fractions of a second, hit both alike.
+    Returns (driver s, bare s, bare cycles that timed out)."""
     drv, bare = np.empty(n), np.empty(n)
-    with armed_driver(path, fast) as bus:
+    with armed_driver(path, fast, wait=wait) as bus:
         other = BareSdk(path, fast)
         try:
             zero = np.zeros(7)
@@ -332,9 +338,11 @@ def main() -> int:
     n = args.cycles
     # the bare SDK's Fast Sync Read needs unstuffed replies
     with emulator("--no-stuff") as path, pinned_where_the_loop_runs():
-        for fast in (True, False):
-            label = "fast sync read" if fast else "sync read"
-            drv_t, bare_t, failures = interleaved_cycles(path, n, fast)
+        for fast, wait in ((True, "block"), (True, "spin"), (False, "block")):
+            label = ("fast sync read" if fast else "sync read") + (
+                "; the driver spins as the SDK does, loop.bus_wait = spin" if wait == "spin" else
+                "; the driver blocks, the default" if fast else "")
+            drv_t, bare_t, failures = interleaved_cycles(path, n, fast, wait)
             drv, bare = np.median(drv_t), np.nanmedian(bare_t)
             target = "   target <= 1.15" if fast else ""
             print(
@@ -356,6 +364,8 @@ def main() -> int:
             )
     if not args.no_khz:
         print(f"1 kHz pattern III on the emulator: {khz_run()}", flush=True)
+        print(f"1 kHz pattern III on the emulator, --bus-wait spin: {khz_run('--bus-wait', 'spin')}",
+              flush=True)
     return 0
 
 

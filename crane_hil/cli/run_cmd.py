@@ -66,7 +66,7 @@ MAX_START_TOLERANCE_DEG = MAX_START_DEG
 DEFAULT_LIVE_PORT = 8765
 DEFAULT_LIVE_HOST = "127.0.0.1"
 #: options that need a real bus (``--port``), and those that need the simulation (``--sim``)
-HARDWARE_ONLY = ("baud", "watchdog_ms", "ft_port", "ft_can", "start_tolerance_deg")
+HARDWARE_ONLY = ("baud", "watchdog_ms", "ft_port", "ft_can", "start_tolerance_deg", "bus_wait")
 SIM_ONLY = ("realtime", "dummy_stiffness")
 
 EPILOG = exit_codes(
@@ -183,6 +183,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="--port: skip the real-time hygiene (SCHED_FIFO, CPU affinity, mlockall, GC off)",
     )
     p.add_argument(
+        "--bus-wait",
+        choices=("block", "spin"),
+        dest="bus_wait",
+        help="arm only: how the driver waits for each reply (loop.bus_wait): block sleeps until "
+        "bytes arrive, spin polls as dynamixel-sdk does, a core busy while waiting (default block)",
+    )
+    p.add_argument(
         "--lockstep",
         action="store_true",
         help="arm only, with crane-hil emulate --lockstep: step the loop one period per tick as "
@@ -260,6 +267,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         ("controller", "control.strategy"),
         ("duration", "experiment.duration"),
         ("period", "loop.period"),
+        ("bus_wait", "loop.bus_wait"),
         ("l_index", "control.l_index"),
         ("dummy_stiffness", "plant.dummy_stiffness"),
         ("force_cap", "safety.force_cap"),

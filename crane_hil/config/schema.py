@@ -98,6 +98,13 @@ class LoopConfig:
     """The fixed-rate control loop."""
 
     period: float = setting(0.002, number(0.0, True, 0.1), "control period, s; the article does not print it")
+    bus_wait: str = setting(
+        "block", choice("block", "spin"),
+        'how the Dynamixel driver waits for a reply: "block" sleeps until bytes arrive (frees the CPU; '
+        'an emulator on the same host keeps its time); "spin" polls the port as dynamixel-sdk does '
+        "(each reply taken without a sleeping CPU's wake-up; one core busy while waiting: for a "
+        "loop on a core of its own)",
+    )
 
 
 @dataclass(frozen=True, eq=False)

@@ -175,6 +175,7 @@ def bus_session(
         profile="crane_x7",
         watchdog_ms=watchdog_ms,
         period=cfg.loop.period,
+        wait=cfg.loop.bus_wait,
         **stepped,
     )
     sensor = None

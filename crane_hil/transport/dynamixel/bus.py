@@ -111,6 +111,9 @@ DRAIN_BUDGET_MS = 2000.0
 #: timeout margin of a stop transaction on a bus that has answered late, ms: a Sync Read's seven
 #: status packets may each come tens of ms late (the stop has no period to keep)
 LATE_MARGIN_MS = 200.0
+#: how the driver may wait for a status packet (BoundedPortHandler): "block" sleeps in select
+#: until bytes arrive, "spin" polls the port as dynamixel-sdk does
+BUS_WAITS = ("block", "spin")
 #: transaction results of the driver's own, beside dynamixel-sdk's COMM_* codes (all > -9000)
 COMM_LATE, COMM_STALE = -9001, -9002
 #: what a late bus most likely is, for the messages
@@ -140,19 +143,26 @@ class BoundedPortHandler(sdk.PortHandler):
     deadlines skipped of 8001 against 225-318 blocking from the start, and the emulator's reply
     p99 750-950 us against 510-550 us. A spinning vCPU here takes the host's time from the one the
     emulator runs on. Back-to-back cycles alone do come out faster with the spin.
+
+    ``spin=True`` (``loop.bus_wait = "spin"``) waits as the SDK does: ``readPort`` returns at once
+    with what has arrived, and the SDK's loop polls. A reply is taken as soon as it is there,
+    without the wake-up of a sleeping CPU, for a core kept busy while waiting: for a loop on a
+    core of its own, the device not a process on the same host (README "Bus").
     """
 
-    def __init__(self, port_name: str, latency_ms: float = 0.0, margin_ms: float = 1.0) -> None:
+    def __init__(self, port_name: str, latency_ms: float = 0.0, margin_ms: float = 1.0,
+                 spin: bool = False) -> None:
         super().__init__(port_name)
         self.latency_ms = latency_ms
         self.margin_ms = margin_ms
+        self.spin = spin
 
     def readPort(self, length):  # noqa: N802 - SDK API
         fd = getattr(self.ser, "fd", None)
         if fd is None:  # not a POSIX serial port (a pyserial URL handler): its own read, polled
             return self.ser.read(length)
         data = _read_now(fd, length)
-        if data:
+        if data or self.spin:
             return data
         remaining_ms = self.packet_timeout - self.getTimeSinceStart()
         if remaining_ms > 0 and select.select([fd], [], [], remaining_ms / 1000.0 + 5e-5)[0]:
@@ -278,14 +288,15 @@ def check_latency_timer(port: str) -> int | None:
 
 
 def open_port(port: str, baud: int, latency_ms: float | None,
-              margin_ms: float) -> BoundedPortHandler:
-    """Open ``port`` at ``baud`` with dynamixel-sdk; PortError / ConfigError name what is wrong."""
+              margin_ms: float, spin: bool = False) -> BoundedPortHandler:
+    """Open ``port`` at ``baud`` with dynamixel-sdk; PortError / ConfigError name what is wrong.
+    ``spin``: wait for replies by polling (see :class:`BoundedPortHandler`)."""
     if baud not in SDK_BAUDS:
         raise ConfigError(f"baud {baud} is not one dynamixel-sdk accepts; allowed: "
                           f"{', '.join(map(str, SDK_BAUDS))}")
     if latency_ms is None:
         latency_ms = float(check_latency_timer(port) or 0)
-    handler = BoundedPortHandler(port, latency_ms=latency_ms, margin_ms=margin_ms)
+    handler = BoundedPortHandler(port, latency_ms=latency_ms, margin_ms=margin_ms, spin=spin)
     handler.baudrate = baud
     try:
         handler.openPort()
@@ -348,9 +359,14 @@ class DynamixelArmBus(ArmBus):
                  fast_sync_read: bool | str = "auto", error_poll_period: float = 0.02,
                  latency_ms: float | None = None, timeout_margin_ms: float | None = None,
                  config_timeout_ms: float = 50.0,
-                 clock: Callable[[], float] = time.monotonic, check_replies: bool = True) -> None:
+                 clock: Callable[[], float] = time.monotonic, check_replies: bool = True,
+                 wait: str = "block") -> None:
         if fast_sync_read not in ("auto", True, False):
             raise ConfigError(f"fast_sync_read={fast_sync_read!r}; allowed: 'auto', True, False")
+        if wait not in BUS_WAITS:
+            raise ConfigError(f"wait={wait!r}; allowed: {', '.join(map(repr, BUS_WAITS))}")
+        #: how a reply is waited for: "block" (in select) or "spin" (see BoundedPortHandler)
+        self.wait = wait
         self.port_name = port
         self.baud = baud
         self.arm = load_arm_profile(profile) if isinstance(profile, str) else profile
@@ -454,7 +470,8 @@ class DynamixelArmBus(ArmBus):
         margin = self.timeout_margin_ms
         if margin is None:
             margin = loop_margin_ms(self.port_name, self.period)
-        self._port = open_port(self.port_name, self.baud, self.latency_ms, margin)
+        self._port = open_port(self.port_name, self.baud, self.latency_ms, margin,
+                               spin=self.wait == "spin")
         self._reply_clock.reset()  # the motors may have been power-cycled since the last open
         self._late_seen = self._in_flight = False
         self.silent_joints = ()
@@ -480,7 +497,8 @@ class DynamixelArmBus(ArmBus):
         a method here changed the arm's state."""
         if self.is_open:
             return
-        self._port = open_port(self.port_name, self.baud, self.latency_ms, self.config_timeout_ms)
+        self._port = open_port(self.port_name, self.baud, self.latency_ms, self.config_timeout_ms,
+                               spin=self.wait == "spin")
         try:
             with self._port.margin(self.config_timeout_ms):
                 self.silent_joints = self._check_models(allow_silent=True)
