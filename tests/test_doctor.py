@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from crane_hil.cli.doctor_cmd import MAX_LIMIT_S, P99_LIMIT_S, lateness_us, verdict
+from crane_hil.cli.doctor_cmd import MAX_LIMIT_S, P99_LIMIT_S, cpu_list, lateness_us, verdict
 
 CLI = [sys.executable, "-m", "crane_hil"]
 QUIET = {"p50": 5.0, "p99": 40.0, "p999": 300.0, "max": 900.0}
@@ -50,6 +50,21 @@ def test_a_slow_usb_latency_timer_is_not_fit():
     assert not fit and any("latency timer 16 ms" in r for r in reasons)
     assert any("latency_timer" in a for a in advice)
     assert verdict(QUIET, QUIET, None, KERNEL, 1)[0]
+
+
+def test_an_isolated_loop_cpu_is_told_of_the_spinning_wait():
+    isolated = {**KERNEL, "isolated_cpus": "1", "loop_cpu": 1, "loop_cpu_isolated": True}
+    advice = verdict(QUIET, QUIET, None, isolated, None)[2]
+    assert any("CPU 1, where the run pins its loop, is isolated" in a and "--bus-wait spin" in a
+               for a in advice)
+    assert not any("isolcpus" in a for a in advice)
+    assert not any("--bus-wait" in a for a in verdict(QUIET, QUIET, None, KERNEL, None)[2])
+
+
+@pytest.mark.parametrize(("text", "cpus"), [("", set()), ("3", {3}), ("2-3,5", {2, 3, 5}),
+                                             ("0-1,\n", {0, 1}), ("garbage", set())])
+def test_kernel_cpu_lists(text, cpus):
+    assert cpu_list(text) == cpus
 
 
 def test_lateness_percentiles_in_microseconds():

@@ -100,7 +100,23 @@ def _kernel() -> dict[str, object]:
         isolated = Path("/sys/devices/system/cpu/isolated").read_text().strip()
     except OSError:
         isolated = ""
-    return {"preempt_rt": realtime, "isolated_cpus": isolated, "cpus": os.cpu_count()}
+    # the CPU the run pins its loop to (runtime.realtime.pin_last_cpu): the last one it may use
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    loop_cpu = cpus[-1] if len(cpus) > 1 else None
+    return {"preempt_rt": realtime, "isolated_cpus": isolated, "cpus": os.cpu_count(),
+            "loop_cpu": loop_cpu, "loop_cpu_isolated": loop_cpu in cpu_list(isolated)}
+
+
+def cpu_list(text: str) -> set[int]:
+    """The CPUs of a kernel CPU list (``"2-3,5"``, as /sys/devices/system/cpu/isolated has it);
+    empty for an empty or unreadable one."""
+    out: set[int] = set()
+    for part in text.split(","):
+        first, _, last = part.strip().partition("-")
+        if not first.isdigit() or (last and not last.isdigit()):
+            continue
+        out.update(range(int(first), int(last or first) + 1))
+    return out
 
 
 def verdict(
@@ -143,7 +159,13 @@ def verdict(
         advice.append(
             "a PREEMPT_RT kernel (mainline since 6.12) cuts the worst case from ms to well under 1 ms"
         )
-    if not kernel["isolated_cpus"]:
+    if kernel.get("loop_cpu_isolated"):
+        advice.append(
+            f"CPU {kernel['loop_cpu']}, where the run pins its loop, is isolated: with a real "
+            "adapter, --bus-wait spin takes each reply without the wake-up of a sleeping CPU "
+            "(that core busy while it waits; not against crane-hil emulate on this host)"
+        )
+    elif not kernel["isolated_cpus"]:
         advice.append(
             "isolate a CPU for the loop (kernel options isolcpus=N nohz_full=N); the run "
             "pins itself to the last CPU"
