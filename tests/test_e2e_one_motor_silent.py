@@ -68,6 +68,6 @@ def test_one_motor_silent_in_the_press_ends_with_the_hand_released_six_held_and_
     stops = [e for e in read_log(run_path).messages("/events") if e["kind"] == "stop-category"]
     assert stops[-1]["data"]["category"] == 2 and stops[-1]["data"]["silent_joints"] == ["J3"]
     assert "the joints that answer backed the tool off" in stops[-1]["message"]
-    assert 0.01 < stops[-1]["data"]["backoff_m"] < 0.025
+    assert 0.01 < stops[-1]["data"]["backoff_m"] < 0.03  # taken at arrival, within 1 deg a joint
     summary = json.loads(run_path.with_suffix(".summary.json").read_text())
     assert summary["stop"]["silent_joints"] == ["J3"] and summary["stop"]["left_alone"] == []

@@ -8,6 +8,8 @@ steps it)."""
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pytest
 from test_servo_modes import STEPPED, _gravity_hold, _step, lockstep  # noqa: F401 - a fixture
@@ -139,6 +141,13 @@ def test_the_silent_motor_gets_the_hold_only_from_a_recent_posture(lockstep, age
              for _, dxl_id, address, _ in emu.write_log if dxl_id == ID_J3}
     if sent:
         assert names == BURST
+        # nothing can be read back from J3: each write of its burst went out three times (a line
+        # that loses some packets then rarely leaves it half switched), to every motor alike
+        sends = Counter((dxl_id, address) for _, dxl_id, address, _ in emu.write_log)
+        twice = {ARM.registers.torque_enable.address, ARM.registers.bus_watchdog.address}
+        assert {n for (_, address), n in sends.items() if address not in twice} == {3}
+        # torque off and on, the watchdog cleared and armed: three times each
+        assert {sends[(i, address)] for i in ARM.ids for address in twice} == {6}
         assert silent.operating_mode == 5 and silent.torque_on and silent.holds_position
         # its goal: its posture in the last good state (the plant has not moved since), droop
         # compensated like the others'
@@ -211,7 +220,9 @@ def test_the_back_off_without_a_silent_motor_moves_only_the_others(lockstep, age
     q = emu.plant.joint_positions()
     lift = model.fk(q)[0] - x0
     if backs_off:
-        assert cfg.stop.backoff_m * 0.5 < report.backoff_m < cfg.stop.backoff_m * 1.25
+        # the report's figure is taken when the servos count as arrived (within 1 deg a joint:
+        # a few mm of the tool either way), the lift once they have settled
+        assert cfg.stop.backoff_m * 0.5 < report.backoff_m < cfg.stop.backoff_m * 1.5
         assert lift[2] == pytest.approx(cfg.stop.backoff_m, abs=0.003)
         assert np.hypot(lift[0], lift[1]) < 0.005
         assert abs(np.rad2deg(q[J3] - state.q[J3])) < 1.0

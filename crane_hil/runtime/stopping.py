@@ -383,7 +383,9 @@ class ControlledStop:
         """The back-off by the servos' own position control (the arm already held): the goal
         moves to the backed-off posture at the back-off speed; the joints ``still`` (silent
         motors) keep their goal, and the others are read one by one (:func:`backoff_step`). A
-        failure leaves the arm held where it is. Returns how far the tool moved, m."""
+        failure leaves the arm held where it is. Returns how far the tool had moved when the
+        servos counted as arrived (every joint within :data:`ARRIVED_RAD`: a few mm of a 20 mm
+        back-off either way), m."""
         model, cfg = self.model, self.cfg
         x0 = model.fk(q)[0]
         dq = backoff_step(model.jacobian(q), np.concatenate([cfg.backoff_m * direction, np.zeros(3)]), still)

@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from crane_hil.errors import TransportError
+from crane_hil.profiles.motors import watchdog_counts
 from crane_hil.profiles.registers import Register
 from crane_hil.sim.servo import CURRENT_BASED_POSITION_MODE, CURRENT_MODE, POSITION_MODES
 from crane_hil.transport.base import MotorStatus, PositionHold
@@ -33,6 +34,12 @@ HOLD_MODE = CURRENT_BASED_POSITION_MODE
 MAX_STEP_RAD = np.deg2rad(10.0)
 #: attempts of a set-up Sync Read (mode, torque, goals) before it fails
 READ_ATTEMPTS = 3
+#: how many times each Sync Write of a hold goes out when some motor does not answer (its
+#: ``unconfirmed`` joints): nothing can be read back from it, and on a line that loses packets a
+#: half-done switch is the danger (the torque off lost, the rest taken: it stays in current
+#: mode and drives the hold's Goal Current as its command). Each write is idempotent, so a
+#: repeat costs only wire time (0.1 ms a packet at 3 Mbps); a loss rate p becomes p**3
+UNCONFIRMED_SENDS = 3
 
 
 class ModeSwitcher:
@@ -130,8 +137,6 @@ class ModeSwitcher:
         self.sync_write("bus_watchdog", [0] * len(ids), ids)
 
     def arm_watchdog(self, ids: list[int] | None = None) -> None:
-        from crane_hil.profiles.motors import watchdog_counts
-
         ids = self.bus._ids if ids is None else ids
         if self.bus.watchdog_ms:
             self.sync_write("bus_watchdog", [watchdog_counts(self.bus.watchdog_ms)] * len(ids), ids)
@@ -177,8 +182,11 @@ class ModeSwitcher:
             [] if already else [i for i, v in zip(read_ids, watchdog, strict=True) if v < 0]
         )
 
-        def write(name: str, values) -> None:  # the joints of ``sent``, in one Sync Write
-            self.sync_write(name, [values[i] for i in sent], sent_ids)
+        sends = UNCONFIRMED_SENDS if hold.unconfirmed else 1
+
+        def write(name: str, values) -> None:  # the joints of ``sent``, in one Sync Write each
+            for _ in range(sends):
+                self.sync_write(name, [values[i] for i in sent], sent_ids)
 
         n = len(bus._ids)
         start = time.perf_counter()
@@ -186,7 +194,7 @@ class ModeSwitcher:
             # torque off before the watchdog is cleared: a tripped motor in current control may
             # still hold its last Goal Current, which must not act again once the trip is gone
             write("torque_enable", [0] * n)
-        self.clear_watchdog(sent_ids)  # a tripped watchdog refuses goal writes
+        write("bus_watchdog", [0] * n)  # clear_watchdog: a tripped watchdog refuses goal writes
         if not already:
             write("operating_mode", [HOLD_MODE] * n)
         # what the mode change reset, then the goals
@@ -200,7 +208,8 @@ class ModeSwitcher:
         if not already:
             write("torque_enable", [1] * n)
             self.last_switch_s = time.perf_counter() - start
-        self.arm_watchdog(sent_ids)
+        if bus.watchdog_ms:  # arm_watchdog
+            write("bus_watchdog", [watchdog_counts(bus.watchdog_ms)] * n)
         modes = self.sync_read("operating_mode", read_ids)
         torque = self.sync_read("torque_enable", read_ids)
         goals = self.sync_read("goal_position", read_ids)
