@@ -307,6 +307,26 @@ def test_faults_drop_corrupt_delay(emu):
     assert emulator.stats["dropped"] == 2 and emulator.stats["corrupted"] == 1
 
 
+def test_a_deaf_motor_misses_every_nth_write_and_answers_reads(emu):
+    """deaf: ID 3 misses every second register write meant for it (plain Writes, which then get
+    no status packet, and its part of Sync Writes); the other motors and every read are unaffected."""
+    emulator, port, ph = emu
+    emulator.inject("deaf", dxl_id=3, every=2)
+    led = 65
+    with port.margin(SILENCE_WAIT_MS):
+        results = [ph.write1ByteTxRx(port, 3, led, value)[0] for value in (1, 0, 1, 0)]
+    assert results == [OK, sdk.COMM_RX_TIMEOUT, OK, sdk.COMM_RX_TIMEOUT]
+    assert ph.read1ByteTxRx(port, 3, led)[0] == 1  # the third write (1) was its last heard
+    write = sdk.GroupSyncWrite(port, ph, led, 1)
+    for i in (2, 3):
+        write.addParam(i, [1])
+    write.txPacket()  # ID 3's fifth write: heard
+    write.changeParam(3, [0])
+    write.txPacket()  # its sixth: missed
+    assert ph.read1ByteTxRx(port, 3, led)[0] == 1 and ph.read1ByteTxRx(port, 2, led)[0] == 1
+    assert emulator.stats["writes_missed"] == 3
+
+
 def test_fault_time_counts_from_the_first_torque_enable(emu_factory):
     """``at=`` is on the run clock: a fault never fires before torque comes on, and fires ``at``
     seconds after the first Torque Enable = 1 (not after the emulator started). Stepped: in
@@ -362,6 +382,8 @@ def test_parse_fault_grammar():
     assert (f.kind, f.dxl_id, f.at, f.count) == ("drop", 3, 2.5, 5)
     assert parse_fault("hwerror:id=5,bits=0x20,at=4").bits == 0x20
     assert parse_fault("delay:ms=10,at=3,count=all").count == float("inf")
+    deaf = parse_fault("deaf:id=4,every=3,at=1")
+    assert (deaf.kind, deaf.dxl_id, deaf.every, deaf.describe()) == ("deaf", 4, 3, "deaf:id=4,every=3,at=1")
     for bad in ("explode:id=1", "drop:id=x", "hwerror:bits=0x20", "delay:at=1"):
         with pytest.raises(ConfigError, match="allowed forms: drop:id=3"):
             parse_fault(bad)
@@ -377,6 +399,8 @@ def test_parse_fault_grammar():
         ("drop:tick=-1", "tick must be >= 0"),
         ("drop:ms=5", "drop takes no ms"),
         ("ft-freeze:axis=2", "ft-freeze takes no axis"),
+        ("deaf:every=2", "a deaf fault needs id=N and every=1 or more"),
+        ("deaf:id=4,every=0", "a deaf fault needs id=N and every=1 or more"),
         # said "'foo=2'" with every form, not which key is unknown
         ("drop:id=3,at=1,foo=2", "unknown key 'foo'; drop takes id, count, at, tick$"),
         ("drop:speed=3", "unknown key 'speed'; drop takes id, count, at, tick$"),

@@ -24,7 +24,9 @@ from crane_hil.runtime.experiment import ClampExperiment
 from crane_hil.runtime.session import sim_session
 from crane_hil.runtime.stopping import ControlledStop, backoff_step, read_each_motor, read_for_stop
 from crane_hil.transport.base import PositionHold
+from crane_hil.transport.dynamixel import modes
 from crane_hil.transport.dynamixel.bus import DynamixelArmBus
+from crane_hil.transport.dynamixel.modes import UNCONFIRMED_SENDS
 from crane_hil.transport.sim import SimFaults
 
 ARM = load_arm_profile("crane_x7")
@@ -256,3 +258,35 @@ def test_backoff_step_keeps_the_silent_joints_still_or_gives_up():
     weak = np.zeros((6, 7))
     weak[2, 0] = 0.002
     assert backoff_step(weak, twist, still=[1, 2, 3, 4, 5, 6]) is None
+
+
+@pytest.mark.parametrize("sends", [1, UNCONFIRMED_SENDS])
+def test_a_silent_motor_that_misses_every_second_write_still_takes_its_hold(
+        lockstep, monkeypatch, sends):  # noqa: F811
+    """J3's replies are lost and it misses every second write meant for it (a line that loses
+    packets both ways). Sent once, its hand-over burst leaves it half switched; sent three times
+    (what a hold with an unconfirmed motor does), it takes every register and holds. Which writes
+    it misses follows from the burst's order, so the outcome is the same on every run."""
+    monkeypatch.setattr(modes, "UNCONFIRMED_SENDS", sends)
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **STEPPED)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    emu.inject("drop", dxl_id=ID_J3, count=float("inf"))
+    found = read_each_motor(bus, attempts=1)
+    emu.inject("deaf", dxl_id=ID_J3, every=2)
+    clock = SimulatedClock()
+    clock.sleep_until(1.0)
+    stop = ControlledStop(bus, model, ARM, clock, 0.002, cfg.stop, last_state=state,
+                          last_state_at=0.95, silent_max_age=0.16, found=found)
+    report = stop.run(None)
+    assert report.silent_joints == ("J3",) and report.left_alone == ()
+    silent = emu.motors[ID_J3]
+    assert emu.stats["writes_missed"] > 0
+    goal_off = abs(silent.value("goal_position") - silent.value("present_position"))
+    assert silent.operating_mode == 5 and silent.torque_on
+    if sends == 1:  # its Goal Position write was among those missed: it would drive to the old goal
+        assert goal_off > 1000
+    else:
+        assert silent.holds_position and goal_off < 20
+    bus.close()

@@ -56,15 +56,17 @@ Fault forms for --fault (at = s since the first torque enable, tick = N Goal Cur
 Writes):
 
   drop:id=3,at=2.5,count=5     corrupt:id=4,at=1.0        delay:ms=10,at=3
-  hwerror:id=5,bits=0x20,at=4  voltage:v=9.0,at=T         disconnect:at=T
-  ft-silent:at=T               ft-freeze:at=T             ft-saturate:axis=2,at=T
-  ft-garble:at=T,count=N
+  hwerror:id=5,bits=0x20,at=4  voltage:v=9.0,at=T         deaf:id=4,every=2,at=T
+  disconnect:at=T              ft-silent:at=T             ft-freeze:at=T
+  ft-saturate:axis=2,at=T      ft-garble:at=T,count=N
 
 Each kind takes only the keys of its form, each once, and at or tick (neither: at once,
 before the first torque enable too); id is one of the arm's Dynamixel IDs (without it: any reply,
 or for voltage every motor); count defaults to 1 (count=all: every reply from then on); ms is
 at most """ + f"{MAX_DELAY_MS:g}." + """ A hwerror is cleared by a reboot of its motor unless it has
-persist=1 (the cause stays, e.g. still too hot: the reboot latches the bits again)."""
+persist=1 (the cause stays, e.g. still too hot: the reboot latches the bits again). A deaf motor
+misses every every-th register write meant for it from then on (every=1: all of them) and still
+answers reads: a line that loses packets (with drop, both ways)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

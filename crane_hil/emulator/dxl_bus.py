@@ -68,6 +68,7 @@ from crane_hil.emulator.faults import (
     FAULT_KINDS,
     REPLY_KINDS,
     SENSOR_KINDS,
+    WRITE_KINDS,
     Fault,
     parse_fault,
 )
@@ -411,7 +412,7 @@ class DynamixelBusEmulator(PtyServer):
             due = [f for f in self._faults if not f.announced and f.due(run_t, self.ticks)]
             for fault in due:
                 fault.announced = True
-                if fault.kind not in REPLY_KINDS:
+                if fault.kind not in REPLY_KINDS + WRITE_KINDS:
                     self._faults.remove(fault)
         for fault in due:
             self._fire(fault)
@@ -432,6 +433,18 @@ class DynamixelBusEmulator(PtyServer):
         elif fault.kind in SENSOR_KINDS and self.sensor_faults is not None:
             self.sensor_faults(fault)
         self._emit("fault", f"fault injected: {fault.describe()}", fault=fault.describe())
+
+    def _misses_write(self, dxl_id: int) -> bool:
+        """Whether motor ``dxl_id`` misses this write (a due ``deaf`` fault: every every-th)."""
+        run_t = self.run_time()
+        with self._faults_lock:
+            for fault in self._faults:
+                if fault.kind == "deaf" and fault.dxl_id == dxl_id and fault.due(run_t, self.ticks):
+                    fault.heard += 1
+                    if fault.heard % fault.every == 0:
+                        self.stats["writes_missed"] += 1
+                        return True
+        return False
 
     def _take_reply_fault(self, ids: list[int], now: float) -> tuple[bool, bool, float]:
         """(drop, corrupt, delay_s) for a reply carrying data of ``ids``; consumes counts."""
@@ -589,10 +602,13 @@ class DynamixelBusEmulator(PtyServer):
             if motor is None:
                 continue
             error = self._write_motor(motor, address, data, now)
-            if not broadcast and motor.status_return_level == 2:
+            if error is not None and not broadcast and motor.status_return_level == 2:
                 self._send([(i, p2.build_status(i, error, b"", self.stuff_replies))], now)
 
-    def _write_motor(self, motor: DxlMotor, address: int, data: bytes, now: float) -> int:
+    def _write_motor(self, motor: DxlMotor, address: int, data: bytes, now: float) -> int | None:
+        """The motor takes the write: its error byte; None if it never heard it."""
+        if self._misses_write(motor.dxl_id):
+            return None
         error = motor.write(address, data)
         self.write_log.append((now, motor.dxl_id, address, bytes(data)))
         if self._run_origin is None and motor.torque_on:

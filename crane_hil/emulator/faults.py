@@ -15,6 +15,9 @@ Kinds, by what they act on:
   ``persist=1``: the cause stays, e.g. the motor is still too hot, and a reboot latches them
   again), ``voltage`` (Present Input Voltage reads ``v`` volts on every motor, or on ``id``; no
   error bit is raised by it);
+* what a motor hears: ``deaf`` (motor ``id`` misses every ``every``-th register write meant for it,
+  in a Write, Sync Write or Bulk Write, from then on: a line that loses some packets; with
+  ``every=1`` it takes none. It still answers reads, unless a ``drop`` says otherwise);
 * the arm port: ``disconnect`` (the pty goes away: its master is closed, so the driver's next
   transaction fails; the motors keep running on their own, so their Bus Watchdog trips);
 * the DynPick sensor: ``ft-silent`` (no more answers), ``ft-freeze`` (the last record again and
@@ -32,26 +35,30 @@ from crane_hil.errors import ConfigError
 
 REPLY_KINDS = ("drop", "corrupt", "delay")
 MOTOR_KINDS = ("hwerror", "voltage")
+#: faults that stay once due and act on each write a motor would take (REPLY_KINDS stay too)
+WRITE_KINDS = ("deaf",)
 PORT_KINDS = ("disconnect",)
 SENSOR_KINDS = ("ft-silent", "ft-freeze", "ft-saturate", "ft-garble")
-FAULT_KINDS = REPLY_KINDS + MOTOR_KINDS + PORT_KINDS + SENSOR_KINDS
+FAULT_KINDS = REPLY_KINDS + MOTOR_KINDS + WRITE_KINDS + PORT_KINDS + SENSOR_KINDS
 FAULT_FORMS = (
     "drop:id=3,at=2.5,count=5", "corrupt:id=4,at=1.0[,count=N]",
     "delay:ms=10,at=3[,id=N][,count=N]", "hwerror:id=5,bits=0x20,at=4[,persist=1]",
-    "voltage:v=9.0,at=T[,id=N]", "disconnect:at=T", "ft-silent:at=T", "ft-freeze:at=T",
+    "voltage:v=9.0,at=T[,id=N]", "deaf:id=4,every=2,at=T", "disconnect:at=T", "ft-silent:at=T",
+    "ft-freeze:at=T",
     "ft-saturate:axis=2,at=T[,level=low]", "ft-garble:at=T[,count=N]",
 )
 #: what the time keys mean, appended to every grammar error
 TIME_BASE = ("at = s since the first torque enable (the run start), tick = N Goal Current "
              "Sync Writes")
 _KEYS = {"id": int, "at": float, "tick": int, "count": float, "ms": float, "bits": int,
-         "persist": int, "v": float, "axis": int, "level": str}
+         "persist": int, "v": float, "axis": int, "level": str, "every": int}
 _FIELD = {"id": "dxl_id", "v": "volts"}
 _WHEN = ("at", "tick")
 #: the keys each kind takes besides at / tick (FAULT_FORMS); any other is refused, not ignored
 _KIND_KEYS = {
     "drop": ("id", "count"), "corrupt": ("id", "count"), "delay": ("ms", "id", "count"),
-    "hwerror": ("id", "bits", "persist"), "voltage": ("v", "id"), "disconnect": (), "ft-silent": (),
+    "hwerror": ("id", "bits", "persist"), "voltage": ("v", "id"), "deaf": ("id", "every"),
+    "disconnect": (), "ft-silent": (),
     "ft-freeze": (), "ft-saturate": ("axis", "level"), "ft-garble": ("count",),
 }
 #: the longest reply delay, ms: far past any driver's read timeout (a longer one is a drop)
@@ -66,8 +73,9 @@ class Fault:
     ``hwerror``); count: replies or records affected (``math.inf`` = all from then on); ms: delay;
     bits: Hardware Error Status bits; persist: a reboot latches ``bits`` again (the cause stays);
     volts: input voltage, V; axis / level: the saturated DynPick
-    channel (0..5 = Fx..Mz) and "high" or "low"; at / tick: when it fires (run clock s / Goal
-    Current Sync Write count); neither = at once.
+    channel (0..5 = Fx..Mz) and "high" or "low"; every: a ``deaf`` motor misses every
+    every-th write (``heard`` counts those it was sent since); at / tick: when it fires (run
+    clock s / Goal Current Sync Write count); neither = at once.
     """
 
     kind: str
@@ -79,6 +87,8 @@ class Fault:
     volts: float = 0.0
     axis: int = 2
     level: str = "high"
+    every: int = 2
+    heard: int = 0
     at: float | None = None
     tick: int | None = None
     announced: bool = False
@@ -89,6 +99,8 @@ class Fault:
             raise ConfigError(f"unknown fault kind {self.kind!r}; allowed: {allowed}")
         if self.kind == "hwerror" and (self.dxl_id is None or not 0 < self.bits <= 0xFF):
             raise ConfigError("a hwerror fault needs id=N and bits=0x01..0xFF")
+        if self.kind == "deaf" and (self.dxl_id is None or self.every < 1):
+            raise ConfigError("a deaf fault needs id=N and every=1 or more (1: every write missed)")
         if self.persist not in (0, 1):
             raise ConfigError("persist must be 0 or 1 (1: a reboot latches the bits again)")
         self.persist = bool(self.persist)
@@ -130,6 +142,8 @@ class Fault:
             parts.append(f"v={self.volts:g}")
         if self.kind == "ft-saturate":
             parts += [f"axis={self.axis}", f"level={self.level}"]
+        if self.kind == "deaf":
+            parts.append(f"every={self.every}")
         if self.kind in (*REPLY_KINDS, "ft-garble") and self.count != 1:
             parts.append("count=all" if math.isinf(self.count) else f"count={self.count:g}")
         if self.at is not None:
