@@ -11,6 +11,7 @@ from waits import REPLY_WAIT_MS, REPLY_WAIT_S
 from crane_hil.config import load_config
 from crane_hil.emulator.dxl_bus import DynamixelBusEmulator
 from crane_hil.emulator.dxl_motor import DxlMotor
+from crane_hil.errors import TransportError
 from crane_hil.model.robot import RobotModel
 from crane_hil.profiles.motors import load_arm_profile, load_motor_profile
 from crane_hil.runtime.stopping import hold_for
@@ -134,6 +135,59 @@ def _gravity_hold(bus, model):
     amps, _ = ARM.torque_to_current(model.terms(state.q, state.dq).gravity)
     bus.start_current_control(amps)
     return bus.read_state()
+
+
+@pytest.mark.parametrize("every", [2, 3, 10])
+def test_a_motor_that_misses_writes_gets_the_hand_over_again_and_holds(lockstep, every):
+    """J3 answers but misses every ``every``-th write meant for it (a line that loses packets
+    toward it): the read back finds it half switched, so it alone gets the whole burst again,
+    each write three times, and holds; the stop does not cut the power of an arm the servos can
+    hold for one lost packet."""
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **STEPPED)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    emu.inject("deaf", dxl_id=4, every=every)
+    bus.hold_position(hold_for(model, ARM, cfg.stop, state.q))
+    assert emu.stats["writes_missed"] > 0 and bus.stats["hold_resends"] >= 1
+    assert all(m.operating_mode == 5 and m.torque_on and m.holds_position for m in emu.motors.values())
+    j3 = emu.motors[4]
+    assert abs(j3.value("goal_position") - j3.value("present_position")) < 20
+    bus.close()
+
+
+@pytest.mark.parametrize("every", [2, 3])
+def test_a_motor_that_misses_writes_gets_the_switch_back_to_current_again(lockstep, every):
+    """The same line at the start of the next run: the held arm goes back to current control,
+    and the motor the read back finds still in mode 5 (or torque off) gets the switch again."""
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **STEPPED)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    bus.hold_position(hold_for(model, ARM, cfg.stop, state.q))
+    emu.inject("deaf", dxl_id=4, every=every)
+    amps, _ = ARM.torque_to_current(model.terms(state.q, state.dq).gravity)
+    bus.start_current_control(amps)
+    assert emu.stats["writes_missed"] > 0 and bus.stats["hold_resends"] >= 1
+    assert all(m.operating_mode == 0 and m.torque_on for m in emu.motors.values())
+    # its first goal too: the mode change had set Goal Current to Current Limit, full current
+    assert [emu.motors[i].value("goal_current") for i in ARM.ids] == ARM.current_to_counts(amps).tolist()
+    bus.close()
+
+
+def test_a_motor_that_takes_no_write_fails_the_hand_over_naming_it(lockstep):
+    """A motor that answers reads but takes none of the writes: after three bursts the hold
+    gives up and names it (the stop then cuts the power: nothing else reaches that motor)."""
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **STEPPED)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    emu.inject("deaf", dxl_id=4, every=1)
+    with pytest.raises(TransportError, match="did not take on J3 after 3 bursts"):
+        bus.hold_position(hold_for(model, ARM, cfg.stop, state.q))
+    assert bus.stats["hold_resends"] == 2
+    emu.clear_faults()
+    bus.close()
 
 
 def test_hand_over_is_one_burst_of_writes_and_the_arm_stays_held_after_the_driver(lockstep):
@@ -285,7 +339,6 @@ def test_a_hand_over_where_a_healthy_motor_does_not_take_still_raises(lockstep, 
     """ID 6 (J5) in hardware error is left out of the read-back check, but ID 4 (J3), healthy,
     refusing torque is a failed hand-over: it says which joint."""
     from crane_hil.emulator import protocol2 as p2
-    from crane_hil.errors import TransportError
 
     emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
     bus = DynamixelArmBus(emu.path, **STEPPED)
@@ -302,7 +355,7 @@ def test_a_hand_over_where_a_healthy_motor_does_not_take_still_raises(lockstep, 
         return write(address, data)
 
     monkeypatch.setattr(stubborn, "write", refuses_torque)
-    with pytest.raises(TransportError, match=r"did not take on J3 \(") as caught:
+    with pytest.raises(TransportError, match=r"did not take on J3 after 3 bursts \(") as caught:
         bus.hold_position(hold_for(model, ARM, cfg.stop, bus.read_state().q))
     assert "J5" not in str(caught.value)
     bus.close()

@@ -398,7 +398,8 @@ class DynamixelArmBus(ArmBus):
         self._attached = False
         self.modes = ModeSwitcher(self)
         self.stats = {"reads": 0, "read_retries": 0, "read_failures": 0, "writes": 0, "polls": 0,
-                      "poll_failures": 0, "late_replies": 0, "stale_replies": 0, "drained_bytes": 0}
+                      "poll_failures": 0, "late_replies": 0, "stale_replies": 0, "drained_bytes": 0,
+                      "hold_resends": 0}
         #: the longest a state reply may take in the loop, s (see MIN_REPLY_S)
         self.max_reply_s = max(self.period, MIN_REPLY_S)
         self._reply_clock = ReplyClock(len(self._ids))

@@ -40,6 +40,8 @@ READ_ATTEMPTS = 3
 #: mode and drives the hold's Goal Current as its command). Each write is idempotent, so a
 #: repeat costs only wire time (0.1 ms a packet at 3 Mbps); a loss rate p becomes p**3
 UNCONFIRMED_SENDS = 3
+#: bursts a hold sends at most to a motor that answers but reads back not holding (see hold())
+HOLD_ATTEMPTS = 3
 
 
 class ModeSwitcher:
@@ -153,7 +155,7 @@ class ModeSwitcher:
         arm, bus = self.arm, self.bus
         sent = [i for i in range(len(bus._ids)) if i not in hold.left_alone]  # joints written
         read = [i for i in sent if i not in hold.unconfirmed]  # joints read (they answer)
-        sent_ids, read_ids = [bus._ids[i] for i in sent], [bus._ids[i] for i in read]
+        read_ids = [bus._ids[i] for i in read]
         goal = arm.directions * np.asarray(hold.q) / arm.position_units + arm.zero_counts
         if hold.torque is not None and hold.p_gain > 0:
             stiffness = np.array(
@@ -182,49 +184,63 @@ class ModeSwitcher:
             [] if already else [i for i, v in zip(read_ids, watchdog, strict=True) if v < 0]
         )
 
-        sends = UNCONFIRMED_SENDS if hold.unconfirmed else 1
+        def burst(joints: list[int], switch: bool, sends: int) -> None:
+            """The hold's Sync Writes to the motors of ``joints`` (indices), each ``sends``
+            times; ``switch``: with the mode change around them (torque off ... torque on)."""
+            ids = [bus._ids[i] for i in joints]
 
-        def write(name: str, values) -> None:  # the joints of ``sent``, in one Sync Write each
-            for _ in range(sends):
-                self.sync_write(name, [values[i] for i in sent], sent_ids)
+            def write(name: str, values) -> None:  # one Sync Write each (``sends`` of them)
+                for _ in range(sends):
+                    self.sync_write(name, [values[i] for i in joints], ids)
+
+            start = time.perf_counter()
+            if switch:
+                # torque off before the watchdog is cleared: a tripped motor in current control
+                # may still hold its last Goal Current, which must not act again once cleared
+                write("torque_enable", [0] * n)
+            write("bus_watchdog", [0] * n)  # clear_watchdog: a tripped watchdog refuses goals
+            if switch:
+                write("operating_mode", [HOLD_MODE] * n)
+            # what the mode change reset, then the goals
+            write("position_p_gain", [hold.p_gain] * n)
+            write("position_i_gain", [hold.i_gain] * n)
+            write("position_d_gain", [hold.d_gain] * n)
+            write("profile_acceleration", [0] * n)
+            write("profile_velocity", speed)
+            write("goal_current", limit)
+            write("goal_position", goal_counts)
+            if switch:
+                write("torque_enable", [1] * n)
+                if joints is sent:
+                    self.last_switch_s = time.perf_counter() - start
+            if bus.watchdog_ms:  # arm_watchdog
+                write("bus_watchdog", [watchdog_counts(bus.watchdog_ms)] * n)
 
         n = len(bus._ids)
-        start = time.perf_counter()
-        if not already:
-            # torque off before the watchdog is cleared: a tripped motor in current control may
-            # still hold its last Goal Current, which must not act again once the trip is gone
-            write("torque_enable", [0] * n)
-        write("bus_watchdog", [0] * n)  # clear_watchdog: a tripped watchdog refuses goal writes
-        if not already:
-            write("operating_mode", [HOLD_MODE] * n)
-        # what the mode change reset, then the goals
-        write("position_p_gain", [hold.p_gain] * n)
-        write("position_i_gain", [hold.i_gain] * n)
-        write("position_d_gain", [hold.d_gain] * n)
-        write("profile_acceleration", [0] * n)
-        write("profile_velocity", speed)
-        write("goal_current", limit)
-        write("goal_position", goal_counts)
-        if not already:
-            write("torque_enable", [1] * n)
-            self.last_switch_s = time.perf_counter() - start
-        if bus.watchdog_ms:  # arm_watchdog
-            write("bus_watchdog", [watchdog_counts(bus.watchdog_ms)] * n)
-        modes = self.sync_read("operating_mode", read_ids)
-        torque = self.sync_read("torque_enable", read_ids)
-        goals = self.sync_read("goal_position", read_ids)
-        errors = self.sync_read("hardware_error_status", read_ids)
-        took = [m == HOLD_MODE and bool(t) and g == goal_counts[i]
-                for i, m, t, g in zip(read, modes, torque, goals, strict=True)]
-        # a motor in shutdown (Hardware Error Status set) refuses torque until it is rebooted:
-        # it is left out of the check and stays as its servo put it; any other one must take
-        wrong = [arm.joints[i].name for i, ok, e in zip(read, took, errors, strict=True)
-                 if not ok and not e]
+        burst(sent, switch=not already, sends=UNCONFIRMED_SENDS if hold.unconfirmed else 1)
+        # a motor that answers but took only part of the burst (a write lost on the way: the read
+        # back says so) gets the whole switch again, alone, each write UNCONFIRMED_SENDS times, up
+        # to HOLD_ATTEMPTS bursts in all: a lost packet must not make the stop cut the power of an
+        # arm the servos can hold
+        for attempt in range(HOLD_ATTEMPTS):
+            modes = self.sync_read("operating_mode", read_ids)
+            torque = self.sync_read("torque_enable", read_ids)
+            goals = self.sync_read("goal_position", read_ids)
+            errors = self.sync_read("hardware_error_status", read_ids)
+            took = [m == HOLD_MODE and bool(t) and g == goal_counts[i]
+                    for i, m, t, g in zip(read, modes, torque, goals, strict=True)]
+            # a motor in shutdown (Hardware Error Status set) refuses torque until it is rebooted:
+            # it is left out of the check and stays as its servo put it; any other one must take
+            wrong = [i for i, ok, e in zip(read, took, errors, strict=True) if not ok and not e]
+            if not wrong or attempt == HOLD_ATTEMPTS - 1:
+                break
+            bus.stats["hold_resends"] += 1
+            burst(wrong, switch=True, sends=UNCONFIRMED_SENDS)
         if wrong:
             raise TransportError(
-                f"{bus.port_name}: hand-over to position control did not "
-                f"take on {', '.join(wrong)} (mode, torque or goal read back "
-                f"wrong)"
+                f"{bus.port_name}: hand-over to position control did not take on "
+                f"{', '.join(arm.joints[i].name for i in wrong)} after {HOLD_ATTEMPTS} bursts "
+                "(mode, torque or goal read back wrong)"
             )
         if not any(took):
             raise TransportError(f"{bus.port_name}: hand-over to position control: every "
@@ -237,22 +253,43 @@ class ModeSwitcher:
     def to_current(self, current: np.ndarray) -> None:
         """Take a held arm back to current control with ``current`` (A, (7,)) as the first goal:
         torque off -> mode 0 -> Goal Current (the change reset it to Current Limit) -> torque
-        on."""
-        arm, n = self.arm, len(self.bus._ids)
+        on. A motor that reads back otherwise (mode, torque or that goal: a write lost on the way)
+        gets the switch again, alone, each write UNCONFIRMED_SENDS times, up to HOLD_ATTEMPTS
+        switches in all."""
+        arm, bus, n = self.arm, self.bus, len(self.bus._ids)
         counts = arm.current_to_counts(current)
-        start = time.perf_counter()
-        self.sync_write("torque_enable", [0] * n)
-        self.clear_watchdog()  # after torque off, as in hold()
-        self.sync_write("operating_mode", [CURRENT_MODE] * n)
-        self.sync_write("goal_current", counts)
-        self.sync_write("torque_enable", [1] * n)
-        self.last_switch_s = time.perf_counter() - start
-        self.arm_watchdog()
-        modes, torque = self.sync_read("operating_mode"), self.sync_read("torque_enable")
-        wrong = [
-            j.name for j, m, t in zip(arm.joints, modes, torque, strict=True) if m != CURRENT_MODE or not t
-        ]
+
+        def switch(joints: list[int], sends: int) -> None:
+            ids = [bus._ids[i] for i in joints]
+
+            def write(name: str, values) -> None:
+                for _ in range(sends):
+                    self.sync_write(name, [values[i] for i in joints], ids)
+
+            start = time.perf_counter()
+            write("torque_enable", [0] * n)
+            write("bus_watchdog", [0] * n)  # clear_watchdog, after torque off as in hold()
+            write("operating_mode", [CURRENT_MODE] * n)
+            write("goal_current", counts)
+            write("torque_enable", [1] * n)
+            if len(joints) == n:
+                self.last_switch_s = time.perf_counter() - start
+            if bus.watchdog_ms:  # arm_watchdog
+                write("bus_watchdog", [watchdog_counts(bus.watchdog_ms)] * n)
+
+        switch(list(range(n)), 1)
+        for attempt in range(HOLD_ATTEMPTS):
+            modes, torque = self.sync_read("operating_mode"), self.sync_read("torque_enable")
+            # and the goal: the mode change set it to Current Limit, full current as a command
+            goals = self.sync_read("goal_current")
+            wrong = [i for i, (m, t, g) in enumerate(zip(modes, torque, goals, strict=True))
+                     if m != CURRENT_MODE or not t or g != counts[i]]
+            if not wrong or attempt == HOLD_ATTEMPTS - 1:
+                break
+            bus.stats["hold_resends"] += 1
+            switch(wrong, UNCONFIRMED_SENDS)
         if wrong:
             raise TransportError(
-                f"{self.bus.port_name}: switch to current control did not take on {', '.join(wrong)}"
+                f"{bus.port_name}: switch to current control did not take on "
+                f"{', '.join(arm.joints[i].name for i in wrong)} after {HOLD_ATTEMPTS} switches"
             )
