@@ -112,6 +112,23 @@ def test_read_for_stop_finds_the_silent_motor_and_reads_the_others_alone(lockste
     bus.close()
 
 
+def _silent_j3_stop(emu, age_s: float):
+    """The driver against ``emu`` holding the arm by gravity compensation, J3's replies lost from
+    then on, and the controlled stop as the run makes it: what a read found, the loop's last good
+    state ``age_s`` old. Returns (bus, model, config, that state, the stop)."""
+    model, cfg = RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **STEPPED)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    emu.inject("drop", dxl_id=ID_J3, count=float("inf"))
+    found = read_each_motor(bus, attempts=1)
+    clock = SimulatedClock()
+    clock.sleep_until(1.0)
+    stop = ControlledStop(bus, model, ARM, clock, 0.002, cfg.stop, last_state=state,
+                          last_state_at=1.0 - age_s, silent_max_age=0.16, found=found)
+    return bus, model, cfg, state, stop
+
+
 @pytest.mark.parametrize(("age_s", "sent"), [(0.1, True), (0.3, False)])
 def test_the_silent_motor_gets_the_hold_only_from_a_recent_posture(lockstep, age_s, sent):  # noqa: F811
     """The six are held either way. J3, silent, gets the whole hand-over burst in the same Sync
@@ -120,18 +137,10 @@ def test_the_silent_motor_gets_the_hold_only_from_a_recent_posture(lockstep, age
     With an older state it gets no packet at all, no torque off either: it stays in current
     control on its last goal current, and goes limp only when its Bus Watchdog trips after the
     driver has gone."""
-    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, **STEPPED)
-    bus.open()
-    state = _gravity_hold(bus, model)
+    emu = lockstep
+    bus, model, cfg, state, stop = _silent_j3_stop(emu, age_s)
     silent = emu.motors[ID_J3]
-    goal_current_before = silent.value("goal_current")
-    emu.inject("drop", dxl_id=ID_J3, count=float("inf"))
-    found = read_each_motor(bus, attempts=1)
-    clock = SimulatedClock()
-    clock.sleep_until(1.0)
-    stop = ControlledStop(bus, model, ARM, clock, 0.002, cfg.stop, last_state=state,
-                          last_state_at=1.0 - age_s, silent_max_age=0.16, found=found)
+    goal_current_before = silent.value("goal_current")  # the gravity hold's, in current control
     emu.write_log.clear()
     report = stop.run(None)
     assert (report.category, report.end_state, report.silent_joints) == (2, "held", ("J3",))
@@ -205,17 +214,9 @@ def test_the_back_off_without_a_silent_motor_moves_only_the_others(lockstep, age
     six, sends J3 its hold, and the six carry the tool 20 mm up by their servos (read one by one
     on the way), J3 where it was. With J3's last posture too old to hold it at, it may still be
     moving, so there is no back-off: the six are only held."""
-    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, **STEPPED)
-    bus.open()
-    state = _gravity_hold(bus, model)
+    emu = lockstep
+    bus, model, cfg, state, stop = _silent_j3_stop(emu, age_s)
     x0 = model.fk(emu.plant.joint_positions())[0]
-    emu.inject("drop", dxl_id=ID_J3, count=float("inf"))
-    found = read_each_motor(bus, attempts=1)
-    clock = SimulatedClock()
-    clock.sleep_until(1.0)
-    stop = ControlledStop(bus, model, ARM, clock, 0.002, cfg.stop, last_state=state,
-                          last_state_at=1.0 - age_s, silent_max_age=0.16, found=found)
     report = stop.run(np.array([0.0, 0.0, -10.0]))
     assert (report.category, report.end_state, report.silent_joints) == (2, "held", ("J3",))
     _step(emu, 0.5)  # the servos finish the last degree (the stop counts it arrived within 1 deg)
@@ -268,17 +269,9 @@ def test_a_silent_motor_that_misses_every_second_write_still_takes_its_hold(
     (what a hold with an unconfirmed motor does), it takes every register and holds. Which writes
     it misses follows from the burst's order, so the outcome is the same on every run."""
     monkeypatch.setattr(modes, "UNCONFIRMED_SENDS", sends)
-    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
-    bus = DynamixelArmBus(emu.path, **STEPPED)
-    bus.open()
-    state = _gravity_hold(bus, model)
-    emu.inject("drop", dxl_id=ID_J3, count=float("inf"))
-    found = read_each_motor(bus, attempts=1)
+    emu = lockstep
+    bus, _, _, _, stop = _silent_j3_stop(emu, 0.05)
     emu.inject("deaf", dxl_id=ID_J3, every=2)
-    clock = SimulatedClock()
-    clock.sleep_until(1.0)
-    stop = ControlledStop(bus, model, ARM, clock, 0.002, cfg.stop, last_state=state,
-                          last_state_at=0.95, silent_max_age=0.16, found=found)
     report = stop.run(None)
     assert report.silent_joints == ("J3",) and report.left_alone == ()
     silent = emu.motors[ID_J3]
