@@ -409,6 +409,9 @@ def test_a_run_without_a_force_sensor_completes(tmp_path, wait):
     assert run.returncode == 0, run.stderr
     driver = read_log(run_path)
     assert driver.meta["config"]["loop"]["bus_wait"] == wait
+    # the summary carries the driver's counts: 1 s at 2 ms, one state read a tick
+    bus = json.loads(run_path.with_suffix(".summary.json").read_text())["bus"]
+    assert bus["reads"] >= 500 and bus["read_failures"] == 0 and bus["hold_resends"] == 0
     assert driver.messages("/joint_state")[-1]["t"] >= 0.99
     assert not _events(driver, "fault")
 

@@ -71,3 +71,5 @@ def test_one_motor_silent_in_the_press_ends_with_the_hand_released_six_held_and_
     assert 0.01 < stops[-1]["data"]["backoff_m"] < 0.03  # taken at arrival, within 1 deg a joint
     summary = json.loads(run_path.with_suffix(".summary.json").read_text())
     assert summary["stop"]["silent_joints"] == ["J3"] and summary["stop"]["left_alone"] == []
+    assert summary["stop"]["backoff_m"] == stops[-1]["data"]["backoff_m"]
+    assert summary["bus"]["read_failures"] > 0  # every read the silent J3 failed, counted

@@ -538,9 +538,13 @@ def _report(experiment: ClampExperiment | None, recorder, backend: str,
     stop = experiment.result.stop
     if stop is not None:  # how the arm was left: the joints a held arm does not hold for sure
         summary["stop"] = {"category": stop.category, "end_state": stop.end_state,
+                           "backoff_m": stop.backoff_m,
                            "limp_joints": list(stop.limp_joints),
                            "silent_joints": list(stop.silent_joints),
                            "left_alone": list(stop.left_alone)}
+    stats = getattr(experiment.s.bus, "stats", None)
+    if stats:  # the driver's counts: its reads and retries, late or stale replies, resent switches
+        summary["bus"] = dict(stats)
     print(format_summary(summary))
     if exit_code in (0, 3):
         print(f"crane-hil run: {_motor_state(experiment, backend)}", file=sys.stderr)
