@@ -61,7 +61,32 @@ def test_detection_is_timed_from_when_the_fault_took_effect_and_never_before_it_
     fired_late = row(1.503, 1.5103)  # the device fired it 3 ms after it was due
     assert fired_late.passed and fired_late.detection_ms == pytest.approx(7.3)
     early = row(1.5, 1.4995)  # before the fault was due: not a detection of it
-    assert early.failures == ["detected 0.5 ms before the fault was due"]
+    assert early.failures == ["detected 0.5 ms before the fault was due: the run stopped for "
+                              "another cause"]
+    # after it was due, but before the device fired it (the emulator stalled past 1.5 s: a
+    # bench once printed this row "ok" at -74.3 ms)
+    stalled = row(1.66, 1.586)
+    assert stalled.failures == ["detected 74.0 ms before the fault took effect (1.660 s): the run "
+                                "stopped for another cause"]
+
+
+def test_a_wall_clock_row_stopped_before_its_fault_runs_once_more(monkeypatch, tmp_path):
+    from crane_hil.bench import emulator_rows
+    from crane_hil.bench.cases import judge
+
+    case = next(c for c in emulator_rows.EMULATOR_CASES if c.realtime)
+    limp = [{"joint": f"J{i + 1}", "torque": False, "current_A": 0.0} for i in range(7)]
+    runs = []
+
+    def once(case, folder):
+        runs.append(folder)
+        at, detected = (1.66, 1.586) if len(runs) == 1 else (1.5, 1.58)
+        return judge(case, at, detected, case.reaction, limp, True, "torque off")
+
+    monkeypatch.setattr(emulator_rows, "_run_once", once)
+    row = emulator_rows.run_emulator_case(case, tmp_path)
+    assert runs == [tmp_path, tmp_path / "again"]
+    assert row.passed and "run twice: the first run stopped before the emulator fired" in row.message
 
 
 def test_a_held_end_state_leaves_out_only_the_motors_in_hardware_error():

@@ -101,8 +101,10 @@ def _check(
         failures.append("not detected")
     elif case.name == "reshaping-runaway":
         pass  # judged on its reaction, not a time
-    elif detected - case.at < -1e-9:
-        failures.append(f"detected {(case.at - detected) * 1e3:.1f} ms before the fault was due")
+    elif detected - at < -1e-9:  # ``at``: when it was due, or later, when it took effect
+        when = "was due" if at == case.at else f"took effect ({at:.3f} s)"
+        failures.append(f"detected {(at - detected) * 1e3:.1f} ms before the fault {when}: the run "
+                        "stopped for another cause")
     elif detected - at > case.detect_within_s + 1e-9:  # timed from when the fault took effect
         failures.append(
             f"detected after {(detected - at) * 1e3:.1f} ms (bound {case.detect_within_s * 1e3:.1f} ms)"
