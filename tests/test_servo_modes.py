@@ -175,6 +175,27 @@ def test_a_motor_that_misses_writes_gets_the_switch_back_to_current_again(lockst
     bus.close()
 
 
+def test_a_held_motor_that_misses_its_new_goal_gets_it_again_without_letting_go(lockstep):
+    """A held arm moved to a new goal (a back-off, park rest): J3 misses the goal write; the
+    resend is the goal burst alone, without the mode change, so J3 holds throughout."""
+    emu, model, cfg = lockstep, RobotModel.from_mjcf(), load_config(None, env={})
+    bus = DynamixelArmBus(emu.path, **STEPPED)
+    bus.open()
+    state = _gravity_hold(bus, model)
+    bus.hold_position(hold_for(model, ARM, cfg.stop, state.q))
+    emu.inject("deaf", dxl_id=4, every=2)
+    emu.write_log.clear()
+    q_goal = np.array(state.q) + np.deg2rad([0, 0, 3, 0, 0, 0, 0])
+    bus.hold_position(hold_for(model, ARM, cfg.stop, q_goal, speed_rad_s=0.2))
+    assert bus.stats["hold_resends"] == 1
+    torque = ARM.registers.torque_enable.address
+    assert not [e for e in emu.write_log if e[2] == torque]  # no torque off, no torque on
+    j3 = emu.motors[4]
+    goal = ARM.q_to_counts(q_goal)[2]
+    assert j3.operating_mode == 5 and j3.torque_on and abs(j3.value("goal_position") - goal) < 20
+    bus.close()
+
+
 def test_a_motor_that_takes_no_write_fails_the_hand_over_naming_it(lockstep):
     """A motor that answers reads but takes none of the writes: after three bursts the hold
     gives up and names it (the stop then cuts the power: nothing else reaches that motor)."""

@@ -219,9 +219,9 @@ class ModeSwitcher:
         n = len(bus._ids)
         burst(sent, switch=not already, sends=UNCONFIRMED_SENDS if hold.unconfirmed else 1)
         # a motor that answers but took only part of the burst (a write lost on the way: the read
-        # back says so) gets the whole switch again, alone, each write UNCONFIRMED_SENDS times, up
-        # to HOLD_ATTEMPTS bursts in all: a lost packet must not make the stop cut the power of an
-        # arm the servos can hold
+        # back says so) gets the burst again, alone, each write UNCONFIRMED_SENDS times, up to
+        # HOLD_ATTEMPTS bursts in all: a lost packet must not make the stop cut the power of an arm
+        # the servos can hold
         for attempt in range(HOLD_ATTEMPTS):
             modes = self.sync_read("operating_mode", read_ids)
             torque = self.sync_read("torque_enable", read_ids)
@@ -235,7 +235,11 @@ class ModeSwitcher:
             if not wrong or attempt == HOLD_ATTEMPTS - 1:
                 break
             bus.stats["hold_resends"] += 1
-            burst(wrong, switch=True, sends=UNCONFIRMED_SENDS)
+            # the mode change again only where it is missing: a held motor that lost only its
+            # new goal keeps holding while it gets it
+            state = {i: (m, t) for i, m, t in zip(read, modes, torque, strict=True)}
+            switch = not already or any(state[i] != (HOLD_MODE, 1) for i in wrong)
+            burst(wrong, switch=switch, sends=UNCONFIRMED_SENDS)
         if wrong:
             raise TransportError(
                 f"{bus.port_name}: hand-over to position control did not take on "
