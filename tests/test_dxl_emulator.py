@@ -355,6 +355,19 @@ def test_fault_time_counts_from_the_first_torque_enable(emu_factory):
     assert [e[1] for e in emulator.events][0] == "start"
 
 
+def test_a_reply_fault_is_announced_when_it_first_acts_on_a_reply():
+    """A reply fault that falls due between a packet's arrival (where due faults are announced)
+    and its reply acts on that reply: its event must carry that moment, not the next packet's
+    (after a 150 ms delay that was 150 ms late, and the bench timed its detection from then)."""
+    emulator = DynamixelBusEmulator(DecoupledPlant())
+    emulator.inject("delay", ms=150)
+    assert emulator._take_reply_fault([2], emulator.now())[2] == pytest.approx(0.15)
+    fired = [e for e in emulator.events if e[1] == "fault"]
+    assert len(fired) == 1 and "delay:ms=150" in fired[0][2]
+    emulator._apply_timed_faults(emulator.now())  # the next packet: announced once only
+    assert len([e for e in emulator.events if e[1] == "fault"]) == 1
+
+
 def test_fault_at_tick(emu_factory):
     emulator, port, ph = emu_factory(faults=(parse_fault("hwerror:id=7,bits=0x04,tick=2"),))
     write = sdk.GroupSyncWrite(port, ph, 102, 2)

@@ -451,10 +451,14 @@ class DynamixelBusEmulator(PtyServer):
         drop = corrupt = False
         delay = 0.0
         run_t = self.run_time()
+        first = []  # faults that take effect before the packet handling announced them
         with self._faults_lock:
             for fault in list(self._faults):
                 if fault.kind not in REPLY_KINDS or not fault.due(run_t, self.ticks):
                     continue
+                if not fault.announced:
+                    fault.announced = True
+                    first.append(fault)
                 if fault.dxl_id is not None and fault.dxl_id not in ids:
                     continue
                 if fault.kind == "drop":
@@ -466,6 +470,8 @@ class DynamixelBusEmulator(PtyServer):
                 fault.count -= 1
                 if fault.count <= 0:
                     self._faults.remove(fault)
+        for fault in first:  # its event says when it took effect (a delay's sleep comes after)
+            self._fire(fault)
         return drop, corrupt, delay
 
     # -- serving -----------------------------------------------------------------------------
