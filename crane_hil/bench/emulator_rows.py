@@ -163,17 +163,16 @@ def _final_motors(truth_path: Path) -> tuple[list[dict[str, Any]], float | None]
 
 def run_emulator_case(case: FaultCase, folder: Path) -> BenchRow:
     """``case`` through two processes (stepped unless ``case.realtime``); judged like a simulated
-    row. A wall-clock row whose run stopped before the emulator fired its fault (the host stalled
-    the emulator past the state-age limit first: the row tested nothing) runs once more, and says
-    so; a second such run fails the row."""
+    row. A wall-clock row whose run stopped before the emulator fired its fault (a host that
+    stalled the emulator past the state-age limit first: the row tested nothing) runs once more,
+    and says so; a second such run fails the row."""
     row = _run_once(case, folder)
     if not (case.realtime and _stopped_before_the_fault(row)):
         return row
     again = folder / "again"
     again.mkdir(exist_ok=True)
     row = _run_once(case, again)
-    row.message += (" (run twice: the first run stopped before the emulator fired the fault, "
-                    "the host having stalled it)")
+    row.message += " (run twice: the first run stopped before the emulator fired the fault)"
     return row
 
 
