@@ -15,11 +15,9 @@ wall time), and 40 of them at the default 80 ms would cost 4 s instead of 1 s.""
 from __future__ import annotations
 
 import json
-import subprocess
 
 import numpy as np
-from test_e2e_emulator import Emulator, _run_args
-from test_e2e_stops import AFTER_S, _exit_time, _held_after_exit, _wait_for_truth
+from test_e2e_stops import AFTER_S, _exit_time, _held_after_exit, _stepped_run_then_truth
 
 from crane_hil.recording.log import read_log
 
@@ -28,18 +26,8 @@ J3 = 2
 
 def test_one_motor_silent_in_the_press_ends_with_the_hand_released_six_held_and_it_named(tmp_path):
     truth_path, run_path = tmp_path / "truth.mcap", tmp_path / "run.mcap"
-    emu = Emulator("--lockstep", "--log", str(truth_path), "--fault", "drop:id=4,at=3.0,count=all")
-    try:
-        run = subprocess.run(
-            _run_args(emu, run_path, "--lockstep", "--pattern", "I", "--duration", "3.5",
-                      "--max-state-age", "0.02"),
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        _wait_for_truth(truth_path, AFTER_S)
-    finally:
-        emu.stop()
+    run = _stepped_run_then_truth(truth_path, run_path, "drop:id=4,at=3.0,count=all", run_options=(
+        "--pattern", "I", "--duration", "3.5", "--max-state-age", "0.02"))
     # a fault exit, whose last line names the silent joint, its ID, what was sent, what to do
     assert run.returncode == 3, run.stderr
     assert "J3 (ID 4) did not answer" in run.stderr

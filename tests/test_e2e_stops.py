@@ -60,6 +60,20 @@ def _wait_for_truth(path, seconds: float, timeout: float = 120.0) -> None:
     raise AssertionError(f"the ground truth did not reach {seconds} s after the driver's exit")
 
 
+def _stepped_run_then_truth(truth_path, run_path, *faults: str, run_options: tuple[str, ...] = ()):
+    """``crane-hil emulate --lockstep`` with ``faults`` (``--fault`` specs), one stepped
+    ``crane-hil run`` against it, and the ground truth until AFTER_S after the driver's exit;
+    returns the run's CompletedProcess."""
+    emu = Emulator("--lockstep", "--log", str(truth_path), *[a for f in faults for a in ("--fault", f)])
+    try:
+        run = subprocess.run(_run_args(emu, run_path, "--lockstep", *run_options),
+                             capture_output=True, text=True, timeout=120)
+        _wait_for_truth(truth_path, AFTER_S)
+    finally:
+        emu.stop()
+    return run
+
+
 def _assert_held(state) -> None:
     assert state["torque_enabled"] == [True] * 7 and state["operating_mode"] == [5] * 7
 
@@ -115,17 +129,7 @@ def test_ctrl_c_at_4_5_s_exits_130_and_the_arm_stays_held(tmp_path):
 
 def test_force_sensor_silent_at_3_s_exits_3_and_the_arm_is_held_off_the_dummy(tmp_path):
     truth_path = tmp_path / "truth.mcap"
-    emu = Emulator("--lockstep", "--log", str(truth_path), "--fault", "ft-silent:at=3.0")
-    try:
-        run = subprocess.run(
-            _run_args(emu, tmp_path / "run.mcap", "--lockstep"),
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        _wait_for_truth(truth_path, AFTER_S)
-    finally:
-        emu.stop()
+    run = _stepped_run_then_truth(truth_path, tmp_path / "run.mcap", "ft-silent:at=3.0")
     assert run.returncode == 3, run.stderr
     assert "reaction: release" in run.stderr
     truth = read_log(truth_path)
