@@ -83,6 +83,14 @@ class ModeSwitcher:
         if comm != sdk.COMM_SUCCESS:
             raise bus._comm_failure(f"sync write of {name}", comm)
 
+    def write_joints(self, name: str, values, joints: list[int], sends: int = 1) -> None:
+        """Register ``name`` = ``values[i]`` (raw, one per joint of the arm) on the motor of each
+        joint of ``joints`` (indices), in one Sync Write sent ``sends`` times (each is
+        idempotent: a repeat is for a line that may lose one)."""
+        ids = [self.bus._ids[i] for i in joints]
+        for _ in range(sends):
+            self.sync_write(name, [values[i] for i in joints], ids)
+
     def sync_read(self, name: str, ids: list[int] | None = None) -> list[int]:
         """Register ``name`` of the motors ``ids`` (default every motor of the arm), signed where
         the register is, in the order of ``ids``."""
@@ -187,11 +195,8 @@ class ModeSwitcher:
         def burst(joints: list[int], switch: bool, sends: int) -> None:
             """The hold's Sync Writes to the motors of ``joints`` (indices), each ``sends``
             times; ``switch``: with the mode change around them (torque off ... torque on)."""
-            ids = [bus._ids[i] for i in joints]
-
-            def write(name: str, values) -> None:  # one Sync Write each (``sends`` of them)
-                for _ in range(sends):
-                    self.sync_write(name, [values[i] for i in joints], ids)
+            def write(name: str, values) -> None:
+                self.write_joints(name, values, joints, sends)
 
             start = time.perf_counter()
             if switch:
@@ -264,11 +269,8 @@ class ModeSwitcher:
         counts = arm.current_to_counts(current)
 
         def switch(joints: list[int], sends: int) -> None:
-            ids = [bus._ids[i] for i in joints]
-
             def write(name: str, values) -> None:
-                for _ in range(sends):
-                    self.sync_write(name, [values[i] for i in joints], ids)
+                self.write_joints(name, values, joints, sends)
 
             start = time.perf_counter()
             write("torque_enable", [0] * n)
